@@ -1,0 +1,379 @@
+//! The Python module `envs._core`: a thin binding of the quadgait core.
+//!
+//! Every function here does four things only: read numpy inputs, check their shapes and
+//! values (naming the expected shape in the error), run the Rust computation with the GIL
+//! released, and map the core's errors onto the project's Python exceptions (defined once, in
+//! `envs/errors.py`). A Rust panic is caught and raised as `envs.errors.NativeError`; it never
+//! crosses into Python as a crash.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use nalgebra::Vector3;
+use numpy::{IntoPyArray, PyUntypedArrayMethods, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyTuple};
+use rayon::prelude::*;
+
+use quadgait::{kinematics, robot, Error, Leg, SpotGeometry};
+
+/// An error raised to Python: the name of the class in `envs.errors`, its message and, for
+/// `UnreachableError`, its keyword attributes.
+enum PyFailure {
+    Core(Error),
+    Shape(String),
+    NonFinite(String),
+    Panic(String),
+}
+
+impl From<Error> for PyFailure {
+    fn from(e: Error) -> Self {
+        PyFailure::Core(e)
+    }
+}
+
+impl PyFailure {
+    fn into_pyerr(self, py: Python<'_>, context: &str) -> PyErr {
+        match raise(py, self, context) {
+            Ok(err) | Err(err) => err,
+        }
+    }
+}
+
+/// Builds the Python exception for `failure`; an error while importing `envs.errors` itself is
+/// returned as is (it already describes what went wrong).
+fn raise(py: Python<'_>, failure: PyFailure, context: &str) -> PyResult<PyErr> {
+    let errors = py.import("envs.errors")?;
+    let (class, message, kwargs) = match failure {
+        PyFailure::Shape(message) => ("ShapeError", message, None),
+        PyFailure::NonFinite(message) => ("NonFiniteError", format!("{context}: {message}"), None),
+        PyFailure::Panic(message) => (
+            "NativeError",
+            format!("{context}: internal error in the native core (please report): {message}"),
+            None,
+        ),
+        PyFailure::Core(error) => {
+            let message = format!("{context}: {error}");
+            match error {
+                Error::Unreachable {
+                    leg,
+                    target,
+                    reach_min,
+                    reach_max,
+                    ..
+                } => {
+                    let kwargs = PyDict::new(py);
+                    kwargs.set_item("leg", leg.name())?;
+                    kwargs.set_item("target", PyTuple::new(py, target)?)?;
+                    kwargs.set_item("reach", (reach_min, reach_max))?;
+                    ("UnreachableError", message, Some(kwargs))
+                }
+                Error::NonFinite { .. } => ("NonFiniteError", message, None),
+                Error::InvalidConfig { .. } => ("ConfigError", message, None),
+                Error::Shape { .. } => ("ShapeError", message, None),
+                _ => ("NativeError", message, None),
+            }
+        }
+    };
+    let instance = errors
+        .getattr(class)?
+        .call((message,), kwargs.as_ref())?;
+    Ok(PyErr::from_value(instance))
+}
+
+/// Runs `work` with the GIL released, catching panics, and maps failures to Python exceptions.
+fn run_detached<T: Send>(
+    py: Python<'_>,
+    context: &str,
+    work: impl FnOnce() -> Result<T, PyFailure> + Send,
+) -> PyResult<T> {
+    let outcome = py.detach(|| catch_unwind(AssertUnwindSafe(work)));
+    match outcome {
+        Ok(Ok(value)) => Ok(value),
+        Ok(Err(failure)) => Err(failure.into_pyerr(py, context)),
+        Err(payload) => {
+            let message = payload
+                .downcast_ref::<&str>()
+                .map(|s| (*s).to_owned())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "panic".to_owned());
+            Err(PyFailure::Panic(message).into_pyerr(py, context))
+        }
+    }
+}
+
+/// Checks that `shape` equals `expected` (`None` = any size) and returns a message naming both.
+fn check_shape(name: &str, shape: &[usize], expected: &[Option<usize>]) -> Result<(), PyFailure> {
+    let matches = shape.len() == expected.len()
+        && shape
+            .iter()
+            .zip(expected)
+            .all(|(&s, e)| e.is_none_or(|e| e == s));
+    if matches {
+        return Ok(());
+    }
+    let want: Vec<String> = expected
+        .iter()
+        .map(|e| e.map_or_else(|| "N".to_owned(), |v| v.to_string()))
+        .collect();
+    let got: Vec<String> = shape.iter().map(ToString::to_string).collect();
+    Err(PyFailure::Shape(format!(
+        "{name}: expected shape ({}), got ({})",
+        want.join(", "),
+        got.join(", ")
+    )))
+}
+
+/// Fails with `NonFiniteError` naming the multi-dimensional index of the first NaN/inf in `data`
+/// (C order, shape `shape`).
+fn check_finite_nd(name: &str, data: &[f64], shape: &[usize]) -> Result<(), PyFailure> {
+    let Some(flat) = data.iter().position(|v| !v.is_finite()) else {
+        return Ok(());
+    };
+    let mut index = Vec::with_capacity(shape.len());
+    let mut rest = flat;
+    for &dim in shape.iter().rev() {
+        index.push((rest % dim.max(1)).to_string());
+        rest /= dim.max(1);
+    }
+    index.reverse();
+    Err(PyFailure::NonFinite(format!(
+        "{name}[{}] must be finite, got {}",
+        index.join(", "),
+        data[flat]
+    )))
+}
+
+/// Reads a C-contiguous copy of a float array's data.
+fn to_vec<D: numpy::ndarray::Dimension>(array: &numpy::PyReadonlyArray<'_, f64, D>) -> Vec<f64> {
+    array.as_array().iter().copied().collect()
+}
+
+fn leg_angles(q: &[f64], leg: Leg) -> [f64; 3] {
+    let i = 3 * leg.index();
+    [q[i], q[i + 1], q[i + 2]]
+}
+
+/// Foot-centre positions in the body frame for a batch of joint configurations.
+///
+/// Args:
+///     q: joint angles, shape (N, 12), legs FL, FR, HL, HR × (hx, hy, kn) [rad].
+///
+/// Returns:
+///     foot positions, shape (N, 4, 3) [m], body frame.
+#[pyfunction]
+fn forward_kinematics<'py>(
+    py: Python<'py>,
+    q: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray3<f64>>> {
+    let context = "forward_kinematics";
+    check_shape("q", q.shape(), &[None, Some(12)]).map_err(|f| f.into_pyerr(py, context))?;
+    let n = q.shape()[0];
+    let q = to_vec(&q);
+    let out = run_detached(py, context, move || {
+        check_finite_nd("q", &q, &[n, 12])?;
+        let geometry = SpotGeometry::default();
+        let mut out = vec![0.0; n * 12];
+        out.par_chunks_mut(12)
+            .zip(q.par_chunks(12))
+            .for_each(|(o, qi)| {
+                for leg in Leg::ALL {
+                    let p = kinematics::foot_position(&geometry, leg, leg_angles(qi, leg));
+                    o[3 * leg.index()..3 * leg.index() + 3].copy_from_slice(p.as_slice());
+                }
+            });
+        Ok(out)
+    })?;
+    reshape3(py, out, [n, 4, 3])
+}
+
+/// Foot Jacobians ∂p_foot_body/∂q per leg for a batch of joint configurations.
+///
+/// Args:
+///     q: joint angles, shape (N, 12) [rad].
+///
+/// Returns:
+///     Jacobians, shape (N, 4, 3, 3): `[n, leg, i, j]` = ∂p_i/∂q_j of that leg's joints
+///     j = (hx, hy, kn) [m/rad], body frame.
+#[pyfunction]
+fn foot_jacobians<'py>(
+    py: Python<'py>,
+    q: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray4<f64>>> {
+    let context = "foot_jacobians";
+    check_shape("q", q.shape(), &[None, Some(12)]).map_err(|f| f.into_pyerr(py, context))?;
+    let n = q.shape()[0];
+    let q = to_vec(&q);
+    let out = run_detached(py, context, move || {
+        check_finite_nd("q", &q, &[n, 12])?;
+        let geometry = SpotGeometry::default();
+        let mut out = vec![0.0; n * 36];
+        out.par_chunks_mut(36)
+            .zip(q.par_chunks(12))
+            .for_each(|(o, qi)| {
+                for leg in Leg::ALL {
+                    let jac = kinematics::foot_jacobian(&geometry, leg, leg_angles(qi, leg));
+                    for r in 0..3 {
+                        for c in 0..3 {
+                            o[9 * leg.index() + 3 * r + c] = jac[(r, c)];
+                        }
+                    }
+                }
+            });
+        Ok(out)
+    })?;
+    let array = numpy::ndarray::Array4::from_shape_vec((n, 4, 3, 3), out)
+        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
+    Ok(array.into_pyarray(py))
+}
+
+/// Closed-form inverse kinematics (knee-backward, foot-below-hip branch) for a batch of foot
+/// targets.
+///
+/// Args:
+///     p_foot_body: foot-centre targets, shape (N, 4, 3) [m], body frame.
+///
+/// Returns:
+///     joint angles, shape (N, 12) [rad].
+///
+/// Raises:
+///     UnreachableError: a target is outside its leg's workspace (the first one found; the
+///         message names the batch index and the leg).
+#[pyfunction]
+fn inverse_kinematics<'py>(
+    py: Python<'py>,
+    p_foot_body: PyReadonlyArray3<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let context = "inverse_kinematics";
+    check_shape("p_foot_body", p_foot_body.shape(), &[None, Some(4), Some(3)])
+        .map_err(|f| f.into_pyerr(py, context))?;
+    let n = p_foot_body.shape()[0];
+    let p = to_vec(&p_foot_body);
+    let result = py.detach(|| {
+        catch_unwind(AssertUnwindSafe(|| {
+            check_finite_nd("p_foot_body", &p, &[n, 4, 3]).map_err(|e| (0, e))?;
+            let geometry = SpotGeometry::default();
+            let mut out = vec![0.0; n * 12];
+            out.par_chunks_mut(12)
+                .zip(p.par_chunks(12))
+                .enumerate()
+                .try_for_each(|(i, (o, pi))| {
+                    for leg in Leg::ALL {
+                        let k = 3 * leg.index();
+                        let target = Vector3::new(pi[k], pi[k + 1], pi[k + 2]);
+                        let angles = kinematics::inverse_kinematics(&geometry, leg, target)
+                            .map_err(|e| (i, PyFailure::Core(e)))?;
+                        o[k..k + 3].copy_from_slice(&angles);
+                    }
+                    Ok(())
+                })?;
+            Ok::<_, (usize, PyFailure)>(out)
+        }))
+    });
+    let out = match result {
+        Ok(Ok(out)) => out,
+        Ok(Err((i, failure))) => {
+            let context = match failure {
+                PyFailure::Core(_) => format!("{context}: batch index {i}"),
+                _ => context.to_owned(),
+            };
+            return Err(failure.into_pyerr(py, &context));
+        }
+        Err(_) => return Err(PyFailure::Panic("panic".to_owned()).into_pyerr(py, context)),
+    };
+    let array = numpy::ndarray::Array2::from_shape_vec((n, 12), out)
+        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
+    Ok(array.into_pyarray(py))
+}
+
+/// Joint torque limits of the Spot SDK for a batch of joint configurations.
+///
+/// Args:
+///     q: joint angles, shape (N, 12) [rad].
+///
+/// Returns:
+///     limits, shape (N, 12) [N·m]: 44.9 for the hips, the knee's angle-dependent limit.
+#[pyfunction]
+fn torque_limits<'py>(
+    py: Python<'py>,
+    q: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let context = "torque_limits";
+    check_shape("q", q.shape(), &[None, Some(12)]).map_err(|f| f.into_pyerr(py, context))?;
+    let n = q.shape()[0];
+    let q = to_vec(&q);
+    let out = run_detached(py, context, move || {
+        check_finite_nd("q", &q, &[n, 12])?;
+        let mut out = vec![0.0; n * 12];
+        for (o, qi) in out.chunks_mut(3).zip(q.chunks(3)) {
+            o.copy_from_slice(&robot::leg_torque_limits(qi[2]));
+        }
+        Ok(out)
+    })?;
+    let array = numpy::ndarray::Array2::from_shape_vec((n, 12), out)
+        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
+    Ok(array.into_pyarray(py))
+}
+
+/// The knee torque limit [N·m] at each knee angle of `q_knee` (shape (N,), [rad]).
+#[pyfunction]
+fn knee_torque_limit<'py>(
+    py: Python<'py>,
+    q_knee: PyReadonlyArray1<'py, f64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let out: Vec<f64> = q_knee
+        .as_array()
+        .iter()
+        .map(|&q| robot::knee_torque_limit(q))
+        .collect();
+    Ok(out.into_pyarray(py))
+}
+
+/// Joint ranges, shape (12, 2) [rad]: `(min, max)` per joint, legs FL, FR, HL, HR × (hx, hy, kn).
+#[pyfunction]
+fn joint_ranges(py: Python<'_>) -> PyResult<Bound<'_, PyArray2<f64>>> {
+    let mut out = Vec::with_capacity(24);
+    for leg in Leg::ALL {
+        for joint in 0..3 {
+            let (lo, hi) = robot::joint_range(leg, joint);
+            out.extend([lo, hi]);
+        }
+    }
+    let array = numpy::ndarray::Array2::from_shape_vec((12, 2), out)
+        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, "joint_ranges"))?;
+    Ok(array.into_pyarray(py))
+}
+
+/// The leg geometry the core uses, as a dict of floats [m] (see `quadgait::SpotGeometry`).
+#[pyfunction]
+fn geometry(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let g = SpotGeometry::default();
+    let d = PyDict::new(py);
+    d.set_item("hip_x", g.hip_x)?;
+    d.set_item("hip_y", g.hip_y)?;
+    d.set_item("hip_to_pitch_y", g.hip_to_pitch_y)?;
+    d.set_item("upper_leg", (g.upper_leg[0], g.upper_leg[1]))?;
+    d.set_item("lower_leg", (g.lower_leg[0], g.lower_leg[1]))?;
+    d.set_item("foot_radius", g.foot_radius)?;
+    d.set_item("reach", g.reach())?;
+    Ok(d)
+}
+
+fn reshape3(py: Python<'_>, data: Vec<f64>, shape: [usize; 3]) -> PyResult<Bound<'_, PyArray3<f64>>> {
+    let array = numpy::ndarray::Array3::from_shape_vec((shape[0], shape[1], shape[2]), data)
+        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, "reshape"))?;
+    Ok(array.into_pyarray(py))
+}
+
+/// The native core of quadgait (Rust). See the `quadgait` crate for the algorithms.
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(forward_kinematics, m)?)?;
+    m.add_function(wrap_pyfunction!(foot_jacobians, m)?)?;
+    m.add_function(wrap_pyfunction!(inverse_kinematics, m)?)?;
+    m.add_function(wrap_pyfunction!(torque_limits, m)?)?;
+    m.add_function(wrap_pyfunction!(knee_torque_limit, m)?)?;
+    m.add_function(wrap_pyfunction!(joint_ranges, m)?)?;
+    m.add_function(wrap_pyfunction!(geometry, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

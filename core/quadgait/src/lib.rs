@@ -1,0 +1,32 @@
+//! # quadgait core
+//!
+//! The pure-Rust control core of quadgait: robot facts, leg kinematics and (in later modules)
+//! gait scheduling, convex MPC and torque control for a Spot-class quadruped. It knows nothing of
+//! Python or MuJoCo: it takes robot states as plain numbers and returns joint-space quantities.
+//!
+//! ## Conventions
+//!
+//! - Legs are ordered **FL, FR, HL, HR** ([`Leg`]) in every array; each leg's joints are ordered
+//!   hip roll `hx` (about body x), hip pitch `hy` (about y) and knee `kn` (about y).
+//! - Frames: world z up; body x forward, y left, z up. A vector's name carries its frame
+//!   (`p_foot_body`); `R_world_body` maps body-frame vectors to the world frame.
+//! - Units are SI: m, s, kg, N, N·m, rad.
+//!
+//! ## Example
+//!
+//! ```
+//! use quadgait::{kinematics, Leg, SpotGeometry};
+//! let geometry = SpotGeometry::default();
+//! let q_leg = [0.0, 1.04, -1.8]; // the home pose
+//! let p_foot_body = kinematics::foot_position(&geometry, Leg::FL, q_leg);
+//! let q_back = kinematics::inverse_kinematics(&geometry, Leg::FL, p_foot_body)?;
+//! assert!((q_back[2] - q_leg[2]).abs() < 1e-12);
+//! # Ok::<(), quadgait::Error>(())
+//! ```
+
+mod error;
+pub mod kinematics;
+pub mod robot;
+
+pub use error::{check_finite, Error, Result};
+pub use robot::{Leg, SpotGeometry};

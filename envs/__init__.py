@@ -1,0 +1,30 @@
+"""quadgait environments: the Spot-class robot model, terrains and courses in MuJoCo, and the
+Python side of the Rust controller (``envs._core``).
+
+Conventions (everywhere in the project): legs in the order FL, FR, HL, HR; world frame z up;
+body frame x forward, y left, z up; SI units (m, s, kg, N, N·m, rad).
+"""
+
+from envs.errors import (
+    ConfigError,
+    NativeError,
+    NonFiniteError,
+    QuadgaitError,
+    RenderError,
+    ShapeError,
+    UnreachableError,
+)
+
+LEG_NAMES: tuple[str, str, str, str] = ("FL", "FR", "HL", "HR")
+"""Leg order used by every array in the project."""
+
+__all__ = [
+    "LEG_NAMES",
+    "ConfigError",
+    "NativeError",
+    "NonFiniteError",
+    "QuadgaitError",
+    "RenderError",
+    "ShapeError",
+    "UnreachableError",
+]
