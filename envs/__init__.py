@@ -5,6 +5,12 @@ Conventions (everywhere in the project): legs in the order FL, FR, HL, HR; world
 body frame x forward, y left, z up; SI units (m, s, kg, N, N·m, rad).
 """
 
+import os
+
+# MuJoCo chooses its OpenGL backend when first imported. EGL renders offscreen without a display
+# (on Mesa's software rasterizer where there is no GPU); a user's own MUJOCO_GL wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 from envs.errors import (
     ConfigError,
     NativeError,

@@ -9,7 +9,10 @@
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use nalgebra::Vector3;
-use numpy::{IntoPyArray, PyUntypedArrayMethods, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadonlyArray3, PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use rayon::prelude::*;
@@ -74,9 +77,7 @@ fn raise(py: Python<'_>, failure: PyFailure, context: &str) -> PyResult<PyErr> {
             }
         }
     };
-    let instance = errors
-        .getattr(class)?
-        .call((message,), kwargs.as_ref())?;
+    let instance = errors.getattr(class)?.call((message,), kwargs.as_ref())?;
     Ok(PyErr::from_value(instance))
 }
 
@@ -244,8 +245,12 @@ fn inverse_kinematics<'py>(
     p_foot_body: PyReadonlyArray3<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let context = "inverse_kinematics";
-    check_shape("p_foot_body", p_foot_body.shape(), &[None, Some(4), Some(3)])
-        .map_err(|f| f.into_pyerr(py, context))?;
+    check_shape(
+        "p_foot_body",
+        p_foot_body.shape(),
+        &[None, Some(4), Some(3)],
+    )
+    .map_err(|f| f.into_pyerr(py, context))?;
     let n = p_foot_body.shape()[0];
     let p = to_vec(&p_foot_body);
     let result = py.detach(|| {
@@ -358,7 +363,11 @@ fn geometry(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     Ok(d)
 }
 
-fn reshape3(py: Python<'_>, data: Vec<f64>, shape: [usize; 3]) -> PyResult<Bound<'_, PyArray3<f64>>> {
+fn reshape3(
+    py: Python<'_>,
+    data: Vec<f64>,
+    shape: [usize; 3],
+) -> PyResult<Bound<'_, PyArray3<f64>>> {
     let array = numpy::ndarray::Array3::from_shape_vec((shape[0], shape[1], shape[2]), data)
         .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, "reshape"))?;
     Ok(array.into_pyarray(py))

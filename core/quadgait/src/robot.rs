@@ -159,7 +159,8 @@ impl SpotGeometry {
 #[must_use]
 pub const fn joint_range(leg: Leg, joint: usize) -> (f64, f64) {
     match (joint, leg) {
-        (0, _) => (-0.785398, 0.785398),
+        // ±45°: the URDF writes 0.785398.
+        (0, _) => (-std::f64::consts::FRAC_PI_4, std::f64::consts::FRAC_PI_4),
         (1, Leg::FR) => (-0.898845, 2.24363),
         (1, _) => (-0.898845, 2.29511),
         (_, Leg::FL) => (-2.7929, -0.254402),
@@ -219,7 +220,11 @@ pub fn knee_torque_limit(q_knee: f64) -> f64 {
 /// Torque limits [N·m] of one leg's three joints at knee angle `q_knee` [rad].
 #[must_use]
 pub fn leg_torque_limits(q_knee: f64) -> [f64; 3] {
-    [HIP_TORQUE_LIMIT, HIP_TORQUE_LIMIT, knee_torque_limit(q_knee)]
+    [
+        HIP_TORQUE_LIMIT,
+        HIP_TORQUE_LIMIT,
+        knee_torque_limit(q_knee),
+    ]
 }
 
 #[cfg(test)]

@@ -1,0 +1,72 @@
+# quadgait — `make help` lists the targets. The two a new user needs: `make demo`, `make test`.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# Offscreen rendering without a display or GPU: EGL through Mesa's software rasterizer.
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= $(MUJOCO_GL)
+OUT ?= out/demo
+
+.DEFAULT_GOAL := help
+.PHONY: help setup build gl-deps demo test test-rust test-python lint lint-rust lint-python \
+        test-slow bench clean
+
+help: ## List the targets with what they do
+	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
+		awk 'BEGIN {FS = ":.*## "}; {printf "  \033[36m%-12s\033[0m %s\n", $$1, $$2}'
+
+$(VENV)/.installed: pyproject.toml Cargo.toml Cargo.lock
+	@command -v cargo >/dev/null || { echo "error: cargo not found: install Rust (rustup) first" >&2; exit 1; }
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $@
+
+setup: $(VENV)/.installed gl-deps ## Create .venv, install the Python deps and build the native module
+	@$(MAKE) --no-print-directory build
+
+build: $(VENV)/.installed ## Rebuild the native module (envs/_core) in place after Rust changes
+	VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/maturin develop --release --skip-install --quiet
+
+gl-deps: ## Install Mesa's EGL (offscreen rendering) if missing (Debian, as root)
+	@if ldconfig -p | grep -q 'libEGL_mesa.so.0' && ls /usr/lib/*/dri/swrast_dri.so >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		echo "installing Mesa EGL for offscreen rendering"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+			libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 >/dev/null; \
+	else echo "warning: no Mesa EGL found; rendering needs libegl1 libegl-mesa0 libgl1-mesa-dri (or set MUJOCO_GL=osmesa)" >&2; fi
+
+demo: setup ## Set up, then render the robot on the demo course and simulate it (writes $(OUT)/)
+	$(VENV)/bin/quadgait demo --out $(OUT)
+
+lint-rust:
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets -- -D warnings
+
+lint-python: $(VENV)/.installed
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
+	$(PY) -m mypy.stubtest envs._core
+
+lint: lint-rust lint-python ## Formatting, clippy, ruff, mypy and the native stub check
+
+test-rust:
+	cargo test
+
+test-python:
+	$(PY) -m pytest -m "not slow" -q
+
+test: setup ## Set up, then run every check and the default (fast) test suite
+	@$(MAKE) --no-print-directory lint test-rust test-python
+
+test-slow: setup ## The slow tests (long simulations), run on purpose
+	$(PY) -m pytest -m slow -q
+
+bench: setup ## Physics cost and fidelity of the simulation options (JSON in out/bench/)
+	$(VENV)/bin/quadgait bench physics --out out/bench/physics.json
+
+clean: ## Remove build outputs (keeps .venv)
+	cargo clean
+	rm -rf out envs/_core*.so .pytest_cache .mypy_cache .ruff_cache

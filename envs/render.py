@@ -1,0 +1,99 @@
+"""Offscreen rendering of a simulation to PNG images and MP4 videos.
+
+MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is first imported; ``envs/__init__.py``
+defaults it to ``egl`` before anything imports mujoco. EGL works headless, on Mesa's software
+rasterizer where there is no GPU; set ``MUJOCO_GL=osmesa`` to use OSMesa instead. Where no backend
+works, :class:`RenderError` says what to install.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from envs.errors import RenderError
+
+GL_HELP = (
+    "offscreen rendering needs an OpenGL backend: set MUJOCO_GL=egl (Debian: apt-get install "
+    "libegl1 libegl-mesa0 libgl1-mesa-dri) or MUJOCO_GL=osmesa (apt-get install libosmesa6)"
+)
+
+
+def _open_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
+    try:
+        return mujoco.Renderer(model, height=height, width=width)
+    except ValueError as exc:
+        # MuJoCo refuses frames larger than the model's offscreen buffer: a usage error.
+        raise RenderError(f"cannot render {width}×{height}: {exc}") from exc
+    except Exception as exc:  # the GL stack raises many unrelated types (ImportError, GLError…)
+        backend = os.environ.get("MUJOCO_GL", "<unset>")
+        raise RenderError(f"no usable GL backend (MUJOCO_GL={backend}): {exc}; {GL_HELP}") from exc
+
+
+def default_camera(data: mujoco.MjData, body: str = "body") -> mujoco.MjvCamera:
+    """A free camera looking at ``body`` from the front-left, 2.6 m away, 20° above."""
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.lookat[:] = data.body(body).xpos
+    camera.distance = 2.6
+    camera.azimuth = 135.0
+    camera.elevation = -20.0
+    return camera
+
+
+@contextmanager
+def offscreen(model: mujoco.MjModel, width: int = 960, height: int = 540) -> Iterator[Frames]:
+    """Opens an offscreen renderer for ``model``; yields a :class:`Frames` and closes it after.
+
+    Raises:
+        RenderError: no GL backend, or a frame larger than the model's offscreen buffer.
+    """
+    renderer = _open_renderer(model, width, height)
+    try:
+        yield Frames(renderer)
+    finally:
+        renderer.close()
+
+
+class Frames:
+    """Renders RGB frames of an ``MjData`` (see :func:`offscreen`)."""
+
+    def __init__(self, renderer: mujoco.Renderer) -> None:
+        self._renderer = renderer
+
+    def rgb(self, data: mujoco.MjData, camera: mujoco.MjvCamera | None = None) -> NDArray[np.uint8]:
+        """One frame, shape (height, width, 3), uint8, from ``camera`` (default: following the
+        torso)."""
+        self._renderer.update_scene(data, camera=camera or default_camera(data))
+        frame: NDArray[np.uint8] = self._renderer.render()
+        return frame
+
+
+def write_png(path: str | Path, image: NDArray[np.uint8]) -> Path:
+    """Writes an RGB image (H, W, 3) uint8 as PNG, creating parent folders."""
+    import imageio.v3 as iio
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(out, image)
+    return out
+
+
+def write_mp4(path: str | Path, frames: list[NDArray[np.uint8]], fps: float) -> Path:
+    """Writes RGB frames (each (H, W, 3) uint8) as an H.264 MP4 at ``fps`` frames per second."""
+    import imageio.v2 as iio2
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    writer: Any = iio2.get_writer(out, fps=fps, codec="libx264", macro_block_size=8)
+    with writer:
+        for frame in frames:
+            writer.append_data(frame)
+    return out
