@@ -1,0 +1,133 @@
+"""The ``quadgait`` command line: ``quadgait --help`` lists the subcommands.
+
+Every subcommand writes its outputs under ``--out`` and prints where. Errors the project raises on
+purpose (:class:`~envs.errors.QuadgaitError`) are printed as one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from envs.errors import QuadgaitError
+
+
+def _add_terrain_args(parser: argparse.ArgumentParser) -> None:
+    from envs.scene import TERRAIN_NAMES
+
+    parser.add_argument(
+        "--terrain",
+        default="paper",
+        choices=TERRAIN_NAMES,
+        help="terrain preset, or with --difficulty a segment kind (default: %(default)s = the "
+        "paper's 5 m flat → 4 m 20° rough incline → 5 m flat)",
+    )
+    parser.add_argument(
+        "--difficulty",
+        type=float,
+        default=None,
+        help="difficulty in [0, 1]: build a one-segment course of the kind given by --terrain",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="terrain seed (default: %(default)s)")
+    parser.add_argument(
+        "--mass-model",
+        default="published",
+        choices=("published", "urdf"),
+        help="published: 32.5 kg (Spot's spec sheet); urdf: the public URDF's 50.34 kg",
+    )
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from envs import scene
+
+    path = scene.render_robot_on_terrain(
+        args.out,
+        terrain_name=args.terrain,
+        difficulty=args.difficulty,
+        seed=args.seed,
+        mass_model=args.mass_model,
+        width=args.width,
+        height=args.height,
+        x=args.x,
+    )
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from envs import scene
+
+    for path in scene.demo(Path(args.out), seed=args.seed):
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_bench_physics(args: argparse.Namespace) -> int:
+    from training import bench_physics
+
+    return bench_physics.main(list(args.rest))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``quadgait`` argument parser (subcommands: render, demo, bench)."""
+    parser = argparse.ArgumentParser(
+        prog="quadgait",
+        description="Terrain-adaptive gait transitioning for a Spot-class quadruped: "
+        "Rust convex MPC under MuJoCo. Rendering is offscreen (MUJOCO_GL=egl by default).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    render = sub.add_parser(
+        "render",
+        help="write a PNG of the robot standing on a terrain",
+        description="Render the robot in its home pose on a terrain, offscreen, to a PNG.",
+    )
+    _add_terrain_args(render)
+    render.add_argument(
+        "--out", type=Path, default=Path("out/render.png"), help="PNG path (default: %(default)s)"
+    )
+    render.add_argument("--width", type=int, default=1280, help="image width [px]")
+    render.add_argument("--height", type=int, default=720, help="image height [px]")
+    render.add_argument(
+        "--x", type=float, default=0.0, help="where along the course to place the robot [m]"
+    )
+    render.set_defaults(func=_cmd_render)
+
+    demo = sub.add_parser(
+        "demo",
+        help="render every terrain type and a short simulation (PNGs, MP4, plots)",
+        description="The demo: the robot on each terrain preset (PNG), and a few seconds of "
+        "simulation on the paper's course (MP4 and a plot of the torso height).",
+    )
+    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    demo.add_argument("--seed", type=int, default=0, help="terrain seed (default: %(default)s)")
+    demo.set_defaults(func=_cmd_demo)
+
+    bench = sub.add_parser("bench", help="benchmarks (see `quadgait bench physics --help`)")
+    bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
+    # The benchmark parses its own options (`quadgait bench physics --help`): main() hands it
+    # everything after the subcommand.
+    bench_sub.add_parser("physics", help="cost and fidelity of the MuJoCo simulation options")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``quadgait`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if argv[:2] == ["bench", "physics"]:
+        args = argparse.Namespace(command="bench", func=_cmd_bench_physics, rest=argv[2:])
+    else:
+        args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except QuadgaitError as exc:
+        print(f"quadgait {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
