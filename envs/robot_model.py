@@ -10,9 +10,16 @@ kn (knee, axis y), the same positive axes on both sides (right legs are not mirr
 (nq = 19), qvel ``[base lin vel (3, world), base ang vel (3, body), 12 joint rates]`` (nv = 18),
 ctrl the 12 joint torques [N·m] in joint order (nu = 12). SI units throughout.
 
+Geoms: visual geoms (group 2) never collide. Collision geoms (group 3): the foot spheres, the
+torso box ``torso``, and per lower leg a knee capsule ``{LEG}_knee`` and a shin capsule
+``{LEG}_shin`` (so a shin cannot pass through a step edge); the upper legs have none, since they
+only reach the ground after the torso or a knee has (a fall: :data:`FALL_GEOM_NAMES`).
 Collision filtering: the terrain has ``contype = conaffinity = 1``; every robot geom that collides
 has ``contype = 0, conaffinity = 1``, so the robot touches the terrain but never itself (no
 self-collision pairs to test, and no torso/upper-leg exclusions needed).
+
+The ``home`` keyframe stands the robot on flat ground at z = 0; on other terrain, lift the base by
+the ground height under the feet before stepping.
 """
 
 from __future__ import annotations
@@ -112,10 +119,10 @@ TORQUE_LIMITS: Final[NDArray[np.float64]] = _readonly(np.tile([44.9, 44.9, 113.2
 """Joint torque limits, shape (12,) [N·m] (SDK): hips 44.9, knees 113.2 (the peak of the
 knee-angle-dependent limit; the angle-dependent curve is the controller's job)."""
 
-# With (0, 1.04, −1.8) the sole sits 0.4635 m below the torso origin (spot_facts §5). The static
-# foot penetration under the default contact settings and the robot's weight is ≈ 0.3 mm
-# (measured by training/bench_physics.py), so 0.4632 starts the robot at rest on flat ground.
-HOME_BASE_HEIGHT: Final = 0.4632
+# With (0, 1.04, −1.8) the sole sits 0.46346 m below the torso origin (spot_facts §5). The
+# static foot penetration under the default contact and the published weight is 0.56 mm
+# (training/bench_physics.py), so 0.4629 puts the feet at their loaded depth on flat ground.
+HOME_BASE_HEIGHT: Final = 0.4629
 """Torso-origin height [m] of the ``home`` keyframe on flat ground at z = 0."""
 
 # --------------------------------------------------------------------------------------------
@@ -237,31 +244,51 @@ class SimOptions:
     """MuJoCo integrator: one of "Euler", "implicitfast", "implicit", "RK4", "discrete"."""
     cone: Cone = "elliptic"
     """Friction cone: "pyramidal" or "elliptic"."""
-    impratio: float = 10.0
-    """Friction-to-normal impedance ratio, in [1, 1000]; > 1 reduces slow slip (elliptic cones)."""
+    impratio: float = 100.0
+    """Friction-to-normal impedance ratio, in [1, 1000]; > 1 makes friction "harder" than the
+    normal force, which is what stops the slow creep of a loaded foot (elliptic cones only)."""
     solver: Solver = "Newton"
     """Constraint solver: "Newton", "CG" or "PGS"."""
-    iterations: int = 4
-    """Maximum main-solver iterations per step, in [1, 1000]."""
-    ls_iterations: int = 8
-    """Maximum line-search iterations per solver iteration, in [1, 1000]."""
+    iterations: int = 100
+    """Maximum main-solver iterations per step, in [1, 1000]. Newton usually stops after 1–2 on
+    tolerance; a tight cap (≤ 10) truncates the solve in impacts and diverges with elliptic
+    cones (measured), so the cap is a safety bound, not a cost knob."""
+    ls_iterations: int = 50
+    """Maximum line-search iterations per solver iteration, in [1, 1000]; elliptic cones need
+    more than 20 (measured)."""
     tolerance: float = 1e-8
     """Solver early-exit tolerance, in [0, 1e-2]."""
     foot_condim: Literal[3, 4, 6] = 3
-    """Foot contact dimensionality: 3 (sliding friction), 4 (+ torsional), 6 (+ rolling)."""
+    """Foot contact dimensionality: 3 (sliding friction), 4 (+ torsional), 6 (+ rolling). 3: a
+    rubber ball foot pivots freely about its contact point, which rolling friction (condim 6)
+    would resist; 6 also costs ~30 % more per step (measured)."""
     foot_friction: tuple[float, float, float] = (0.8, 0.02, 0.0001)
-    """Foot friction (sliding μ, torsional [m], rolling [m]); the foot has contact priority 1, so
-    these win over the terrain's own values (a terrain geom that needs its own friction uses
-    priority ≥ 2). μ in (0, 5], the others in [0, 1]."""
+    """Foot friction (sliding μ, torsional [m], rolling [m]): μ 0.8, rubber on ground (as
+    menagerie); torsion and rolling act only with condim 4 / 6. The foot has contact priority 1,
+    so its friction, condim, solref and solimp win over the terrain's (a terrain geom that needs
+    its own values uses priority ≥ 2). μ in (0, 5], the others in [0, 1]."""
     foot_solref: tuple[float, float] = (0.008, 1.0)
-    """Foot contact (timeconst [s], dampratio); timeconst must be ≥ 2·timestep (MuJoCo would
+    """Foot contact (timeconst [s], dampratio), critically damped. 8 ms is the stiffest time
+    constant that is still resolvable at dt 4 ms, so the contact does not silently change with
+    dt; it gives 0.56 mm static and ~7.6 mm peak penetration landing from 0.3 m (4 ms: 0.2 /
+    4.7 mm; MuJoCo's default 20 ms: 2.4 / 19 mm). timeconst must be ≥ 2·timestep (MuJoCo would
     silently raise it otherwise), dampratio in (0, 10]."""
     foot_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
-    """Foot contact impedance (dmin, dmax, width [m]); 0 < dmin ≤ dmax < 1, width in (0, 0.1]."""
+    """Foot contact impedance (dmin, dmax, width [m]), MuJoCo's default: full impedance after
+    1 mm. (menagerie's (0.015, 1, 0.036) lets the loaded feet sink 14–17 mm.) 0 < dmin ≤ dmax
+    < 1, width in (0, 0.1]."""
     joint_armature: float = 0.02
-    """Reflected rotor inertia added to every leg joint [kg·m²], in [0, 1]."""
+    """Reflected rotor inertia added to every leg joint [kg·m²], in [0, 1]. Spot's rotor
+    inertia is not published; a motor of this size (0.88–1.5 N·m peak) has ~1e-5 kg·m², which
+    at the 51:1 hip gear reflects to ~0.026 (and 0.004–0.06 over the knee's 20–75:1 range), so
+    0.02 is a conservative round value. It also triples the lightest joint's (knee, published
+    mass) effective inertia from ~0.010 to ~0.030, which raises the explicit-PD stability bound
+    Kd ≲ 2·I_eff/dt from ~10 to ~30 N·m·s/rad at dt 2 ms (spot_facts §9)."""
     joint_damping: float = 0.2
-    """Passive viscous damping of every leg joint [N·m·s/rad], in [0, 10]."""
+    """Passive viscous damping of every leg joint [N·m·s/rad], in [0, 10]: gearbox and
+    ball-screw losses (not published, so kept small: 0.2 is < 5 % of a swing-leg PD's Kd). The
+    controller's own Kd is explicit and bounded as above; this term is integrated implicitly by
+    MuJoCo (Euler and implicitfast alike), so it adds no stability constraint of its own."""
 
     def __post_init__(self) -> None:
         _check_real("timestep", self.timestep, 0.0, 0.01, lo_open=True)
@@ -351,7 +378,7 @@ def _scaled(k: float, v: tuple[float, float, float]) -> tuple[float, float, floa
     return (k * v[0], k * v[1], k * v[2])
 
 
-def _leg_xml(leg: str, scale: float, opts: SimOptions) -> str:
+def _leg_xml(leg: str, scale: float) -> str:
     side = 1.0 if leg.endswith("L") else -1.0
     (hx_lo, hx_hi), (hy_lo, hy_hi), (kn_lo, kn_hi) = _RANGES[leg]
     hip_i = _scaled(scale, _HIP_INERTIA)
@@ -377,6 +404,8 @@ def _leg_xml(leg: str, scale: float, opts: SimOptions) -> str:
       <geom name="{leg}_shin" class="collision" type="capsule" size="0.015"
             fromto="0.03 0 -0.15 0.02 0 -0.30"/>
       <geom name="{leg}_foot" class="foot" pos="{_f(*FOOT_POS)}"/>
+      <geom class="visual" type="sphere" size="{_f(FOOT_RADIUS)}" pos="{_f(*FOOT_POS)}"
+            rgba="0.1 0.1 0.1 1"/>
       <site name="{leg}_foot" pos="{_f(*FOOT_POS)}" size="{_f(FOOT_RADIUS)}" group="4"/>
     </body>
   </body>
@@ -430,7 +459,7 @@ def build_mjcf(
         )
 
     lx, ly, lz = TORSO_BOX_SIZE
-    legs = "".join(_leg_xml(leg, scale, opts) for leg in LEG_NAMES)
+    legs = "".join(_leg_xml(leg, scale) for leg in LEG_NAMES)
     actuators = "\n".join(
         f'  <motor name="{j}" joint="{j}" gear="1" ctrllimited="true" ctrlrange="{_f(-t, t)}" '
         f'forcelimited="true" forcerange="{_f(-t, t)}"/>'
