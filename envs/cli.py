@@ -7,11 +7,12 @@ purpose (:class:`~envs.errors.QuadgaitError`) are printed as one line and exit w
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from envs.errors import QuadgaitError
+from envs.errors import GL_HELP, QuadgaitError
 
 
 def _add_terrain_args(parser: argparse.ArgumentParser) -> None:
@@ -116,15 +117,24 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quadgait`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
-    if argv[:2] == ["bench", "physics"]:
-        args = argparse.Namespace(command="bench", func=_cmd_bench_physics, rest=argv[2:])
-    else:
-        args = parser.parse_args(argv)
     try:
+        import mujoco  # noqa: F401  (its first import loads the GL backend: fail clearly here)
+    except Exception as exc:  # unknown backend (RuntimeError), missing library (Attribute/Import)
+        backend = os.environ.get("MUJOCO_GL", "<unset>")
+        print(
+            f"quadgait: error: MuJoCo failed to load its OpenGL backend MUJOCO_GL={backend} "
+            f"({type(exc).__name__}: {exc}); {GL_HELP}",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        if argv[:2] == ["bench", "physics"]:
+            args = argparse.Namespace(command="bench", func=_cmd_bench_physics, rest=argv[2:])
+        else:
+            args = build_parser().parse_args(argv)
         code: int = args.func(args)
     except QuadgaitError as exc:
-        print(f"quadgait {args.command}: error: {exc}", file=sys.stderr)
+        print(f"quadgait: error: {exc}", file=sys.stderr)
         return 2
     return code
 

@@ -47,6 +47,13 @@ class UnreachableError(QuadgaitError, ValueError):
         self.reach = reach
 
 
+GL_HELP = (
+    "offscreen rendering needs an OpenGL backend: set MUJOCO_GL=egl (Debian: apt-get install "
+    "libegl1 libegl-mesa0 libgl1-mesa-dri) or MUJOCO_GL=osmesa (apt-get install libosmesa6)"
+)
+"""What to install or set when no GL backend works (quoted by :class:`RenderError`)."""
+
+
 class RenderError(QuadgaitError, RuntimeError):
     """Offscreen rendering is unavailable (no usable GL backend) or failed."""
 
@@ -56,6 +63,7 @@ class NativeError(QuadgaitError, RuntimeError):
 
 
 __all__ = [
+    "GL_HELP",
     "ConfigError",
     "NativeError",
     "NonFiniteError",

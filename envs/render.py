@@ -18,12 +18,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from envs.errors import RenderError
-
-GL_HELP = (
-    "offscreen rendering needs an OpenGL backend: set MUJOCO_GL=egl (Debian: apt-get install "
-    "libegl1 libegl-mesa0 libgl1-mesa-dri) or MUJOCO_GL=osmesa (apt-get install libosmesa6)"
-)
+from envs.errors import GL_HELP, RenderError
 
 
 def _open_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:

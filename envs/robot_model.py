@@ -47,6 +47,8 @@ __all__ = [
     "LEG_NAMES",
     "MASS_SCALE_PUBLISHED",
     "SENSOR_NAMES",
+    "STAND_KD",
+    "STAND_KP",
     "TORQUE_LIMITS",
     "TORSO_BOX_SIZE",
     "MassModel",
@@ -54,6 +56,7 @@ __all__ = [
     "TerrainLike",
     "build_mjcf",
     "build_model",
+    "joint_pd",
     "sensor_slice",
     "sensor_slices",
     "total_mass",
@@ -556,6 +559,29 @@ def build_model(
         if terrain is None:
             raise  # the robot alone must always compile: a bug here, not a config error
         raise ConfigError(f"terrain: MJCF fragments failed to compile: {e}") from e
+
+
+STAND_KP: Final = 400.0
+"""Joint stiffness [N·m/rad] of :func:`joint_pd` by default: holds the published-mass robot at home
+with about 1 cm of sag (300 sags 1.6 cm and dips 2 cm on landing)."""
+STAND_KD: Final = 8.0
+"""Joint damping [N·m·s/rad] of :func:`joint_pd` by default (well under the explicit-PD stability
+bound at dt 2 ms with the model's armature)."""
+
+
+def joint_pd(
+    data: mujoco.MjData,
+    q_target: NDArray[np.float64],
+    kp: float = STAND_KP,
+    kd: float = STAND_KD,
+) -> NDArray[np.float64]:
+    """A simple joint-space PD toward ``q_target`` (12,) [rad], clipped to :data:`TORQUE_LIMITS`.
+
+    Returns the 12 torques [N·m] in actuator order; it is what holds the robot up before the
+    controller exists and what the tests and benchmarks stand the robot with.
+    """
+    tau: NDArray[np.float64] = kp * (q_target - data.qpos[7:19]) - kd * data.qvel[6:18]
+    return np.clip(tau, -TORQUE_LIMITS, TORQUE_LIMITS, out=tau)
 
 
 def total_mass(model: mujoco.MjModel) -> float:

@@ -15,7 +15,7 @@ from tqdm import tqdm
 from envs import terrain as terrain_lib
 from envs.errors import ConfigError
 from envs.render import default_camera, offscreen, write_mp4, write_png
-from envs.robot_model import HOME_BASE_HEIGHT, HOME_JOINT_POS, MassModel, build_model
+from envs.robot_model import HOME_BASE_HEIGHT, HOME_JOINT_POS, MassModel, build_model, joint_pd
 
 TERRAIN_NAMES: tuple[str, ...] = tuple(
     sorted(set(terrain_lib.PRESET_NAMES) | set(terrain_lib.SEGMENT_KINDS))
@@ -55,20 +55,6 @@ def place_robot(
     feet_xy[:, 0] += x
     data.qpos[2] = float(ground.height(feet_xy, outside="clamp").max()) + HOME_BASE_HEIGHT
     mujoco.mj_forward(model, data)
-
-
-def joint_pd(
-    data: mujoco.MjData,
-    q_target: NDArray[np.float64],
-    kp: float = 300.0,
-    kd: float = 5.0,
-    limits: NDArray[np.float64] | None = None,
-) -> NDArray[np.float64]:
-    """Joint-space PD torques [N·m] (12,) toward ``q_target`` (12,) [rad], clipped to ``limits``."""
-    tau = kp * (q_target - data.qpos[7:19]) - kd * data.qvel[6:18]
-    if limits is not None:
-        tau = np.clip(tau, -limits, limits)
-    return np.asarray(tau)
 
 
 def render_robot_on_terrain(
@@ -125,14 +111,13 @@ def _stand_on_course(out: Path, *, seed: int, seconds: float) -> list[Path]:
     model = build_model(ground)
     data = mujoco.MjData(model)
     place_robot(model, data, ground)
-    limits = np.asarray(model.actuator_ctrlrange[:, 1])
     fps = 30.0
     steps = round(seconds / model.opt.timestep)
     frame_every = max(1, round(1.0 / (fps * model.opt.timestep)))
     times, heights, frames = [], [], []
     with offscreen(model, 640, 360) as renderer:
         for step in tqdm(range(steps), desc="simulating", unit="step", mininterval=0.5):
-            data.ctrl[:] = joint_pd(data, HOME_JOINT_POS, limits=limits)
+            data.ctrl[:] = joint_pd(data, HOME_JOINT_POS)
             mujoco.mj_step(model, data)
             times.append(data.time)
             heights.append(float(data.qpos[2]))

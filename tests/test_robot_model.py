@@ -27,6 +27,7 @@ from envs.robot_model import (
     SimOptions,
     build_mjcf,
     build_model,
+    joint_pd,
     sensor_slice,
     sensor_slices,
     total_mass,
@@ -301,15 +302,11 @@ def test_sensor_layout(model: mujoco.MjModel) -> None:
         sensor_slice(model, "nope")
 
 
-# Kp 400 / Kd 8 rather than 300 / 5: with 300 / 5 the published-mass robot sags 15.5 mm and
-# dips 19.8 mm while landing, within the 2 cm bound by only 0.2 mm (a test that would flip on
-# noise); 400 / 8 sags 11.4 mm and dips 13.7 mm.
-KP, KD = 400.0, 8.0
-
-
+# joint_pd's Kp 400 / Kd 8 rather than 300 / 5: with 300 / 5 the published-mass robot sags
+# 15.5 mm and dips 19.8 mm while landing, within the 2 cm bound by only 0.2 mm (a test that would
+# flip on noise); 400 / 8 sags 11.4 mm and dips 13.7 mm.
 def _pd(m: mujoco.MjModel, d: mujoco.MjData, q_des: np.ndarray) -> None:
-    tau = KP * (q_des - d.qpos[7:]) - KD * d.qvel[6:]
-    d.ctrl[:] = np.clip(tau, -TORQUE_LIMITS, TORQUE_LIMITS)
+    d.ctrl[:] = joint_pd(d, q_des)
 
 
 def test_home_keyframe_feet_just_touch(model: mujoco.MjModel) -> None:

@@ -45,9 +45,9 @@ from envs.robot_model import (
     FOOT_RADIUS,
     HOME_JOINT_POS,
     LEG_NAMES,
-    TORQUE_LIMITS,
     SimOptions,
     build_model,
+    joint_pd,
 )
 
 KP = 300.0
@@ -250,9 +250,7 @@ class Sim:
         self.niter.append(int(self.data.solver_niter[0]))
 
     def pd(self, q_des: NDArray[np.float64]) -> None:
-        d = self.data
-        tau = KP * (q_des - d.qpos[7:]) - KD * d.qvel[6:]
-        np.clip(tau, -TORQUE_LIMITS, TORQUE_LIMITS, out=d.ctrl)
+        self.data.ctrl[:] = joint_pd(self.data, q_des, KP, KD)
 
     def foot_penetration(self) -> float:
         """Deepest foot penetration [m] (≥ 0) among the current contacts."""
