@@ -507,6 +507,8 @@ def build_mjcf(
   </default>
 </default>
 <asset>
+  <texture name="sky" type="skybox" builtin="gradient" rgb1="0.62 0.75 0.9" rgb2="0.12 0.16 0.24"
+           width="512" height="512"/>
 {terrain_asset}
 </asset>
 <worldbody>

@@ -79,5 +79,6 @@ def test_an_invalid_gl_backend_is_a_clear_error(tmp_path: Path) -> None:
 def test_a_missing_gl_library_is_a_render_error(tmp_path: Path) -> None:
     result = run_cli("render", "--out", str(tmp_path / "x.png"), env={"MUJOCO_GL": "osmesa"})
     assert result.returncode == 2
-    assert "OpenGL backend MUJOCO_GL=osmesa" in result.stderr and "apt-get install" in result.stderr
+    # Depending on the PyOpenGL version, MuJoCo fails on import or when the renderer opens.
+    assert "MUJOCO_GL=osmesa" in result.stderr and "apt-get install" in result.stderr
     assert "Traceback" not in result.stderr
