@@ -19,9 +19,11 @@ use rayon::prelude::*;
 
 use quadgait::{kinematics, robot, Error, Leg, SpotGeometry};
 
+mod controller;
+
 /// An error raised to Python: the name of the class in `envs.errors`, its message and, for
 /// `UnreachableError`, its keyword attributes.
-enum PyFailure {
+pub(crate) enum PyFailure {
     Core(Error),
     Shape(String),
     NonFinite(String),
@@ -35,7 +37,7 @@ impl From<Error> for PyFailure {
 }
 
 impl PyFailure {
-    fn into_pyerr(self, py: Python<'_>, context: &str) -> PyErr {
+    pub(crate) fn into_pyerr(self, py: Python<'_>, context: &str) -> PyErr {
         match raise(py, self, context) {
             Ok(err) | Err(err) => err,
         }
@@ -103,7 +105,11 @@ fn run_detached<T: Send>(
 }
 
 /// Checks that `shape` equals `expected` (`None` = any size) and returns a message naming both.
-fn check_shape(name: &str, shape: &[usize], expected: &[Option<usize>]) -> Result<(), PyFailure> {
+pub(crate) fn check_shape(
+    name: &str,
+    shape: &[usize],
+    expected: &[Option<usize>],
+) -> Result<(), PyFailure> {
     let matches = shape.len() == expected.len()
         && shape
             .iter()
@@ -145,7 +151,9 @@ fn check_finite_nd(name: &str, data: &[f64], shape: &[usize]) -> Result<(), PyFa
 }
 
 /// Reads a C-contiguous copy of a float array's data.
-fn to_vec<D: numpy::ndarray::Dimension>(array: &numpy::PyReadonlyArray<'_, f64, D>) -> Vec<f64> {
+pub(crate) fn to_vec<D: numpy::ndarray::Dimension>(
+    array: &numpy::PyReadonlyArray<'_, f64, D>,
+) -> Vec<f64> {
     array.as_array().iter().copied().collect()
 }
 
@@ -373,6 +381,86 @@ fn reshape3(
     Ok(array.into_pyarray(py))
 }
 
+/// The composite rigid body of the robot at joint angles `q`.
+///
+/// Args:
+///     link_masses (13,), link_coms (13, 3), link_inertias (13, 3, 3): as for `Controller`.
+///     q: (12,) joint angles [rad].
+///
+/// Returns:
+///     (mass [kg], centre of mass (3,) [m, body frame], inertia about it (3, 3) [kg·m², body axes]).
+#[pyfunction]
+#[allow(clippy::type_complexity)] // reason: a plain Python tuple of arrays
+fn composite_body<'py>(
+    py: Python<'py>,
+    link_masses: PyReadonlyArray1<'py, f64>,
+    link_coms: PyReadonlyArray2<'py, f64>,
+    link_inertias: PyReadonlyArray3<'py, f64>,
+    q: PyReadonlyArray1<'py, f64>,
+) -> PyResult<(f64, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let context = "composite_body";
+    let fail = |f: PyFailure| f.into_pyerr(py, context);
+    let mass = controller::parse_mass(&link_masses, &link_coms, &link_inertias).map_err(fail)?;
+    check_shape("q", q.shape(), &[Some(12)]).map_err(fail)?;
+    let q = to_vec(&q);
+    check_finite_nd("q", &q, &[12]).map_err(fail)?;
+    let mut qa = [0.0; 12];
+    qa.copy_from_slice(&q);
+    let body = mass.composite(&SpotGeometry::default(), &qa);
+    let inertia: Vec<f64> = (0..3)
+        .flat_map(|r| (0..3).map(move |c| (r, c)))
+        .map(|(r, c)| body.inertia_body[(r, c)])
+        .collect();
+    let inertia = numpy::ndarray::Array2::from_shape_vec((3, 3), inertia)
+        .map_err(|e| fail(PyFailure::Panic(e.to_string())))?;
+    Ok((
+        body.mass,
+        body.com_body.as_slice().to_vec().into_pyarray(py),
+        inertia.into_pyarray(py),
+    ))
+}
+
+/// Terrain height [m] (N,) and unit normal (N, 3) at points `xy` (N, 2), computed by the Rust
+/// controller's terrain map (the twin of `envs.terrain.Terrain.height_and_normal`, clamping
+/// points outside the grid to its edge).
+#[pyfunction]
+#[pyo3(signature = (heights, origin, spacing, box_centers, box_half_sizes, xy))]
+#[allow(clippy::type_complexity)] // reason: a plain Python tuple of arrays
+fn terrain_height_and_normal<'py>(
+    py: Python<'py>,
+    heights: PyReadonlyArray2<'py, f64>,
+    origin: (f64, f64),
+    spacing: (f64, f64),
+    box_centers: PyReadonlyArray2<'py, f64>,
+    box_half_sizes: PyReadonlyArray2<'py, f64>,
+    xy: PyReadonlyArray2<'py, f64>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let context = "terrain_height_and_normal";
+    let fail = |f: PyFailure| f.into_pyerr(py, context);
+    let map = controller::parse_terrain(
+        &heights,
+        origin,
+        spacing,
+        Some(&box_centers),
+        Some(&box_half_sizes),
+    )
+    .map_err(fail)?;
+    check_shape("xy", xy.shape(), &[None, Some(2)]).map_err(fail)?;
+    let n = xy.shape()[0];
+    let points = to_vec(&xy);
+    check_finite_nd("xy", &points, &[n, 2]).map_err(fail)?;
+    let mut z = Vec::with_capacity(n);
+    let mut normals = Vec::with_capacity(3 * n);
+    for p in points.chunks(2) {
+        let (h, nrm) = map.height_and_normal(p[0], p[1]);
+        z.push(h);
+        normals.extend_from_slice(nrm.as_slice());
+    }
+    let normals = numpy::ndarray::Array2::from_shape_vec((n, 3), normals)
+        .map_err(|e| fail(PyFailure::Panic(e.to_string())))?;
+    Ok((z.into_pyarray(py), normals.into_pyarray(py)))
+}
+
 /// The native core of quadgait (Rust). See the `quadgait` crate for the algorithms.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -383,6 +471,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(knee_torque_limit, m)?)?;
     m.add_function(wrap_pyfunction!(joint_ranges, m)?)?;
     m.add_function(wrap_pyfunction!(geometry, m)?)?;
+    m.add_function(wrap_pyfunction!(composite_body, m)?)?;
+    m.add_function(wrap_pyfunction!(terrain_height_and_normal, m)?)?;
+    m.add_class::<controller::PyController>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

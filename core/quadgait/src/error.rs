@@ -54,6 +54,14 @@ pub enum Error {
         /// The received length.
         got: usize,
     },
+    /// The MPC's QP solver did not reach a solution (or refused the problem before iterating).
+    #[error("MPC not solved: solver status {status} after {iterations} iterations")]
+    MpcNotSolved {
+        /// The solver's status (clarabel's `SolverStatus` name, or why it refused).
+        status: String,
+        /// Interior-point iterations run.
+        iterations: u32,
+    },
 }
 
 /// The crate's result type.

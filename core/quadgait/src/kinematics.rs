@@ -67,6 +67,33 @@ fn leg_chain(geometry: &SpotGeometry, leg: Leg, [q_hx, q_hy, q_kn]: LegAngles) -
     }
 }
 
+/// Poses of a leg's three links in the body frame: `(R_body_link, p_link_body)` for the hip
+/// (after the roll joint), the upper leg (after the pitch joint) and the lower leg (after the
+/// knee), matching the MJCF bodies `{LEG}_hip`, `{LEG}_uleg`, `{LEG}_lleg`.
+#[must_use]
+pub fn link_poses(
+    geometry: &SpotGeometry,
+    leg: Leg,
+    [q_hx, q_hy, q_kn]: LegAngles,
+) -> [(Matrix3<f64>, Vector3<f64>); 3] {
+    let rot_x = |a: f64| {
+        let (s, c) = a.sin_cos();
+        Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+    };
+    let rot_y = |a: f64| {
+        let (s, c) = a.sin_cos();
+        Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+    };
+    let r_hip = rot_x(q_hx);
+    let p_hip = Vector3::from(geometry.hip_position(leg));
+    let r_uleg = r_hip * rot_y(q_hy);
+    let p_uleg = p_hip + r_hip * Vector3::new(0.0, geometry.pitch_offset_y(leg), 0.0);
+    let r_lleg = r_uleg * rot_y(q_kn);
+    let [u_x, u_z] = geometry.upper_leg;
+    let p_lleg = p_uleg + r_uleg * Vector3::new(u_x, 0.0, u_z);
+    [(r_hip, p_hip), (r_uleg, p_uleg), (r_lleg, p_lleg)]
+}
+
 /// Foot-centre position of `leg` in the body frame [m] for joint angles `q` [rad].
 #[must_use]
 pub fn foot_position(geometry: &SpotGeometry, leg: Leg, q: LegAngles) -> Vector3<f64> {

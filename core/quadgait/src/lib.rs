@@ -25,8 +25,20 @@
 //! ```
 
 mod error;
+pub mod foothold;
+pub mod gait;
+pub mod inertia;
 pub mod kinematics;
+pub mod mpc;
 pub mod robot;
+pub mod state;
+pub mod swing;
+pub mod terrain;
+pub mod control;
 
 pub use error::{check_finite, Error, Result};
+pub use foothold::{plan_foothold, Foothold, FootholdConfig, FootholdQuery};
+pub use gait::{Gait, GaitParams, GaitScheduler, LegPhase, PendingSwitch};
+pub use mpc::{ConvexMpc, MpcConfig, MpcProblem, MpcSolution, MpcStatus};
 pub use robot::{Leg, SpotGeometry};
+pub use swing::SwingTrajectory;

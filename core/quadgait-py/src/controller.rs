@@ -1,0 +1,252 @@
+//! `envs._core.Controller`: the Rust locomotion controller, one per simulated robot.
+
+use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use quadgait::control::{Controller, ControllerConfig};
+use quadgait::gait::Gait;
+use quadgait::inertia::{LinkInertial, MassProperties};
+use quadgait::mpc::MpcConfig;
+use quadgait::state::{Command, RobotState};
+use quadgait::terrain::TerrainMap;
+
+use crate::{check_shape, to_vec, PyFailure};
+
+/// The locomotion controller (gait scheduler, convex MPC, swing and stance control) of one robot.
+///
+/// Args:
+///     link_masses: (13,) [kg]: torso, then per leg FL, FR, HL, HR: hip, upper leg, lower leg.
+///     link_coms: (13, 3) centres of mass in each link's frame [m].
+///     link_inertias: (13, 3, 3) inertias about the centre of mass, link axes [kg·m²].
+///     heights: (nrow, ncol) terrain grid [m] (rows along +y), or None for flat ground.
+///     origin: (x_min, y_min) of the grid [m]. spacing: (dx, dy) [m].
+///     box_centers, box_half_sizes: (K, 3) terrain boxes [m], world frame.
+///     gait: starting gait name (stand, walk, trot, pace, bound, pronk, gallop).
+///     mpc_hz: MPC rate [Hz]. horizon: MPC steps. sim_dt: physics step [s]. mu: friction.
+#[pyclass(name = "Controller", module = "envs._core", unsendable)]
+pub(crate) struct PyController {
+    inner: Controller,
+}
+
+fn link(masses: &[f64], coms: &[f64], inertias: &[f64], i: usize) -> LinkInertial {
+    let c = &coms[3 * i..3 * i + 3];
+    let m = &inertias[9 * i..9 * i + 9];
+    LinkInertial {
+        mass: masses[i],
+        com: [c[0], c[1], c[2]],
+        inertia: [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]],
+    }
+}
+
+/// Reads the 13 link inertials (torso, then hip, upper leg, lower leg per leg FL, FR, HL, HR).
+pub(crate) fn parse_mass(
+    link_masses: &PyReadonlyArray1<'_, f64>,
+    link_coms: &PyReadonlyArray2<'_, f64>,
+    link_inertias: &PyReadonlyArray3<'_, f64>,
+) -> Result<MassProperties, PyFailure> {
+    check_shape("link_masses", link_masses.shape(), &[Some(13)])?;
+    check_shape("link_coms", link_coms.shape(), &[Some(13), Some(3)])?;
+    check_shape(
+        "link_inertias",
+        link_inertias.shape(),
+        &[Some(13), Some(3), Some(3)],
+    )?;
+    let (masses, coms, inertias) = (
+        to_vec(link_masses),
+        to_vec(link_coms),
+        to_vec(link_inertias),
+    );
+    let legs =
+        [0, 1, 2, 3].map(|leg| [0, 1, 2].map(|j| link(&masses, &coms, &inertias, 1 + 3 * leg + j)));
+    Ok(MassProperties {
+        torso: link(&masses, &coms, &inertias, 0),
+        legs,
+    }
+    .validated()?)
+}
+
+/// Reads a terrain grid (rows along +y) and its boxes.
+pub(crate) fn parse_terrain(
+    heights: &PyReadonlyArray2<'_, f64>,
+    origin: (f64, f64),
+    spacing: (f64, f64),
+    box_centers: Option<&PyReadonlyArray2<'_, f64>>,
+    box_half_sizes: Option<&PyReadonlyArray2<'_, f64>>,
+) -> Result<TerrainMap, PyFailure> {
+    let (nrow, ncol) = (heights.shape()[0], heights.shape()[1]);
+    let boxes = match (box_centers, box_half_sizes) {
+        (Some(c), Some(s)) => {
+            check_shape("box_centers", c.shape(), &[None, Some(3)])?;
+            check_shape("box_half_sizes", s.shape(), &[Some(c.shape()[0]), Some(3)])?;
+            let (c, s) = (to_vec(c), to_vec(s));
+            c.chunks(3)
+                .zip(s.chunks(3))
+                .map(|(c, s)| ([c[0], c[1], c[2]], [s[0], s[1], s[2]]))
+                .collect()
+        }
+        (None, None) => Vec::new(),
+        _ => {
+            return Err(PyFailure::Shape(
+                "box_centers and box_half_sizes must be given together".to_owned(),
+            ))
+        }
+    };
+    Ok(TerrainMap::new(
+        to_vec(heights),
+        nrow,
+        ncol,
+        [origin.0, origin.1],
+        [spacing.0, spacing.1],
+        boxes,
+    )?)
+}
+
+#[pymethods]
+impl PyController {
+    #[new]
+    #[pyo3(signature = (
+        link_masses, link_coms, link_inertias, heights=None, origin=(0.0, 0.0),
+        spacing=(1.0, 1.0), box_centers=None, box_half_sizes=None, *, gait="trot",
+        mpc_hz=30.0, horizon=10, sim_dt=0.002, mu=0.6, swing_height=0.10, q_weights=None,
+        r_weight=None
+    ))]
+    #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
+    fn new(
+        py: Python<'_>,
+        link_masses: PyReadonlyArray1<'_, f64>,
+        link_coms: PyReadonlyArray2<'_, f64>,
+        link_inertias: PyReadonlyArray3<'_, f64>,
+        heights: Option<PyReadonlyArray2<'_, f64>>,
+        origin: (f64, f64),
+        spacing: (f64, f64),
+        box_centers: Option<PyReadonlyArray2<'_, f64>>,
+        box_half_sizes: Option<PyReadonlyArray2<'_, f64>>,
+        gait: &str,
+        mpc_hz: f64,
+        horizon: usize,
+        sim_dt: f64,
+        mu: f64,
+        swing_height: f64,
+        q_weights: Option<[f64; 12]>,
+        r_weight: Option<f64>,
+    ) -> PyResult<Self> {
+        let context = "Controller";
+        let fail = |f: PyFailure| f.into_pyerr(py, context);
+        let mass = parse_mass(&link_masses, &link_coms, &link_inertias).map_err(fail)?;
+        let terrain = match heights {
+            None => TerrainMap::flat(),
+            Some(h) => parse_terrain(
+                &h,
+                origin,
+                spacing,
+                box_centers.as_ref(),
+                box_half_sizes.as_ref(),
+            )
+            .map_err(fail)?,
+        };
+        let gait: Gait = gait.parse().map_err(|e: quadgait::Error| fail(e.into()))?;
+        if !(mpc_hz.is_finite() && mpc_hz > 0.0) {
+            return Err(fail(
+                quadgait::Error::InvalidConfig {
+                    field: "mpc_hz",
+                    reason: format!("must be > 0 Hz, got {mpc_hz}"),
+                }
+                .into(),
+            ));
+        }
+        let defaults = ControllerConfig::default();
+        let mpc = MpcConfig::builder()
+            .horizon(horizon)
+            .dt(1.0 / mpc_hz)
+            .mu(mu)
+            .q_weights(q_weights.unwrap_or(defaults.mpc.q_weights()))
+            .r_weight(r_weight.unwrap_or(defaults.mpc.r_weight()))
+            .build()
+            .map_err(|e| fail(e.into()))?;
+        let config = ControllerConfig {
+            sim_dt,
+            mpc,
+            swing_height,
+            ..defaults
+        };
+        let inner = Controller::new(config, mass, terrain, gait).map_err(|e| fail(e.into()))?;
+        Ok(Self { inner })
+    }
+
+    /// Torques (12,) [N·m] for one physics step.
+    ///
+    /// Args:
+    ///     qpos: (19,) MuJoCo qpos of the quadgait model. qvel: (18,) its qvel.
+    ///     command: (vx [m/s], vy [m/s], yaw_rate [rad/s], height [m]).
+    #[pyo3(signature = (qpos, qvel, command=(0.0, 0.0, 0.0, 0.46)))]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        qpos: PyReadonlyArray1<'py, f64>,
+        qvel: PyReadonlyArray1<'py, f64>,
+        command: (f64, f64, f64, f64),
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let context = "Controller.step";
+        check_shape("qpos", qpos.shape(), &[Some(19)]).map_err(|f| f.into_pyerr(py, context))?;
+        check_shape("qvel", qvel.shape(), &[Some(18)]).map_err(|f| f.into_pyerr(py, context))?;
+        let (qpos, qvel) = (to_vec(&qpos), to_vec(&qvel));
+        let command = Command {
+            vx: command.0,
+            vy: command.1,
+            yaw_rate: command.2,
+            height: command.3,
+        };
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let state = RobotState::from_mujoco(&qpos, &qvel)?;
+            self.inner.step(&state, &command)
+        }));
+        match result {
+            Ok(Ok(tau)) => Ok(tau.to_vec().into_pyarray(py)),
+            Ok(Err(e)) => Err(PyFailure::Core(e).into_pyerr(py, context)),
+            Err(_) => {
+                Err(PyFailure::Panic("panic in the controller".to_owned()).into_pyerr(py, context))
+            }
+        }
+    }
+
+    /// Requests a gait change (taken at the next phase-safe moment).
+    fn request_gait(&mut self, py: Python<'_>, gait: &str) -> PyResult<()> {
+        let context = "Controller.request_gait";
+        let gait: Gait = gait
+            .parse()
+            .map_err(|e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, context))?;
+        self.inner
+            .request_gait(gait)
+            .map_err(|e| PyFailure::Core(e).into_pyerr(py, context))
+    }
+
+    /// The current gait's name.
+    #[getter]
+    fn gait(&self) -> &'static str {
+        self.inner.gait().name()
+    }
+
+    /// Counters: mpc_solves, mpc_fallbacks, solve_times_s (array), max_torque_ratio.
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.inner.stats();
+        let d = PyDict::new(py);
+        d.set_item("mpc_solves", s.mpc_solves)?;
+        d.set_item("mpc_fallbacks", s.mpc_fallbacks)?;
+        d.set_item("solve_times_s", s.solve_times_s.clone().into_pyarray(py))?;
+        d.set_item("max_torque_ratio", s.max_torque_ratio)?;
+        Ok(d)
+    }
+
+    /// The last step's commanded forces (4, 3) [N, world] and planned contacts (4,).
+    fn last_output<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let out = self.inner.last_output();
+        let d = PyDict::new(py);
+        let forces: Vec<f64> = out.forces.iter().flatten().copied().collect();
+        d.set_item("forces", forces.into_pyarray(py).reshape([4, 3])?)?;
+        d.set_item("contact", out.contact.to_vec())?;
+        d.set_item("tau", out.tau.to_vec().into_pyarray(py))?;
+        Ok(d)
+    }
+}

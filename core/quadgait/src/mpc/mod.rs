@@ -1,0 +1,1049 @@
+//! Convex model-predictive control of the ground reaction forces (single rigid body, clarabel).
+//!
+//! Each control cycle plans the four feet's ground reaction forces over a horizon of `N` steps of
+//! `dt` so that the predicted body state follows a reference, subject to friction and force
+//! limits. This is the MPC of Saraf et al. 2021, §III–IV, which follows Di Carlo et al. 2018
+//! ("Dynamic Locomotion in the MIT Cheetah 3 Through Convex Model-Predictive Control"), with the
+//! paper's typos fixed (see [`srb`]) and a sparse instead of a condensed QP.
+//!
+//! # Formulation
+//!
+//! Model: the 13-state single-rigid-body model of [`srb`], discretised exactly (zero-order hold)
+//! about the linearisation yaw, with a per-step input matrix `B_d,k = Γ B_k` (feet and contacts
+//! change along the horizon).
+//!
+//! QP (sparse: states and inputs are both decision variables, the dynamics are equalities):
+//!
+//! ```text
+//! min  Σ_{k=1..N} (x_k − x_ref,k)ᵀ Q (x_k − x_ref,k) + Σ_{k=0..N−1} r ‖f_k − f̄_k‖² + d ‖f_k − f_{k−1}‖²
+//! s.t. x_{k+1} = A_d x_k + B_d,k f_k                         (k = 0..N−1, x_0 given)
+//!      |f_i·t1| ≤ μ f_i·n_i,  |f_i·t2| ≤ μ f_i·n_i,  0 ≤ f_i·n_i ≤ f_max   (stance legs)
+//!      f_i·n_i ≤ 0 in place of f_i·n_i ≤ f_max                            (swing legs)
+//! ```
+//!
+//! - `Q` is diagonal over the 12 physical states; the gravity state has no weight.
+//! - The force regularisation is about `f̄_k`, the static weight distribution over the stance legs
+//!   ([`static_force_distribution`]), not about zero: a plain `r ‖f‖²` biases every plan towards
+//!   under-supporting the weight (the robot sags until the height error pays for the missing
+//!   force), by an amount that grows with `r / Q_z`. About `f̄` the standing solution carries
+//!   exactly `m g` for any `r`. The Δu term (`d`, default 0) smooths the plan in time.
+//! - Swing legs keep their variables and rows: the `f_max` row's bound drops to 0, which with
+//!   `f·n ≥ 0` and the pyramid rows leaves `f = 0` as the only feasible force, and their `B_k`
+//!   columns are zero. The returned swing forces are exactly `0.0` (the solver's interior-point
+//!   residue, ~1e-9 N, is cleared).
+//! - Conditioning: forces enter as multiples of [`MpcConfig::force_scale`] (100 N), and the
+//!   state variables are offsets from the current pose (orientation and position; nothing in
+//!   the dynamics depends on them), so every variable is O(1) wherever the robot is in the world.
+//!   The gravity state is constant, so it is data (it moves to the right-hand side) rather than a
+//!   decision variable.
+//! - The pyramid's tangents are the robot's heading projected onto the terrain plane and its
+//!   normal-cross-heading, so the constraint set turns with the robot.
+//! - The QP is always feasible (`f = 0` satisfies every inequality and the states are free), so a
+//!   failed solve means numerical trouble or too few iterations, never an infeasible plan.
+//!
+//! The clarabel solver is built once, on the first [`ConvexMpc::solve`], with every leg in stance
+//! (so every entry that can ever be nonzero is stored); later solves only write new numbers with
+//! `update_P/q/A/b` (presolve and zero-dropping are off so clarabel accepts them).
+//!
+//! # Example
+//!
+//! ```
+//! use quadgait::mpc::{ConvexMpc, MpcConfig, MpcProblem};
+//!
+//! let config = MpcConfig::builder().horizon(10).build()?;
+//! let mut mpc = ConvexMpc::new(config)?;
+//! let mut x0 = [0.0; 13];
+//! x0[5] = 0.5; // CoM height [m]
+//! x0[12] = -9.81; // gravity state
+//! let x_ref = vec![x0; 10];
+//! let contact = vec![[true; 4]; 10];
+//! let feet = [[0.3, 0.166, -0.5], [0.3, -0.166, -0.5], [-0.3, 0.166, -0.5], [-0.3, -0.166, -0.5]];
+//! let r_foot = vec![feet; 10];
+//! let problem = MpcProblem {
+//!     x0,
+//!     x_ref: &x_ref,
+//!     contact: &contact,
+//!     r_foot: &r_foot,
+//!     normal: [[0.0, 0.0, 1.0]; 4],
+//!     mass: 32.5,
+//!     inertia_body: [[0.46, 0.0, 0.0], [0.0, 2.57, 0.0], [0.0, 0.0, 2.68]],
+//!     yaw: 0.0,
+//! };
+//! let solution = mpc.solve(&problem)?;
+//! let total_fz: f64 = solution.forces[0].iter().map(|f| f[2]).sum();
+//! assert!((total_fz - 32.5 * 9.81).abs() < 0.01 * 32.5 * 9.81);
+//! # Ok::<(), quadgait::Error>(())
+//! ```
+
+mod qp;
+pub mod srb;
+
+use std::fmt;
+use std::time::Instant;
+
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+
+use crate::error::{check_finite, Error, Result};
+use qp::{SparseQp, NX, ROWS_PER_LEG};
+use srb::{
+    input_matrix, state_matrix, world_inertia, ZeroOrderHold, IDX_GRAVITY, IDX_OMEGA, IDX_THETA,
+    NUM_STATES,
+};
+
+/// Standard gravity [m/s²], used by [`static_force_distribution`].
+pub const STANDARD_GRAVITY: f64 = 9.81;
+
+/// Settings of the convex MPC. Build with [`MpcConfig::builder`]; every value is validated.
+///
+/// The horizon, step, friction, force limit, iteration limit, tolerance, force scale and
+/// equilibration are fixed once a [`ConvexMpc`] is made; the weights can be changed with
+/// [`ConvexMpc::set_weights`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct MpcConfig {
+    horizon: usize,
+    dt: f64,
+    mu: f64,
+    f_max: f64,
+    q_weights: [f64; 12],
+    r_weight: f64,
+    du_weight: f64,
+    max_iter: u32,
+    tolerance: f64,
+    force_scale: f64,
+    equilibrate: bool,
+}
+
+impl Default for MpcConfig {
+    /// The defaults listed on each [`MpcConfigBuilder`] method.
+    fn default() -> Self {
+        Self {
+            horizon: 10,
+            dt: 1.0 / 30.0,
+            mu: 0.6,
+            f_max: 600.0,
+            // Di Carlo et al. 2018's weights (MIT Cheetah-Software `convexMPC`), with small
+            // roll/pitch-rate weights added for damping.
+            q_weights: [
+                0.5, 0.5, 10.0, 2.0, 2.0, 50.0, 0.01, 0.01, 0.3, 0.2, 0.2, 0.1,
+            ],
+            r_weight: 1e-6,
+            du_weight: 0.0,
+            max_iter: 100,
+            tolerance: 1e-6,
+            force_scale: 100.0,
+            equilibrate: true,
+        }
+    }
+}
+
+impl MpcConfig {
+    /// A builder starting from the defaults.
+    #[must_use]
+    pub fn builder() -> MpcConfigBuilder {
+        MpcConfigBuilder {
+            config: Self::default(),
+        }
+    }
+
+    /// Number of steps `N` in the horizon.
+    #[must_use]
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// MPC step [s].
+    #[must_use]
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// Friction coefficient of the pyramid.
+    #[must_use]
+    pub fn mu(&self) -> f64 {
+        self.mu
+    }
+
+    /// Largest normal force per leg [N].
+    #[must_use]
+    pub fn f_max(&self) -> f64 {
+        self.f_max
+    }
+
+    /// State weights (roll, pitch, yaw, px, py, pz, ωx, ωy, ωz, vx, vy, vz) in units of
+    /// 1/(state unit)².
+    #[must_use]
+    pub fn q_weights(&self) -> [f64; 12] {
+        self.q_weights
+    }
+
+    /// Force weight [1/N²].
+    #[must_use]
+    pub fn r_weight(&self) -> f64 {
+        self.r_weight
+    }
+
+    /// Force-rate weight on `f_k − f_{k−1}` [1/N²].
+    #[must_use]
+    pub fn du_weight(&self) -> f64 {
+        self.du_weight
+    }
+
+    /// Interior-point iteration limit.
+    #[must_use]
+    pub fn max_iter(&self) -> u32 {
+        self.max_iter
+    }
+
+    /// Solver tolerance (gap and feasibility) in the scaled QP.
+    #[must_use]
+    pub fn tolerance(&self) -> f64 {
+        self.tolerance
+    }
+
+    /// The force unit of the QP's variables [N].
+    #[must_use]
+    pub fn force_scale(&self) -> f64 {
+        self.force_scale
+    }
+
+    /// Whether clarabel equilibrates (Ruiz-scales) the QP.
+    #[must_use]
+    pub fn equilibrate(&self) -> bool {
+        self.equilibrate
+    }
+
+    /// Checks every field against its allowed range.
+    fn validate(&self) -> Result<()> {
+        let invalid = |field: &'static str, reason: String| Err(Error::InvalidConfig { field, reason });
+        if !(1..=MAX_HORIZON).contains(&self.horizon) {
+            return invalid(
+                "horizon",
+                format!("must be in [1, {MAX_HORIZON}] steps, got {}", self.horizon),
+            );
+        }
+        in_range("dt", self.dt, None, 1.0, "s")?;
+        in_range("mu", self.mu, None, 5.0, "")?;
+        in_range("f_max", self.f_max, None, 1e5, "N")?;
+        for &w in &self.q_weights {
+            in_range("q_weights", w, Some(0.0), 1e6, "")?;
+        }
+        in_range("r_weight", self.r_weight, None, 1e3, "1/N²")?;
+        in_range("du_weight", self.du_weight, Some(0.0), 1e3, "1/N²")?;
+        if !(1..=10_000).contains(&self.max_iter) {
+            return invalid(
+                "max_iter",
+                format!("must be in [1, 10000], got {}", self.max_iter),
+            );
+        }
+        in_range("tolerance", self.tolerance, Some(1e-12), 1e-2, "")?;
+        in_range("force_scale", self.force_scale, Some(1e-3), 1e5, "N")?;
+        Ok(())
+    }
+}
+
+/// Longest accepted horizon: beyond it the QP's size (and time) has long left the control budget.
+const MAX_HORIZON: usize = 200;
+
+/// `Ok` if `value` lies in `[lo, hi]` (or `(0, hi]` when `lo` is `None`); NaN fails. Else
+/// [`Error::InvalidConfig`] naming the allowed range and the value given.
+fn in_range(field: &'static str, value: f64, lo: Option<f64>, hi: f64, unit: &str) -> Result<()> {
+    let ok = match lo {
+        Some(lo) => (lo..=hi).contains(&value),
+        None => value > 0.0 && value <= hi,
+    };
+    if ok {
+        return Ok(());
+    }
+    let range = match lo {
+        Some(lo) => format!("[{lo}, {hi}]"),
+        None => format!("(0, {hi}]"),
+    };
+    let unit = if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {unit}")
+    };
+    Err(Error::InvalidConfig {
+        field,
+        reason: format!("must be in {range}{unit}, got {value}"),
+    })
+}
+
+/// Builds a validated [`MpcConfig`].
+#[derive(Debug, Clone)]
+pub struct MpcConfigBuilder {
+    config: MpcConfig,
+}
+
+impl MpcConfigBuilder {
+    /// Number of steps `N` in the horizon, in `[1, 200]`; default 10.
+    #[must_use]
+    pub fn horizon(mut self, horizon: usize) -> Self {
+        self.config.horizon = horizon;
+        self
+    }
+
+    /// MPC step [s], in `(0, 1]`; default 1/30 s.
+    #[must_use]
+    pub fn dt(mut self, dt: f64) -> Self {
+        self.config.dt = dt;
+        self
+    }
+
+    /// Friction coefficient, in `(0, 5]`; default 0.6. (Zero is refused: the pyramid rows then
+    /// no longer imply `f·n ≥ 0`, which the QP relies on.)
+    #[must_use]
+    pub fn mu(mut self, mu: f64) -> Self {
+        self.config.mu = mu;
+        self
+    }
+
+    /// Largest normal force per leg [N], in `(0, 1e5]`; default 600 N (about twice Spot's
+    /// weight on one leg).
+    #[must_use]
+    pub fn f_max(mut self, f_max: f64) -> Self {
+        self.config.f_max = f_max;
+        self
+    }
+
+    /// State weights, each in `[0, 1e6]`, ordered roll, pitch, yaw [1/rad²], px, py, pz [1/m²],
+    /// ωx, ωy, ωz [s²/rad²], vx, vy, vz [s²/m²]; default
+    /// `[0.5, 0.5, 10, 2, 2, 50, 0.01, 0.01, 0.3, 0.2, 0.2, 0.1]`.
+    #[must_use]
+    pub fn q_weights(mut self, q_weights: [f64; 12]) -> Self {
+        self.config.q_weights = q_weights;
+        self
+    }
+
+    /// Weight on the force's deviation from the static distribution [1/N²], in `(0, 1e3]`;
+    /// default 1e-6.
+    #[must_use]
+    pub fn r_weight(mut self, r_weight: f64) -> Self {
+        self.config.r_weight = r_weight;
+        self
+    }
+
+    /// Weight on the force change between consecutive steps [1/N²], in `[0, 1e3]`; default 0
+    /// (off). Nonzero adds couplings to the QP's pattern, so it is fixed once the MPC is made.
+    #[must_use]
+    pub fn du_weight(mut self, du_weight: f64) -> Self {
+        self.config.du_weight = du_weight;
+        self
+    }
+
+    /// Interior-point iteration limit, in `[1, 10000]`; default 100.
+    #[must_use]
+    pub fn max_iter(mut self, max_iter: u32) -> Self {
+        self.config.max_iter = max_iter;
+        self
+    }
+
+    /// Absolute and relative duality-gap and feasibility tolerance of the scaled QP, in
+    /// `[1e-12, 1e-2]`; default 1e-6.
+    #[must_use]
+    pub fn tolerance(mut self, tolerance: f64) -> Self {
+        self.config.tolerance = tolerance;
+        self
+    }
+
+    /// The force unit of the QP's variables [N], in `[1e-3, 1e5]`; default 100 N, which makes
+    /// the forces O(1) like the states.
+    #[must_use]
+    pub fn force_scale(mut self, force_scale: f64) -> Self {
+        self.config.force_scale = force_scale;
+        self
+    }
+
+    /// Whether clarabel equilibrates the QP; default true.
+    #[must_use]
+    pub fn equilibrate(mut self, equilibrate: bool) -> Self {
+        self.config.equilibrate = equilibrate;
+        self
+    }
+
+    /// Validates and returns the configuration.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming the first field out of range and its allowed range.
+    pub fn build(self) -> Result<MpcConfig> {
+        self.config.validate()?;
+        Ok(self.config)
+    }
+}
+
+/// One MPC cycle's inputs. Vectors are in the world frame, legs ordered FL, FR, HL, HR.
+#[derive(Debug, Clone, Copy)]
+pub struct MpcProblem<'a> {
+    /// Current state: roll, pitch, yaw [rad]; CoM position [m]; angular velocity [rad/s];
+    /// CoM velocity [m/s]; gravity state (−9.81 m/s²).
+    pub x0: [f64; 13],
+    /// Reference states for steps `k = 1..=N` (length `N`), laid out like `x0`. The gravity
+    /// entry is ignored; the yaw is compared with `x0`'s modulo 2π.
+    pub x_ref: &'a [[f64; 13]],
+    /// Which feet are on the ground during steps `k = 0..N−1` (length `N`).
+    pub contact: &'a [[bool; 4]],
+    /// Foot position minus CoM position [m, world] during steps `k = 0..N−1` (length `N`).
+    pub r_foot: &'a [[[f64; 3]; 4]],
+    /// Terrain normal under each foot (world; normalised here, must be nonzero).
+    pub normal: [[f64; 3]; 4],
+    /// Total mass [kg], > 0.
+    pub mass: f64,
+    /// Composite inertia about the CoM [kg·m², body frame], symmetric positive definite.
+    pub inertia_body: [[f64; 3]; 3],
+    /// Yaw the dynamics are linearised about [rad] (e.g. the mean reference yaw).
+    pub yaw: f64,
+}
+
+/// How a successful solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MpcStatus {
+    /// Converged to the configured tolerance.
+    Solved,
+    /// Converged to clarabel's reduced tolerances only (gap 5e-5, feasibility 1e-4 in the
+    /// scaled QP, i.e. about 0.01 N): still far below what the legs can track, so it is
+    /// returned as a plan; callers that want only full-accuracy plans can check this.
+    AlmostSolved,
+}
+
+impl fmt::Display for MpcStatus {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            MpcStatus::Solved => "Solved",
+            MpcStatus::AlmostSolved => "AlmostSolved",
+        })
+    }
+}
+
+/// The plan of one MPC cycle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MpcSolution {
+    /// Ground reaction forces for steps `k = 0..N−1` [N, world, force on the robot], legs FL,
+    /// FR, HL, HR; exactly zero for swing legs.
+    pub forces: Vec<[[f64; 3]; 4]>,
+    /// Predicted states for steps `k = 1..=N`, laid out like [`MpcProblem::x0`].
+    pub states: Vec<[f64; 13]>,
+    /// How the solve ended.
+    pub status: MpcStatus,
+    /// Interior-point iterations.
+    pub iterations: u32,
+    /// Wall time of the whole cycle (checks, discretisation, assembly, update and solve) [s].
+    pub solve_time_s: f64,
+    /// The QP's objective at the returned plan (the cost in the module docs, without the
+    /// clarabel scaling).
+    pub cost: f64,
+    /// Number of stance-leg inequality rows (pyramid faces and normal-force bounds) that are
+    /// active at the solution (dual larger than slack).
+    pub active_constraints: u32,
+}
+
+impl MpcSolution {
+    fn empty() -> Self {
+        Self {
+            forces: Vec::new(),
+            states: Vec::new(),
+            status: MpcStatus::Solved,
+            iterations: 0,
+            solve_time_s: 0.0,
+            cost: 0.0,
+            active_constraints: 0,
+        }
+    }
+}
+
+/// The static weight distribution: `mass · g` (g = [`STANDARD_GRAVITY`]) shared equally, along
+/// world +z, among the stance legs whose terrain normal has a positive z component (a foot on an
+/// overhang cannot push up without pulling) [N, world, force on the robot]. All zero when no leg
+/// can carry weight.
+///
+/// A fallback plan for a failed MPC solve, and the reference the MPC's force cost is about.
+///
+/// ```
+/// let f = quadgait::mpc::static_force_distribution(32.5, [true, false, false, true], [[0.0, 0.0, 1.0]; 4]);
+/// assert!((f[0][2] - 32.5 * 9.81 / 2.0).abs() < 1e-12);
+/// assert_eq!(f[1], [0.0; 3]);
+/// ```
+#[must_use]
+pub fn static_force_distribution(mass: f64, contact: [bool; 4], normal: [[f64; 3]; 4]) -> [[f64; 3]; 4] {
+    static_distribution(mass * STANDARD_GRAVITY, contact, &normal)
+}
+
+/// `weight` [N] shared along +z among the legs that can carry it (see
+/// [`static_force_distribution`]).
+fn static_distribution(weight: f64, contact: [bool; 4], normal: &[[f64; 3]; 4]) -> [[f64; 3]; 4] {
+    let carries = |leg: usize| contact[leg] && normal[leg][2] > 0.0;
+    let count = (0..4).filter(|&leg| carries(leg)).count();
+    let mut forces = [[0.0; 3]; 4];
+    if count > 0 {
+        let share = weight / count as f64;
+        for (leg, force) in forces.iter_mut().enumerate() {
+            if carries(leg) {
+                force[2] = share;
+            }
+        }
+    }
+    forces
+}
+
+/// Quantities derived (and checked) from an [`MpcProblem`].
+struct Derived {
+    /// Unit normals.
+    normal: [Vector3<f64>; 4],
+    /// Pyramid tangents per leg.
+    tangents: [[Vector3<f64>; 2]; 4],
+    /// `I_world⁻¹` at the linearisation yaw.
+    inertia_world_inv: Matrix3<f64>,
+    /// The gravity state.
+    gravity: f64,
+}
+
+/// The convex MPC: owns its QP and its clarabel solver, which is built on the first solve and
+/// updated in place afterwards. One value per robot; nothing is shared between values.
+pub struct ConvexMpc {
+    config: MpcConfig,
+    qp: SparseQp,
+    solver: Option<DefaultSolver<f64>>,
+    /// `P` changed since the solver last saw it.
+    hessian_dirty: bool,
+    /// The contact schedule `P`'s Δu couplings were last written for (`P` depends on it only
+    /// when the Δu weight is on).
+    hessian_contact: Vec<[bool; 4]>,
+    builds: u32,
+    updates: u64,
+    solution: MpcSolution,
+}
+
+impl fmt::Debug for ConvexMpc {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ConvexMpc")
+            .field("config", &self.config)
+            .field("solver_builds", &self.builds)
+            .field("solver_updates", &self.updates)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ConvexMpc {
+    /// Lays out the QP for `config`'s horizon. The solver itself is built on the first solve,
+    /// when the first problem's numbers are known (clarabel equilibrates on them).
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] if `config` is out of range (only possible for a config not made
+    /// by [`MpcConfigBuilder::build`], which already checks).
+    pub fn new(config: MpcConfig) -> Result<Self> {
+        config.validate()?;
+        let mut qp = SparseQp::new(config.horizon, config.du_weight > 0.0);
+        let hessian_contact = vec![[true; 4]; config.horizon];
+        set_hessian(&mut qp, &config, &hessian_contact);
+        Ok(Self {
+            config,
+            qp,
+            solver: None,
+            hessian_dirty: false,
+            hessian_contact,
+            builds: 0,
+            updates: 0,
+            solution: MpcSolution::empty(),
+        })
+    }
+
+    /// The configuration.
+    #[must_use]
+    pub fn config(&self) -> &MpcConfig {
+        &self.config
+    }
+
+    /// How many times the clarabel solver has been built (1 after any number of successful
+    /// solves: the pattern never changes).
+    #[must_use]
+    pub fn solver_builds(&self) -> u32 {
+        self.builds
+    }
+
+    /// How many in-place data updates (`update_q/A/b`, and `update_P` after a weight change)
+    /// clarabel has accepted.
+    #[must_use]
+    pub fn solver_updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Replaces the state and force weights (see [`MpcConfigBuilder::q_weights`] and
+    /// [`MpcConfigBuilder::r_weight`]); the next solve passes the new `P` to clarabel.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming `q_weights` or `r_weight` if out of range; the old
+    /// weights are kept.
+    pub fn set_weights(&mut self, q_weights: [f64; 12], r_weight: f64) -> Result<()> {
+        let mut candidate = self.config.clone();
+        candidate.q_weights = q_weights;
+        candidate.r_weight = r_weight;
+        candidate.validate()?;
+        self.config = candidate;
+        set_hessian(&mut self.qp, &self.config, &self.hessian_contact);
+        self.hessian_dirty = true;
+        Ok(())
+    }
+
+    /// Plans the ground reaction forces for `problem`.
+    ///
+    /// [`MpcStatus::AlmostSolved`] counts as solved (see its docs); every other clarabel outcome
+    /// is an error, and the caller falls back (previous plan shifted, else
+    /// [`static_force_distribution`]).
+    ///
+    /// # Errors
+    /// - [`Error::Shape`] if `x_ref`, `contact` or `r_foot` is not `horizon` long;
+    /// - [`Error::NonFinite`] naming the first NaN or infinite input;
+    /// - [`Error::InvalidConfig`] naming `mass` (≤ 0), `inertia_body` (not symmetric positive
+    ///   definite) or `normal` (zero length);
+    /// - [`Error::MpcNotSolved`] with clarabel's status and iteration count if the solve did not
+    ///   converge (or, with 0 iterations, if clarabel refused the setup or an update).
+    pub fn solve(&mut self, problem: &MpcProblem<'_>) -> Result<&MpcSolution> {
+        let start = Instant::now();
+        let derived = self.check(problem)?;
+        let config = &self.config;
+
+        let solver = match &mut self.solver {
+            Some(solver) => solver,
+            None => {
+                // Build with every leg in stance so that the stored pattern is the superset
+                // (zeros are kept: `input_sparse_dropzeros` is off).
+                let all_stance = vec![[true; 4]; config.horizon];
+                fill(&mut self.qp, config, problem, &derived, &all_stance);
+                set_hessian(&mut self.qp, config, &all_stance);
+                self.hessian_contact.copy_from_slice(&all_stance);
+                let solver = DefaultSolver::new(
+                    &self.qp.p,
+                    &self.qp.q,
+                    &self.qp.a,
+                    &self.qp.b,
+                    &self.qp.cones,
+                    solver_settings(config),
+                )
+                .map_err(|e| not_solved(format!("setup failed: {e}")))?;
+                self.builds += 1;
+                self.hessian_dirty = false;
+                self.solver.insert(solver)
+            }
+        };
+
+        fill(&mut self.qp, config, problem, &derived, problem.contact);
+        if config.du_weight > 0.0 && self.hessian_contact != problem.contact {
+            set_hessian(&mut self.qp, config, problem.contact);
+            self.hessian_contact.copy_from_slice(problem.contact);
+            self.hessian_dirty = true;
+        }
+        let rejected = |e: clarabel::solver::DataUpdateError| not_solved(format!("update rejected: {e}"));
+        if self.hessian_dirty {
+            solver.update_P(&self.qp.p.nzval).map_err(rejected)?;
+            self.hessian_dirty = false;
+        }
+        solver.update_q(&self.qp.q).map_err(rejected)?;
+        solver.update_A(&self.qp.a.nzval).map_err(rejected)?;
+        solver.update_b(&self.qp.b).map_err(rejected)?;
+        self.updates += 1;
+
+        if std::env::var("MPC_KKT").is_ok() {
+            use clarabel::algebra::CscMatrix;
+            let (n, m) = (self.qp.a.n, self.qp.a.m);
+            let (mut ii, mut jj, mut vv) = (vec![], vec![], vec![]);
+            let p = &self.qp.p; let a = &self.qp.a;
+            for c in 0..n { for k in p.colptr[c]..p.colptr[c+1] { ii.push(p.rowval[k]); jj.push(c); vv.push(p.nzval[k] + if p.rowval[k]==c {1e-3} else {0.0}); } }
+            for c in 0..n { for k in a.colptr[c]..a.colptr[c+1] { ii.push(c); jj.push(n + a.rowval[k]); vv.push(a.nzval[k]); } }
+            for r in 0..m { ii.push(n+r); jj.push(n+r); vv.push(-1.0); }
+            let kkt = CscMatrix::new_from_triplets(n+m, n+m, ii, jj, vv);
+            let mut signs = vec![1i8; n]; signs.extend(vec![-1i8; m]);
+            let opts = clarabel::qdldl::QDLDLSettingsBuilder::default().Dsigns(signs).amd_dense_scale(1.5).build().unwrap();
+            let mut f = clarabel::qdldl::QDLDLFactorisation::new(&kkt, Some(opts)).unwrap();
+            let t = Instant::now();
+            for _ in 0..1000 { f.refactor().unwrap(); }
+            eprintln!("dim {} nnzA {} nnzL {} refactor {:.2} us", n+m, f.nnzA(), f.nnzL(), t.elapsed().as_secs_f64()*1e3);
+            let mut b = vec![1.0; n+m];
+            let t = Instant::now();
+            for _ in 0..1000 { f.solve(&mut b); }
+            eprintln!("solve {:.2} us", t.elapsed().as_secs_f64()*1e3);
+        }
+        solver.solve();
+        if std::env::var("MPC_DEBUG").is_ok() { eprintln!("linsolver {:?} iters {} t {}", solver.info.linsolver, solver.solution.iterations, solver.solution.solve_time); if let Some(t) = &solver.timers { t.print(); } }
+        let result = &solver.solution;
+        let status = match result.status {
+            SolverStatus::Solved => MpcStatus::Solved,
+            SolverStatus::AlmostSolved => MpcStatus::AlmostSolved,
+            other => {
+                return Err(Error::MpcNotSolved {
+                    status: other.to_string(),
+                    iterations: result.iterations,
+                })
+            }
+        };
+        if let Err(Error::NonFinite { index, .. }) = check_finite("solution", &result.x) {
+            return Err(Error::MpcNotSolved {
+                status: format!("non-finite solution entry {index}"),
+                iterations: result.iterations,
+            });
+        }
+
+        extract(
+            &mut self.solution,
+            &self.qp,
+            config,
+            problem,
+            &derived,
+            &result.x,
+            &result.z,
+            &result.s,
+        );
+        self.solution.status = status;
+        self.solution.iterations = result.iterations;
+        self.solution.solve_time_s = start.elapsed().as_secs_f64();
+        Ok(&self.solution)
+    }
+
+    /// Validates `problem` and derives the unit normals, tangents and world inverse inertia.
+    fn check(&self, problem: &MpcProblem<'_>) -> Result<Derived> {
+        let n = self.config.horizon;
+        for (name, got) in [
+            ("x_ref", problem.x_ref.len()),
+            ("contact", problem.contact.len()),
+            ("r_foot", problem.r_foot.len()),
+        ] {
+            if got != n {
+                return Err(Error::Shape {
+                    name,
+                    expected: n,
+                    got,
+                });
+            }
+        }
+        check_finite("x0", &problem.x0)?;
+        check_finite("x_ref", problem.x_ref.as_flattened())?;
+        check_finite("r_foot", problem.r_foot.as_flattened().as_flattened())?;
+        check_finite("normal", problem.normal.as_flattened())?;
+        check_finite("mass", &[problem.mass])?;
+        check_finite("inertia_body", problem.inertia_body.as_flattened())?;
+        check_finite("yaw", &[problem.yaw])?;
+
+        if problem.mass <= 0.0 {
+            return Err(Error::InvalidConfig {
+                field: "mass",
+                reason: format!("must be > 0 kg, got {}", problem.mass),
+            });
+        }
+        let inertia = Matrix3::from_fn(|i, j| problem.inertia_body[i][j]);
+        let asymmetry = (inertia - inertia.transpose()).amax();
+        if asymmetry > 1e-9 * inertia.amax() {
+            return Err(Error::InvalidConfig {
+                field: "inertia_body",
+                reason: format!("must be symmetric, got {:?}", problem.inertia_body),
+            });
+        }
+        let inertia_world = world_inertia(&inertia, problem.yaw);
+        let inertia_world_inv = inertia_world
+            .cholesky()
+            .map(|c| c.inverse())
+            .ok_or_else(|| Error::InvalidConfig {
+                field: "inertia_body",
+                reason: format!("must be positive definite, got {:?}", problem.inertia_body),
+            })?;
+
+        let heading = Vector3::new(problem.yaw.cos(), problem.yaw.sin(), 0.0);
+        let side = Vector3::new(-problem.yaw.sin(), problem.yaw.cos(), 0.0);
+        let mut normal = [Vector3::z(); 4];
+        let mut tangents = [[Vector3::x(), Vector3::y()]; 4];
+        for leg in 0..4 {
+            let n = Vector3::from(problem.normal[leg]);
+            let length = n.norm();
+            if length < 1e-6 {
+                return Err(Error::InvalidConfig {
+                    field: "normal",
+                    reason: format!(
+                        "leg {leg}: must have nonzero length, got {:?}",
+                        problem.normal[leg]
+                    ),
+                });
+            }
+            let n = n / length;
+            // The heading projected on the terrain plane; the side direction if the normal is
+            // (nearly) the heading itself, a wall ahead.
+            let along = heading - n * n.dot(&heading);
+            let t1 = if along.norm() > 1e-3 {
+                along.normalize()
+            } else {
+                (side - n * n.dot(&side)).normalize()
+            };
+            normal[leg] = n;
+            tangents[leg] = [t1, n.cross(&t1)];
+        }
+        Ok(Derived {
+            normal,
+            tangents,
+            inertia_world_inv,
+            gravity: problem.x0[IDX_GRAVITY],
+        })
+    }
+}
+
+/// The error for a solve that clarabel refused before iterating.
+fn not_solved(status: String) -> Error {
+    Error::MpcNotSolved {
+        status,
+        iterations: 0,
+    }
+}
+
+/// clarabel settings: tolerances from the config, quiet, and everything that would change the
+/// problem's structure off (presolve, zero-dropping), so in-place updates are accepted.
+/// Iterative refinement is off: at these tolerances it only costs time (see the benchmark).
+fn solver_settings(config: &MpcConfig) -> DefaultSettings<f64> {
+    DefaultSettings {
+        max_iter: config.max_iter,
+        verbose: false,
+        tol_gap_abs: config.tolerance,
+        tol_gap_rel: config.tolerance,
+        tol_feas: config.tolerance,
+        iterative_refinement_enable: false,
+        presolve_enable: false,
+        input_sparse_dropzeros: false,
+        equilibrate_enable: config.equilibrate,
+        ..DefaultSettings::default()
+    }
+}
+
+/// Writes the Hessian for `config`'s weights and the schedule `contact`, in the QP's scaled
+/// units.
+fn set_hessian(qp: &mut SparseQp, config: &MpcConfig, contact: &[[bool; 4]]) {
+    let s2 = config.force_scale * config.force_scale;
+    qp.set_hessian(
+        &config.q_weights,
+        config.r_weight * s2,
+        config.du_weight * s2,
+        contact,
+    );
+}
+
+/// The pose offset the QP's states are measured from: `x0`'s orientation and position.
+fn pose_offset(x0: &[f64; 13]) -> [f64; NX] {
+    let mut c = [0.0; NX];
+    c[..IDX_OMEGA].copy_from_slice(&x0[..IDX_OMEGA]);
+    c
+}
+
+/// `x_ref − offset` in the QP's coordinates, with the yaw difference wrapped to (−π, π].
+fn reference_offset(x_ref: &[f64; 13], offset: &[f64; NX]) -> [f64; NX] {
+    let mut d = [0.0; NX];
+    for (j, dj) in d.iter_mut().enumerate() {
+        *dj = x_ref[j] - offset[j];
+    }
+    d[IDX_THETA + 2] = wrap_angle(d[IDX_THETA + 2]);
+    d
+}
+
+/// `angle` wrapped to (−π, π].
+fn wrap_angle(angle: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let wrapped = angle - TAU * (angle / TAU).round();
+    if wrapped <= -PI {
+        wrapped + TAU
+    } else {
+        wrapped
+    }
+}
+
+/// The row transformation `T = [[I, −Γ_KF Γ_FF⁻¹], [0, I]]` (K: orientation and position rows,
+/// F: angular and linear velocity rows) that removes the forces from the K rows of the dynamics
+/// (module docs). `Γ_FF = dt I` exactly, because A's F rows are zero apart from the gravity
+/// column, so its inverse is `I / dt`.
+fn force_free_transform(zoh: &ZeroOrderHold, dt: f64) -> SMatrix<f64, NX, NX> {
+    let mut t = SMatrix::<f64, NX, NX>::identity();
+    for i in 0..IDX_OMEGA {
+        for j in IDX_OMEGA..NX {
+            t[(i, j)] = -zoh.gamma[(i, j)] / dt;
+        }
+    }
+    t
+}
+
+/// Writes every problem-dependent number of the QP (`q`, `A`, `b`) for contact schedule
+/// `contact`.
+fn fill(
+    qp: &mut SparseQp,
+    config: &MpcConfig,
+    problem: &MpcProblem<'_>,
+    derived: &Derived,
+    contact: &[[bool; 4]],
+) {
+    let layout = qp.layout();
+    let s = config.force_scale;
+    let zoh = ZeroOrderHold::new(&state_matrix(problem.yaw), config.dt);
+    let a_d = zoh.a_d.fixed_view::<NX, NX>(0, 0);
+    let t = force_free_transform(&zoh, config.dt);
+    let t_a = t * a_d;
+    qp.set_state_coefficients(|i, j| t[(i, j)], |i, j| -t_a[(i, j)]);
+
+    // Right-hand sides `T (a g)`, and for k = 0 also `T Ā z_0`, where z_0 is x_0 less the pose
+    // offset (so only its velocities remain).
+    let gravity = t * zoh.a_d.fixed_view::<NX, 1>(0, IDX_GRAVITY) * derived.gravity;
+    let mut z0 = SVector::<f64, NX>::zeros();
+    z0.rows_mut(IDX_OMEGA, NX - IDX_OMEGA)
+        .copy_from_slice(&problem.x0[IDX_OMEGA..NX]);
+    let first = gravity + t_a * z0;
+    for k in 0..config.horizon {
+        let row = layout.dynamics_row(k);
+        let rhs = if k == 0 { &first } else { &gravity };
+        qp.b[row..row + NX].copy_from_slice(rhs.as_slice());
+    }
+    let offset = pose_offset(&problem.x0);
+    let g = derived.gravity;
+
+    // Friction pyramid rows (coefficients of the scaled force), the same at every step.
+    let mu = config.mu;
+    let mut rows = [[[0.0; 3]; ROWS_PER_LEG]; 4];
+    for (leg, leg_rows) in rows.iter_mut().enumerate() {
+        let n = derived.normal[leg];
+        let [t1, t2] = derived.tangents[leg];
+        let faces = [t1 - n * mu, -t1 - n * mu, t2 - n * mu, -t2 - n * mu, n];
+        for (row, face) in leg_rows.iter_mut().zip(faces) {
+            *row = face.into();
+        }
+    }
+
+    let weights = &config.q_weights;
+    let input_weight = config.r_weight * s * s;
+    for (k, (feet, stance)) in problem.r_foot.iter().zip(contact).enumerate() {
+        let b = input_matrix(problem.mass, &derived.inertia_world_inv, feet, *stance);
+        // In the force rows `T B_d = B_d` (T's lower rows are the identity's).
+        let b_d = zoh.input(&b);
+        qp.set_input_matrix(k, |i, j| -s * b_d[(i, j)]);
+        for (leg, leg_rows) in rows.iter().enumerate() {
+            let row = layout.friction_row(k, leg);
+            if std::env::var("MPC_B").is_ok() && !stance[leg] {
+                qp.set_friction_rows(k, leg, &[[0.0; 3]; ROWS_PER_LEG]);
+                qp.b[row..row + ROWS_PER_LEG].fill(1.0);
+                continue;
+            }
+            qp.set_friction_rows(k, leg, leg_rows);
+            qp.b[row..row + ROWS_PER_LEG - 1].fill(0.0);
+            qp.b[row + ROWS_PER_LEG - 1] = if stance[leg] { config.f_max / s } else { 0.0 };
+        }
+
+        // Cost: −2 Q (x_ref − offset) for the state, −2 r s² ū for the input.
+        let d = reference_offset(&problem.x_ref[k], &offset);
+        let col = layout.state_col(k + 1);
+        for j in 0..NX {
+            qp.q[col + j] = -2.0 * weights[j] * d[j];
+        }
+        let f_bar = static_distribution(-g * problem.mass, *stance, &problem.normal);
+        let col = layout.input_col(k);
+        for (j, &f) in f_bar.as_flattened().iter().enumerate() {
+            qp.q[col + j] = -2.0 * input_weight * f / s;
+        }
+    }
+}
+
+/// Reads the plan out of clarabel's primal `x`, duals `z` and slacks `slack`.
+#[allow(clippy::too_many_arguments)] // one call site; a struct would only rename the arguments
+fn extract(
+    solution: &mut MpcSolution,
+    qp: &SparseQp,
+    config: &MpcConfig,
+    problem: &MpcProblem<'_>,
+    derived: &Derived,
+    x: &[f64],
+    z: &[f64],
+    slack: &[f64],
+) {
+    let layout = qp.layout();
+    let s = config.force_scale;
+    let offset = pose_offset(&problem.x0);
+    solution.forces.clear();
+    solution.states.clear();
+    let mut cost = 0.0;
+    let mut active = 0u32;
+    let mut previous: Option<([[f64; 3]; 4], [bool; 4])> = None;
+    for k in 0..config.horizon {
+        let stance = problem.contact[k];
+        let col = layout.input_col(k);
+        let mut forces = [[0.0; 3]; 4];
+        for (leg, force) in forces.iter_mut().enumerate() {
+            if !stance[leg] {
+                // f = 0 is the only feasible swing force; clear the interior-point residue.
+                continue;
+            }
+            for (c, f) in force.iter_mut().enumerate() {
+                *f = s * x[col + 3 * leg + c];
+            }
+            let row = layout.friction_row(k, leg);
+            active += (row..row + ROWS_PER_LEG)
+                .filter(|&i| z[i] > slack[i])
+                .count() as u32;
+        }
+
+        let col = layout.state_col(k + 1);
+        let mut state = [0.0; NUM_STATES];
+        for j in 0..NX {
+            state[j] = x[col + j] + offset[j];
+        }
+        state[IDX_GRAVITY] = derived.gravity;
+
+        let d = reference_offset(&problem.x_ref[k], &offset);
+        for j in 0..NX {
+            let e = x[col + j] - d[j];
+            cost += config.q_weights[j] * e * e;
+        }
+        let f_bar = static_distribution(-derived.gravity * problem.mass, stance, &problem.normal);
+        for (f, fb) in forces.as_flattened().iter().zip(f_bar.as_flattened()) {
+            cost += config.r_weight * (f - fb) * (f - fb);
+        }
+        if let Some((prev, prev_stance)) = previous {
+            for leg in 0..4 {
+                if stance[leg] && prev_stance[leg] {
+                    let d = Vector3::from(forces[leg]) - Vector3::from(prev[leg]);
+                    cost += config.du_weight * d.norm_squared();
+                }
+            }
+        }
+        previous = Some((forces, stance));
+        solution.forces.push(forces);
+        solution.states.push(state);
+    }
+    solution.cost = cost;
+    solution.active_constraints = active;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use srb::{input_matrix, NUM_INPUTS};
+
+    #[test]
+    fn transform_removes_forces_from_orientation_and_position_rows() {
+        let dt = 1.0 / 30.0;
+        let zoh = ZeroOrderHold::new(&state_matrix(0.8), dt);
+        let inertia = Matrix3::new(0.46, 0.02, 0.0, 0.02, 2.57, -0.01, 0.0, -0.01, 2.68);
+        let inv = world_inertia(&inertia, 0.8)
+            .try_inverse()
+            .expect("SPD inertia");
+        let feet = [[0.3, 0.17, -0.44], [0.3, -0.16, -0.45], [-0.3, 0.16, -0.4], [-0.2, -0.1, -0.4]];
+        let b_d = zoh.input(&input_matrix(32.5, &inv, &feet, [true; 4]));
+        let t = force_free_transform(&zoh, dt);
+        let t_b = t * b_d.fixed_view::<NX, NUM_INPUTS>(0, 0);
+        assert!(b_d.fixed_view::<IDX_OMEGA, NUM_INPUTS>(0, 0).amax() > 1e-4);
+        assert!(t_b.fixed_view::<IDX_OMEGA, NUM_INPUTS>(0, 0).amax() < 1e-18);
+        // The gravity column drops out of the position rows too (trapezoidal rule is exact).
+        let t_g = t * zoh.a_d.fixed_view::<NX, 1>(0, IDX_GRAVITY);
+        assert!(t_g.rows(0, IDX_OMEGA).amax() < 1e-18);
+        // T A_d: Θ_{k+1} − (dt/2) R_zᵀ ω_{k+1} = Θ_k + (dt/2) R_zᵀ ω_k.
+        let t_a = t * zoh.a_d.fixed_view::<NX, NX>(0, 0);
+        let rz_t = srb::rotation_z(0.8).transpose() * (dt / 2.0);
+        assert!((t_a.fixed_view::<3, 3>(IDX_THETA, IDX_OMEGA) - rz_t).amax() < 1e-16);
+        assert!((t.fixed_view::<3, 3>(IDX_THETA, IDX_OMEGA) + rz_t).amax() < 1e-16);
+    }
+
+    #[test]
+    fn wrap_angle_maps_into_half_open_interval() {
+        use std::f64::consts::PI;
+        assert_eq!(wrap_angle(0.0), 0.0);
+        assert!((wrap_angle(3.0 * PI) - PI).abs() < 1e-12);
+        assert!((wrap_angle(-PI) - PI).abs() < 1e-12);
+        assert!((wrap_angle(6.2) - (6.2 - 2.0 * PI)).abs() < 1e-12);
+    }
+}

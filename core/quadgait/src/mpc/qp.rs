@@ -1,0 +1,338 @@
+//! The sparse QP of the convex MPC: its fixed sparsity pattern and in-place value updates.
+//!
+//! Decision variables (clarabel's `x`), in this order:
+//!
+//! - `z_1 … z_N`: the 12 physical states of steps 1..=N as offsets from the current pose
+//!   (module `mpc` docs), 12 each;
+//! - `u_0 … u_{N−1}`: the 12 foot forces of steps 0..N as multiples of the force scale, 12 each.
+//!
+//! Constraints (clarabel's `A x + s = b`):
+//!
+//! - rows `12k .. 12k+12` (zero cone): the step-`k` dynamics `T z_{k+1} − T Ā z_k − s T B̄_k u_k
+//!   = rhs_k`, premultiplied by the invertible `T` of the `mpc` module docs so that the
+//!   orientation and position rows hold no force terms (the ω and velocity rows are unchanged);
+//! - then, for each step `k` and leg `i`, five rows (nonnegative cone, `a·u ≤ b`): the four
+//!   pyramid faces `(±t_j − μ n)·u ≤ 0` (which with μ > 0 imply `n·u ≥ 0`) and
+//!   `n·u ≤ f_max/s` (0 in swing).
+//!
+//! Every entry that can ever be nonzero is stored, zeros included, so the pattern never changes
+//! and clarabel's `update_P/update_A` accept new values.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::SupportedConeT;
+
+use super::srb::{discrete_input_structure, discrete_state_structure, IDX_OMEGA, NUM_INPUTS};
+
+/// Physical states per step (the gravity state is data, not a decision variable).
+pub(super) const NX: usize = 12;
+/// Inputs per step.
+pub(super) const NU: usize = NUM_INPUTS;
+/// Inequality rows per leg and step.
+pub(super) const ROWS_PER_LEG: usize = 5;
+/// The first dynamics row that holds forces (ω, then ṗ); the rows above (Θ, p) hold none after
+/// the transformation by `T`.
+pub(super) const FIRST_FORCE_ROW: usize = IDX_OMEGA;
+/// Inequality rows per step.
+const ROWS_PER_STEP: usize = 4 * ROWS_PER_LEG;
+
+/// Collects `(row, col)` entries and turns them into a CSC pattern.
+struct PatternBuilder {
+    nrows: usize,
+    ncols: usize,
+    entries: Vec<(usize, usize)>,
+}
+
+impl PatternBuilder {
+    fn new(nrows: usize, ncols: usize) -> Self {
+        Self {
+            nrows,
+            ncols,
+            entries: Vec::new(),
+        }
+    }
+
+    /// Registers an entry; returns its slot (the index `finish` maps to a position in `nzval`).
+    fn push(&mut self, row: usize, col: usize) -> usize {
+        debug_assert!(row < self.nrows && col < self.ncols);
+        self.entries.push((row, col));
+        self.entries.len() - 1
+    }
+
+    /// The CSC matrix (all values zero) and, per slot, the entry's index in `nzval`.
+    fn finish(self) -> (CscMatrix<f64>, Vec<usize>) {
+        let mut order: Vec<usize> = (0..self.entries.len()).collect();
+        order.sort_unstable_by_key(|&slot| (self.entries[slot].1, self.entries[slot].0));
+        debug_assert!(
+            order
+                .windows(2)
+                .all(|w| self.entries[w[0]] != self.entries[w[1]]),
+            "duplicate sparsity entry"
+        );
+        let mut colptr = vec![0; self.ncols + 1];
+        let mut rowval = Vec::with_capacity(order.len());
+        let mut slot_to_nz = vec![0; order.len()];
+        for (nz, &slot) in order.iter().enumerate() {
+            let (row, col) = self.entries[slot];
+            rowval.push(row);
+            colptr[col + 1] += 1;
+            slot_to_nz[slot] = nz;
+        }
+        for col in 0..self.ncols {
+            colptr[col + 1] += colptr[col];
+        }
+        let nnz = rowval.len();
+        let matrix = CscMatrix::new(self.nrows, self.ncols, colptr, rowval, vec![0.0; nnz]);
+        (matrix, slot_to_nz)
+    }
+}
+
+/// The QP data in clarabel's form, with index maps for writing values in place.
+pub(super) struct SparseQp {
+    horizon: usize,
+    /// Upper triangle of the cost Hessian.
+    pub(super) p: CscMatrix<f64>,
+    /// Linear cost.
+    pub(super) q: Vec<f64>,
+    /// Constraint matrix.
+    pub(super) a: CscMatrix<f64>,
+    /// Constraint right-hand side.
+    pub(super) b: Vec<f64>,
+    /// Zero cone for the dynamics, nonnegative cone for the force bounds.
+    pub(super) cones: Vec<SupportedConeT<f64>>,
+    /// Entries `(i, j)` of the 12 × 12 physical blocks of `A_d`, `T` and `T A_d` that can be
+    /// nonzero (one pattern covers all three).
+    state_pattern: Vec<(usize, usize)>,
+    /// Entries `(i, j)` of the force rows (ω, ṗ) of `B_d` that can be nonzero.
+    input_pattern: Vec<(usize, usize)>,
+    p_state_diag: Vec<usize>,
+    p_input_diag: Vec<usize>,
+    /// `(u_k, u_{k+1})` couplings of the Δu cost, empty when it is off.
+    p_input_offdiag: Vec<usize>,
+    /// `T` entries (coefficients of `z_{k+1}`), `N × state_pattern.len()`.
+    a_next: Vec<usize>,
+    /// `−T Ā` entries (coefficients of `z_k`), `(N − 1) × state_pattern.len()` (step 0's
+    /// `T Ā z_0` is data).
+    a_state: Vec<usize>,
+    /// `−s B̄_k` entries, `N × input_pattern.len()`.
+    a_input: Vec<usize>,
+    /// Friction rows, `N × 4 × 6 × 3`.
+    a_friction: Vec<usize>,
+}
+
+impl SparseQp {
+    /// Lays out the QP for `horizon` steps; `with_input_rate` adds the Δu couplings to `P`.
+    pub(super) fn new(horizon: usize, with_input_rate: bool) -> Self {
+        let n_var = horizon * (NX + NU);
+        let n_eq = horizon * NX;
+        let n_ineq = horizon * ROWS_PER_STEP;
+
+        // P: diagonal, plus −w on (u_k[j], u_{k+1}[j]) for the Δu cost (upper triangle only).
+        let mut p = PatternBuilder::new(n_var, n_var);
+        let p_state_diag = (0..horizon * NX).map(|i| p.push(i, i)).collect();
+        let p_input_diag = (0..horizon * NU)
+            .map(|i| p.push(n_eq + i, n_eq + i))
+            .collect();
+        let p_input_offdiag = if with_input_rate {
+            (0..horizon.saturating_sub(1) * NU)
+                .map(|i| p.push(n_eq + i, n_eq + i + NU))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let (p, p_map) = p.finish();
+        let remap = |slots: Vec<usize>| -> Vec<usize> { slots.into_iter().map(|s| p_map[s]).collect() };
+        let (p_state_diag, p_input_diag, p_input_offdiag) = (
+            remap(p_state_diag),
+            remap(p_input_diag),
+            remap(p_input_offdiag),
+        );
+
+        let s_a = discrete_state_structure();
+        let s_b = discrete_input_structure();
+        let state_pattern: Vec<(usize, usize)> = (0..NX)
+            .flat_map(|i| (0..NX).map(move |j| (i, j)))
+            .filter(|&(i, j)| s_a[i][j])
+            .collect();
+        let input_pattern: Vec<(usize, usize)> = (FIRST_FORCE_ROW..NX)
+            .flat_map(|i| (0..NU).map(move |j| (i, j)))
+            .filter(|&(i, j)| s_b[i][j])
+            .collect();
+
+        let layout = Layout { horizon };
+        let mut a = PatternBuilder::new(n_eq + n_ineq, n_var);
+        let mut a_next = Vec::new();
+        let mut a_state = Vec::new();
+        let mut a_input = Vec::new();
+        let mut a_friction = Vec::new();
+        for k in 0..horizon {
+            let row = layout.dynamics_row(k);
+            let next = layout.state_col(k + 1);
+            a_next.extend(state_pattern.iter().map(|&(i, j)| a.push(row + i, next + j)));
+            if k > 0 {
+                let col = layout.state_col(k);
+                a_state.extend(state_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
+            }
+            let col = layout.input_col(k);
+            a_input.extend(input_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
+            for leg in 0..4 {
+                let row = layout.friction_row(k, leg);
+                for r in 0..ROWS_PER_LEG {
+                    for c in 0..3 {
+                        a_friction.push(a.push(row + r, col + 3 * leg + c));
+                    }
+                }
+            }
+        }
+        let (a, a_map) = a.finish();
+        let remap = |slots: Vec<usize>| -> Vec<usize> { slots.into_iter().map(|s| a_map[s]).collect() };
+
+        Self {
+            horizon,
+            p,
+            q: vec![0.0; n_var],
+            a,
+            b: vec![0.0; n_eq + n_ineq],
+            cones: vec![
+                SupportedConeT::ZeroConeT(n_eq),
+                SupportedConeT::NonnegativeConeT(n_ineq),
+            ],
+            state_pattern,
+            input_pattern,
+            p_state_diag,
+            p_input_diag,
+            p_input_offdiag,
+            a_next: remap(a_next),
+            a_state: remap(a_state),
+            a_input: remap(a_input),
+            a_friction: remap(a_friction),
+        }
+    }
+
+    /// Index arithmetic of this QP.
+    pub(super) fn layout(&self) -> Layout {
+        Layout {
+            horizon: self.horizon,
+        }
+    }
+
+    /// Writes the cost Hessian: `2 w_j` on the state diagonal, `2 r` on the input diagonal and,
+    /// for each leg in stance at both `k` and `k + 1`, the Δu Laplacian `2 d [1 −1; −1 1]`
+    /// (weights in scaled units). Touchdown and lift-off are not penalised: the force of a leg
+    /// that lands or lifts must jump, and penalising the jump would only make the plan unload
+    /// the leg early.
+    pub(super) fn set_hessian(
+        &mut self,
+        state_weights: &[f64; NX],
+        input_weight: f64,
+        rate_weight: f64,
+        contact: &[[bool; 4]],
+    ) {
+        for chunk in self.p_state_diag.chunks_exact(NX) {
+            for (&nz, &w) in chunk.iter().zip(state_weights) {
+                self.p.nzval[nz] = 2.0 * w;
+            }
+        }
+        for &nz in &self.p_input_diag {
+            self.p.nzval[nz] = 2.0 * input_weight;
+        }
+        for (i, &nz) in self.p_input_offdiag.iter().enumerate() {
+            let (k, leg) = (i / NU, (i % NU) / 3);
+            let coupled = contact[k][leg] && contact[k + 1][leg];
+            let w = if coupled { 2.0 * rate_weight } else { 0.0 };
+            self.p.nzval[nz] = -w;
+            self.p.nzval[self.p_input_diag[i]] += w;
+            self.p.nzval[self.p_input_diag[i + NU]] += w;
+        }
+    }
+
+    /// Writes the state coefficients of every step's dynamics rows: `next(i, j)` of `z_{k+1}`
+    /// (that is `T`) and `current(i, j)` of `z_k` (that is `−T Ā`, for `k ≥ 1`).
+    pub(super) fn set_state_coefficients(
+        &mut self,
+        next: impl Fn(usize, usize) -> f64,
+        current: impl Fn(usize, usize) -> f64,
+    ) {
+        let pattern = &self.state_pattern;
+        let nzval = &mut self.a.nzval;
+        for (slots, value) in [(&self.a_next, &next as &dyn Fn(usize, usize) -> f64), (&self.a_state, &current)] {
+            // The same block at every step: `slots` holds one run of `pattern.len()` per step.
+            for (&nz, &(i, j)) in slots.iter().zip(pattern.iter().cycle()) {
+                nzval[nz] = value(i, j);
+            }
+        }
+    }
+
+    /// Writes the input coefficients of step `k`'s force rows: `b_d(i, j)` gives `−s T B̄_k`
+    /// (which equals `−s B̄_k` in those rows).
+    pub(super) fn set_input_matrix(&mut self, k: usize, b_d: impl Fn(usize, usize) -> f64) {
+        let len = self.input_pattern.len();
+        let slots = &self.a_input[k * len..(k + 1) * len];
+        for (&nz, &(i, j)) in slots.iter().zip(&self.input_pattern) {
+            self.a.nzval[nz] = b_d(i, j);
+        }
+    }
+
+    /// Writes the six constraint rows (coefficients of the leg's scaled force) of leg `leg` at
+    /// step `k`.
+    pub(super) fn set_friction_rows(&mut self, k: usize, leg: usize, rows: &[[f64; 3]; ROWS_PER_LEG]) {
+        let start = (k * 4 + leg) * ROWS_PER_LEG * 3;
+        let slots = &self.a_friction[start..start + ROWS_PER_LEG * 3];
+        for (&nz, &v) in slots.iter().zip(rows.as_flattened()) {
+            self.a.nzval[nz] = v;
+        }
+    }
+}
+
+/// Index arithmetic: where each step's variables and rows live.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Layout {
+    horizon: usize,
+}
+
+impl Layout {
+    /// First column of the state `z_k`, `k` in `1..=N`.
+    pub(super) fn state_col(self, k: usize) -> usize {
+        (k - 1) * NX
+    }
+
+    /// First column of the input `u_k`, `k` in `0..N`.
+    pub(super) fn input_col(self, k: usize) -> usize {
+        self.horizon * NX + k * NU
+    }
+
+    /// First row of the dynamics `z_{k+1} = …`, `k` in `0..N`.
+    pub(super) fn dynamics_row(self, k: usize) -> usize {
+        k * NX
+    }
+
+    /// First of the six constraint rows of leg `leg` at step `k`.
+    pub(super) fn friction_row(self, k: usize, leg: usize) -> usize {
+        self.horizon * NX + k * ROWS_PER_STEP + leg * ROWS_PER_LEG
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clarabel::algebra::TriangularMatrixChecks;
+
+    #[test]
+    fn pattern_is_valid_csc_with_expected_counts() {
+        for (n, rate) in [(1, false), (10, false), (16, true)] {
+            let qp = SparseQp::new(n, rate);
+            assert!(qp.a.check_format().is_ok());
+            assert!(qp.p.check_format().is_ok());
+            assert!(qp.p.is_triu());
+            assert_eq!(qp.a.n, n * 24);
+            assert_eq!(qp.a.m, n * 12 + n * 20);
+            // ω rows dense (3 × 12), ṗ rows one entry per leg (3 × 4).
+            assert_eq!(qp.input_pattern.len(), 48);
+            // Identity, R_zᵀ(ψ) dt (5 entries), dt on p ← ṗ (3).
+            assert_eq!(qp.state_pattern.len(), 20);
+            let nnz = n * (20 + 48 + 60) + (n - 1) * 20;
+            assert_eq!(qp.a.nnz(), nnz);
+            let p_nnz = n * 24 + if rate { (n - 1) * 12 } else { 0 };
+            assert_eq!(qp.p.nnz(), p_nnz);
+        }
+    }
+}

@@ -1,0 +1,521 @@
+//! Behaviour of the convex MPC on Spot-sized problems: standing, trotting, pushes, invariances,
+//! typed errors, and in-place solver reuse.
+
+use nalgebra::{Matrix3, SMatrix, Vector3};
+use quadgait::mpc::srb::{input_matrix, rotation_z, state_matrix, world_inertia, ZeroOrderHold};
+use quadgait::mpc::{
+    static_force_distribution, ConvexMpc, MpcConfig, MpcProblem, MpcSolution, MpcStatus,
+};
+use quadgait::Error;
+
+const MASS: f64 = 32.5;
+const G: f64 = 9.81;
+const INERTIA: [[f64; 3]; 3] = [[0.46, 0.0, 0.0], [0.0, 2.57, 0.0], [0.0, 0.0, 2.68]];
+/// Spot's feet at the home pose about the CoM [m].
+const FEET: [[f64; 3]; 4] = [
+    [0.3, 0.166, -0.44],
+    [0.3, -0.166, -0.44],
+    [-0.3, 0.166, -0.44],
+    [-0.3, -0.166, -0.44],
+];
+const FLAT: [[f64; 3]; 4] = [[0.0, 0.0, 1.0]; 4];
+
+/// Owns the slices an [`MpcProblem`] borrows.
+#[derive(Clone)]
+struct Scenario {
+    x0: [f64; 13],
+    x_ref: Vec<[f64; 13]>,
+    contact: Vec<[bool; 4]>,
+    r_foot: Vec<[[f64; 3]; 4]>,
+    normal: [[f64; 3]; 4],
+    yaw: f64,
+}
+
+impl Scenario {
+    /// Standing still at 0.44 m with every foot down, reference = current state.
+    fn standing(horizon: usize) -> Self {
+        let mut x0 = [0.0; 13];
+        x0[5] = 0.44;
+        x0[12] = -G;
+        Self {
+            x0,
+            x_ref: vec![x0; horizon],
+            contact: vec![[true; 4]; horizon],
+            r_foot: vec![FEET; horizon],
+            normal: FLAT,
+            yaw: 0.0,
+        }
+    }
+
+    /// A trot: FL + HR in stance for the first half of the horizon, FR + HL for the second.
+    fn trot(horizon: usize) -> Self {
+        let mut s = Self::standing(horizon);
+        for (k, c) in s.contact.iter_mut().enumerate() {
+            *c = if k < horizon / 2 {
+                [true, false, false, true]
+            } else {
+                [false, true, true, false]
+            };
+        }
+        s
+    }
+
+    /// A sideways push while trotting: 1 m/s along +y and 0.2 rad of roll.
+    fn push(horizon: usize) -> Self {
+        let mut s = Self::trot(horizon);
+        s.x0[0] = 0.2;
+        s.x0[10] = 1.0;
+        s
+    }
+
+    fn problem(&self) -> MpcProblem<'_> {
+        MpcProblem {
+            x0: self.x0,
+            x_ref: &self.x_ref,
+            contact: &self.contact,
+            r_foot: &self.r_foot,
+            normal: self.normal,
+            mass: MASS,
+            inertia_body: INERTIA,
+            yaw: self.yaw,
+        }
+    }
+}
+
+fn solve(config: MpcConfig, scenario: &Scenario) -> MpcSolution {
+    let mut mpc = ConvexMpc::new(config).expect("valid config");
+    mpc.solve(&scenario.problem()).expect("solves").clone()
+}
+
+fn total(forces: &[[f64; 3]; 4]) -> Vector3<f64> {
+    forces.iter().map(|f| Vector3::from(*f)).sum()
+}
+
+/// Checks every force against the pyramid and bounds (tolerance `tol` N) and swing legs = 0.
+fn assert_feasible(config: &MpcConfig, scenario: &Scenario, solution: &MpcSolution, tol: f64) {
+    for (k, (forces, contact)) in solution.forces.iter().zip(&scenario.contact).enumerate() {
+        for leg in 0..4 {
+            let f = Vector3::from(forces[leg]);
+            if !contact[leg] {
+                assert_eq!(forces[leg], [0.0; 3], "swing leg {leg} at step {k}");
+                continue;
+            }
+            let n = Vector3::from(scenario.normal[leg]).normalize();
+            let heading = Vector3::new(scenario.yaw.cos(), scenario.yaw.sin(), 0.0);
+            let t1 = (heading - n * n.dot(&heading)).normalize();
+            let t2 = n.cross(&t1);
+            let fn_ = f.dot(&n);
+            assert!(fn_ >= -tol, "step {k} leg {leg}: f·n = {fn_}");
+            assert!(fn_ <= config.f_max() + tol, "step {k} leg {leg}: f·n = {fn_}");
+            for t in [t1, t2] {
+                let ft = f.dot(&t).abs();
+                assert!(
+                    ft <= config.mu() * fn_ + tol,
+                    "step {k} leg {leg}: |f·t| = {ft} > μ f·n = {}",
+                    config.mu() * fn_
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn standing_carries_the_weight_symmetrically() {
+    let scenario = Scenario::standing(10);
+    let solution = solve(MpcConfig::default(), &scenario);
+    assert_eq!(solution.status, MpcStatus::Solved);
+    assert_eq!(solution.forces.len(), 10);
+    assert_eq!(solution.states.len(), 10);
+    let weight = MASS * G;
+    for (k, forces) in solution.forces.iter().enumerate() {
+        let sum = total(forces);
+        assert!((sum.z - weight).abs() < 0.01 * weight, "step {k}: Σfz = {}", sum.z);
+        for f in forces {
+            assert!((f[2] - weight / 4.0).abs() < 1e-3 * weight, "{forces:?}");
+            assert!(f[0].abs() < 1e-3 * weight && f[1].abs() < 1e-3 * weight);
+        }
+        // Left–right mirror symmetry.
+        for (l, r) in [(0, 1), (2, 3)] {
+            assert!((forces[l][2] - forces[r][2]).abs() < 1e-6 * weight);
+            assert!((forces[l][1] + forces[r][1]).abs() < 1e-6 * weight);
+        }
+    }
+    // Standing still stays still.
+    for state in &solution.states {
+        assert!((state[5] - 0.44).abs() < 1e-6, "{state:?}");
+    }
+}
+
+#[test]
+fn trot_gives_zero_swing_forces_inside_the_pyramid() {
+    let config = MpcConfig::default();
+    let scenario = Scenario::trot(10);
+    let solution = solve(config.clone(), &scenario);
+    assert_feasible(&config, &scenario, &solution, 1e-4);
+    let fz0 = total(&solution.forces[0]).z;
+    assert!((fz0 - MASS * G).abs() < 0.05 * MASS * G, "Σfz = {fz0}");
+}
+
+#[test]
+fn sloped_terrain_and_tight_friction_respect_the_rotated_pyramid() {
+    // 15° slope about the x axis, μ = 0.3 and f_max = 200 N: the pyramid is about the tilted
+    // normal, and the weight along +z must be split into normal and tangential parts.
+    let config = MpcConfig::builder().mu(0.3).f_max(200.0).build().expect("valid");
+    let mut scenario = Scenario::push(10);
+    let (s, c) = 15f64.to_radians().sin_cos();
+    scenario.normal = [[0.0, -s, c]; 4];
+    scenario.yaw = 0.4;
+    scenario.x0[2] = 0.4;
+    for x in &mut scenario.x_ref {
+        x[2] = 0.4;
+    }
+    let solution = solve(config.clone(), &scenario);
+    assert_feasible(&config, &scenario, &solution, 1e-4);
+    assert!(solution.active_constraints > 0);
+}
+
+#[test]
+fn higher_reference_pushes_harder() {
+    let mut scenario = Scenario::standing(10);
+    for x in &mut scenario.x_ref {
+        x[5] += 0.05;
+    }
+    let solution = solve(MpcConfig::default(), &scenario);
+    let fz0 = total(&solution.forces[0]).z;
+    assert!(fz0 > MASS * G * 1.01, "Σfz = {fz0}");
+    // The predicted height rises towards the reference.
+    assert!(solution.states[9][5] > 0.44 + 0.01, "{:?}", solution.states[9]);
+}
+
+#[test]
+fn push_recovery_solves_with_active_friction_and_moves_towards_the_reference() {
+    let config = MpcConfig::default();
+    let scenario = Scenario::push(10);
+    let solution = solve(config.clone(), &scenario);
+    { let mut m = ConvexMpc::new(config.clone()).unwrap(); for _ in 0..200 { m.solve(&scenario.problem()).unwrap(); } }
+    assert_feasible(&config, &scenario, &solution, 1e-4);
+    assert!(
+        solution.active_constraints >= 2,
+        "{} active",
+        solution.active_constraints
+    );
+    // Lateral braking (−y) at the first step, and the plan ends slower and less rolled.
+    assert!(total(&solution.forces[0]).y < -10.0);
+    let last = solution.states[9];
+    assert!(last[10].abs() < 0.6 * scenario.x0[10], "vy {}", last[10]);
+    assert!(last[0].abs() < scenario.x0[0], "roll {}", last[0]);
+}
+
+#[test]
+fn predicted_states_follow_the_discrete_model() {
+    // Re-simulate x_{k+1} = A_d x_k + Γ B_k f_k with the returned forces.
+    let config = MpcConfig::default();
+    let scenario = Scenario::push(10);
+    let solution = solve(config.clone(), &scenario);
+    let zoh = ZeroOrderHold::new(&state_matrix(scenario.yaw), config.dt());
+    let inertia = Matrix3::from_fn(|i, j| INERTIA[i][j]);
+    let inv = world_inertia(&inertia, scenario.yaw)
+        .try_inverse()
+        .expect("SPD inertia");
+    let mut x = SMatrix::<f64, 13, 1>::from_column_slice(&scenario.x0);
+    for k in 0..10 {
+        let b = input_matrix(MASS, &inv, &scenario.r_foot[k], scenario.contact[k]);
+        let u = SMatrix::<f64, 12, 1>::from_column_slice(solution.forces[k].as_flattened());
+        x = zoh.a_d * x + zoh.input(&b) * u;
+        let predicted = SMatrix::<f64, 13, 1>::from_column_slice(&solution.states[k]);
+        let err = (x - predicted).amax();
+        assert!(err < 1e-6, "step {k}: {err}");
+    }
+}
+
+#[test]
+fn solver_is_built_once_and_matches_fresh_solves() {
+    let config = MpcConfig::default();
+    let mut scenarios = vec![
+        Scenario::standing(10),
+        Scenario::trot(10),
+        Scenario::push(10),
+    ];
+    let mut shifted = Scenario::trot(10);
+    shifted.contact.rotate_left(3);
+    shifted.yaw = 0.3;
+    shifted.x0[2] = 0.25;
+    shifted.r_foot = vec![FEET.map(|f| [f[0] + 0.05, f[1], f[2]]); 10];
+    scenarios.push(shifted);
+    scenarios.push(Scenario::standing(10));
+
+    let mut mpc = ConvexMpc::new(config.clone()).expect("valid");
+    for (i, scenario) in scenarios.iter().enumerate() {
+        let reused = mpc.solve(&scenario.problem()).expect("solves").clone();
+        let fresh = solve(config.clone(), scenario);
+        let diff = reused
+            .forces
+            .iter()
+            .zip(&fresh.forces)
+            .flat_map(|(a, b)| a.as_flattened().iter().zip(b.as_flattened()))
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        // The solvers differ only in the equilibration (fixed at build time); both converge to
+        // the unique optimum within the tolerance. 1e-6 relative to the weight.
+        assert!(diff < 1e-6 * MASS * G, "scenario {i}: max |Δf| = {diff} N");
+    }
+    assert_eq!(mpc.solver_builds(), 1);
+    assert_eq!(mpc.solver_updates(), scenarios.len() as u64);
+}
+
+#[test]
+fn set_weights_updates_the_hessian_in_place() {
+    let scenario = Scenario::push(10);
+    let mut mpc = ConvexMpc::new(MpcConfig::default()).expect("valid");
+    let before = mpc.solve(&scenario.problem()).expect("solves").clone();
+    let mut q = MpcConfig::default().q_weights();
+    q[10] *= 20.0; // care much more about lateral velocity
+    mpc.set_weights(q, 1e-6).expect("valid weights");
+    let after = mpc.solve(&scenario.problem()).expect("solves").clone();
+    assert_eq!(mpc.solver_builds(), 1);
+    assert_eq!(mpc.config().q_weights(), q);
+    let fresh = solve(
+        MpcConfig::builder().q_weights(q).build().expect("valid"),
+        &scenario,
+    );
+    assert!(total(&after.forces[0]).y < total(&before.forces[0]).y - 1.0);
+    for (a, b) in after.forces.iter().zip(&fresh.forces) {
+        for (x, y) in a.as_flattened().iter().zip(b.as_flattened()) {
+            assert!((x - y).abs() < 1e-6 * MASS * G);
+        }
+    }
+    // A bad weight is refused and the old ones are kept.
+    let mut bad = q;
+    bad[0] = -1.0;
+    assert!(matches!(
+        mpc.set_weights(bad, 1e-6),
+        Err(Error::InvalidConfig {
+            field: "q_weights",
+            ..
+        })
+    ));
+    assert!(matches!(
+        mpc.set_weights(q, 0.0),
+        Err(Error::InvalidConfig {
+            field: "r_weight",
+            ..
+        })
+    ));
+    assert_eq!(mpc.config().q_weights(), q);
+}
+
+#[test]
+fn plan_is_invariant_to_yaw_and_world_position() {
+    let config = MpcConfig::default();
+    let base = Scenario::push(10);
+    let reference = solve(config.clone(), &base);
+
+    // The same situation, turned by 1 rad and moved 1 km away.
+    let yaw = 1.0;
+    let rz = rotation_z(yaw);
+    let rotate = |v: [f64; 3]| -> [f64; 3] { (rz * Vector3::from(v)).into() };
+    let mut turned = base.clone();
+    let transform = |x: &mut [f64; 13]| {
+        x[2] += yaw;
+        let p = rotate([x[3], x[4], x[5]]);
+        x[3..6].copy_from_slice(&[p[0] + 1000.0, p[1] - 500.0, p[2]]);
+        let w = rotate([x[6], x[7], x[8]]);
+        x[6..9].copy_from_slice(&w);
+        let v = rotate([x[9], x[10], x[11]]);
+        x[9..12].copy_from_slice(&v);
+    };
+    // Roll and pitch are about the body axes, so they are unchanged by a yaw turn.
+    transform(&mut turned.x0);
+    turned.x_ref.iter_mut().for_each(transform);
+    turned.r_foot = vec![FEET.map(rotate); 10];
+    turned.yaw = yaw;
+    let solution = solve(config, &turned);
+    for (a, b) in solution.forces.iter().zip(&reference.forces) {
+        for leg in 0..4 {
+            let expected = rotate(b[leg]);
+            for c in 0..3 {
+                assert!(
+                    (a[leg][c] - expected[c]).abs() < 1e-3,
+                    "{:?} vs {expected:?}",
+                    a[leg]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_inputs_are_typed_errors() {
+    let mut mpc = ConvexMpc::new(MpcConfig::default()).expect("valid");
+    let good = Scenario::standing(10);
+
+    let mut short = good.clone();
+    short.x_ref.pop();
+    assert_eq!(
+        mpc.solve(&short.problem()).err(),
+        Some(Error::Shape {
+            name: "x_ref",
+            expected: 10,
+            got: 9
+        })
+    );
+    let mut long = good.clone();
+    long.contact.push([true; 4]);
+    assert!(matches!(
+        mpc.solve(&long.problem()),
+        Err(Error::Shape {
+            name: "contact",
+            got: 11,
+            ..
+        })
+    ));
+    let mut feet = good.clone();
+    feet.r_foot.clear();
+    assert!(matches!(
+        mpc.solve(&feet.problem()),
+        Err(Error::Shape { name: "r_foot", .. })
+    ));
+
+    let mut nan = good.clone();
+    nan.x0[7] = f64::NAN;
+    assert!(matches!(
+        mpc.solve(&nan.problem()),
+        Err(Error::NonFinite {
+            name: "x0",
+            index: 7,
+            ..
+        })
+    ));
+    let mut inf = good.clone();
+    inf.r_foot[3][2][1] = f64::INFINITY;
+    assert!(matches!(
+        mpc.solve(&inf.problem()),
+        Err(Error::NonFinite {
+            name: "r_foot",
+            index: 43,
+            ..
+        })
+    ));
+
+    let mut zero_normal = good.clone();
+    zero_normal.normal[2] = [0.0; 3];
+    assert!(matches!(
+        mpc.solve(&zero_normal.problem()),
+        Err(Error::InvalidConfig {
+            field: "normal",
+            ..
+        })
+    ));
+    let base = good.problem();
+    let massless = MpcProblem { mass: 0.0, ..base };
+    assert!(matches!(
+        mpc.solve(&massless),
+        Err(Error::InvalidConfig { field: "mass", .. })
+    ));
+    let singular = MpcProblem {
+        inertia_body: [[0.46, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 2.68]],
+        ..base
+    };
+    assert!(matches!(
+        mpc.solve(&singular),
+        Err(Error::InvalidConfig {
+            field: "inertia_body",
+            ..
+        })
+    ));
+    // None of the refused problems built a solver; a good one still solves.
+    assert_eq!(mpc.solver_builds(), 0);
+    assert!(mpc.solve(&good.problem()).is_ok());
+
+    // One iteration cannot converge: a typed error carrying the status, never zero forces.
+    let config = MpcConfig::builder().max_iter(1).build().expect("valid");
+    let mut starved = ConvexMpc::new(config).expect("valid");
+    match starved.solve(&Scenario::push(10).problem()) {
+        Err(Error::MpcNotSolved { status, iterations }) => {
+            assert_eq!(status, "MaxIterations");
+            assert_eq!(iterations, 1);
+        }
+        other => panic!("expected MpcNotSolved, got {other:?}"),
+    }
+}
+
+#[test]
+fn config_is_validated_field_by_field() {
+    let field = |r: quadgait::Result<MpcConfig>| match r {
+        Err(Error::InvalidConfig { field, reason }) => {
+            assert!(reason.contains("must be in"), "{reason}");
+            field
+        }
+        other => panic!("expected InvalidConfig, got {other:?}"),
+    };
+    assert_eq!(field(MpcConfig::builder().mu(-0.1).build()), "mu");
+    assert_eq!(field(MpcConfig::builder().mu(f64::NAN).build()), "mu");
+    assert_eq!(field(MpcConfig::builder().horizon(0).build()), "horizon");
+    assert_eq!(field(MpcConfig::builder().dt(0.0).build()), "dt");
+    assert_eq!(field(MpcConfig::builder().f_max(-1.0).build()), "f_max");
+    assert_eq!(field(MpcConfig::builder().r_weight(0.0).build()), "r_weight");
+    assert_eq!(field(MpcConfig::builder().du_weight(-1.0).build()), "du_weight");
+    assert_eq!(field(MpcConfig::builder().max_iter(0).build()), "max_iter");
+    assert_eq!(field(MpcConfig::builder().tolerance(1.0).build()), "tolerance");
+    assert_eq!(field(MpcConfig::builder().force_scale(0.0).build()), "force_scale");
+    let mut q = [1.0; 12];
+    q[4] = f64::INFINITY;
+    assert_eq!(field(MpcConfig::builder().q_weights(q).build()), "q_weights");
+    let reason = match MpcConfig::builder().mu(-0.1).build() {
+        Err(e) => e.to_string(),
+        Ok(_) => String::new(),
+    };
+    assert_eq!(
+        reason,
+        "invalid configuration: mu must be in (0, 5], got -0.1"
+    );
+    assert_eq!(MpcConfig::builder().build(), Ok(MpcConfig::default()));
+}
+
+#[test]
+fn force_rate_weight_smooths_stance_forces() {
+    let scenario = Scenario::push(10);
+    let rough = solve(MpcConfig::default(), &scenario);
+    let config = MpcConfig::builder().du_weight(1e-4).build().expect("valid");
+    let smooth = solve(config.clone(), &scenario);
+    assert_feasible(&config, &scenario, &smooth, 1e-4);
+    // Σ ‖f_i,k − f_i,k−1‖ over legs in stance at both steps.
+    let rate = |s: &MpcSolution| -> f64 {
+        let mut sum = 0.0;
+        for k in 1..10 {
+            for leg in 0..4 {
+                if scenario.contact[k][leg] && scenario.contact[k - 1][leg] {
+                    sum += (Vector3::from(s.forces[k][leg]) - Vector3::from(s.forces[k - 1][leg]))
+                        .norm();
+                }
+            }
+        }
+        sum
+    };
+    assert!(rate(&smooth) < 0.5 * rate(&rough), "{} vs {}", rate(&smooth), rate(&rough));
+}
+
+#[test]
+fn static_distribution_shares_weight_among_stance_legs() {
+    let f = static_force_distribution(MASS, [true; 4], FLAT);
+    assert!(f.iter().all(|f| (f[2] - MASS * G / 4.0).abs() < 1e-12));
+    let f = static_force_distribution(MASS, [false, true, true, false], FLAT);
+    assert_eq!(f[0], [0.0; 3]);
+    assert!((f[1][2] - MASS * G / 2.0).abs() < 1e-12);
+    assert_eq!(
+        static_force_distribution(MASS, [false; 4], FLAT),
+        [[0.0; 3]; 4]
+    );
+    // A foot under an overhang cannot carry weight.
+    let mut normal = FLAT;
+    normal[0] = [0.0, 0.0, -1.0];
+    let f = static_force_distribution(MASS, [true, true, false, false], normal);
+    assert_eq!(f[0], [0.0; 3]);
+    assert!((f[1][2] - MASS * G).abs() < 1e-12);
+}
+
+#[test]
+fn controller_is_send() {
+    fn assert_send<T: Send>() {}
+    assert_send::<ConvexMpc>();
+}

@@ -1,0 +1,87 @@
+"""The Rust locomotion controller (``envs._core.Controller``) set up from a MuJoCo model and a
+terrain: the model supplies the link inertials, the terrain its height grid and boxes, so the
+controller plans on exactly what the physics simulates.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from envs import LEG_NAMES, _core
+from envs.terrain import Terrain
+
+LINK_BODIES: tuple[str, ...] = ("body",) + tuple(
+    f"{leg}_{link}" for leg in LEG_NAMES for link in ("hip", "uleg", "lleg")
+)
+"""The 13 bodies whose inertials the controller needs, in its order."""
+
+GAITS: tuple[str, ...] = ("stand", "walk", "trot", "pace", "bound", "pronk", "gallop")
+"""Gait names the controller accepts."""
+
+
+def link_inertials(
+    model: mujoco.MjModel,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Masses (13,) [kg], centres of mass (13, 3) [m, link frame] and inertias about them
+    (13, 3, 3) [kg·m², link axes] of :data:`LINK_BODIES`, read from ``model``.
+
+    MuJoCo stores each body's inertia as principal moments in the frame ``body_iquat``; this
+    rotates them back to the link frame: I = R diag(I_p) Rᵀ.
+    """
+    masses = np.zeros(13)
+    coms = np.zeros((13, 3))
+    inertias = np.zeros((13, 3, 3))
+    rot = np.zeros(9)
+    for i, name in enumerate(LINK_BODIES):
+        body = model.body(name)
+        masses[i] = body.mass[0]
+        coms[i] = body.ipos
+        mujoco.mju_quat2Mat(rot, body.iquat)
+        r = rot.reshape(3, 3)
+        inertias[i] = r @ np.diag(body.inertia) @ r.T
+    return masses, coms, inertias
+
+
+def make_controller(
+    model: mujoco.MjModel,
+    terrain: Terrain | None = None,
+    *,
+    gait: str = "trot",
+    mpc_hz: float = 30.0,
+    horizon: int = 10,
+    mu: float = 0.6,
+    swing_height: float = 0.10,
+    q_weights: tuple[float, ...] | None = None,
+    r_weight: float | None = None,
+) -> _core.Controller:
+    """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).
+
+    Raises:
+        ConfigError: an invalid gait name or setting (the message names the field and range).
+    """
+    masses, coms, inertias = link_inertials(model)
+    kwargs: dict[str, object] = {}
+    if terrain is not None:
+        kwargs = {
+            "heights": np.ascontiguousarray(terrain.heights),
+            "origin": (terrain.x_min, terrain.y_min),
+            "spacing": (terrain.dx, terrain.dy),
+            "box_centers": np.ascontiguousarray(terrain.box_centers, dtype=np.float64),
+            "box_half_sizes": np.ascontiguousarray(terrain.box_half_sizes, dtype=np.float64),
+        }
+    return _core.Controller(
+        masses,
+        coms,
+        inertias,
+        **kwargs,  # type: ignore[arg-type]
+        gait=gait,
+        mpc_hz=mpc_hz,
+        horizon=horizon,
+        sim_dt=float(model.opt.timestep),
+        mu=mu,
+        swing_height=swing_height,
+        q_weights=None if q_weights is None else tuple(float(w) for w in q_weights),
+        r_weight=r_weight,
+    )

@@ -1,0 +1,271 @@
+"""``quadgait run``: one robot, one gait, one velocity command, on a terrain; writes metrics and
+plots (and optionally a video) of the run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from envs import LEG_NAMES
+from envs.controller import make_controller
+from envs.errors import ConfigError
+from envs.robot_model import FALL_GEOM_NAMES, build_model, sensor_slices
+from envs.scene import make_terrain, place_robot
+
+NOMINAL_HEIGHT = 0.46
+"""Commanded torso height above the ground [m] (the home pose)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One scripted run (every field is a ``quadgait run`` option)."""
+
+    gait: str = "trot"
+    """Gait name: stand, walk, trot, pace, bound, pronk, gallop."""
+    speed: float = 0.5
+    """Forward velocity command [m/s]."""
+    lateral: float = 0.0
+    """Lateral velocity command [m/s] (+ left)."""
+    yaw_rate: float = 0.0
+    """Yaw-rate command [rad/s]."""
+    terrain: str = "flat"
+    """Terrain preset (or segment kind with ``difficulty``)."""
+    difficulty: float | None = None
+    """Difficulty in [0, 1] for a segment-kind terrain."""
+    duration: float = 10.0
+    """Simulated time [s]."""
+    seed: int = 0
+    """Terrain seed."""
+    mpc_hz: float = 30.0
+    """MPC rate [Hz]."""
+    horizon: int = 10
+    """MPC horizon [steps]."""
+    video: bool = False
+    """Also write an MP4 rendered offscreen."""
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.duration <= 600.0):
+            raise ConfigError(f"duration must be in (0, 600] s, got {self.duration}")
+
+
+def _fallen(model: mujoco.MjModel, data: mujoco.MjData, fall_geoms: set[int]) -> bool:
+    """Torso or knee touching the ground, or the torso tipped past 60°."""
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if c.geom1 in fall_geoms or c.geom2 in fall_geoms:
+            return True
+    up_z = 1.0 - 2.0 * (data.qpos[4] ** 2 + data.qpos[5] ** 2)  # R[2, 2] from the quaternion
+    return bool(up_z < math.cos(math.radians(60.0)))
+
+
+def _euler(quat: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 4) wxyz quaternions → (N, 3) roll, pitch, yaw [rad] (ZYX)."""
+    w, x, y, z = quat.T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.column_stack((roll, pitch, yaw))
+
+
+def run(spec: RunSpec, out: Path) -> dict[str, Any]:
+    """Simulates ``spec`` and writes ``out/metrics.json``, ``out/pose.png``, ``out/forces.png``,
+    ``out/gait.png`` (and ``out/run.mp4`` with ``spec.video``). Returns the metrics."""
+    out.mkdir(parents=True, exist_ok=True)
+    ground = make_terrain(spec.terrain, seed=spec.seed, difficulty=spec.difficulty)
+    model = build_model(ground)
+    data = mujoco.MjData(model)
+    place_robot(model, data, ground)
+    controller = make_controller(
+        model, ground, gait=spec.gait, mpc_hz=spec.mpc_hz, horizon=spec.horizon
+    )
+    sensors = sensor_slices(model)
+    fall_geoms = {model.geom(name).id for name in FALL_GEOM_NAMES}
+    dt = float(model.opt.timestep)
+    steps = round(spec.duration / dt)
+    log_every = 5
+    command = (spec.speed, spec.lateral, spec.yaw_rate, NOMINAL_HEIGHT)
+    t_log, qpos_log, qvel_log, force_cmd, force_meas, contact_plan, contact_meas = (
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+    )
+    frames: list[NDArray[np.uint8]] = []
+    renderer = None
+    if spec.video:
+        from envs.render import offscreen
+
+        renderer_cm = offscreen(model, 640, 360)
+        renderer = renderer_cm.__enter__()
+    fell = False
+    try:
+        for step in tqdm(
+            range(steps), desc=f"{spec.gait} {spec.speed:g} m/s", unit="step", mininterval=1.0
+        ):
+            data.ctrl[:] = controller.step(data.qpos, data.qvel, command)
+            mujoco.mj_step(model, data)
+            if step % log_every == 0:
+                last = controller.last_output()
+                t_log.append(data.time)
+                qpos_log.append(data.qpos.copy())
+                qvel_log.append(data.qvel.copy())
+                force_cmd.append(np.asarray(last["forces"]).copy())
+                contact_plan.append(list(last["contact"]))
+                meas = [data.sensordata[sensors[f"{leg}_foot_force"]] for leg in LEG_NAMES]
+                force_meas.append([-m[1:4] for m in meas])  # sensor: foot on ground
+                contact_meas.append([m[0] > 0 for m in meas])
+            if renderer is not None and step % round(1 / (30 * dt)) == 0:
+                frames.append(renderer.rgb(data))
+            if _fallen(model, data, fall_geoms):
+                fell = True
+                break
+    finally:
+        if renderer is not None:
+            renderer_cm.__exit__(None, None, None)
+    t = np.array(t_log)
+    qpos = np.array(qpos_log)
+    qvel = np.array(qvel_log)
+    metrics = _metrics(spec, controller.stats(), t, qpos, qvel, fell, data.time)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    _plots(
+        out,
+        t,
+        qpos,
+        np.array(force_cmd),
+        np.array(force_meas),
+        np.array(contact_plan),
+        np.array(contact_meas),
+    )
+    if frames:
+        from envs.render import write_mp4
+
+        write_mp4(out / "run.mp4", frames, 30.0)
+    return metrics
+
+
+def _metrics(
+    spec: RunSpec,
+    stats: dict[str, Any],
+    t: NDArray[np.float64],
+    qpos: NDArray[np.float64],
+    qvel: NDArray[np.float64],
+    fell: bool,
+    sim_time: float,
+) -> dict[str, Any]:
+    euler = _euler(qpos[:, 3:7])
+    xy = qpos[:, :2]
+    distance = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+    # Speed error after the 1 s command ramp, in the heading frame.
+    yaw = euler[:, 2]
+    v_fwd = np.cos(yaw) * qvel[:, 0] + np.sin(yaw) * qvel[:, 1]
+    v_lat = -np.sin(yaw) * qvel[:, 0] + np.cos(yaw) * qvel[:, 1]
+    settle = t >= min(1.5, 0.5 * sim_time)
+    err = np.hypot(v_fwd - spec.speed, v_lat - spec.lateral)[settle]
+    solve_us = np.asarray(stats["solve_times_s"]) * 1e6
+    moving = t >= 1.0
+    return {
+        "spec": asdict(spec),
+        "fell": fell,
+        "duration_s": float(sim_time),
+        "distance_m": distance,
+        "mean_speed_mps": float(
+            np.linalg.norm(xy[-1] - xy[moving][0]) / max(t[-1] - t[moving][0], 1e-9)
+        )
+        if moving.any() and t[-1] > t[moving][0]
+        else 0.0,
+        "speed_error_rms_mps": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
+        "max_abs_roll_deg": float(np.degrees(np.abs(euler[:, 0]).max())),
+        "max_abs_pitch_deg": float(np.degrees(np.abs(euler[:, 1]).max())),
+        "mpc_solves": int(stats["mpc_solves"]),
+        "mpc_fallbacks": int(stats["mpc_fallbacks"]),
+        "mpc_solve_us_median": float(np.median(solve_us)) if solve_us.size else float("nan"),
+        "mpc_solve_us_p95": float(np.percentile(solve_us, 95)) if solve_us.size else float("nan"),
+        "max_torque_ratio": float(stats["max_torque_ratio"]),
+    }
+
+
+def _plots(
+    out: Path,
+    t: NDArray[np.float64],
+    qpos: NDArray[np.float64],
+    force_cmd: NDArray[np.float64],
+    force_meas: NDArray[np.float64],
+    contact_plan: NDArray[np.bool_],
+    contact_meas: NDArray[np.bool_],
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    euler = np.degrees(_euler(qpos[:, 3:7]))
+    fig, axes = plt.subplots(2, 3, figsize=(12, 5.5), dpi=100, sharex=True)
+    for ax, y, label in zip(
+        axes.flat,
+        [qpos[:, 0], qpos[:, 1], qpos[:, 2], euler[:, 0], euler[:, 1], euler[:, 2]],
+        ["x [m]", "y [m]", "z [m]", "roll [°]", "pitch [°]", "yaw [°]"],
+        strict=True,
+    ):
+        ax.plot(t, y, lw=1.2)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle("Torso pose")
+    fig.tight_layout()
+    fig.savefig(out / "pose.png")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(4, 1, figsize=(10, 7), dpi=100, sharex=True)
+    for i, (ax, leg) in enumerate(zip(axes, LEG_NAMES, strict=True)):
+        ax.plot(t, force_cmd[:, i, 2], lw=1.0, label="MPC f_z")
+        ax.plot(t, force_meas[:, i, 2], lw=0.8, alpha=0.7, label="measured f_z")
+        ax.set_ylabel(f"{leg} [N]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle("Vertical ground reaction forces")
+    fig.tight_layout()
+    fig.savefig(out / "forces.png")
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(10, 2.8), dpi=100)
+    for i, leg in enumerate(LEG_NAMES):
+        y = 3 - i
+        ax.fill_between(
+            t,
+            y - 0.4,
+            y + 0.0,
+            where=contact_plan[:, i],
+            step="post",
+            color="C0",
+            label="planned stance" if i == 0 else None,
+        )
+        ax.fill_between(
+            t,
+            y + 0.0,
+            y + 0.4,
+            where=contact_meas[:, i],
+            step="post",
+            color="C2",
+            label="measured contact" if i == 0 else None,
+        )
+    ax.set_yticks([3, 2, 1, 0], list(LEG_NAMES))
+    ax.set_xlabel("time [s]")
+    ax.set_title("Gait diagram")
+    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "gait.png")
+    plt.close(fig)
