@@ -1,5 +1,7 @@
 """Type stubs of the native module ``envs._core`` (Rust, pyo3). Checked by mypy.stubtest."""
 
+from typing import Any, final
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -12,14 +14,65 @@ def torque_limits(q: NDArray[np.float64]) -> NDArray[np.float64]: ...
 def knee_torque_limit(q_knee: NDArray[np.float64]) -> NDArray[np.float64]: ...
 def joint_ranges() -> NDArray[np.float64]: ...
 def geometry() -> dict[str, float | tuple[float, float]]: ...
+def composite_body(
+    link_masses: NDArray[np.float64],
+    link_coms: NDArray[np.float64],
+    link_inertias: NDArray[np.float64],
+    q: NDArray[np.float64],
+) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]: ...
+def terrain_height_and_normal(
+    heights: NDArray[np.float64],
+    origin: tuple[float, float],
+    spacing: tuple[float, float],
+    box_centers: NDArray[np.float64],
+    box_half_sizes: NDArray[np.float64],
+    xy: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
+
+@final
+class Controller:
+    def __new__(
+        cls,
+        link_masses: NDArray[np.float64],
+        link_coms: NDArray[np.float64],
+        link_inertias: NDArray[np.float64],
+        heights: NDArray[np.float64] | None = None,
+        origin: tuple[float, float] = ...,
+        spacing: tuple[float, float] = ...,
+        box_centers: NDArray[np.float64] | None = None,
+        box_half_sizes: NDArray[np.float64] | None = None,
+        *,
+        gait: str = "trot",
+        mpc_hz: float = 30.0,
+        horizon: int = 10,
+        sim_dt: float = 0.002,
+        mu: float = 0.6,
+        swing_height: float = 0.1,
+        q_weights: tuple[float, ...] | None = None,
+        r_weight: float | None = None,
+    ) -> Controller: ...
+    def step(
+        self,
+        qpos: NDArray[np.float64],
+        qvel: NDArray[np.float64],
+        command: tuple[float, float, float, float] = ...,
+    ) -> NDArray[np.float64]: ...
+    def request_gait(self, gait: str) -> None: ...
+    @property
+    def gait(self) -> str: ...
+    def stats(self) -> dict[str, Any]: ...
+    def last_output(self) -> dict[str, Any]: ...
 
 __all__ = [
+    "Controller",
     "__version__",
+    "composite_body",
     "foot_jacobians",
     "forward_kinematics",
     "geometry",
     "inverse_kinematics",
     "joint_ranges",
     "knee_torque_limit",
+    "terrain_height_and_normal",
     "torque_limits",
 ]

@@ -22,8 +22,8 @@ def _add_terrain_args(parser: argparse.ArgumentParser) -> None:
         "--terrain",
         default="paper",
         choices=TERRAIN_NAMES,
-        help="terrain preset, or with --difficulty a segment kind (default: %(default)s = the "
-        "paper's 5 m flat → 4 m 20° rough incline → 5 m flat)",
+        help="terrain preset, or with --difficulty a segment kind (default: %(default)s; "
+        "'paper' is the paper's 5 m flat → 4 m 20° rough incline → 5 m flat)",
     )
     parser.add_argument(
         "--difficulty",
@@ -65,6 +65,31 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from envs.run import RunSpec, run
+
+    spec = RunSpec(
+        gait=args.gait,
+        speed=args.speed,
+        lateral=args.lateral,
+        yaw_rate=args.yaw_rate,
+        terrain=args.terrain,
+        difficulty=args.difficulty,
+        duration=args.duration,
+        seed=args.seed,
+        mpc_hz=args.mpc_hz,
+        horizon=args.horizon,
+        video=args.video,
+        mass_model=args.mass_model,
+    )
+    metrics = run(spec, args.out)
+    summary = {k: v for k, v in metrics.items() if k != "spec"}
+    for key, value in summary.items():
+        print(f"  {key:24s} {value}")
+    print(f"wrote {args.out}/metrics.json and plots")
+    return 0
+
+
 def _cmd_bench_physics(args: argparse.Namespace) -> int:
     from training import bench_physics
 
@@ -95,6 +120,28 @@ def build_parser() -> argparse.ArgumentParser:
         "--x", type=float, default=0.0, help="where along the course to place the robot [m]"
     )
     render.set_defaults(func=_cmd_render)
+
+    run = sub.add_parser(
+        "run",
+        help="simulate one gait under a velocity command; write metrics.json and plots",
+        description="Simulate the robot under the Rust MPC controller with one gait and a "
+        "constant velocity command, on a terrain; write OUT/metrics.json, OUT/pose.png, "
+        "OUT/forces.png, OUT/gait.png and, with --video, OUT/run.mp4.",
+    )
+    from envs.controller import GAITS
+
+    run.add_argument("--gait", default="trot", choices=GAITS, help="gait (default: %(default)s)")
+    run.add_argument("--speed", type=float, default=0.5, help="forward velocity [m/s]")
+    run.add_argument("--lateral", type=float, default=0.0, help="lateral velocity [m/s], + left")
+    run.add_argument("--yaw-rate", type=float, default=0.0, help="yaw rate [rad/s], + left")
+    _add_terrain_args(run)
+    run.set_defaults(terrain="flat")
+    run.add_argument("--duration", type=float, default=10.0, help="simulated time [s]")
+    run.add_argument("--mpc-hz", type=float, default=30.0, help="MPC rate [Hz] (paper: 20)")
+    run.add_argument("--horizon", type=int, default=10, help="MPC horizon [steps]")
+    run.add_argument("--out", type=Path, default=Path("out/run"), help="output folder")
+    run.add_argument("--video", action="store_true", help="also write an MP4 (offscreen)")
+    run.set_defaults(func=_cmd_run)
 
     demo = sub.add_parser(
         "demo",

@@ -12,8 +12,9 @@ from numpy.typing import NDArray
 from envs import LEG_NAMES, _core
 from envs.terrain import Terrain
 
-LINK_BODIES: tuple[str, ...] = ("body",) + tuple(
-    f"{leg}_{link}" for leg in LEG_NAMES for link in ("hip", "uleg", "lleg")
+LINK_BODIES: tuple[str, ...] = (
+    "body",
+    *(f"{leg}_{link}" for leg in LEG_NAMES for link in ("hip", "uleg", "lleg")),
 )
 """The 13 bodies whose inertials the controller needs, in its order."""
 
@@ -62,26 +63,35 @@ def make_controller(
         ConfigError: an invalid gait name or setting (the message names the field and range).
     """
     masses, coms, inertias = link_inertials(model)
-    kwargs: dict[str, object] = {}
-    if terrain is not None:
-        kwargs = {
-            "heights": np.ascontiguousarray(terrain.heights),
-            "origin": (terrain.x_min, terrain.y_min),
-            "spacing": (terrain.dx, terrain.dy),
-            "box_centers": np.ascontiguousarray(terrain.box_centers, dtype=np.float64),
-            "box_half_sizes": np.ascontiguousarray(terrain.box_half_sizes, dtype=np.float64),
-        }
+    if terrain is None:
+        return _core.Controller(
+            masses,
+            coms,
+            inertias,
+            gait=gait,
+            mpc_hz=mpc_hz,
+            horizon=horizon,
+            sim_dt=float(model.opt.timestep),
+            mu=mu,
+            swing_height=swing_height,
+            q_weights=q_weights,
+            r_weight=r_weight,
+        )
     return _core.Controller(
         masses,
         coms,
         inertias,
-        **kwargs,  # type: ignore[arg-type]
+        np.ascontiguousarray(terrain.heights),
+        (terrain.x_min, terrain.y_min),
+        (terrain.dx, terrain.dy),
+        np.ascontiguousarray(terrain.box_centers, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(terrain.box_half_sizes, dtype=np.float64).reshape(-1, 3),
         gait=gait,
         mpc_hz=mpc_hz,
         horizon=horizon,
         sim_dt=float(model.opt.timestep),
         mu=mu,
         swing_height=swing_height,
-        q_weights=None if q_weights is None else tuple(float(w) for w in q_weights),
+        q_weights=q_weights,
         r_weight=r_weight,
     )

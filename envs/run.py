@@ -18,7 +18,7 @@ from tqdm import tqdm
 from envs import LEG_NAMES
 from envs.controller import make_controller
 from envs.errors import ConfigError
-from envs.robot_model import FALL_GEOM_NAMES, build_model, sensor_slices
+from envs.robot_model import FALL_GEOM_NAMES, MassModel, build_model, sensor_slices
 from envs.scene import make_terrain, place_robot
 
 NOMINAL_HEIGHT = 0.46
@@ -51,6 +51,8 @@ class RunSpec:
     """MPC horizon [steps]."""
     video: bool = False
     """Also write an MP4 rendered offscreen."""
+    mass_model: MassModel = "published"
+    """Robot mass model: published (32.5 kg) or urdf (50.34 kg)."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.duration <= 600.0):
@@ -80,8 +82,13 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     """Simulates ``spec`` and writes ``out/metrics.json``, ``out/pose.png``, ``out/forces.png``,
     ``out/gait.png`` (and ``out/run.mp4`` with ``spec.video``). Returns the metrics."""
     out.mkdir(parents=True, exist_ok=True)
-    ground = make_terrain(spec.terrain, seed=spec.seed, difficulty=spec.difficulty)
-    model = build_model(ground)
+    # Flat ground is an unbounded plane: a run at speed never walks off its end, and a plane
+    # costs half a heightfield per step.
+    flat = spec.terrain == "flat" and spec.difficulty is None
+    ground = (
+        None if flat else make_terrain(spec.terrain, seed=spec.seed, difficulty=spec.difficulty)
+    )
+    model = build_model(ground, mass_model=spec.mass_model)
     data = mujoco.MjData(model)
     place_robot(model, data, ground)
     controller = make_controller(
@@ -242,12 +249,12 @@ def _plots(
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(10, 2.8), dpi=100)
-    for i, leg in enumerate(LEG_NAMES):
-        y = 3 - i
+    for i in range(len(LEG_NAMES)):
+        row = 3 - i
         ax.fill_between(
             t,
-            y - 0.4,
-            y + 0.0,
+            row - 0.4,
+            row + 0.0,
             where=contact_plan[:, i],
             step="post",
             color="C0",
@@ -255,8 +262,8 @@ def _plots(
         )
         ax.fill_between(
             t,
-            y + 0.0,
-            y + 0.4,
+            row + 0.0,
+            row + 0.4,
             where=contact_meas[:, i],
             step="post",
             color="C2",

@@ -43,7 +43,10 @@ def make_terrain(
 
 
 def place_robot(
-    model: mujoco.MjModel, data: mujoco.MjData, ground: terrain_lib.Terrain, x: float = 0.0
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    ground: terrain_lib.Terrain | None,
+    x: float = 0.0,
 ) -> None:
     """Resets ``data`` to the home keyframe with the torso at ``(x, 0)`` and the feet on the
     ground: the torso sits ``HOME_BASE_HEIGHT`` above the highest ground under the four feet."""
@@ -53,7 +56,8 @@ def place_robot(
     # Home-pose feet sit at x ≈ +0.27 / −0.33 and y = ±0.166 from the torso.
     feet_xy = np.array([[0.27, 0.166], [0.27, -0.166], [-0.33, 0.166], [-0.33, -0.166]])
     feet_xy[:, 0] += x
-    data.qpos[2] = float(ground.height(feet_xy, outside="clamp").max()) + HOME_BASE_HEIGHT
+    floor = 0.0 if ground is None else float(ground.height(feet_xy, outside="clamp").max())
+    data.qpos[2] = floor + HOME_BASE_HEIGHT
     mujoco.mj_forward(model, data)
 
 

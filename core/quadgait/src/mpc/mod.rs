@@ -915,14 +915,15 @@ fn fill(
         qp.set_input_matrix(k, |i, j| -s * b_d[(i, j)]);
         for (leg, leg_rows) in rows.iter().enumerate() {
             let row = layout.friction_row(k, leg);
-            if std::env::var("MPC_B").is_ok() && !stance[leg] {
+            if stance[leg] {
+                qp.set_friction_rows(k, leg, leg_rows);
+                qp.b[row..row + ROWS_PER_LEG - 1].fill(0.0);
+                qp.b[row + ROWS_PER_LEG - 1] = config.f_max / s;
+            } else {
+                // Swing: the rows become `0 ≤ 1`, always strictly satisfied (module docs).
                 qp.set_friction_rows(k, leg, &[[0.0; 3]; ROWS_PER_LEG]);
                 qp.b[row..row + ROWS_PER_LEG].fill(1.0);
-                continue;
             }
-            qp.set_friction_rows(k, leg, leg_rows);
-            qp.b[row..row + ROWS_PER_LEG - 1].fill(0.0);
-            qp.b[row + ROWS_PER_LEG - 1] = if stance[leg] { config.f_max / s } else { 0.0 };
         }
 
         // Cost: −2 Q (x_ref − offset) for the state, −2 r s² ū for the input.
