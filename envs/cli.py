@@ -96,6 +96,12 @@ def _cmd_bench_physics(args: argparse.Namespace) -> int:
     return bench_physics.main(list(args.rest))
 
 
+def _cmd_bench_controller(args: argparse.Namespace) -> int:
+    from training import bench_controller
+
+    return bench_controller.main(list(args.rest))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``quadgait`` argument parser (subcommands: render, demo, bench)."""
     parser = argparse.ArgumentParser(
@@ -158,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     # The benchmark parses its own options (`quadgait bench physics --help`): main() hands it
     # everything after the subcommand.
     bench_sub.add_parser("physics", help="cost and fidelity of the MuJoCo simulation options")
+    bench_sub.add_parser(
+        "controller", help="real-time factor of one simulation with and without the controller"
+    )
     return parser
 
 
@@ -177,6 +186,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if argv[:2] == ["bench", "physics"]:
             args = argparse.Namespace(command="bench", func=_cmd_bench_physics, rest=argv[2:])
+        elif argv[:2] == ["bench", "controller"]:
+            args = argparse.Namespace(command="bench", func=_cmd_bench_controller, rest=argv[2:])
         else:
             args = build_parser().parse_args(argv)
         code: int = args.func(args)

@@ -117,6 +117,9 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
         renderer_cm = offscreen(model, 640, 360)
         renderer = renderer_cm.__enter__()
     fell = False
+    reached_end = False
+    # A course ends: stop a metre before its last edge (beyond it there is no ground).
+    x_end = math.inf if ground is None else ground.x_max - 1.0
     try:
         for step in tqdm(
             range(steps), desc=f"{spec.gait} {spec.speed:g} m/s", unit="step", mininterval=1.0
@@ -138,6 +141,9 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
             if _fallen(model, data, fall_geoms):
                 fell = True
                 break
+            if data.qpos[0] >= x_end:
+                reached_end = True
+                break
     finally:
         if renderer is not None:
             renderer_cm.__exit__(None, None, None)
@@ -145,6 +151,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     qpos = np.array(qpos_log)
     qvel = np.array(qvel_log)
     metrics = _metrics(spec, controller.stats(), t, qpos, qvel, fell, data.time)
+    metrics["reached_end"] = reached_end
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     _plots(
         out,
@@ -180,18 +187,20 @@ def _metrics(
     v_lat = -np.sin(yaw) * qvel[:, 0] + np.cos(yaw) * qvel[:, 1]
     settle = t >= min(1.5, 0.5 * sim_time)
     err = np.hypot(v_fwd - spec.speed, v_lat - spec.lateral)[settle]
+    # Mean speed in the heading frame once the command ramp is over: on a turn it is the speed
+    # along the arc, not the chord.
+    mean_speed = (
+        float(np.hypot(v_fwd[settle].mean(), v_lat[settle].mean())) if settle.any() else 0.0
+    )
+    yaw_rate = np.gradient(np.unwrap(yaw), t) if len(t) > 2 else np.zeros_like(t)
     solve_us = np.asarray(stats["solve_times_s"]) * 1e6
-    moving = t >= 1.0
     return {
         "spec": asdict(spec),
         "fell": fell,
         "duration_s": float(sim_time),
         "distance_m": distance,
-        "mean_speed_mps": float(
-            np.linalg.norm(xy[-1] - xy[moving][0]) / max(t[-1] - t[moving][0], 1e-9)
-        )
-        if moving.any() and t[-1] > t[moving][0]
-        else 0.0,
+        "mean_speed_mps": mean_speed,
+        "mean_yaw_rate_radps": float(yaw_rate[settle].mean()) if settle.any() else 0.0,
         "speed_error_rms_mps": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
         "max_abs_roll_deg": float(np.degrees(np.abs(euler[:, 0]).max())),
         "max_abs_pitch_deg": float(np.degrees(np.abs(euler[:, 1]).max())),

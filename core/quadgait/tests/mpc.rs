@@ -519,3 +519,84 @@ fn controller_is_send() {
     fn assert_send<T: Send>() {}
     assert_send::<ConvexMpc>();
 }
+
+#[test]
+fn tmp_accuracy_probe() {
+    for (tol, eq) in [(1e-6, true), (1e-6, false), (1e-7, true), (1e-8, true), (1e-8, false), (1e-9, true)] {
+        let config = MpcConfig::builder().tolerance(tol).equilibrate(eq).build().unwrap();
+        let scen = [Scenario::standing(10), Scenario::trot(10), Scenario::push(10)];
+        let mut mpc = ConvexMpc::new(config.clone()).unwrap();
+        let mut worst: f64 = 0.0;
+        let mut iters = vec![];
+        for s in &scen {
+            let reused = mpc.solve(&s.problem()).unwrap().clone();
+            let fresh = solve(config.clone(), s);
+            iters.push(fresh.iterations);
+            for (a, b) in reused.forces.iter().zip(&fresh.forces) {
+                for (x, y) in a.as_flattened().iter().zip(b.as_flattened()) {
+                    worst = worst.max((x - y).abs());
+                }
+            }
+        }
+        // compare to a tight reference
+        let tight = solve(MpcConfig::builder().tolerance(1e-11).build().unwrap(), &scen[2]);
+        let loose = solve(config.clone(), &scen[2]);
+        let mut err: f64 = 0.0;
+        for (a, b) in tight.forces.iter().zip(&loose.forces) {
+            for (x, y) in a.as_flattened().iter().zip(b.as_flattened()) {
+                err = err.max((x - y).abs());
+            }
+        }
+        eprintln!("tol {tol:e} eq {eq}: reuse-vs-fresh {worst:.2e} N, push error vs 1e-11: {err:.2e} N, iters {iters:?} tight {} cost {} vs {}", tight.iterations, loose.cost, tight.cost);
+    }
+}
+
+fn bench_like(horizon: usize, phase: usize, push: bool) -> Scenario {
+    let dt = 1.0 / 30.0;
+    let speed = 0.5;
+    let mut s = Scenario::standing(horizon);
+    s.x0[9] = speed;
+    for (k, x) in s.x_ref.iter_mut().enumerate() {
+        *x = s.x0;
+        x[3] = speed * dt * (k + 1) as f64;
+    }
+    if push {
+        s.x0[0] = 0.2;
+        s.x0[6] = 1.0;
+        s.x0[10] = 1.0;
+    }
+    s.contact = (0..horizon).map(|k| if (phase + k) % 10 < 5 { [true, false, false, true] } else { [false, true, true, false] }).collect();
+    s.r_foot = (0..horizon).map(|k| FEET.map(|f| [f[0] - speed * dt * k as f64, f[1], f[2]])).collect();
+    s
+}
+
+#[test]
+fn tmp_iteration_probe() {
+    let tol: f64 = std::env::var("TOL").ok().and_then(|v| v.parse().ok()).unwrap_or(1e-6);
+    let eq = std::env::var("NOEQ").is_err();
+    for push in [false, true] {
+        for n in [10, 16] {
+            let config = MpcConfig::builder().horizon(n).tolerance(tol).equilibrate(eq).build().unwrap();
+            let mut mpc = ConvexMpc::new(config).unwrap();
+            let mut it = 0; let mut mx = 0; let mut act = 0;
+            for ph in 0..10 { let s = bench_like(n, ph, push); let sol = mpc.solve(&s.problem()).unwrap(); it += sol.iterations; mx = mx.max(sol.iterations); act += sol.active_constraints; }
+            eprintln!("probe push {push} N {n}: mean iters {:.1} max {mx} active {:.1}", it as f64 / 10.0, act as f64 / 10.0);
+        }
+    }
+}
+
+#[test]
+fn tmp_error_probe() {
+    let tol: f64 = std::env::var("TOL").ok().and_then(|v| v.parse().ok()).unwrap_or(1e-6);
+    let config = MpcConfig::builder().tolerance(tol).build().unwrap();
+    let mut worst: f64 = 0.0; let mut it = 0;
+    for ph in 0..10 {
+        let s = bench_like(10, ph, true);
+        let a = solve(config.clone(), &s);
+        it += a.iterations;
+        // reference: run with CS unaffected is not possible here; use tight tolerance
+        let b = solve(MpcConfig::builder().tolerance(1e-11).build().unwrap(), &s);
+        for (x, y) in a.forces.iter().zip(&b.forces) { for (p, q) in x.as_flattened().iter().zip(y.as_flattened()) { worst = worst.max((p - q).abs()); } }
+    }
+    eprintln!("errprobe tol {tol:e}: worst force error {worst:.3e} N, mean iters {:.1}", it as f64 / 10.0);
+}

@@ -642,28 +642,7 @@ impl ConvexMpc {
         solver.update_b(&self.qp.b).map_err(rejected)?;
         self.updates += 1;
 
-        if std::env::var("MPC_KKT").is_ok() {
-            use clarabel::algebra::CscMatrix;
-            let (n, m) = (self.qp.a.n, self.qp.a.m);
-            let (mut ii, mut jj, mut vv) = (vec![], vec![], vec![]);
-            let p = &self.qp.p; let a = &self.qp.a;
-            for c in 0..n { for k in p.colptr[c]..p.colptr[c+1] { ii.push(p.rowval[k]); jj.push(c); vv.push(p.nzval[k] + if p.rowval[k]==c {1e-3} else {0.0}); } }
-            for c in 0..n { for k in a.colptr[c]..a.colptr[c+1] { ii.push(c); jj.push(n + a.rowval[k]); vv.push(a.nzval[k]); } }
-            for r in 0..m { ii.push(n+r); jj.push(n+r); vv.push(-1.0); }
-            let kkt = CscMatrix::new_from_triplets(n+m, n+m, ii, jj, vv);
-            let mut signs = vec![1i8; n]; signs.extend(vec![-1i8; m]);
-            let opts = clarabel::qdldl::QDLDLSettingsBuilder::default().Dsigns(signs).amd_dense_scale(1.5).build().unwrap();
-            let mut f = clarabel::qdldl::QDLDLFactorisation::new(&kkt, Some(opts)).unwrap();
-            let t = Instant::now();
-            for _ in 0..1000 { f.refactor().unwrap(); }
-            eprintln!("dim {} nnzA {} nnzL {} refactor {:.2} us", n+m, f.nnzA(), f.nnzL(), t.elapsed().as_secs_f64()*1e3);
-            let mut b = vec![1.0; n+m];
-            let t = Instant::now();
-            for _ in 0..1000 { f.solve(&mut b); }
-            eprintln!("solve {:.2} us", t.elapsed().as_secs_f64()*1e3);
-        }
         solver.solve();
-        if std::env::var("MPC_DEBUG").is_ok() { eprintln!("linsolver {:?} iters {} t {}", solver.info.linsolver, solver.solution.iterations, solver.solution.solve_time); if let Some(t) = &solver.timers { t.print(); } }
         let result = &solver.solution;
         let status = match result.status {
             SolverStatus::Solved => MpcStatus::Solved,
