@@ -58,9 +58,9 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from envs import scene
+    from envs.demo import demo
 
-    for path in scene.demo(Path(args.out), seed=args.seed):
+    for path in demo(Path(args.out), seed=args.seed, video=not args.no_video):
         print(f"wrote {path}")
     return 0
 
@@ -151,10 +151,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser(
         "demo",
-        help="render every terrain type and a short simulation (PNGs, MP4, plots)",
-        description="The demo: the robot on each terrain preset (PNG), and a few seconds of "
-        "simulation on the paper's course (MP4 and a plot of the torso height).",
+        help="render every terrain and trot over the paper's course (PNGs, MP4, plots)",
+        description="The demo: the robot on each terrain preset (PNG), then the MPC controller "
+        "trotting at 0.6 m/s over the paper's course (MP4, plots, metrics.json).",
     )
+    demo.add_argument("--no-video", action="store_true", help="skip the MP4")
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     demo.add_argument("--seed", type=int, default=0, help="terrain seed (default: %(default)s)")
     demo.set_defaults(func=_cmd_demo)

@@ -21,8 +21,31 @@ from numpy.typing import NDArray
 from envs.errors import GL_HELP, RenderError
 
 
+def _use_requested_backend() -> None:
+    """Points MuJoCo's renderer at the backend ``MUJOCO_GL`` names.
+
+    MuJoCo reads ``MUJOCO_GL`` once, when first imported. A script that imports mujoco before
+    quadgait gets GLFW, which needs a display; since quadgait set ``MUJOCO_GL=egl`` (or the user
+    did), switch the renderer's context class to the backend asked for.
+    """
+    from mujoco.rendering.classic import gl_context
+
+    wanted = os.environ.get("MUJOCO_GL", "").lower().strip()
+    current = getattr(gl_context, "GLContext", None)
+    module = getattr(current, "__module__", "")
+    if wanted == "egl" and not module.startswith("mujoco.egl"):
+        from mujoco.egl import GLContext as EglContext
+
+        gl_context.GLContext = EglContext
+    elif wanted == "osmesa" and not module.startswith("mujoco.osmesa"):
+        from mujoco.osmesa import GLContext as OsmesaContext
+
+        gl_context.GLContext = OsmesaContext
+
+
 def _open_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
     try:
+        _use_requested_backend()
         return mujoco.Renderer(model, height=height, width=width)
     except ValueError as exc:
         # MuJoCo refuses frames larger than the model's offscreen buffer: a usage error.
@@ -44,13 +67,19 @@ def default_camera(data: mujoco.MjData, body: str = "body") -> mujoco.MjvCamera:
 
 
 @contextmanager
-def offscreen(model: mujoco.MjModel, width: int = 960, height: int = 540) -> Iterator[Frames]:
+def offscreen(
+    model: mujoco.MjModel, width: int = 960, height: int = 540, *, shadows: bool = True
+) -> Iterator[Frames]:
     """Opens an offscreen renderer for ``model``; yields a :class:`Frames` and closes it after.
+
+    ``shadows=False`` renders about three times faster on a software rasterizer (videos).
 
     Raises:
         RenderError: no GL backend, or a frame larger than the model's offscreen buffer.
     """
     renderer = _open_renderer(model, width, height)
+    if not shadows:
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
     try:
         yield Frames(renderer)
     finally:

@@ -23,6 +23,8 @@ from envs.scene import make_terrain, place_robot
 
 NOMINAL_HEIGHT = 0.46
 """Commanded torso height above the ground [m] (the home pose)."""
+VIDEO_FPS = 25.0
+"""Frame rate of ``run.mp4`` (real time)."""
 
 
 @dataclass(frozen=True)
@@ -114,7 +116,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     if spec.video:
         from envs.render import offscreen
 
-        renderer_cm = offscreen(model, 640, 360)
+        renderer_cm = offscreen(model, 640, 360, shadows=False)
         renderer = renderer_cm.__enter__()
     fell = False
     reached_end = False
@@ -136,7 +138,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
                 meas = [data.sensordata[sensors[f"{leg}_foot_force"]] for leg in LEG_NAMES]
                 force_meas.append([-m[1:4] for m in meas])  # sensor: foot on ground
                 contact_meas.append([m[0] > 0 for m in meas])
-            if renderer is not None and step % round(1 / (30 * dt)) == 0:
+            if renderer is not None and step % round(1 / (VIDEO_FPS * dt)) == 0:
                 frames.append(renderer.rgb(data))
             if _fallen(model, data, fall_geoms):
                 fell = True
@@ -165,7 +167,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     if frames:
         from envs.render import write_mp4
 
-        write_mp4(out / "run.mp4", frames, 30.0)
+        write_mp4(out / "run.mp4", frames, VIDEO_FPS)
     return metrics
 
 

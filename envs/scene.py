@@ -1,21 +1,17 @@
-"""A robot on a terrain, ready to simulate or render: placing it, holding it under a joint PD,
-and the demo that renders every terrain type and a short simulation.
-"""
+"""A robot on a terrain, ready to simulate or render: building the terrain by name, placing the
+robot on it, and rendering it."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import mujoco
 import numpy as np
-from numpy.typing import NDArray
-from tqdm import tqdm
 
 from envs import terrain as terrain_lib
 from envs.errors import ConfigError
-from envs.render import default_camera, offscreen, write_mp4, write_png
-from envs.robot_model import HOME_BASE_HEIGHT, HOME_JOINT_POS, MassModel, build_model, joint_pd
+from envs.render import default_camera, offscreen, write_png
+from envs.robot_model import HOME_BASE_HEIGHT, MassModel, build_model
 
 TERRAIN_NAMES: tuple[str, ...] = tuple(
     sorted(set(terrain_lib.PRESET_NAMES) | set(terrain_lib.SEGMENT_KINDS))
@@ -94,73 +90,3 @@ def _course_camera(data: mujoco.MjData) -> mujoco.MjvCamera:
     camera.azimuth = 120.0
     camera.elevation = -22.0
     return camera
-
-
-def demo(out: Path, *, seed: int = 0, seconds: float = 3.0) -> list[Path]:
-    """The demo: a PNG of the robot on each terrain preset, then ``seconds`` of the robot
-    standing under a joint PD on the paper's course (MP4, a PNG plot of the torso height and a
-    JSON summary). Returns the written paths."""
-    out.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    for name in tqdm(terrain_lib.PRESET_NAMES, desc="rendering terrains", unit="terrain"):
-        written.append(
-            render_robot_on_terrain(out / f"terrain_{name}.png", terrain_name=name, seed=seed)
-        )
-    written.extend(_stand_on_course(out, seed=seed, seconds=seconds))
-    return written
-
-
-def _stand_on_course(out: Path, *, seed: int, seconds: float) -> list[Path]:
-    ground = make_terrain("paper", seed=seed)
-    model = build_model(ground)
-    data = mujoco.MjData(model)
-    place_robot(model, data, ground)
-    fps = 30.0
-    steps = round(seconds / model.opt.timestep)
-    frame_every = max(1, round(1.0 / (fps * model.opt.timestep)))
-    times, heights, frames = [], [], []
-    with offscreen(model, 640, 360) as renderer:
-        for step in tqdm(range(steps), desc="simulating", unit="step", mininterval=0.5):
-            data.ctrl[:] = joint_pd(data, HOME_JOINT_POS)
-            mujoco.mj_step(model, data)
-            times.append(data.time)
-            heights.append(float(data.qpos[2]))
-            if step % frame_every == 0:
-                frames.append(renderer.rgb(data))
-    video = write_mp4(out / "stand_paper_course.mp4", frames, fps)
-    plot = _plot_height(out / "stand_paper_course_height.png", np.array(times), np.array(heights))
-    summary = out / "stand_paper_course.json"
-    summary.write_text(
-        json.dumps(
-            {
-                "terrain": "paper",
-                "seed": seed,
-                "duration_s": seconds,
-                "timestep_s": model.opt.timestep,
-                "initial_height_m": heights[0],
-                "final_height_m": heights[-1],
-                "max_height_change_m": float(np.abs(np.array(heights) - heights[0]).max()),
-            },
-            indent=2,
-        )
-        + "\n"
-    )
-    return [video, plot, summary]
-
-
-def _plot_height(path: Path, t: NDArray[np.float64], z: NDArray[np.float64]) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 3.2), dpi=110)
-    ax.plot(t, z, lw=1.5)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("torso height z [m]")
-    ax.set_title("Standing under joint PD on the paper's course")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path

@@ -82,3 +82,24 @@ def test_a_missing_gl_library_is_a_render_error(tmp_path: Path) -> None:
     # Depending on the PyOpenGL version, MuJoCo fails on import or when the renderer opens.
     assert "MUJOCO_GL=osmesa" in result.stderr and "apt-get install" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+@pytest.mark.render
+def test_rendering_works_when_mujoco_was_imported_first(tmp_path: Path) -> None:
+    out = tmp_path / "first.png"
+    code = (
+        "import mujoco\n"  # before envs: MuJoCo has picked GLFW, which needs a display
+        "from envs.scene import render_robot_on_terrain\n"
+        f"render_robot_on_terrain({str(out)!r}, terrain_name='flat', width=160, height=90)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    result = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    assert iio.imread(out).shape == (90, 160, 3)

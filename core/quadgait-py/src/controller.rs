@@ -163,6 +163,8 @@ impl PyController {
             .mu(mu)
             .q_weights(q_weights.unwrap_or(defaults.mpc.q_weights()))
             .r_weight(r_weight.unwrap_or(defaults.mpc.r_weight()))
+            .f_max(defaults.mpc.f_max())
+            .du_weight(defaults.mpc.du_weight())
             .build()
             .map_err(|e| fail(e.into()))?;
         let config = ControllerConfig {
@@ -239,7 +241,8 @@ impl PyController {
         Ok(d)
     }
 
-    /// The last step's commanded forces (4, 3) [N, world] and planned contacts (4,).
+    /// The last step's commanded forces (4, 3) [N, world], planned contacts (4,), joint torques
+    /// (12,) [N·m] after (`tau`) and before (`tau_requested`) saturation.
     fn last_output<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let out = self.inner.last_output();
         let d = PyDict::new(py);
@@ -247,6 +250,10 @@ impl PyController {
         d.set_item("forces", forces.into_pyarray(py).reshape([4, 3])?)?;
         d.set_item("contact", out.contact.to_vec())?;
         d.set_item("tau", out.tau.to_vec().into_pyarray(py))?;
+        d.set_item(
+            "tau_requested",
+            out.tau_requested.to_vec().into_pyarray(py),
+        )?;
         Ok(d)
     }
 }

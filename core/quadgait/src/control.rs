@@ -54,10 +54,85 @@ pub const SPOT_Q_WEIGHTS: [f64; 12] = [
     20.0, 20.0, 10.0, 5.0, 5.0, 100.0, 0.5, 0.5, 0.5, 2.0, 2.0, 2.0,
 ];
 
+/// Controller settings that depend on the gait (see [`GaitTuning::for_gait`]). `None` fields
+/// take the [`ControllerConfig`] value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GaitTuning {
+    /// MPC state weights (roll, pitch, yaw, x, y, z, ω, v), units as
+    /// [`MpcConfig::q_weights`]; `None`: `ControllerConfig::mpc`'s.
+    pub q_weights: Option<[f64; 12]>,
+    /// Swing apex height above the higher end point [m]; `None`: `ControllerConfig::swing_height`.
+    pub swing_height: Option<f64>,
+    /// Lateral shift of every foothold towards the body's mid-plane [m] (0: under the hip
+    /// pitch joint).
+    pub foothold_inset: f64,
+    /// Factor on the foothold's capture-point gain `sqrt(h / g)`; `None`:
+    /// `ControllerConfig::foothold`'s.
+    pub capture_gain_scale: Option<f64>,
+}
+
+impl GaitTuning {
+    /// The default tuning of `gait` for a Spot-class robot.
+    #[must_use]
+    pub fn for_gait(gait: Gait) -> Self {
+        let base = Self {
+            q_weights: None,
+            swing_height: None,
+            foothold_inset: 0.0,
+            capture_gain_scale: None,
+        };
+        dev_tuning(gait, base)
+    }
+}
+
+// TEMPORARY development hooks (QG_* environment variables); removed before hand-off.
+fn dev_f(name: &str) -> Option<f64> {
+    std::env::var(name).ok().and_then(|v| v.parse().ok())
+}
+fn dev_v<const N: usize>(name: &str) -> Option<[f64; N]> {
+    let v: Vec<f64> = std::env::var(name)
+        .ok()?
+        .split(',')
+        .filter_map(|x| x.trim().parse().ok())
+        .collect();
+    v.try_into().ok()
+}
+fn dev_tuning(gait: Gait, mut t: GaitTuning) -> GaitTuning {
+    if std::env::var("QG_GAIT").ok().as_deref() != Some(gait.name()) {
+        return t;
+    }
+    if let Some(v) = dev_v::<12>("QG_Q") {
+        t.q_weights = Some(v);
+    }
+    if let Some(v) = dev_f("QG_SWING_H") {
+        t.swing_height = Some(v);
+    }
+    if let Some(v) = dev_f("QG_INSET") {
+        t.foothold_inset = v;
+    }
+    if let Some(v) = dev_f("QG_CAPTURE") {
+        t.capture_gain_scale = Some(v);
+    }
+    t
+}
+fn dev_params(gait: Gait) -> GaitParams {
+    let mut p = GaitParams::for_gait(gait);
+    if std::env::var("QG_GAIT").ok().as_deref() == Some(gait.name()) {
+        if let Some(v) = dev_f("QG_PERIOD") {
+            p.period = v;
+        }
+        if let Some(v) = dev_f("QG_DUTY") {
+            p.duty = v;
+        }
+    }
+    p
+}
+
 impl Default for ControllerConfig {
     fn default() -> Self {
         let mpc = MpcConfig::builder()
             .q_weights(SPOT_Q_WEIGHTS)
+            .f_max(dev_f("QG_FMAX").unwrap_or(600.0))
             .build()
             .unwrap_or_default();
         Self {
@@ -136,6 +211,9 @@ struct ForcePlan {
 pub struct StepOutput {
     /// Joint torques [N·m], saturated.
     pub tau: [f64; 12],
+    /// Joint torques [N·m] before saturation (what the controller asked for; `tau` is this
+    /// clamped at the limits), for diagnosing which joint runs out of torque in which phase.
+    pub tau_requested: [f64; 12],
     /// Commanded ground reaction force per leg, world frame [N] (zero in swing).
     pub forces: [[f64; 3]; 4],
     /// Planned contact per leg.
@@ -150,6 +228,11 @@ pub struct Controller {
     mass: MassProperties,
     terrain: TerrainMap,
     scheduler: GaitScheduler,
+    /// The tuning in force and the gait it belongs to (updated when the scheduler switches).
+    tuning: GaitTuning,
+    tuned_gait: Gait,
+    /// Foothold settings of the current gait (the config's with the tuning's capture gain).
+    foothold_config: FootholdConfig,
     mpc: ConvexMpc,
     plan: Option<ForcePlan>,
     swing: [Option<SwingTrajectory>; 4],
@@ -174,8 +257,27 @@ impl Controller {
     ) -> Result<Self> {
         config.validate()?;
         let mass = mass.validated()?;
-        let scheduler = GaitScheduler::new(gait, GaitParams::for_gait(gait))?;
-        let mpc = ConvexMpc::new(config.mpc.clone())?;
+        let mut scheduler = GaitScheduler::new(gait, dev_params(gait))?;
+        // A gait started from rest begins where its first legs lift off; if that instant has no
+        // foot on the ground (pronk), start at the next touchdown instead: from rest there is no
+        // vertical velocity to fly with, and a flight from standing is a free fall of the whole
+        // swing time (0.2 s, 20 cm) onto folded knees.
+        if !scheduler.contacts().iter().any(|&c| c) {
+            let wait = Leg::ALL
+                .iter()
+                .filter_map(|&leg| scheduler.time_to_touchdown(leg))
+                .fold(f64::INFINITY, f64::min);
+            if wait.is_finite() && wait > 0.0 {
+                scheduler.advance(wait + 1e-9)?;
+            }
+        }
+        let mut mpc = ConvexMpc::new(config.mpc.clone())?;
+        let tuning = GaitTuning::for_gait(gait);
+        mpc.set_weights(
+            tuning.q_weights.unwrap_or(config.mpc.q_weights()),
+            config.mpc.r_weight(),
+        )?;
+        let foothold_config = foothold_config_for(&config.foothold, &tuning)?;
         // The MPC runs every k physics steps, k the nearest whole number to dt_mpc / dt_sim.
         let steps_per_solve = ((config.mpc.dt() / config.sim_dt).round() as usize).max(1);
         Ok(Self {
@@ -183,6 +285,9 @@ impl Controller {
             mass,
             terrain,
             scheduler,
+            tuning,
+            tuned_gait: gait,
+            foothold_config,
             mpc,
             plan: None,
             swing: [None, None, None, None],
@@ -219,7 +324,7 @@ impl Controller {
     /// # Errors
     /// [`Error::InvalidConfig`] for invalid gait parameters.
     pub fn request_gait(&mut self, gait: Gait) -> Result<()> {
-        self.scheduler.request(gait, GaitParams::for_gait(gait))
+        self.scheduler.request(gait, dev_params(gait))
     }
 
     /// One physics step: torques [N·m] for `state` under `command`.
@@ -248,6 +353,9 @@ impl Controller {
         // Gait: contacts now, lift-offs start swing trajectories.
         let was_contact = self.scheduler.contacts();
         self.scheduler.advance(self.config.sim_dt)?;
+        if self.scheduler.current() != self.tuned_gait {
+            self.retune(self.scheduler.current())?;
+        }
         let contact = self.scheduler.contacts();
         let body = self.mass.composite(&self.geometry, &state.q);
         let com_world = p_base + r_world_body * body.com_body;
@@ -268,7 +376,7 @@ impl Controller {
                     *slot = Some(SwingTrajectory::new(
                         p_foot_world[i],
                         target,
-                        self.config.swing_height,
+                        self.tuning.swing_height.unwrap_or(self.config.swing_height),
                         duration,
                     )?);
                 }
@@ -314,14 +422,29 @@ impl Controller {
                     .leg_gravity_torques(&self.geometry, leg, leg_q(&state.q, leg), g_body);
             tau[3 * i..3 * i + 3].copy_from_slice(leg_tau.as_slice());
         }
+        let tau_requested = tau;
         let tau = self.saturate(tau, &state.q)?;
         self.time += self.config.sim_dt;
         self.last = StepOutput {
             tau,
+            tau_requested,
             forces,
             contact,
         };
         Ok(tau)
+    }
+
+    /// Switches the gait-dependent settings to `gait`'s tuning.
+    fn retune(&mut self, gait: Gait) -> Result<()> {
+        let tuning = GaitTuning::for_gait(gait);
+        self.mpc.set_weights(
+            tuning.q_weights.unwrap_or(self.config.mpc.q_weights()),
+            self.config.mpc.r_weight(),
+        )?;
+        self.foothold_config = foothold_config_for(&self.config.foothold, &tuning)?;
+        self.tuning = tuning;
+        self.tuned_gait = gait;
+        Ok(())
     }
 
     fn ramp_command(&mut self, target: &Command) {
@@ -355,7 +478,8 @@ impl Controller {
         r_world_body: &Matrix3<f64>,
     ) -> Result<Vector3<f64>> {
         let p_base = Vector3::from(state.p_base_world);
-        let hip_world = p_base + r_world_body * nominal_hip_body(&self.geometry, leg);
+        let inset = Vector3::new(0.0, -leg.side_sign() * self.tuning.foothold_inset, 0.0);
+        let hip_world = p_base + r_world_body * (nominal_hip_body(&self.geometry, leg) + inset);
         let yaw = state.euler()[2];
         let (s, c) = yaw.sin_cos();
         let v_cmd_world = Vector3::new(
@@ -377,7 +501,7 @@ impl Controller {
             stance_duration: self.scheduler.stance_duration(),
             height: self.command.height,
         };
-        let foothold = plan_foothold(&self.config.foothold, &query, &terrain)?;
+        let foothold = plan_foothold(&self.foothold_config, &query, &terrain)?;
         // The planner returns the ground point; the foot centre sits one radius along the normal.
         Ok(foothold.position + self.geometry.foot_radius * foothold.normal)
     }
@@ -556,6 +680,19 @@ impl Controller {
             }
         }
         Ok(tau)
+    }
+}
+
+/// `base` with the capture-point gain of `tuning`, if it sets one.
+fn foothold_config_for(base: &FootholdConfig, tuning: &GaitTuning) -> Result<FootholdConfig> {
+    match tuning.capture_gain_scale {
+        Some(scale) => FootholdConfig::builder()
+            .workspace_radius(base.workspace_radius())
+            .gravity(base.gravity())
+            .yaw_gain(base.yaw_gain())
+            .capture_gain_scale(scale)
+            .build(),
+        None => Ok(*base),
     }
 }
 

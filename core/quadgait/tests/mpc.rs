@@ -106,7 +106,10 @@ fn assert_feasible(config: &MpcConfig, scenario: &Scenario, solution: &MpcSoluti
             let t2 = n.cross(&t1);
             let fn_ = f.dot(&n);
             assert!(fn_ >= -tol, "step {k} leg {leg}: f·n = {fn_}");
-            assert!(fn_ <= config.f_max() + tol, "step {k} leg {leg}: f·n = {fn_}");
+            assert!(
+                fn_ <= config.f_max() + tol,
+                "step {k} leg {leg}: f·n = {fn_}"
+            );
             for t in [t1, t2] {
                 let ft = f.dot(&t).abs();
                 assert!(
@@ -129,7 +132,11 @@ fn standing_carries_the_weight_symmetrically() {
     let weight = MASS * G;
     for (k, forces) in solution.forces.iter().enumerate() {
         let sum = total(forces);
-        assert!((sum.z - weight).abs() < 0.01 * weight, "step {k}: Σfz = {}", sum.z);
+        assert!(
+            (sum.z - weight).abs() < 0.01 * weight,
+            "step {k}: Σfz = {}",
+            sum.z
+        );
         for f in forces {
             assert!((f[2] - weight / 4.0).abs() < 1e-3 * weight, "{forces:?}");
             assert!(f[0].abs() < 1e-3 * weight && f[1].abs() < 1e-3 * weight);
@@ -160,7 +167,11 @@ fn trot_gives_zero_swing_forces_inside_the_pyramid() {
 fn sloped_terrain_and_tight_friction_respect_the_rotated_pyramid() {
     // 15° slope about the x axis, μ = 0.3 and f_max = 200 N: the pyramid is about the tilted
     // normal, and the weight along +z must be split into normal and tangential parts.
-    let config = MpcConfig::builder().mu(0.3).f_max(200.0).build().expect("valid");
+    let config = MpcConfig::builder()
+        .mu(0.3)
+        .f_max(200.0)
+        .build()
+        .expect("valid");
     let mut scenario = Scenario::push(10);
     let (s, c) = 15f64.to_radians().sin_cos();
     scenario.normal = [[0.0, -s, c]; 4];
@@ -184,7 +195,11 @@ fn higher_reference_pushes_harder() {
     let fz0 = total(&solution.forces[0]).z;
     assert!(fz0 > MASS * G * 1.01, "Σfz = {fz0}");
     // The predicted height rises towards the reference.
-    assert!(solution.states[9][5] > 0.44 + 0.01, "{:?}", solution.states[9]);
+    assert!(
+        solution.states[9][5] > 0.44 + 0.01,
+        "{:?}",
+        solution.states[9]
+    );
 }
 
 #[test]
@@ -192,7 +207,6 @@ fn push_recovery_solves_with_active_friction_and_moves_towards_the_reference() {
     let config = MpcConfig::default();
     let scenario = Scenario::push(10);
     let solution = solve(config.clone(), &scenario);
-    { let mut m = ConvexMpc::new(config.clone()).unwrap(); for _ in 0..200 { m.solve(&scenario.problem()).unwrap(); } }
     assert_feasible(&config, &scenario, &solution, 1e-4);
     assert!(
         solution.active_constraints >= 2,
@@ -228,9 +242,18 @@ fn predicted_states_follow_the_discrete_model() {
     }
 }
 
+/// Largest force difference between two plans [N].
+fn max_force_difference(a: &MpcSolution, b: &MpcSolution) -> f64 {
+    a.forces
+        .iter()
+        .zip(&b.forces)
+        .flat_map(|(a, b)| a.as_flattened().iter().zip(b.as_flattened()))
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max)
+}
+
 #[test]
 fn solver_is_built_once_and_matches_fresh_solves() {
-    let config = MpcConfig::default();
     let mut scenarios = vec![
         Scenario::standing(10),
         Scenario::trot(10),
@@ -244,29 +267,50 @@ fn solver_is_built_once_and_matches_fresh_solves() {
     scenarios.push(shifted);
     scenarios.push(Scenario::standing(10));
 
-    let mut mpc = ConvexMpc::new(config.clone()).expect("valid");
-    for (i, scenario) in scenarios.iter().enumerate() {
-        let reused = mpc.solve(&scenario.problem()).expect("solves").clone();
-        let fresh = solve(config.clone(), scenario);
-        let diff = reused
-            .forces
-            .iter()
-            .zip(&fresh.forces)
-            .flat_map(|(a, b)| a.as_flattened().iter().zip(b.as_flattened()))
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
-        // The solvers differ only in the equilibration (fixed at build time); both converge to
-        // the unique optimum within the tolerance. 1e-6 relative to the weight.
-        assert!(diff < 1e-6 * MASS * G, "scenario {i}: max |Δf| = {diff} N");
+    let weight = MASS * G;
+    // (config, allowed |Δf| [N]). The reused solver keeps the equilibration of the first
+    // problem it saw, a fresh one equilibrates on its own, so they agree to the solver
+    // tolerance; without equilibration the numbers clarabel sees are identical, and so are the
+    // plans.
+    let cases = [
+        (MpcConfig::default(), 5e-4 * weight),
+        (
+            MpcConfig::builder().tolerance(1e-9).build().expect("valid"),
+            1e-6 * weight,
+        ),
+        (
+            MpcConfig::builder()
+                .equilibrate(false)
+                .build()
+                .expect("valid"),
+            0.0,
+        ),
+    ];
+    for (config, allowed) in cases {
+        let mut mpc = ConvexMpc::new(config.clone()).expect("valid");
+        for (i, scenario) in scenarios.iter().enumerate() {
+            let reused = mpc.solve(&scenario.problem()).expect("solves").clone();
+            let fresh = solve(config.clone(), scenario);
+            let diff = max_force_difference(&reused, &fresh);
+            assert!(
+                diff <= allowed,
+                "tolerance {}, equilibrate {}, scenario {i}: max |Δf| = {diff} N",
+                config.tolerance(),
+                config.equilibrate()
+            );
+            assert_feasible(&config, scenario, &reused, 1e-4);
+        }
+        assert_eq!(mpc.solver_builds(), 1);
+        assert_eq!(mpc.solver_updates(), scenarios.len() as u64);
     }
-    assert_eq!(mpc.solver_builds(), 1);
-    assert_eq!(mpc.solver_updates(), scenarios.len() as u64);
 }
 
 #[test]
 fn set_weights_updates_the_hessian_in_place() {
+    // Without equilibration a solver updated in place sees exactly the numbers a fresh one does.
+    let base = MpcConfig::builder().equilibrate(false);
     let scenario = Scenario::push(10);
-    let mut mpc = ConvexMpc::new(MpcConfig::default()).expect("valid");
+    let mut mpc = ConvexMpc::new(base.clone().build().expect("valid")).expect("valid");
     let before = mpc.solve(&scenario.problem()).expect("solves").clone();
     let mut q = MpcConfig::default().q_weights();
     q[10] *= 20.0; // care much more about lateral velocity
@@ -274,16 +318,9 @@ fn set_weights_updates_the_hessian_in_place() {
     let after = mpc.solve(&scenario.problem()).expect("solves").clone();
     assert_eq!(mpc.solver_builds(), 1);
     assert_eq!(mpc.config().q_weights(), q);
-    let fresh = solve(
-        MpcConfig::builder().q_weights(q).build().expect("valid"),
-        &scenario,
-    );
+    let fresh = solve(base.q_weights(q).build().expect("valid"), &scenario);
     assert!(total(&after.forces[0]).y < total(&before.forces[0]).y - 1.0);
-    for (a, b) in after.forces.iter().zip(&fresh.forces) {
-        for (x, y) in a.as_flattened().iter().zip(b.as_flattened()) {
-            assert!((x - y).abs() < 1e-6 * MASS * G);
-        }
-    }
+    assert_eq!(max_force_difference(&after, &fresh), 0.0);
     // A bad weight is refused and the old ones are kept.
     let mut bad = q;
     bad[0] = -1.0;
@@ -306,7 +343,8 @@ fn set_weights_updates_the_hessian_in_place() {
 
 #[test]
 fn plan_is_invariant_to_yaw_and_world_position() {
-    let config = MpcConfig::default();
+    // Tight tolerance: the two solves are equilibrated differently, so they agree only to it.
+    let config = MpcConfig::builder().tolerance(1e-9).build().expect("valid");
     let base = Scenario::push(10);
     let reference = solve(config.clone(), &base);
 
@@ -453,14 +491,29 @@ fn config_is_validated_field_by_field() {
     assert_eq!(field(MpcConfig::builder().horizon(0).build()), "horizon");
     assert_eq!(field(MpcConfig::builder().dt(0.0).build()), "dt");
     assert_eq!(field(MpcConfig::builder().f_max(-1.0).build()), "f_max");
-    assert_eq!(field(MpcConfig::builder().r_weight(0.0).build()), "r_weight");
-    assert_eq!(field(MpcConfig::builder().du_weight(-1.0).build()), "du_weight");
+    assert_eq!(
+        field(MpcConfig::builder().r_weight(0.0).build()),
+        "r_weight"
+    );
+    assert_eq!(
+        field(MpcConfig::builder().du_weight(-1.0).build()),
+        "du_weight"
+    );
     assert_eq!(field(MpcConfig::builder().max_iter(0).build()), "max_iter");
-    assert_eq!(field(MpcConfig::builder().tolerance(1.0).build()), "tolerance");
-    assert_eq!(field(MpcConfig::builder().force_scale(0.0).build()), "force_scale");
+    assert_eq!(
+        field(MpcConfig::builder().tolerance(1.0).build()),
+        "tolerance"
+    );
+    assert_eq!(
+        field(MpcConfig::builder().force_scale(0.0).build()),
+        "force_scale"
+    );
     let mut q = [1.0; 12];
     q[4] = f64::INFINITY;
-    assert_eq!(field(MpcConfig::builder().q_weights(q).build()), "q_weights");
+    assert_eq!(
+        field(MpcConfig::builder().q_weights(q).build()),
+        "q_weights"
+    );
     let reason = match MpcConfig::builder().mu(-0.1).build() {
         Err(e) => e.to_string(),
         Ok(_) => String::new(),
@@ -492,7 +545,12 @@ fn force_rate_weight_smooths_stance_forces() {
         }
         sum
     };
-    assert!(rate(&smooth) < 0.5 * rate(&rough), "{} vs {}", rate(&smooth), rate(&rough));
+    assert!(
+        rate(&smooth) < 0.5 * rate(&rough),
+        "{} vs {}",
+        rate(&smooth),
+        rate(&rough)
+    );
 }
 
 #[test]
@@ -518,85 +576,4 @@ fn static_distribution_shares_weight_among_stance_legs() {
 fn controller_is_send() {
     fn assert_send<T: Send>() {}
     assert_send::<ConvexMpc>();
-}
-
-#[test]
-fn tmp_accuracy_probe() {
-    for (tol, eq) in [(1e-6, true), (1e-6, false), (1e-7, true), (1e-8, true), (1e-8, false), (1e-9, true)] {
-        let config = MpcConfig::builder().tolerance(tol).equilibrate(eq).build().unwrap();
-        let scen = [Scenario::standing(10), Scenario::trot(10), Scenario::push(10)];
-        let mut mpc = ConvexMpc::new(config.clone()).unwrap();
-        let mut worst: f64 = 0.0;
-        let mut iters = vec![];
-        for s in &scen {
-            let reused = mpc.solve(&s.problem()).unwrap().clone();
-            let fresh = solve(config.clone(), s);
-            iters.push(fresh.iterations);
-            for (a, b) in reused.forces.iter().zip(&fresh.forces) {
-                for (x, y) in a.as_flattened().iter().zip(b.as_flattened()) {
-                    worst = worst.max((x - y).abs());
-                }
-            }
-        }
-        // compare to a tight reference
-        let tight = solve(MpcConfig::builder().tolerance(1e-11).build().unwrap(), &scen[2]);
-        let loose = solve(config.clone(), &scen[2]);
-        let mut err: f64 = 0.0;
-        for (a, b) in tight.forces.iter().zip(&loose.forces) {
-            for (x, y) in a.as_flattened().iter().zip(b.as_flattened()) {
-                err = err.max((x - y).abs());
-            }
-        }
-        eprintln!("tol {tol:e} eq {eq}: reuse-vs-fresh {worst:.2e} N, push error vs 1e-11: {err:.2e} N, iters {iters:?} tight {} cost {} vs {}", tight.iterations, loose.cost, tight.cost);
-    }
-}
-
-fn bench_like(horizon: usize, phase: usize, push: bool) -> Scenario {
-    let dt = 1.0 / 30.0;
-    let speed = 0.5;
-    let mut s = Scenario::standing(horizon);
-    s.x0[9] = speed;
-    for (k, x) in s.x_ref.iter_mut().enumerate() {
-        *x = s.x0;
-        x[3] = speed * dt * (k + 1) as f64;
-    }
-    if push {
-        s.x0[0] = 0.2;
-        s.x0[6] = 1.0;
-        s.x0[10] = 1.0;
-    }
-    s.contact = (0..horizon).map(|k| if (phase + k) % 10 < 5 { [true, false, false, true] } else { [false, true, true, false] }).collect();
-    s.r_foot = (0..horizon).map(|k| FEET.map(|f| [f[0] - speed * dt * k as f64, f[1], f[2]])).collect();
-    s
-}
-
-#[test]
-fn tmp_iteration_probe() {
-    let tol: f64 = std::env::var("TOL").ok().and_then(|v| v.parse().ok()).unwrap_or(1e-6);
-    let eq = std::env::var("NOEQ").is_err();
-    for push in [false, true] {
-        for n in [10, 16] {
-            let config = MpcConfig::builder().horizon(n).tolerance(tol).equilibrate(eq).build().unwrap();
-            let mut mpc = ConvexMpc::new(config).unwrap();
-            let mut it = 0; let mut mx = 0; let mut act = 0;
-            for ph in 0..10 { let s = bench_like(n, ph, push); let sol = mpc.solve(&s.problem()).unwrap(); it += sol.iterations; mx = mx.max(sol.iterations); act += sol.active_constraints; }
-            eprintln!("probe push {push} N {n}: mean iters {:.1} max {mx} active {:.1}", it as f64 / 10.0, act as f64 / 10.0);
-        }
-    }
-}
-
-#[test]
-fn tmp_error_probe() {
-    let tol: f64 = std::env::var("TOL").ok().and_then(|v| v.parse().ok()).unwrap_or(1e-6);
-    let config = MpcConfig::builder().tolerance(tol).build().unwrap();
-    let mut worst: f64 = 0.0; let mut it = 0;
-    for ph in 0..10 {
-        let s = bench_like(10, ph, true);
-        let a = solve(config.clone(), &s);
-        it += a.iterations;
-        // reference: run with CS unaffected is not possible here; use tight tolerance
-        let b = solve(MpcConfig::builder().tolerance(1e-11).build().unwrap(), &s);
-        for (x, y) in a.forces.iter().zip(&b.forces) { for (p, q) in x.as_flattened().iter().zip(y.as_flattened()) { worst = worst.max((p - q).abs()); } }
-    }
-    eprintln!("errprobe tol {tol:e}: worst force error {worst:.3e} N, mean iters {:.1}", it as f64 / 10.0);
 }

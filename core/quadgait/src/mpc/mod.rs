@@ -10,40 +10,75 @@
 //!
 //! Model: the 13-state single-rigid-body model of [`srb`], discretised exactly (zero-order hold)
 //! about the linearisation yaw, with a per-step input matrix `B_d,k = Γ B_k` (feet and contacts
-//! change along the horizon).
+//! change along the horizon). The one matrix exponential is taken when the MPC is made (at yaw
+//! 0) and rotated to each cycle's yaw ([`srb::ZeroOrderHold::rotated`], exact): the 26 × 26
+//! exponential costs about 40 µs, the rotation a few.
 //!
 //! QP (sparse: states and inputs are both decision variables, the dynamics are equalities):
 //!
 //! ```text
-//! min  Σ_{k=1..N} (x_k − x_ref,k)ᵀ Q (x_k − x_ref,k) + Σ_{k=0..N−1} r ‖f_k − f̄_k‖² + d ‖f_k − f_{k−1}‖²
-//! s.t. x_{k+1} = A_d x_k + B_d,k f_k                         (k = 0..N−1, x_0 given)
-//!      |f_i·t1| ≤ μ f_i·n_i,  |f_i·t2| ≤ μ f_i·n_i,  0 ≤ f_i·n_i ≤ f_max   (stance legs)
-//!      f_i·n_i ≤ 0 in place of f_i·n_i ≤ f_max                            (swing legs)
+//! min  Σ_{k=1..N} (x_k − x_ref,k)ᵀ Q (x_k − x_ref,k)
+//!      + Σ_{k=0..N−1} r ‖f_k − f̄_k‖² + d Σ_{legs in stance at k−1 and k} ‖f_i,k − f_i,k−1‖²
+//! s.t. x_{k+1} = A_d x_k + B_d,k f_k                                   (k = 0..N−1, x_0 given)
+//!      |f_i·t1| ≤ μ f_i·n_i,  |f_i·t2| ≤ μ f_i·n_i,  f_i·n_i ≤ f_max    (stance legs)
+//!      f_i = 0                                                         (swing legs)
 //! ```
 //!
-//! - `Q` is diagonal over the 12 physical states; the gravity state has no weight.
+//! (`f·n ≥ 0` needs no row of its own: the pyramid faces imply it for μ > 0.)
+//!
+//! - `Q` is diagonal over the 12 physical states; the gravity state has no weight. The yaw error
+//!   is taken modulo 2π.
 //! - The force regularisation is about `f̄_k`, the static weight distribution over the stance legs
 //!   ([`static_force_distribution`]), not about zero: a plain `r ‖f‖²` biases every plan towards
 //!   under-supporting the weight (the robot sags until the height error pays for the missing
 //!   force), by an amount that grows with `r / Q_z`. About `f̄` the standing solution carries
-//!   exactly `m g` for any `r`. The Δu term (`d`, default 0) smooths the plan in time.
-//! - Swing legs keep their variables and rows: the `f_max` row's bound drops to 0, which with
-//!   `f·n ≥ 0` and the pyramid rows leaves `f = 0` as the only feasible force, and their `B_k`
-//!   columns are zero. The returned swing forces are exactly `0.0` (the solver's interior-point
-//!   residue, ~1e-9 N, is cleared).
-//! - Conditioning: forces enter as multiples of [`MpcConfig::force_scale`] (100 N), and the
-//!   state variables are offsets from the current pose (orientation and position; nothing in
-//!   the dynamics depends on them), so every variable is O(1) wherever the robot is in the world.
-//!   The gravity state is constant, so it is data (it moves to the right-hand side) rather than a
-//!   decision variable.
-//! - The pyramid's tangents are the robot's heading projected onto the terrain plane and its
-//!   normal-cross-heading, so the constraint set turns with the robot.
-//! - The QP is always feasible (`f = 0` satisfies every inequality and the states are free), so a
-//!   failed solve means numerical trouble or too few iterations, never an infeasible plan.
+//!   exactly `m g` for any `r`.
+//! - The Δu term (`d`, default 0) smooths each stance leg's force in time; touchdown and lift-off
+//!   jumps are not penalised (that would only make the plan unload a leg early).
+//!
+//! ## Swing legs
+//!
+//! A swing leg keeps its variables and rows (the sparsity pattern never changes) but gets
+//! different numbers: its `B_k` columns are zero (the force acts on nothing) and its five rows
+//! become `0·f ≤ 1`. Its force is then coupled to nothing but its own `r ‖f − 0‖²` term, so the
+//! optimum is `f = 0` exactly, and the rows stay strictly feasible. Forcing `f = 0` by bounds
+//! instead (`f·n ≤ 0` with the pyramid) leaves the interior-point method a feasible set with no
+//! interior and an unbounded set of multipliers; measured on the trot and push benchmarks that
+//! costs one more iteration per solve (6 → 5 nominal, 8.4 → 7.9 push at N = 10). The returned
+//! swing forces are set to exactly `0.0`.
+//!
+//! ## Force-free kinematic rows
+//!
+//! Stated as `x_{k+1} − A_d x_k − B_d,k f_k = 0`, every orientation and position row would hold
+//! all twelve forces (through `Γ`'s `dt²/2` terms), which doubles the fill of the KKT
+//! factorisation. The QP instead uses the equivalent rows `T (x_{k+1} − A_d x_k − B_d,k f_k) = 0`
+//! with the invertible `T = [[I, −Γ_KF Γ_FF⁻¹], [0, I]]` (K: Θ and p rows, F: ω and ṗ rows).
+//! Because the only nonzero rows of `B` are F rows, `T B_d` has zero K rows, and the K rows read
+//! `Θ_{k+1} − Θ_k = (dt/2) R_zᵀ (ω_k + ω_{k+1})` and `p_{k+1} − p_k = (dt/2)(ṗ_k + ṗ_{k+1})`: the
+//! trapezoidal rule, exact here because ω and ṗ are linear in time within a step. Same
+//! feasible set, same solution; `T` is built from the same `Γ` as `B_d`.
+//!
+//! ## Conditioning
+//!
+//! Forces enter as multiples of [`MpcConfig::force_scale`] (100 N), and the state variables are
+//! offsets from the current pose (orientation and position: nothing in the dynamics depends on
+//! them), so every variable is O(1) wherever the robot is in the world. The gravity state is
+//! constant, so it is data (it moves to the right-hand side) rather than a decision variable.
+//! The pyramid's tangents are the robot's heading projected onto the terrain plane and its
+//! normal-cross-heading, so the constraint set turns with the robot.
+//!
+//! The QP is always feasible (`f = 0` satisfies every inequality and the states are free), so a
+//! failed solve means numerical trouble or too few iterations, never an infeasible plan.
+//!
+//! ## Solver
 //!
 //! The clarabel solver is built once, on the first [`ConvexMpc::solve`], with every leg in stance
-//! (so every entry that can ever be nonzero is stored); later solves only write new numbers with
-//! `update_P/q/A/b` (presolve and zero-dropping are off so clarabel accepts them).
+//! (so every entry that can ever be nonzero is stored; clarabel keeps explicit zeros because
+//! `input_sparse_dropzeros` is off); later solves only write new numbers with
+//! `update_P/q/A/b` (presolve is off too, else clarabel refuses updates). clarabel equilibrates
+//! the QP once, on the first problem's numbers, and reapplies that scaling to every update: the
+//! plan then agrees with a freshly built solver's to the solver tolerance (about 1e-4 of the
+//! weight at the default 1e-6), and exactly with equilibration off, which costs one iteration.
 //!
 //! # Example
 //!
@@ -129,7 +164,7 @@ impl Default for MpcConfig {
             ],
             r_weight: 1e-6,
             du_weight: 0.0,
-            max_iter: 100,
+            max_iter: 50,
             tolerance: 1e-6,
             force_scale: 100.0,
             equilibrate: true,
@@ -215,7 +250,8 @@ impl MpcConfig {
 
     /// Checks every field against its allowed range.
     fn validate(&self) -> Result<()> {
-        let invalid = |field: &'static str, reason: String| Err(Error::InvalidConfig { field, reason });
+        let invalid =
+            |field: &'static str, reason: String| Err(Error::InvalidConfig { field, reason });
         if !(1..=MAX_HORIZON).contains(&self.horizon) {
             return invalid(
                 "horizon",
@@ -332,7 +368,8 @@ impl MpcConfigBuilder {
         self
     }
 
-    /// Interior-point iteration limit, in `[1, 10000]`; default 100.
+    /// Interior-point iteration limit, in `[1, 10000]`; default 50 (the benchmarks need 5–9; the
+    /// limit bounds the time a bad cycle can take).
     #[must_use]
     pub fn max_iter(mut self, max_iter: u32) -> Self {
         self.config.max_iter = max_iter;
@@ -464,7 +501,11 @@ impl MpcSolution {
 /// assert_eq!(f[1], [0.0; 3]);
 /// ```
 #[must_use]
-pub fn static_force_distribution(mass: f64, contact: [bool; 4], normal: [[f64; 3]; 4]) -> [[f64; 3]; 4] {
+pub fn static_force_distribution(
+    mass: f64,
+    contact: [bool; 4],
+    normal: [[f64; 3]; 4],
+) -> [[f64; 3]; 4] {
     static_distribution(mass * STANDARD_GRAVITY, contact, &normal)
 }
 
@@ -501,6 +542,8 @@ struct Derived {
 /// updated in place afterwards. One value per robot; nothing is shared between values.
 pub struct ConvexMpc {
     config: MpcConfig,
+    /// The discretisation at yaw 0; each solve rotates it to its linearisation yaw.
+    zoh_yaw_zero: ZeroOrderHold,
     qp: SparseQp,
     solver: Option<DefaultSolver<f64>>,
     /// `P` changed since the solver last saw it.
@@ -536,6 +579,7 @@ impl ConvexMpc {
         let hessian_contact = vec![[true; 4]; config.horizon];
         set_hessian(&mut qp, &config, &hessian_contact);
         Ok(Self {
+            zoh_yaw_zero: ZeroOrderHold::new(&state_matrix(0.0), config.dt),
             config,
             qp,
             solver: None,
@@ -601,14 +645,17 @@ impl ConvexMpc {
         let start = Instant::now();
         let derived = self.check(problem)?;
         let config = &self.config;
+        let zoh = self.zoh_yaw_zero.rotated(problem.yaw);
 
         let solver = match &mut self.solver {
             Some(solver) => solver,
             None => {
-                // Build with every leg in stance so that the stored pattern is the superset
-                // (zeros are kept: `input_sparse_dropzeros` is off).
+                // The pattern is fixed by `SparseQp` whatever the numbers; build with every leg
+                // in stance so that clarabel equilibrates on representative values of every
+                // force column and row (a swing leg's are all zero, which Ruiz scaling can only
+                // clamp), then write the real schedule below.
                 let all_stance = vec![[true; 4]; config.horizon];
-                fill(&mut self.qp, config, problem, &derived, &all_stance);
+                fill(&mut self.qp, config, &zoh, problem, &derived, &all_stance);
                 set_hessian(&mut self.qp, config, &all_stance);
                 self.hessian_contact.copy_from_slice(&all_stance);
                 let solver = DefaultSolver::new(
@@ -626,13 +673,21 @@ impl ConvexMpc {
             }
         };
 
-        fill(&mut self.qp, config, problem, &derived, problem.contact);
+        fill(
+            &mut self.qp,
+            config,
+            &zoh,
+            problem,
+            &derived,
+            problem.contact,
+        );
         if config.du_weight > 0.0 && self.hessian_contact != problem.contact {
             set_hessian(&mut self.qp, config, problem.contact);
             self.hessian_contact.copy_from_slice(problem.contact);
             self.hessian_dirty = true;
         }
-        let rejected = |e: clarabel::solver::DataUpdateError| not_solved(format!("update rejected: {e}"));
+        let rejected =
+            |e: clarabel::solver::DataUpdateError| not_solved(format!("update rejected: {e}"));
         if self.hessian_dirty {
             solver.update_P(&self.qp.p.nzval).map_err(rejected)?;
             self.hessian_dirty = false;
@@ -842,20 +897,23 @@ fn force_free_transform(zoh: &ZeroOrderHold, dt: f64) -> SMatrix<f64, NX, NX> {
 }
 
 /// Writes every problem-dependent number of the QP (`q`, `A`, `b`) for contact schedule
-/// `contact`.
+/// `contact`, with `zoh` the discretisation at the problem's linearisation yaw.
 fn fill(
     qp: &mut SparseQp,
     config: &MpcConfig,
+    zoh: &ZeroOrderHold,
     problem: &MpcProblem<'_>,
     derived: &Derived,
     contact: &[[bool; 4]],
 ) {
     let layout = qp.layout();
     let s = config.force_scale;
-    let zoh = ZeroOrderHold::new(&state_matrix(problem.yaw), config.dt);
     let a_d = zoh.a_d.fixed_view::<NX, NX>(0, 0);
-    let t = force_free_transform(&zoh, config.dt);
+    let t = force_free_transform(zoh, config.dt);
     let t_a = t * a_d;
+    let gamma_ff = zoh
+        .gamma
+        .fixed_view::<{ NX - IDX_OMEGA }, { NX - IDX_OMEGA }>(IDX_OMEGA, IDX_OMEGA);
     qp.set_state_coefficients(|i, j| t[(i, j)], |i, j| -t_a[(i, j)]);
 
     // Right-hand sides `T (a g)`, and for k = 0 also `T Ā z_0`, where z_0 is x_0 less the pose
@@ -889,9 +947,9 @@ fn fill(
     let input_weight = config.r_weight * s * s;
     for (k, (feet, stance)) in problem.r_foot.iter().zip(contact).enumerate() {
         let b = input_matrix(problem.mass, &derived.inertia_world_inv, feet, *stance);
-        // In the force rows `T B_d = B_d` (T's lower rows are the identity's).
-        let b_d = zoh.input(&b);
-        qp.set_input_matrix(k, |i, j| -s * b_d[(i, j)]);
+        // Only the force rows are stored, where `T B_d = B_d = Γ_FF B_F` (B's K rows are zero).
+        let b_f = gamma_ff * b.fixed_rows::<{ NX - IDX_OMEGA }>(IDX_OMEGA);
+        qp.set_input_matrix(k, |i, j| -s * b_f[(i - IDX_OMEGA, j)]);
         for (leg, leg_rows) in rows.iter().enumerate() {
             let row = layout.friction_row(k, leg);
             if stance[leg] {
@@ -945,7 +1003,7 @@ fn extract(
         let mut forces = [[0.0; 3]; 4];
         for (leg, force) in forces.iter_mut().enumerate() {
             if !stance[leg] {
-                // f = 0 is the only feasible swing force; clear the interior-point residue.
+                // The swing force's optimum is exactly 0 (module docs); drop the roundoff.
                 continue;
             }
             for (c, f) in force.iter_mut().enumerate() {
@@ -1002,7 +1060,12 @@ mod tests {
         let inv = world_inertia(&inertia, 0.8)
             .try_inverse()
             .expect("SPD inertia");
-        let feet = [[0.3, 0.17, -0.44], [0.3, -0.16, -0.45], [-0.3, 0.16, -0.4], [-0.2, -0.1, -0.4]];
+        let feet = [
+            [0.3, 0.17, -0.44],
+            [0.3, -0.16, -0.45],
+            [-0.3, 0.16, -0.4],
+            [-0.2, -0.1, -0.4],
+        ];
         let b_d = zoh.input(&input_matrix(32.5, &inv, &feet, [true; 4]));
         let t = force_free_transform(&zoh, dt);
         let t_b = t * b_d.fixed_view::<NX, NUM_INPUTS>(0, 0);

@@ -13,7 +13,7 @@
 //!   orientation and position rows hold no force terms (the ω and velocity rows are unchanged);
 //! - then, for each step `k` and leg `i`, five rows (nonnegative cone, `a·u ≤ b`): the four
 //!   pyramid faces `(±t_j − μ n)·u ≤ 0` (which with μ > 0 imply `n·u ≥ 0`) and
-//!   `n·u ≤ f_max/s` (0 in swing).
+//!   `n·u ≤ f_max/s`; a swing leg's rows read `0·u ≤ 1`.
 //!
 //! Every entry that can ever be nonzero is stored, zeros included, so the pattern never changes
 //! and clarabel's `update_P/update_A` accept new values.
@@ -140,7 +140,8 @@ impl SparseQp {
             Vec::new()
         };
         let (p, p_map) = p.finish();
-        let remap = |slots: Vec<usize>| -> Vec<usize> { slots.into_iter().map(|s| p_map[s]).collect() };
+        let remap =
+            |slots: Vec<usize>| -> Vec<usize> { slots.into_iter().map(|s| p_map[s]).collect() };
         let (p_state_diag, p_input_diag, p_input_offdiag) = (
             remap(p_state_diag),
             remap(p_input_diag),
@@ -167,7 +168,11 @@ impl SparseQp {
         for k in 0..horizon {
             let row = layout.dynamics_row(k);
             let next = layout.state_col(k + 1);
-            a_next.extend(state_pattern.iter().map(|&(i, j)| a.push(row + i, next + j)));
+            a_next.extend(
+                state_pattern
+                    .iter()
+                    .map(|&(i, j)| a.push(row + i, next + j)),
+            );
             if k > 0 {
                 let col = layout.state_col(k);
                 a_state.extend(state_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
@@ -184,7 +189,8 @@ impl SparseQp {
             }
         }
         let (a, a_map) = a.finish();
-        let remap = |slots: Vec<usize>| -> Vec<usize> { slots.into_iter().map(|s| a_map[s]).collect() };
+        let remap =
+            |slots: Vec<usize>| -> Vec<usize> { slots.into_iter().map(|s| a_map[s]).collect() };
 
         Self {
             horizon,
@@ -254,7 +260,10 @@ impl SparseQp {
     ) {
         let pattern = &self.state_pattern;
         let nzval = &mut self.a.nzval;
-        for (slots, value) in [(&self.a_next, &next as &dyn Fn(usize, usize) -> f64), (&self.a_state, &current)] {
+        for (slots, value) in [
+            (&self.a_next, &next as &dyn Fn(usize, usize) -> f64),
+            (&self.a_state, &current),
+        ] {
             // The same block at every step: `slots` holds one run of `pattern.len()` per step.
             for (&nz, &(i, j)) in slots.iter().zip(pattern.iter().cycle()) {
                 nzval[nz] = value(i, j);
@@ -274,7 +283,12 @@ impl SparseQp {
 
     /// Writes the six constraint rows (coefficients of the leg's scaled force) of leg `leg` at
     /// step `k`.
-    pub(super) fn set_friction_rows(&mut self, k: usize, leg: usize, rows: &[[f64; 3]; ROWS_PER_LEG]) {
+    pub(super) fn set_friction_rows(
+        &mut self,
+        k: usize,
+        leg: usize,
+        rows: &[[f64; 3]; ROWS_PER_LEG],
+    ) {
         let start = (k * 4 + leg) * ROWS_PER_LEG * 3;
         let slots = &self.a_friction[start..start + ROWS_PER_LEG * 3];
         for (&nz, &v) in slots.iter().zip(rows.as_flattened()) {

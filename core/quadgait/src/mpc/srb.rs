@@ -50,7 +50,9 @@
 //!      [0  0]        [0          I]
 //! ```
 //!
-//! (differentiate the right-hand side in `dt`). `A` is nilpotent (`A³ = 0`: ω → Θ̇ and g → ṗ̇ → ṗ
+//! (differentiate the right-hand side in `dt`). A change of linearisation yaw is a similarity
+//! transform of `A`, so one exponential serves every yaw ([`ZeroOrderHold::rotated`]). `A` is
+//! nilpotent (`A³ = 0`: ω → Θ̇ and g → ṗ̇ → ṗ
 //! are the longest chains), so the exponential is exactly `I + A dt + A² dt²/2`; the tests check
 //! the Padé-based `exp` against that series and against a fine RK4 integration.
 
@@ -162,6 +164,23 @@ impl ZeroOrderHold {
             gamma: e
                 .fixed_view::<NUM_STATES, NUM_STATES>(0, NUM_STATES)
                 .into_owned(),
+        }
+    }
+
+    /// The discretisation at the linearisation yaw `yaw`, from this one made at yaw 0 (same
+    /// `dt`), without a new matrix exponential.
+    ///
+    /// The yaw enters `A` only through the `R_z(ψ)ᵀ` block, and `A(ψ) = S A(0) Sᵀ` with the
+    /// orthogonal `S = diag(I, I, R_z(ψ), I, 1)` (acting on Θ, p, ω, ṗ, g), so
+    /// `exp(A(ψ) dt) = S exp(A(0) dt) Sᵀ` and likewise for `Γ`.
+    #[must_use]
+    pub fn rotated(&self, yaw: f64) -> Self {
+        let mut s = StateMatrix::identity();
+        s.fixed_view_mut::<3, 3>(IDX_OMEGA, IDX_OMEGA)
+            .copy_from(&rotation_z(yaw));
+        Self {
+            a_d: s * self.a_d * s.transpose(),
+            gamma: s * self.gamma * s.transpose(),
         }
     }
 
@@ -336,6 +355,18 @@ mod tests {
     }
 
     #[test]
+    fn rotating_the_yaw_zero_discretisation_matches_a_fresh_one() {
+        let dt = 1.0 / 30.0;
+        let zero = ZeroOrderHold::new(&state_matrix(0.0), dt);
+        for yaw in [0.4, -2.2, 3.1, 10.0] {
+            let direct = ZeroOrderHold::new(&state_matrix(yaw), dt);
+            let rotated = zero.rotated(yaw);
+            assert!((direct.a_d - rotated.a_d).amax() < 1e-15, "{yaw}");
+            assert!((direct.gamma - rotated.gamma).amax() < 1e-15, "{yaw}");
+        }
+    }
+
+    #[test]
     fn euler_rates_are_inverse_yaw_rotation() {
         // Yawed by 90° the body's y axis points along world −x, so a world-x angular velocity
         // is a pitch rate of −1 and no roll rate: Θ̇ = R_zᵀ ω, not R_z ω as the paper prints.
@@ -358,17 +389,13 @@ mod tests {
                 .expect("SPD inertia");
             let zoh = ZeroOrderHold::new(&a, 0.04);
             let b_d = zoh.input(&input_matrix(mass, &inv, &feet(), [true; 4]));
-            for i in 0..13 {
-                for j in 0..13 {
-                    if !s_a[i][j] {
-                        assert!(zoh.a_d[(i, j)].abs() < 1e-15, "A_d ({i},{j})");
-                        assert!(zoh.gamma[(i, j)].abs() < 1e-15, "Γ ({i},{j})");
-                    }
+            for (i, (row_a, row_b)) in s_a.iter().zip(&s_b).enumerate() {
+                for (j, _) in row_a.iter().enumerate().filter(|(_, &nz)| !nz) {
+                    assert!(zoh.a_d[(i, j)].abs() < 1e-15, "A_d ({i},{j})");
+                    assert!(zoh.gamma[(i, j)].abs() < 1e-15, "Γ ({i},{j})");
                 }
-                for j in 0..12 {
-                    if !s_b[i][j] {
-                        assert!(b_d[(i, j)].abs() < 1e-15, "B_d ({i},{j})");
-                    }
+                for (j, _) in row_b.iter().enumerate().filter(|(_, &nz)| !nz) {
+                    assert!(b_d[(i, j)].abs() < 1e-15, "B_d ({i},{j})");
                 }
             }
         }
