@@ -63,29 +63,23 @@ def make_controller(
         ConfigError: an invalid gait name or setting (the message names the field and range).
     """
     masses, coms, inertias = link_inertials(model)
-    if terrain is None:
-        return _core.Controller(
-            masses,
-            coms,
-            inertias,
-            gait=gait,
-            mpc_hz=mpc_hz,
-            horizon=horizon,
-            sim_dt=float(model.opt.timestep),
-            mu=mu,
-            swing_height=swing_height,
-            q_weights=q_weights,
-            r_weight=r_weight,
-        )
+    heights = box_centers = box_half_sizes = None
+    origin, spacing = (0.0, 0.0), (1.0, 1.0)
+    if terrain is not None:
+        heights = np.ascontiguousarray(terrain.heights)
+        origin, spacing = (terrain.x_min, terrain.y_min), (terrain.dx, terrain.dy)
+        box_centers = np.ascontiguousarray(terrain.box_centers, dtype=np.float64).reshape(-1, 3)
+        box_half_sizes = np.ascontiguousarray(terrain.box_half_sizes, dtype=np.float64)
+        box_half_sizes = box_half_sizes.reshape(-1, 3)
     return _core.Controller(
         masses,
         coms,
         inertias,
-        np.ascontiguousarray(terrain.heights),
-        (terrain.x_min, terrain.y_min),
-        (terrain.dx, terrain.dy),
-        np.ascontiguousarray(terrain.box_centers, dtype=np.float64).reshape(-1, 3),
-        np.ascontiguousarray(terrain.box_half_sizes, dtype=np.float64).reshape(-1, 3),
+        heights,
+        origin,
+        spacing,
+        box_centers,
+        box_half_sizes,
         gait=gait,
         mpc_hz=mpc_hz,
         horizon=horizon,

@@ -162,6 +162,36 @@ fn leg_angles(q: &[f64], leg: Leg) -> [f64; 3] {
     [q[i], q[i + 1], q[i + 2]]
 }
 
+/// Maps each row of a `(N, 12)` joint-angle array to `width` outputs with `per_leg` (called per
+/// leg with that leg's angles and its `width / 4` output slots), in parallel with the GIL
+/// released. Returns `N` and the outputs, row-major.
+fn map_joint_rows(
+    py: Python<'_>,
+    context: &str,
+    q: &PyReadonlyArray2<'_, f64>,
+    width: usize,
+    per_leg: impl Fn(Leg, [f64; 3], &mut [f64]) + Sync + Send,
+) -> PyResult<(usize, Vec<f64>)> {
+    check_shape("q", q.shape(), &[None, Some(12)]).map_err(|f| f.into_pyerr(py, context))?;
+    let n = q.shape()[0];
+    let q = to_vec(q);
+    let out = run_detached(py, context, move || {
+        check_finite_nd("q", &q, &[n, 12])?;
+        let mut out = vec![0.0; n * width];
+        let slot = width / 4;
+        out.par_chunks_mut(width)
+            .zip(q.par_chunks(12))
+            .for_each(|(o, qi)| {
+                for leg in Leg::ALL {
+                    let k = leg.index();
+                    per_leg(leg, leg_angles(qi, leg), &mut o[slot * k..slot * (k + 1)]);
+                }
+            });
+        Ok(out)
+    })?;
+    Ok((n, out))
+}
+
 /// Foot-centre positions in the body frame for a batch of joint configurations.
 ///
 /// Args:
@@ -174,23 +204,9 @@ fn forward_kinematics<'py>(
     py: Python<'py>,
     q: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray3<f64>>> {
-    let context = "forward_kinematics";
-    check_shape("q", q.shape(), &[None, Some(12)]).map_err(|f| f.into_pyerr(py, context))?;
-    let n = q.shape()[0];
-    let q = to_vec(&q);
-    let out = run_detached(py, context, move || {
-        check_finite_nd("q", &q, &[n, 12])?;
-        let geometry = SpotGeometry::default();
-        let mut out = vec![0.0; n * 12];
-        out.par_chunks_mut(12)
-            .zip(q.par_chunks(12))
-            .for_each(|(o, qi)| {
-                for leg in Leg::ALL {
-                    let p = kinematics::foot_position(&geometry, leg, leg_angles(qi, leg));
-                    o[3 * leg.index()..3 * leg.index() + 3].copy_from_slice(p.as_slice());
-                }
-            });
-        Ok(out)
+    let geometry = SpotGeometry::default();
+    let (n, out) = map_joint_rows(py, "forward_kinematics", &q, 12, |leg, angles, o| {
+        o.copy_from_slice(kinematics::foot_position(&geometry, leg, angles).as_slice());
     })?;
     reshape3(py, out, [n, 4, 3])
 }
@@ -209,26 +225,14 @@ fn foot_jacobians<'py>(
     q: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray4<f64>>> {
     let context = "foot_jacobians";
-    check_shape("q", q.shape(), &[None, Some(12)]).map_err(|f| f.into_pyerr(py, context))?;
-    let n = q.shape()[0];
-    let q = to_vec(&q);
-    let out = run_detached(py, context, move || {
-        check_finite_nd("q", &q, &[n, 12])?;
-        let geometry = SpotGeometry::default();
-        let mut out = vec![0.0; n * 36];
-        out.par_chunks_mut(36)
-            .zip(q.par_chunks(12))
-            .for_each(|(o, qi)| {
-                for leg in Leg::ALL {
-                    let jac = kinematics::foot_jacobian(&geometry, leg, leg_angles(qi, leg));
-                    for r in 0..3 {
-                        for c in 0..3 {
-                            o[9 * leg.index() + 3 * r + c] = jac[(r, c)];
-                        }
-                    }
-                }
-            });
-        Ok(out)
+    let geometry = SpotGeometry::default();
+    let (n, out) = map_joint_rows(py, context, &q, 36, |leg, angles, o| {
+        let jac = kinematics::foot_jacobian(&geometry, leg, angles);
+        for r in 0..3 {
+            for c in 0..3 {
+                o[3 * r + c] = jac[(r, c)];
+            }
+        }
     })?;
     let array = numpy::ndarray::Array4::from_shape_vec((n, 4, 3, 3), out)
         .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
@@ -311,16 +315,8 @@ fn torque_limits<'py>(
     q: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let context = "torque_limits";
-    check_shape("q", q.shape(), &[None, Some(12)]).map_err(|f| f.into_pyerr(py, context))?;
-    let n = q.shape()[0];
-    let q = to_vec(&q);
-    let out = run_detached(py, context, move || {
-        check_finite_nd("q", &q, &[n, 12])?;
-        let mut out = vec![0.0; n * 12];
-        for (o, qi) in out.chunks_mut(3).zip(q.chunks(3)) {
-            o.copy_from_slice(&robot::leg_torque_limits(qi[2]));
-        }
-        Ok(out)
+    let (n, out) = map_joint_rows(py, context, &q, 12, |_, angles, o| {
+        o.copy_from_slice(&robot::leg_torque_limits(angles[2]));
     })?;
     let array = numpy::ndarray::Array2::from_shape_vec((n, 12), out)
         .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
