@@ -213,6 +213,17 @@ fn push_recovery_solves_with_active_friction_and_moves_towards_the_reference() {
         "{} active",
         solution.active_constraints
     );
+    // Those are friction faces: some stance force sits on the pyramid's edge (to 0.1 N).
+    let on_pyramid = solution
+        .forces
+        .iter()
+        .zip(&scenario.contact)
+        .flat_map(|(forces, contact)| forces.iter().zip(contact))
+        .filter(|(f, &stance)| {
+            stance && (f[0].abs().max(f[1].abs()) - config.mu() * f[2]).abs() < 0.1
+        })
+        .count();
+    assert!(on_pyramid >= 2, "{on_pyramid} forces on the pyramid");
     // Lateral braking (−y) at the first step, and the plan ends slower and less rolled.
     assert!(total(&solution.forces[0]).y < -10.0);
     let last = solution.states[9];

@@ -12,7 +12,7 @@
 //! about the linearisation yaw, with a per-step input matrix `B_d,k = Γ B_k` (feet and contacts
 //! change along the horizon). The one matrix exponential is taken when the MPC is made (at yaw
 //! 0) and rotated to each cycle's yaw ([`srb::ZeroOrderHold::rotated`], exact): the 26 × 26
-//! exponential costs about 40 µs, the rotation a few.
+//! exponential costs tens of µs per call on the 2-core machine, the rotation a few.
 //!
 //! QP (sparse: states and inputs are both decision variables, the dynamics are equalities):
 //!
@@ -50,8 +50,9 @@
 //! ## Force-free kinematic rows
 //!
 //! Stated as `x_{k+1} − A_d x_k − B_d,k f_k = 0`, every orientation and position row would hold
-//! all twelve forces (through `Γ`'s `dt²/2` terms), which doubles the fill of the KKT
-//! factorisation. The QP instead uses the equivalent rows `T (x_{k+1} − A_d x_k − B_d,k f_k) = 0`
+//! all twelve forces (through `Γ`'s `dt²/2` terms), which adds fill to the KKT factorisation
+//! (together with dropping the redundant `f·n ≥ 0` row: L went from 4089 to 3228 nonzeros and
+//! a factorisation from about 80 to 70 µs at N = 10). The QP instead uses the equivalent rows `T (x_{k+1} − A_d x_k − B_d,k f_k) = 0`
 //! with the invertible `T = [[I, −Γ_KF Γ_FF⁻¹], [0, I]]` (K: Θ and p rows, F: ω and ṗ rows).
 //! Because the only nonzero rows of `B` are F rows, `T B_d` has zero K rows, and the K rows read
 //! `Θ_{k+1} − Θ_k = (dt/2) R_zᵀ (ω_k + ω_{k+1})` and `p_{k+1} − p_k = (dt/2)(ṗ_k + ṗ_{k+1})`: the
@@ -385,14 +386,18 @@ impl MpcConfigBuilder {
     }
 
     /// The force unit of the QP's variables [N], in `[1e-3, 1e5]`; default 100 N, which makes
-    /// the forces O(1) like the states.
+    /// the forces O(1) like the states (with 1 N the push benchmark needs 12.4 iterations
+    /// instead of 7.9).
     #[must_use]
     pub fn force_scale(mut self, force_scale: f64) -> Self {
         self.config.force_scale = force_scale;
         self
     }
 
-    /// Whether clarabel equilibrates the QP; default true.
+    /// Whether clarabel equilibrates (Ruiz-scales) the QP; default true, which saves one
+    /// interior-point iteration per solve on the benchmarks. The scaling is computed once, on
+    /// the first problem; with it off, a solver updated in place returns bit-for-bit the plan a
+    /// freshly built one would.
     #[must_use]
     pub fn equilibrate(mut self, equilibrate: bool) -> Self {
         self.config.equilibrate = equilibrate;
@@ -826,7 +831,8 @@ fn not_solved(status: String) -> Error {
 
 /// clarabel settings: tolerances from the config, quiet, and everything that would change the
 /// problem's structure off (presolve, zero-dropping), so in-place updates are accepted.
-/// Iterative refinement is off: at these tolerances it only costs time (see the benchmark).
+/// Iterative refinement is off: at these tolerances it changed no iteration count on the
+/// benchmarks and made each cycle about 1.7 times slower.
 fn solver_settings(config: &MpcConfig) -> DefaultSettings<f64> {
     DefaultSettings {
         max_iter: config.max_iter,

@@ -115,7 +115,7 @@ pub(super) struct SparseQp {
     a_state: Vec<usize>,
     /// `−s B̄_k` entries, `N × input_pattern.len()`.
     a_input: Vec<usize>,
-    /// Friction rows, `N × 4 × 6 × 3`.
+    /// Friction rows, `N × 4 × ROWS_PER_LEG × 3`.
     a_friction: Vec<usize>,
 }
 
@@ -281,7 +281,7 @@ impl SparseQp {
         }
     }
 
-    /// Writes the six constraint rows (coefficients of the leg's scaled force) of leg `leg` at
+    /// Writes the five constraint rows (coefficients of the leg's scaled force) of leg `leg` at
     /// step `k`.
     pub(super) fn set_friction_rows(
         &mut self,
@@ -319,7 +319,7 @@ impl Layout {
         k * NX
     }
 
-    /// First of the six constraint rows of leg `leg` at step `k`.
+    /// First of the five constraint rows of leg `leg` at step `k`.
     pub(super) fn friction_row(self, k: usize, leg: usize) -> usize {
         self.horizon * NX + k * ROWS_PER_STEP + leg * ROWS_PER_LEG
     }
@@ -348,5 +348,39 @@ mod tests {
             let p_nnz = n * 24 + if rate { (n - 1) * 12 } else { 0 };
             assert_eq!(qp.p.nnz(), p_nnz);
         }
+    }
+
+    #[test]
+    fn input_rate_couples_only_legs_in_stance_at_both_steps() {
+        let mut qp = SparseQp::new(3, true);
+        // FL stands throughout; FR lifts off after step 0.
+        let contact = [
+            [true, true, false, false],
+            [true, false, false, false],
+            [true; 4],
+        ];
+        qp.set_hessian(&[1.0; NX], 0.5, 2.0, &contact);
+        let entry = |row: usize, col: usize| -> f64 {
+            let range = qp.p.colptr[col]..qp.p.colptr[col + 1];
+            range
+                .clone()
+                .find(|&i| qp.p.rowval[i] == row)
+                .map_or(0.0, |i| qp.p.nzval[i])
+        };
+        let layout = qp.layout();
+        let (u0, u1, u2) = (
+            layout.input_col(0),
+            layout.input_col(1),
+            layout.input_col(2),
+        );
+        // FL x: coupled 0–1 and 1–2, so its diagonal at step 1 has two neighbours.
+        assert_eq!(entry(u0, u1), -4.0);
+        assert_eq!(entry(u1, u2), -4.0);
+        assert_eq!(entry(u0, u0), 1.0 + 4.0);
+        assert_eq!(entry(u1, u1), 1.0 + 8.0);
+        // FR x (column 3): in stance at 0, swing at 1, so no coupling at all.
+        assert_eq!(entry(u0 + 3, u1 + 3), 0.0);
+        assert_eq!(entry(u0 + 3, u0 + 3), 1.0);
+        assert_eq!(entry(u1 + 3, u1 + 3), 1.0);
     }
 }
