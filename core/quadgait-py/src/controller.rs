@@ -250,10 +250,7 @@ impl PyController {
         d.set_item("forces", forces.into_pyarray(py).reshape([4, 3])?)?;
         d.set_item("contact", out.contact.to_vec())?;
         d.set_item("tau", out.tau.to_vec().into_pyarray(py))?;
-        d.set_item(
-            "tau_requested",
-            out.tau_requested.to_vec().into_pyarray(py),
-        )?;
+        d.set_item("tau_requested", out.tau_requested.to_vec().into_pyarray(py))?;
         Ok(d)
     }
 }

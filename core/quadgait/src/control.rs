@@ -8,7 +8,13 @@
 //! non-finite torque is an error, never an output.
 //!
 //! Between MPC solves the controller follows the solved force trajectory: at time t after a solve
-//! it applies the plan's step ⌊t / dt_mpc⌋, not the first step held.
+//! it applies the plan's step ⌊t / dt_mpc⌋, not the first step held. The MPC is solved on its
+//! period and also whenever a leg's planned contact changes
+//! ([`ControllerConfig::solve_on_contact_change`]); its reference velocity carries the integral
+//! of the velocity error ([`ControllerConfig::velocity_integral_gain`]). A stance leg asking for
+//! more torque than its motors have gets the closest torque-feasible foot force rather than a
+//! per-joint clamp ([`ControllerConfig::stance_force_projection`]). Gait-dependent settings
+//! (swing apex, foothold inset) are in [`GaitTuning`].
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -45,6 +51,37 @@ pub struct ControllerConfig {
     pub command_rate: [f64; 3],
     /// Foothold heuristic settings.
     pub foothold: FootholdConfig,
+    /// Whether the MPC is also solved at once whenever a leg's planned contact changes
+    /// (touchdown or lift-off), not only on its period; default true.
+    ///
+    /// The MPC's contact plan is sampled at the start of each of its steps, so between periodic
+    /// solves a leg that touches down mid-step gets no force until the plan's next step (up to
+    /// one MPC step, 33 ms, of a 150 ms bound stance), and a leg that lifts off mid-step takes
+    /// away force the plan counted on. Solving at the event makes step 0 of the plan start with
+    /// the true contact set. Measured: bound at 1 m/s went from a 29° pitch and a fall to 4°;
+    /// the trot's peak torque ratio at 1.5 m/s dropped from 1.65 to 1.16. The extra solves cost
+    /// two per leg per gait cycle.
+    pub solve_on_contact_change: bool,
+    /// Integral gain on the horizontal velocity error [1/s]; default 1.0; 0 turns it off.
+    ///
+    /// The MPC and the foothold heuristic are proportional controllers, and every touchdown takes
+    /// a little forward momentum (the foot lands still moving): measured, the trot ran 5 % and
+    /// the pronk 9 % under the command. The integral of the heading-frame velocity error is
+    /// added to the MPC's reference velocity (not to the foothold's, whose hip prediction must
+    /// use the real command), so the steady-state error goes to zero.
+    pub velocity_integral_gain: f64,
+    /// Bound on the integral's velocity offset, per axis: `limit[0] + limit[1] · |command|`
+    /// ([m/s], fraction); default (0.05, 0.25). Keeps a stuck or pushed robot from winding up.
+    pub velocity_integral_limit: [f64; 2],
+    /// Whether a stance leg whose torques exceed the limits gets the torque-feasible foot force
+    /// closest to the planned one instead of a per-joint clamp; default true.
+    ///
+    /// Clamping one joint changes the foot force along the direction that joint alone pushes;
+    /// for the hip pitch that is along the shank, i.e. mostly the weight support, and the hip
+    /// pitch is what saturates in fast bounds (the MPC knows the friction cone, not the
+    /// motors). The closest feasible force keeps the support and gives up the horizontal part.
+    /// Measured on a 0.3 s / duty 0.55 bound at 2 m/s: peak pitch 22.7° → 7.8°.
+    pub stance_force_projection: bool,
 }
 
 /// MPC state weights for a Spot-sized robot (roll, pitch, yaw, x, y, z, ω, v): Cheetah's
@@ -54,85 +91,56 @@ pub const SPOT_Q_WEIGHTS: [f64; 12] = [
     20.0, 20.0, 10.0, 5.0, 5.0, 100.0, 0.5, 0.5, 0.5, 2.0, 2.0, 2.0,
 ];
 
-/// Controller settings that depend on the gait (see [`GaitTuning::for_gait`]). `None` fields
-/// take the [`ControllerConfig`] value.
+/// Controller settings that depend on the gait ([`GaitTuning::for_gait`]); the controller
+/// switches to the new gait's tuning when the scheduler switches gaits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GaitTuning {
-    /// MPC state weights (roll, pitch, yaw, x, y, z, ω, v), units as
-    /// [`MpcConfig::q_weights`]; `None`: `ControllerConfig::mpc`'s.
-    pub q_weights: Option<[f64; 12]>,
-    /// Swing apex height above the higher end point [m]; `None`: `ControllerConfig::swing_height`.
-    pub swing_height: Option<f64>,
+    /// Factor on [`ControllerConfig::swing_height`] (1: the configured apex height).
+    pub swing_height_scale: f64,
     /// Lateral shift of every foothold towards the body's mid-plane [m] (0: under the hip
-    /// pitch joint).
+    /// pitch joint, 0.166 m from the mid-plane).
     pub foothold_inset: f64,
-    /// Factor on the foothold's capture-point gain `sqrt(h / g)`; `None`:
-    /// `ControllerConfig::foothold`'s.
-    pub capture_gain_scale: Option<f64>,
 }
 
 impl GaitTuning {
-    /// The default tuning of `gait` for a Spot-class robot.
+    /// The tuning of `gait` for a Spot-class robot:
+    ///
+    /// | gait | swing height scale | foothold inset [m] |
+    /// |---|---|---|
+    /// | pace | 1.0 | 0.08 |
+    /// | bound | 0.6 | 0 |
+    /// | pronk | 0.8 | 0 |
+    /// | others | 1.0 | 0 |
+    ///
+    /// Why: in a pace the two stance feet are on one side, 0.166 m from the centre of mass,
+    /// and Spot's roll inertia is small, so their weight rolls the body over within a swing
+    /// (measured: 56° and a fall within 0.8 s) unless lateral forces cancel that moment, which
+    /// pushes the hip roll motor (lever 0.11 m from the hip roll axis) into saturation. Footholds
+    /// 8 cm in (0.086 m from the mid-plane, still outside the roll axes) shorten that lever arm
+    /// by half: pace at 0.5 m/s then needs no more than 0.9 of any torque limit. Bound and
+    /// pronk swings are short (0.12 s); a lower apex lowers the vertical swing acceleration and
+    /// the touchdown speed: with a 0.06 m instead of a 0.10 m apex the bound at 1 m/s lands its
+    /// feet at 1.8 instead of 3.1 m/s and its peak contact force drops from 535 to 316 N (pronk:
+    /// 0.08 m, 2.05 → 1.8 m/s); both gaits are for flat ground.
     #[must_use]
     pub fn for_gait(gait: Gait) -> Self {
-        let base = Self {
-            q_weights: None,
-            swing_height: None,
-            foothold_inset: 0.0,
-            capture_gain_scale: None,
+        let (swing_height_scale, foothold_inset) = match gait {
+            Gait::Pace => (1.0, 0.08),
+            Gait::Bound => (0.6, 0.0),
+            Gait::Pronk => (0.8, 0.0),
+            Gait::Stand | Gait::Walk | Gait::Trot | Gait::Gallop => (1.0, 0.0),
         };
-        dev_tuning(gait, base)
-    }
-}
-
-// TEMPORARY development hooks (QG_* environment variables); removed before hand-off.
-fn dev_f(name: &str) -> Option<f64> {
-    std::env::var(name).ok().and_then(|v| v.parse().ok())
-}
-fn dev_v<const N: usize>(name: &str) -> Option<[f64; N]> {
-    let v: Vec<f64> = std::env::var(name)
-        .ok()?
-        .split(',')
-        .filter_map(|x| x.trim().parse().ok())
-        .collect();
-    v.try_into().ok()
-}
-fn dev_tuning(gait: Gait, mut t: GaitTuning) -> GaitTuning {
-    if std::env::var("QG_GAIT").ok().as_deref() != Some(gait.name()) {
-        return t;
-    }
-    if let Some(v) = dev_v::<12>("QG_Q") {
-        t.q_weights = Some(v);
-    }
-    if let Some(v) = dev_f("QG_SWING_H") {
-        t.swing_height = Some(v);
-    }
-    if let Some(v) = dev_f("QG_INSET") {
-        t.foothold_inset = v;
-    }
-    if let Some(v) = dev_f("QG_CAPTURE") {
-        t.capture_gain_scale = Some(v);
-    }
-    t
-}
-fn dev_params(gait: Gait) -> GaitParams {
-    let mut p = GaitParams::for_gait(gait);
-    if std::env::var("QG_GAIT").ok().as_deref() == Some(gait.name()) {
-        if let Some(v) = dev_f("QG_PERIOD") {
-            p.period = v;
-        }
-        if let Some(v) = dev_f("QG_DUTY") {
-            p.duty = v;
+        Self {
+            swing_height_scale,
+            foothold_inset,
         }
     }
-    p
 }
 
 impl Default for ControllerConfig {
     fn default() -> Self {
         let mpc = MpcConfig::builder()
             .q_weights(SPOT_Q_WEIGHTS)
-            .f_max(dev_f("QG_FMAX").unwrap_or(600.0))
             .build()
             .unwrap_or_default();
         Self {
@@ -144,6 +152,10 @@ impl Default for ControllerConfig {
             stance_damping: 0.5,
             command_rate: [1.0, 1.0, 2.0],
             foothold: FootholdConfig::default(),
+            solve_on_contact_change: true,
+            velocity_integral_gain: 1.0,
+            velocity_integral_limit: [0.05, 0.25],
+            stance_force_projection: true,
         }
     }
 }
@@ -176,6 +188,24 @@ impl ControllerConfig {
         for v in self.command_rate {
             range("command_rate", v, 1e-3, 100.0)?;
         }
+        range(
+            "velocity_integral_gain",
+            self.velocity_integral_gain,
+            0.0,
+            100.0,
+        )?;
+        range(
+            "velocity_integral_limit",
+            self.velocity_integral_limit[0],
+            0.0,
+            2.0,
+        )?;
+        range(
+            "velocity_integral_limit",
+            self.velocity_integral_limit[1],
+            0.0,
+            1.0,
+        )?;
         if self.mpc.dt() < self.sim_dt {
             return Err(Error::InvalidConfig {
                 field: "mpc.dt",
@@ -231,8 +261,6 @@ pub struct Controller {
     /// The tuning in force and the gait it belongs to (updated when the scheduler switches).
     tuning: GaitTuning,
     tuned_gait: Gait,
-    /// Foothold settings of the current gait (the config's with the tuning's capture gain).
-    foothold_config: FootholdConfig,
     mpc: ConvexMpc,
     plan: Option<ForcePlan>,
     swing: [Option<SwingTrajectory>; 4],
@@ -242,6 +270,9 @@ pub struct Controller {
     steps_per_solve: usize,
     stats: ControllerStats,
     last: StepOutput,
+    /// Integral of the heading-frame velocity error (vx, vy) [m/s], added to the MPC's
+    /// reference velocity.
+    v_bias: [f64; 2],
 }
 
 impl Controller {
@@ -257,27 +288,24 @@ impl Controller {
     ) -> Result<Self> {
         config.validate()?;
         let mass = mass.validated()?;
-        let mut scheduler = GaitScheduler::new(gait, dev_params(gait))?;
-        // A gait started from rest begins where its first legs lift off; if that instant has no
-        // foot on the ground (pronk), start at the next touchdown instead: from rest there is no
+        let mut scheduler = GaitScheduler::new(gait, GaitParams::for_gait(gait))?;
+        // A gait started from rest begins where its first legs lift off; if every leg is then
+        // in the air (pronk), start at the next touchdown instead: from rest there is no
         // vertical velocity to fly with, and a flight from standing is a free fall of the whole
-        // swing time (0.2 s, 20 cm) onto folded knees.
-        if !scheduler.contacts().iter().any(|&c| c) {
+        // swing time (0.12 s, 7 cm) onto folded knees.
+        let mut probe = scheduler.clone();
+        probe.advance(config.sim_dt)?;
+        if !probe.contacts().iter().any(|&c| c) {
             let wait = Leg::ALL
                 .iter()
-                .filter_map(|&leg| scheduler.time_to_touchdown(leg))
+                .filter_map(|&leg| probe.time_to_touchdown(leg))
                 .fold(f64::INFINITY, f64::min);
-            if wait.is_finite() && wait > 0.0 {
-                scheduler.advance(wait + 1e-9)?;
+            if wait.is_finite() {
+                // Land just past the touchdown instant, so that the first step is in stance.
+                scheduler.advance(config.sim_dt + wait + 1e-9)?;
             }
         }
-        let mut mpc = ConvexMpc::new(config.mpc.clone())?;
-        let tuning = GaitTuning::for_gait(gait);
-        mpc.set_weights(
-            tuning.q_weights.unwrap_or(config.mpc.q_weights()),
-            config.mpc.r_weight(),
-        )?;
-        let foothold_config = foothold_config_for(&config.foothold, &tuning)?;
+        let mpc = ConvexMpc::new(config.mpc.clone())?;
         // The MPC runs every k physics steps, k the nearest whole number to dt_mpc / dt_sim.
         let steps_per_solve = ((config.mpc.dt() / config.sim_dt).round() as usize).max(1);
         Ok(Self {
@@ -285,9 +313,8 @@ impl Controller {
             mass,
             terrain,
             scheduler,
-            tuning,
+            tuning: GaitTuning::for_gait(gait),
             tuned_gait: gait,
-            foothold_config,
             mpc,
             plan: None,
             swing: [None, None, None, None],
@@ -297,6 +324,7 @@ impl Controller {
             steps_per_solve,
             stats: ControllerStats::default(),
             last: StepOutput::default(),
+            v_bias: [0.0; 2],
             config,
         })
     }
@@ -324,7 +352,7 @@ impl Controller {
     /// # Errors
     /// [`Error::InvalidConfig`] for invalid gait parameters.
     pub fn request_gait(&mut self, gait: Gait) -> Result<()> {
-        self.scheduler.request(gait, dev_params(gait))
+        self.scheduler.request(gait, GaitParams::for_gait(gait))
     }
 
     /// One physics step: torques [N·m] for `state` under `command`.
@@ -335,6 +363,7 @@ impl Controller {
     pub fn step(&mut self, state: &RobotState, command: &Command) -> Result<[f64; 12]> {
         command.validate()?;
         self.ramp_command(command);
+        self.integrate_velocity_error(state);
         let r_world_body = state.rotation();
         let p_base = Vector3::from(state.p_base_world);
         let v_base = Vector3::from(state.v_base_world);
@@ -354,7 +383,8 @@ impl Controller {
         let was_contact = self.scheduler.contacts();
         self.scheduler.advance(self.config.sim_dt)?;
         if self.scheduler.current() != self.tuned_gait {
-            self.retune(self.scheduler.current())?;
+            self.tuned_gait = self.scheduler.current();
+            self.tuning = GaitTuning::for_gait(self.tuned_gait);
         }
         let contact = self.scheduler.contacts();
         let body = self.mass.composite(&self.geometry, &state.q);
@@ -376,7 +406,7 @@ impl Controller {
                     *slot = Some(SwingTrajectory::new(
                         p_foot_world[i],
                         target,
-                        self.tuning.swing_height.unwrap_or(self.config.swing_height),
+                        self.tuning.swing_height_scale * self.config.swing_height,
                         duration,
                     )?);
                 }
@@ -385,7 +415,9 @@ impl Controller {
 
         // MPC on its period (and whenever there is no plan).
         self.steps_since_solve = self.steps_since_solve.saturating_add(1);
-        if self.plan.is_none() || self.steps_since_solve >= self.steps_per_solve {
+        let contact_changed = self.config.solve_on_contact_change && contact != was_contact;
+        if self.plan.is_none() || self.steps_since_solve >= self.steps_per_solve || contact_changed
+        {
             self.solve_mpc(state, &body, com_world, &p_foot_world)?;
             self.steps_since_solve = 0;
         }
@@ -423,7 +455,8 @@ impl Controller {
             tau[3 * i..3 * i + 3].copy_from_slice(leg_tau.as_slice());
         }
         let tau_requested = tau;
-        let tau = self.saturate(tau, &state.q)?;
+        let project = contact.map(|c| c && self.config.stance_force_projection);
+        let tau = self.saturate(tau, &state.q, &jacobians, project)?;
         self.time += self.config.sim_dt;
         self.last = StepOutput {
             tau,
@@ -434,17 +467,27 @@ impl Controller {
         Ok(tau)
     }
 
-    /// Switches the gait-dependent settings to `gait`'s tuning.
-    fn retune(&mut self, gait: Gait) -> Result<()> {
-        let tuning = GaitTuning::for_gait(gait);
-        self.mpc.set_weights(
-            tuning.q_weights.unwrap_or(self.config.mpc.q_weights()),
-            self.config.mpc.r_weight(),
-        )?;
-        self.foothold_config = foothold_config_for(&self.config.foothold, &tuning)?;
-        self.tuning = tuning;
-        self.tuned_gait = gait;
-        Ok(())
+    /// Integrates the heading-frame velocity error into `v_bias` (see
+    /// [`ControllerConfig::velocity_integral_gain`]).
+    fn integrate_velocity_error(&mut self, state: &RobotState) {
+        let gain = self.config.velocity_integral_gain;
+        // Standing (no swing), there are no touchdowns to make up for and the feet cannot
+        // follow a velocity: a bias would only lean the body.
+        if gain == 0.0 || self.scheduler.swing_duration() == 0.0 {
+            self.v_bias = [0.0; 2];
+            return;
+        }
+        let (s, c) = state.euler()[2].sin_cos();
+        let v = state.v_base_world;
+        let v_heading = [c * v[0] + s * v[1], -s * v[0] + c * v[1]];
+        let commanded = [self.command.vx, self.command.vy];
+        let [limit_abs, limit_rel] = self.config.velocity_integral_limit;
+        for k in 0..2 {
+            let limit = limit_abs + limit_rel * commanded[k].abs();
+            let error = commanded[k] - v_heading[k];
+            self.v_bias[k] =
+                (self.v_bias[k] + gain * error * self.config.sim_dt).clamp(-limit, limit);
+        }
     }
 
     fn ramp_command(&mut self, target: &Command) {
@@ -501,7 +544,7 @@ impl Controller {
             stance_duration: self.scheduler.stance_duration(),
             height: self.command.height,
         };
-        let foothold = plan_foothold(&self.foothold_config, &query, &terrain)?;
+        let foothold = plan_foothold(&self.config.foothold, &query, &terrain)?;
         // The planner returns the ground point; the foot centre sits one radius along the normal.
         Ok(foothold.position + self.geometry.foot_radius * foothold.normal)
     }
@@ -537,7 +580,9 @@ impl Controller {
         ];
         // Reference: integrate the ramped command from the current pose; height above the ground
         // under the torso; level attitude.
-        let cmd = self.command;
+        let mut cmd = self.command;
+        cmd.vx += self.v_bias[0];
+        cmd.vy += self.v_bias[1];
         let com_offset_z = (r_world_body * body.com_body).z;
         let mut x_ref = Vec::with_capacity(n);
         let (mut px, mut py, mut psi) = (com_world.x, com_world.y, yaw);
@@ -660,43 +705,194 @@ impl Controller {
         forces
     }
 
-    fn saturate(&mut self, mut tau: [f64; 12], q: &[f64; 12]) -> Result<[f64; 12]> {
+    /// Saturates `tau` at the limits: legs with `project` set by [`project_torque`], the others
+    /// joint by joint. The torque-ratio statistic is taken on `tau` as requested, before either.
+    fn saturate(
+        &mut self,
+        mut tau: [f64; 12],
+        q: &[f64; 12],
+        jacobians: &[Matrix3<f64>; 4],
+        project: [bool; 4],
+    ) -> Result<[f64; 12]> {
+        if let Some((index, &value)) = tau.iter().enumerate().find(|(_, t)| !t.is_finite()) {
+            return Err(Error::NonFinite {
+                name: "tau",
+                index,
+                value,
+            });
+        }
         for leg in Leg::ALL {
             let limits = leg_torque_limits(q[3 * leg.index() + 2]);
-            for j in 0..3 {
-                let i = 3 * leg.index() + j;
-                if !tau[i].is_finite() {
-                    return Err(Error::NonFinite {
-                        name: "tau",
-                        index: i,
-                        value: tau[i],
-                    });
-                }
-                let ratio = tau[i].abs() / limits[j];
-                if ratio > self.stats.max_torque_ratio {
-                    self.stats.max_torque_ratio = ratio;
-                }
-                tau[i] = tau[i].clamp(-limits[j], limits[j]);
+            let joints = &mut tau[3 * leg.index()..3 * leg.index() + 3];
+            for (t, limit) in joints.iter().zip(limits) {
+                self.stats.max_torque_ratio = self.stats.max_torque_ratio.max(t.abs() / limit);
+            }
+            if project[leg.index()] {
+                let t = project_torque(
+                    Vector3::from_column_slice(joints),
+                    limits,
+                    &jacobians[leg.index()],
+                );
+                joints.copy_from_slice(t.as_slice());
+            }
+            // Also after a projection, which lands on the bounds only up to rounding.
+            for (t, limit) in joints.iter_mut().zip(limits) {
+                *t = t.clamp(-limit, limit);
             }
         }
         Ok(tau)
     }
 }
 
-/// `base` with the capture-point gain of `tuning`, if it sets one.
-fn foothold_config_for(base: &FootholdConfig, tuning: &GaitTuning) -> Result<FootholdConfig> {
-    match tuning.capture_gain_scale {
-        Some(scale) => FootholdConfig::builder()
-            .workspace_radius(base.workspace_radius())
-            .gravity(base.gravity())
-            .yaw_gain(base.yaw_gain())
-            .capture_gain_scale(scale)
-            .build(),
-        None => Ok(*base),
+/// The torque within the box `|τ_j| ≤ limits[j]` whose foot force is closest to the one `tau`
+/// asks for: min ‖J⁻ᵀ(τ − tau)‖² over the box. Clamping each joint on its own changes the foot
+/// force along whatever direction that joint alone pushes (for the hip pitch: along the shank,
+/// i.e. mostly the vertical support); the closest force keeps what the other joints can still
+/// give. Exact by enumerating which joints sit at which bound (27 cases, 3 unknowns).
+fn project_torque(tau: Vector3<f64>, limits: [f64; 3], jac: &Matrix3<f64>) -> Vector3<f64> {
+    let inside = |t: &Vector3<f64>, slack: f64| {
+        t.iter()
+            .zip(limits)
+            .all(|(t, limit)| t.abs() <= limit * (1.0 + slack))
+    };
+    if inside(&tau, 0.0) {
+        return tau;
     }
+    // Force error per torque change: Δf = −J⁻ᵀ Δτ, so ‖Δf‖² = Δτᵀ W Δτ with W = (Jᵀ J)⁻¹.
+    let Some(w) = (jac.transpose() * jac).try_inverse() else {
+        return tau;
+    };
+    let mut best: Option<(f64, Vector3<f64>)> = None;
+    for code in 0..27_u32 {
+        // Per joint: 0 free, 1 at −limit, 2 at +limit. Unknown x = τ − tau; a free joint's row
+        // is the stationarity condition (W x)_j = 0, a bound joint's row fixes x_j.
+        let bound = [code % 3, (code / 3) % 3, code / 9];
+        let mut a = Matrix3::zeros();
+        let mut b = Vector3::zeros();
+        for j in 0..3 {
+            match bound[j] {
+                0 => a.set_row(j, &w.row(j)),
+                side => {
+                    a[(j, j)] = 1.0;
+                    let target = if side == 1 { -limits[j] } else { limits[j] };
+                    b[j] = target - tau[j];
+                }
+            }
+        }
+        let Some(x) = a.lu().solve(&b) else {
+            continue;
+        };
+        let candidate = tau + x;
+        if !inside(&candidate, 1e-9) {
+            continue;
+        }
+        let cost = x.dot(&(w * x));
+        if best.is_none_or(|(c, _)| cost < c) {
+            best = Some((cost, candidate));
+        }
+    }
+    best.map_or(tau, |(_, t)| t)
 }
 
 fn leg_q(q: &[f64; 12], leg: Leg) -> [f64; 3] {
     let i = 3 * leg.index();
     [q[i], q[i + 1], q[i + 2]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::inertia::LinkInertial;
+
+    fn link(mass: f64) -> LinkInertial {
+        LinkInertial {
+            mass,
+            com: [0.0; 3],
+            inertia: [[1e-3, 0.0, 0.0], [0.0, 1e-3, 0.0], [0.0, 0.0, 1e-3]],
+        }
+    }
+
+    /// Spot's link masses (torso, hip, upper leg, lower leg), point-like.
+    fn spot_like() -> MassProperties {
+        MassProperties {
+            torso: link(21.2),
+            legs: [[link(1.08), link(1.51), link(0.23)]; 4],
+        }
+    }
+
+    /// A stance pose's Jacobian and limits: foot 0.42 m under the hip, 0.15 m behind it.
+    fn stance_leg() -> (Matrix3<f64>, [f64; 3]) {
+        let g = SpotGeometry::default();
+        let q = [0.0, 1.1, -1.8];
+        (foot_jacobian(&g, Leg::HL, q), leg_torque_limits(q[2]))
+    }
+
+    #[test]
+    fn projection_leaves_feasible_torques_alone() {
+        let (jac, limits) = stance_leg();
+        let tau = Vector3::new(10.0, -30.0, 80.0);
+        assert_eq!(project_torque(tau, limits, &jac), tau);
+    }
+
+    #[test]
+    fn projection_lands_in_the_box_and_beats_the_clamp_in_force() {
+        let (jac, limits) = stance_leg();
+        let w = (jac.transpose() * jac).try_inverse().unwrap_or_default();
+        for tau in [
+            Vector3::new(5.0, -90.0, 60.0),
+            Vector3::new(-60.0, 50.0, 150.0),
+            Vector3::new(0.0, 44.0, -200.0),
+            Vector3::new(80.0, -80.0, 80.0),
+        ] {
+            let projected = project_torque(tau, limits, &jac);
+            for j in 0..3 {
+                assert!(
+                    projected[j].abs() <= limits[j] * (1.0 + 1e-9),
+                    "{projected}"
+                );
+            }
+            let clamped = Vector3::from_fn(|j, _| tau[j].clamp(-limits[j], limits[j]));
+            let cost = |t: Vector3<f64>| (t - tau).dot(&(w * (t - tau)));
+            assert!(cost(projected) <= cost(clamped) + 1e-9, "{tau}");
+        }
+    }
+
+    #[test]
+    fn a_pronk_from_rest_starts_on_the_ground() {
+        let config = ControllerConfig::default();
+        let pronk = Controller::new(config.clone(), spot_like(), TerrainMap::flat(), Gait::Pronk);
+        let Ok(pronk) = pronk else {
+            panic!("{pronk:?}");
+        };
+        assert_eq!(pronk.scheduler.contacts(), [true; 4]);
+        let stance = pronk.scheduler.stance_duration();
+        let lift_off = pronk.scheduler.time_to_liftoff(Leg::FL).unwrap_or(0.0);
+        assert!((lift_off - stance).abs() < 1e-3, "{lift_off} vs {stance}");
+        // Gaits that start with some feet down start as the scheduler says.
+        let trot = Controller::new(config, spot_like(), TerrainMap::flat(), Gait::Trot);
+        let Ok(trot) = trot else {
+            panic!("{trot:?}");
+        };
+        let reference = GaitScheduler::new(Gait::Trot, GaitParams::for_gait(Gait::Trot));
+        assert_eq!(
+            trot.scheduler.leg_cycle_phase(Leg::FL),
+            reference
+                .map(|s| s.leg_cycle_phase(Leg::FL))
+                .unwrap_or(f64::NAN)
+        );
+    }
+
+    #[test]
+    fn new_settings_are_validated() {
+        let mut config = ControllerConfig {
+            velocity_integral_gain: -1.0,
+            ..ControllerConfig::default()
+        };
+        assert!(config.validate().is_err());
+        config.velocity_integral_gain = 1.0;
+        config.velocity_integral_limit = [0.05, 2.0];
+        assert!(config.validate().is_err());
+        config.velocity_integral_limit = [0.05, 0.25];
+        assert!(config.validate().is_ok());
+    }
 }

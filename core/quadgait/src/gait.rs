@@ -122,28 +122,42 @@ impl Gait {
     /// | stand | 0.5 | 1.0 | 0, 0, 0, 0 |
     /// | walk | 1.0 | 0.8 | 0.25, 0.75, 0, 0.5 |
     /// | trot | 0.5 | 0.6 | 0, 0.5, 0.5, 0 |
-    /// | pace | 0.5 | 0.6 | 0, 0.5, 0, 0.5 |
-    /// | bound | 0.4 | 0.6 | 0, 0, 0.5, 0.5 |
-    /// | pronk | 0.4 | 0.5 | 0, 0, 0, 0 |
+    /// | pace | 0.3 | 0.6 | 0, 0.5, 0, 0.5 |
+    /// | bound | 0.28 | 0.58 | 0, 0, 0.5, 0.5 |
+    /// | pronk | 0.3 | 0.6 | 0, 0, 0, 0 |
     /// | gallop | 0.4 | 0.6 | 0, 0.05, 0.5, 0.55 |
     ///
     /// Why these numbers: a trot of 0.5 s at duty 0.6 gives 0.3 s stance and 0.2 s swing, close
     /// to Spot's own trot and to the 0.5 s cycles used in convex-MPC work (Di Carlo et al. 2018).
     /// Duty factors sit a little above the legs' touchdown spread so that each gait has short
-    /// four-foot-support windows (0.05 of a period, twice per trot/pace/bound/gallop cycle, four
-    /// times per walk cycle, half the pronk cycle): those windows are where gait switches can be
-    /// made phase-safely (see the module docs). The walk's duty 0.8 with quarter-period spacing
-    /// keeps at least three feet down at all times. Bound, pronk and gallop are the faster gaits,
-    /// hence their shorter period.
+    /// four-foot-support windows (twice per trot/pace/bound/gallop cycle, four times per walk
+    /// cycle, the whole pronk stance): those windows are where gait switches can be made
+    /// phase-safely (see the module docs). The walk's duty 0.8 with quarter-period spacing
+    /// keeps at least three feet down at all times.
+    ///
+    /// Pace and bound stand on one pair of legs at a time, on one side or at one end of the
+    /// body, so the pair's weight tips the body (roll in a pace, pitch in a bound) for as long
+    /// as it stands alone; the tilt grows with the square of the period. A bound's period is
+    /// bounded from below by its swing: the foot must cover the step length `v · T` in
+    /// `(1 − duty) · T`, and at 2 m/s with 0.25 s the hip-pitch motors saturate through the
+    /// swing. Measured on the 32.5 kg model with the controller of [`crate::control`], 20 s on
+    /// flat ground: bound 0.4 s / duty 0.6 pitched 13° at 1 m/s and fell after 2 s at 2 m/s;
+    /// 0.28 s / 0.58 (0.12 s swing, 0.16 s stance) pitches ≤ 6° at 1 and 2 m/s and ran
+    /// 0.5–2.5 m/s. Pace 0.5 s / 0.6 rolled 15° at 0.5 m/s, 0.3 s / 0.6 rolls 6.5°.
+    ///
+    /// Pronk: all four legs fly together, so the duty sets the flight: 0.3 s at duty 0.6 is a
+    /// 0.12 s flight (1.8 cm above take-off) after a 0.18 s stance averaging 1.7 m g. The
+    /// 0.4 s / 0.5 pronk (0.2 s flight, 2 m g) pitched 6° against 3.9° and landed harder
+    /// (lowest torso 0.39 m either way, most of the knee's saturation at landing).
     #[must_use]
     pub const fn default_params(self) -> GaitParams {
         let (period, duty, offsets) = match self {
             Gait::Stand => (0.5, 1.0, [0.0, 0.0, 0.0, 0.0]),
             Gait::Walk => (1.0, 0.8, [0.25, 0.75, 0.0, 0.5]),
             Gait::Trot => (0.5, 0.6, [0.0, 0.5, 0.5, 0.0]),
-            Gait::Pace => (0.5, 0.6, [0.0, 0.5, 0.0, 0.5]),
-            Gait::Bound => (0.4, 0.6, [0.0, 0.0, 0.5, 0.5]),
-            Gait::Pronk => (0.4, 0.5, [0.0, 0.0, 0.0, 0.0]),
+            Gait::Pace => (0.3, 0.6, [0.0, 0.5, 0.0, 0.5]),
+            Gait::Bound => (0.28, 0.58, [0.0, 0.0, 0.5, 0.5]),
+            Gait::Pronk => (0.3, 0.6, [0.0, 0.0, 0.0, 0.0]),
             Gait::Gallop => (0.4, 0.6, [0.0, 0.05, 0.5, 0.55]),
         };
         GaitParams {

@@ -24,6 +24,7 @@
 //! # Ok::<(), quadgait::Error>(())
 //! ```
 
+pub mod control;
 mod error;
 pub mod foothold;
 pub mod gait;
@@ -34,7 +35,6 @@ pub mod robot;
 pub mod state;
 pub mod swing;
 pub mod terrain;
-pub mod control;
 
 pub use error::{check_finite, Error, Result};
 pub use foothold::{plan_foothold, Foothold, FootholdConfig, FootholdQuery};
