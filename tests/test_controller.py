@@ -142,7 +142,7 @@ ACCEPTANCE = [
 ]
 
 
-@pytest.mark.slow
+# The whole matrix takes about 30 s on 2 cores, so it runs by default.
 @pytest.mark.parametrize(
     ("gait", "speed", "yaw_rate", "terrain", "difficulty", "mpc_hz", "duration"), ACCEPTANCE
 )
