@@ -208,7 +208,7 @@ fn forward_kinematics<'py>(
     let (n, out) = map_joint_rows(py, "forward_kinematics", &q, 12, |leg, angles, o| {
         o.copy_from_slice(kinematics::foot_position(&geometry, leg, angles).as_slice());
     })?;
-    reshape3(py, out, [n, 4, 3])
+    shaped(py, "forward_kinematics", (n, 4, 3), out)
 }
 
 /// Foot Jacobians ∂p_foot_body/∂q per leg for a batch of joint configurations.
@@ -234,9 +234,7 @@ fn foot_jacobians<'py>(
             }
         }
     })?;
-    let array = numpy::ndarray::Array4::from_shape_vec((n, 4, 3, 3), out)
-        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
-    Ok(array.into_pyarray(py))
+    shaped(py, context, (n, 4, 3, 3), out)
 }
 
 /// Closed-form inverse kinematics (knee-backward, foot-below-hip branch) for a batch of foot
@@ -297,9 +295,7 @@ fn inverse_kinematics<'py>(
         }
         Err(_) => return Err(PyFailure::Panic("panic".to_owned()).into_pyerr(py, context)),
     };
-    let array = numpy::ndarray::Array2::from_shape_vec((n, 12), out)
-        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
-    Ok(array.into_pyarray(py))
+    shaped(py, context, (n, 12), out)
 }
 
 /// Joint torque limits of the Spot SDK for a batch of joint configurations.
@@ -318,9 +314,7 @@ fn torque_limits<'py>(
     let (n, out) = map_joint_rows(py, context, &q, 12, |_, angles, o| {
         o.copy_from_slice(&robot::leg_torque_limits(angles[2]));
     })?;
-    let array = numpy::ndarray::Array2::from_shape_vec((n, 12), out)
-        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
-    Ok(array.into_pyarray(py))
+    shaped(py, context, (n, 12), out)
 }
 
 /// The knee torque limit [N·m] at each knee angle of `q_knee` (shape (N,), [rad]).
@@ -347,9 +341,7 @@ fn joint_ranges(py: Python<'_>) -> PyResult<Bound<'_, PyArray2<f64>>> {
             out.extend([lo, hi]);
         }
     }
-    let array = numpy::ndarray::Array2::from_shape_vec((12, 2), out)
-        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, "joint_ranges"))?;
-    Ok(array.into_pyarray(py))
+    shaped(py, "joint_ranges", (12, 2), out)
 }
 
 /// The leg geometry the core uses, as a dict of floats [m] (see `quadgait::SpotGeometry`).
@@ -367,13 +359,15 @@ fn geometry(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     Ok(d)
 }
 
-fn reshape3(
-    py: Python<'_>,
+/// `data` (row-major) as a numpy array of `shape`; a length mismatch is a bug in this module.
+fn shaped<'py, D: numpy::ndarray::Dimension>(
+    py: Python<'py>,
+    context: &str,
+    shape: impl numpy::ndarray::ShapeBuilder<Dim = D>,
     data: Vec<f64>,
-    shape: [usize; 3],
-) -> PyResult<Bound<'_, PyArray3<f64>>> {
-    let array = numpy::ndarray::Array3::from_shape_vec((shape[0], shape[1], shape[2]), data)
-        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, "reshape"))?;
+) -> PyResult<Bound<'py, numpy::PyArray<f64, D>>> {
+    let array = numpy::ndarray::Array::from_shape_vec(shape, data)
+        .map_err(|e| PyFailure::Panic(e.to_string()).into_pyerr(py, context))?;
     Ok(array.into_pyarray(py))
 }
 
@@ -407,12 +401,10 @@ fn composite_body<'py>(
         .flat_map(|r| (0..3).map(move |c| (r, c)))
         .map(|(r, c)| body.inertia_body[(r, c)])
         .collect();
-    let inertia = numpy::ndarray::Array2::from_shape_vec((3, 3), inertia)
-        .map_err(|e| fail(PyFailure::Panic(e.to_string())))?;
     Ok((
         body.mass,
         body.com_body.as_slice().to_vec().into_pyarray(py),
-        inertia.into_pyarray(py),
+        shaped(py, context, (3, 3), inertia)?,
     ))
 }
 
@@ -452,9 +444,7 @@ fn terrain_height_and_normal<'py>(
         z.push(h);
         normals.extend_from_slice(nrm.as_slice());
     }
-    let normals = numpy::ndarray::Array2::from_shape_vec((n, 3), normals)
-        .map_err(|e| fail(PyFailure::Panic(e.to_string())))?;
-    Ok((z.into_pyarray(py), normals.into_pyarray(py)))
+    Ok((z.into_pyarray(py), shaped(py, context, (n, 3), normals)?))
 }
 
 /// The native core of quadgait (Rust). See the `quadgait` crate for the algorithms.
