@@ -236,6 +236,7 @@ impl PyController {
         let d = PyDict::new(py);
         d.set_item("mpc_solves", s.mpc_solves)?;
         d.set_item("mpc_fallbacks", s.mpc_fallbacks)?;
+        d.set_item("mpc_solver_builds", self.inner.mpc_solver_builds())?;
         d.set_item("solve_times_s", s.solve_times_s.clone().into_pyarray(py))?;
         d.set_item("max_torque_ratio", s.max_torque_ratio)?;
         Ok(d)

@@ -156,8 +156,6 @@ fn bench_settings(c: &mut Criterion) {
         ("default", base.clone()),
         ("no_equilibration", base.clone().equilibrate(false)),
         ("tolerance_1e-8", base.clone().tolerance(1e-8)),
-        ("tolerance_1e-5", base.clone().tolerance(1e-5)),
-        ("force_scale_100N", base.clone().force_scale(100.0)),
         ("force_scale_1N", base.clone().force_scale(1.0)),
     ];
     let mut group = c.benchmark_group("mpc_settings");

@@ -335,6 +335,13 @@ impl Controller {
         &self.stats
     }
 
+    /// Clarabel solvers built so far (one per contact schedule the MPC has seen, more when its
+    /// cache evicts).
+    #[must_use]
+    pub fn mpc_solver_builds(&self) -> u32 {
+        self.mpc.solver_builds()
+    }
+
     /// What the last step computed.
     #[must_use]
     pub fn last_output(&self) -> &StepOutput {

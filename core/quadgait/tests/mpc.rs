@@ -264,7 +264,7 @@ fn max_force_difference(a: &MpcSolution, b: &MpcSolution) -> f64 {
 }
 
 #[test]
-fn solver_is_built_once_per_contact_schedule_and_matches_fresh_solves() {
+fn solver_is_built_once_and_matches_fresh_solves() {
     let mut scenarios = vec![
         Scenario::standing(10),
         Scenario::trot(10),
@@ -311,9 +311,7 @@ fn solver_is_built_once_per_contact_schedule_and_matches_fresh_solves() {
             );
             assert_feasible(&config, scenario, &reused, 1e-4);
         }
-        // One solver per distinct contact schedule (standing, trot — the push shares it — and
-        // the shifted trot); the second standing solve reuses the first's.
-        assert_eq!(mpc.solver_builds(), 3);
+        assert_eq!(mpc.solver_builds(), 1);
         assert_eq!(mpc.solver_updates(), scenarios.len() as u64);
     }
 }
@@ -589,62 +587,4 @@ fn static_distribution_shares_weight_among_stance_legs() {
 fn controller_is_send() {
     fn assert_send<T: Send>() {}
     assert_send::<ConvexMpc>();
-}
-
-#[test]
-fn default_tolerance_plans_agree_with_tight_solves_to_half_a_newton() {
-    // The default tolerance (with the default force unit) is loose enough to save interior-point
-    // iterations and tight enough that no planned force moves by more than 0.5 N from a
-    // tolerance-1e-9 solve, over a whole trot cycle with and without a push.
-    let tight = MpcConfig::builder().tolerance(1e-9).build().expect("valid");
-    let mut mpc = ConvexMpc::new(MpcConfig::default()).expect("valid");
-    let mut worst: f64 = 0.0;
-    for push in [false, true] {
-        for phase in 0..10 {
-            let mut scenario = if push {
-                Scenario::push(10)
-            } else {
-                Scenario::trot(10)
-            };
-            scenario.x0[9] = 0.5;
-            scenario.x0[6] = if push { 1.0 } else { 0.0 };
-            scenario.contact.rotate_left(phase);
-            let plan = mpc.solve(&scenario.problem()).expect("solves").clone();
-            let reference = solve(tight.clone(), &scenario);
-            worst = worst.max(max_force_difference(&plan, &reference));
-            assert_feasible(mpc.config(), &scenario, &plan, 0.5);
-        }
-    }
-    eprintln!("max |Δf| vs tolerance 1e-9: {worst} N");
-    assert!(worst <= 0.5, "max |Δf| = {worst} N");
-}
-
-#[test]
-fn solver_cache_evicts_the_least_recently_used_schedule() {
-    // More schedules than the cache holds: every solve still succeeds and matches a fresh one.
-    let config = MpcConfig::builder()
-        .equilibrate(false)
-        .build()
-        .expect("valid");
-    let mut mpc = ConvexMpc::new(config.clone()).expect("valid");
-    let mut schedules = Vec::new();
-    for stance_steps in 1..10 {
-        for first in [[true, false, false, true], [false, true, true, false]] {
-            let mut scenario = Scenario::push(10);
-            let second = first.map(|c| !c);
-            for (k, c) in scenario.contact.iter_mut().enumerate() {
-                *c = if k < stance_steps { first } else { second };
-            }
-            schedules.push(scenario);
-        }
-    }
-    assert!(schedules.len() > 16);
-    for _ in 0..2 {
-        for scenario in &schedules {
-            let reused = mpc.solve(&scenario.problem()).expect("solves").clone();
-            let fresh = solve(config.clone(), scenario);
-            assert_eq!(max_force_difference(&reused, &fresh), 0.0);
-        }
-    }
-    assert_eq!(mpc.solver_builds(), 2 * schedules.len() as u32);
 }

@@ -38,13 +38,10 @@
 //!
 //! ## Swing legs
 //!
-//! Each contact schedule gets its own QP pattern (and solver, see [Solver](#solver)). A swing
-//! leg keeps its three force variables but nothing else: no dynamics entries (its `B_k` columns
-//! are zero, the force acts on nothing) and no constraint rows. Its force is then coupled to
-//! nothing but its own `r ‖f − 0‖²` term, so the optimum is `f = 0` exactly, and it is an
-//! isolated 1 × 1 block of the KKT system. (Before, one fixed pattern for every schedule kept a
-//! swing leg's zero entries and its rows as `0·f ≤ 1`: 100 more rows and 1,500 more stored
-//! entries at N = 10 in a trot, which cost about 8 % of the cycle.) Forcing `f = 0` by bounds
+//! A swing leg keeps its variables and rows (the sparsity pattern never changes) but gets
+//! different numbers: its `B_k` columns are zero (the force acts on nothing) and its five rows
+//! become `0·f ≤ 1`. Its force is then coupled to nothing but its own `r ‖f − 0‖²` term, so the
+//! optimum is `f = 0` exactly, and the rows stay strictly feasible. Forcing `f = 0` by bounds
 //! instead (`f·n ≤ 0` with the pyramid) leaves the interior-point method a feasible set with no
 //! interior and an unbounded set of multipliers; measured on the trot and push benchmarks that
 //! costs one more iteration per solve (6 → 5 nominal, 8.4 → 7.9 push at N = 10). The returned
@@ -76,17 +73,13 @@
 //!
 //! ## Solver
 //!
-//! A clarabel solver is built once per contact schedule, on the first [`ConvexMpc::solve`] with
-//! that schedule (every stance entry that can ever be nonzero is stored; clarabel keeps explicit
-//! zeros because `input_sparse_dropzeros` is off), and kept in a least-recently-used cache of
-//! 16 schedules: a periodic gait cycles through as many schedules as its period has MPC steps
-//! (10 for the benchmark trot), so after one period every cycle is an in-place update. Later
-//! solves with a cached schedule only write new numbers with `update_P/q/A/b` (presolve is off
-//! too, else clarabel refuses updates). clarabel equilibrates each QP once, on the first
-//! problem's numbers, and reapplies that scaling to every update: the plan then agrees with a
-//! freshly built solver's to the solver tolerance (about 1e-4 of the weight at the default
-//! 1e-6), and exactly with equilibration off, which costs one iteration. A build (layout, AMD
-//! ordering, symbolic factorisation) costs roughly one extra cycle.
+//! The clarabel solver is built once, on the first [`ConvexMpc::solve`], with every leg in stance
+//! (so every entry that can ever be nonzero is stored; clarabel keeps explicit zeros because
+//! `input_sparse_dropzeros` is off); later solves only write new numbers with
+//! `update_P/q/A/b` (presolve is off too, else clarabel refuses updates). clarabel equilibrates
+//! the QP once, on the first problem's numbers, and reapplies that scaling to every update: the
+//! plan then agrees with a freshly built solver's to the solver tolerance (about 1e-4 of the
+//! weight at the default 1e-6), and exactly with equilibration off, which costs one iteration.
 //!
 //! # Example
 //!
@@ -393,11 +386,10 @@ impl MpcConfigBuilder {
     }
 
     /// The force unit of the QP's variables [N], in `[1e-3, 1e5]`; default 400 N, which makes
-    /// the forces O(1) like the states. On the N = 10 benchmarks 400 N needs 4.0 nominal / 7.1
-    /// push iterations against 5.0 / 7.9 at 100 N and 10.5 push at 1 N (250 N: 7.5 push;
-    /// 800 N: 5.0 nominal, 7.0 push; 1600 N: more again). The tolerance applies in these units,
-    /// so the plan's force error grows with the scale: at 400 N and tolerance 1e-6 it stays
-    /// below 0.2 N of a tolerance-1e-9 solve over a trot cycle.
+    /// the forces O(1) like the states. On the N = 10 benchmarks 400 N needs fewer interior-point
+    /// iterations than 100 N (push 7.9 → 7.1; 250 N and below, or 1600 N, need more). The
+    /// tolerance applies in these units: at 400 N and 1e-6 the plan stays within 0.2 N of a
+    /// tolerance-1e-9 solve over a trot cycle.
     #[must_use]
     pub fn force_scale(mut self, force_scale: f64) -> Self {
         self.config.force_scale = force_scale;
@@ -559,27 +551,16 @@ pub struct ConvexMpc {
     config: MpcConfig,
     /// The discretisation at yaw 0; each solve rotates it to its linearisation yaw.
     zoh_yaw_zero: ZeroOrderHold,
-    /// One QP and solver per contact schedule seen (at most [`SOLVER_CACHE`]).
-    solvers: Vec<CachedSolver>,
-    /// Solves so far, for least-recently-used eviction.
-    clock: u64,
+    qp: SparseQp,
+    solver: Option<DefaultSolver<f64>>,
+    /// `P` changed since the solver last saw it.
+    hessian_dirty: bool,
+    /// The contact schedule `P`'s Δu couplings were last written for (`P` depends on it only
+    /// when the Δu weight is on).
+    hessian_contact: Vec<[bool; 4]>,
     builds: u32,
     updates: u64,
     solution: MpcSolution,
-}
-
-/// How many contact schedules keep a solver: a periodic gait cycles through as many schedules
-/// as its period has MPC steps (10 for the benchmark trot).
-const SOLVER_CACHE: usize = 16;
-
-/// A QP laid out for one contact schedule and the clarabel solver built on it.
-struct CachedSolver {
-    qp: SparseQp,
-    solver: DefaultSolver<f64>,
-    /// `P` changed since the solver last saw it.
-    hessian_dirty: bool,
-    /// [`ConvexMpc::clock`] at the last solve that used it.
-    last_used: u64,
 }
 
 impl fmt::Debug for ConvexMpc {
@@ -601,11 +582,16 @@ impl ConvexMpc {
     /// by [`MpcConfigBuilder::build`], which already checks).
     pub fn new(config: MpcConfig) -> Result<Self> {
         config.validate()?;
+        let mut qp = SparseQp::new(config.horizon, config.du_weight > 0.0);
+        let hessian_contact = vec![[true; 4]; config.horizon];
+        set_hessian(&mut qp, &config, &hessian_contact);
         Ok(Self {
             zoh_yaw_zero: ZeroOrderHold::new(&state_matrix(0.0), config.dt),
             config,
-            solvers: Vec::new(),
-            clock: 0,
+            qp,
+            solver: None,
+            hessian_dirty: false,
+            hessian_contact,
             builds: 0,
             updates: 0,
             solution: MpcSolution::empty(),
@@ -618,8 +604,8 @@ impl ConvexMpc {
         &self.config
     }
 
-    /// How many times a clarabel solver has been built: once per contact schedule (the
-    /// pattern depends only on it), again only for a schedule evicted from the 16-entry cache.
+    /// How many times the clarabel solver has been built (1 after any number of successful
+    /// solves: the pattern never changes).
     #[must_use]
     pub fn solver_builds(&self) -> u32 {
         self.builds
@@ -644,10 +630,8 @@ impl ConvexMpc {
         candidate.r_weight = r_weight;
         candidate.validate()?;
         self.config = candidate;
-        for cached in &mut self.solvers {
-            set_hessian(&mut cached.qp, &self.config);
-            cached.hessian_dirty = true;
-        }
+        set_hessian(&mut self.qp, &self.config, &self.hessian_contact);
+        self.hessian_dirty = true;
         Ok(())
     }
 
@@ -670,65 +654,54 @@ impl ConvexMpc {
         let config = &self.config;
         let zoh = self.zoh_yaw_zero.rotated(problem.yaw);
 
-        let index = match self
-            .solvers
-            .iter()
-            .position(|cached| cached.qp.contact() == problem.contact)
-        {
-            Some(index) => index,
+        let solver = match &mut self.solver {
+            Some(solver) => solver,
             None => {
-                // A new schedule: lay out its pattern (swing legs' force entries left out) and
-                // build a solver on this problem's numbers, which clarabel equilibrates on.
-                let mut qp = SparseQp::new(config.horizon, config.du_weight > 0.0, problem.contact);
-                fill(&mut qp, config, &zoh, problem, &derived, problem.contact);
-                set_hessian(&mut qp, config);
+                // The pattern is fixed by `SparseQp` whatever the numbers; build with every leg
+                // in stance so that clarabel equilibrates on representative values of every
+                // force column and row (a swing leg's are all zero, which Ruiz scaling can only
+                // clamp), then write the real schedule below.
+                let all_stance = vec![[true; 4]; config.horizon];
+                fill(&mut self.qp, config, &zoh, problem, &derived, &all_stance);
+                set_hessian(&mut self.qp, config, &all_stance);
+                self.hessian_contact.copy_from_slice(&all_stance);
                 let solver = DefaultSolver::new(
-                    &qp.p,
-                    &qp.q,
-                    &qp.a,
-                    &qp.b,
-                    &qp.cones,
+                    &self.qp.p,
+                    &self.qp.q,
+                    &self.qp.a,
+                    &self.qp.b,
+                    &self.qp.cones,
                     solver_settings(config),
                 )
                 .map_err(|e| not_solved(format!("setup failed: {e}")))?;
                 self.builds += 1;
-                if self.solvers.len() >= SOLVER_CACHE {
-                    let oldest = (0..self.solvers.len())
-                        .min_by_key(|&i| self.solvers[i].last_used)
-                        .unwrap_or(0);
-                    self.solvers.swap_remove(oldest);
-                }
-                self.solvers.push(CachedSolver {
-                    qp,
-                    solver,
-                    hessian_dirty: false,
-                    last_used: 0,
-                });
-                self.solvers.len() - 1
+                self.hessian_dirty = false;
+                self.solver.insert(solver)
             }
         };
-        self.clock += 1;
-        let cached = &mut self.solvers[index];
-        cached.last_used = self.clock;
-        let solver = &mut cached.solver;
 
         fill(
-            &mut cached.qp,
+            &mut self.qp,
             config,
             &zoh,
             problem,
             &derived,
             problem.contact,
         );
+        if config.du_weight > 0.0 && self.hessian_contact != problem.contact {
+            set_hessian(&mut self.qp, config, problem.contact);
+            self.hessian_contact.copy_from_slice(problem.contact);
+            self.hessian_dirty = true;
+        }
         let rejected =
             |e: clarabel::solver::DataUpdateError| not_solved(format!("update rejected: {e}"));
-        if cached.hessian_dirty {
-            solver.update_P(&cached.qp.p.nzval).map_err(rejected)?;
-            cached.hessian_dirty = false;
+        if self.hessian_dirty {
+            solver.update_P(&self.qp.p.nzval).map_err(rejected)?;
+            self.hessian_dirty = false;
         }
-        solver.update_q(&cached.qp.q).map_err(rejected)?;
-        solver.update_A(&cached.qp.a.nzval).map_err(rejected)?;
-        solver.update_b(&cached.qp.b).map_err(rejected)?;
+        solver.update_q(&self.qp.q).map_err(rejected)?;
+        solver.update_A(&self.qp.a.nzval).map_err(rejected)?;
+        solver.update_b(&self.qp.b).map_err(rejected)?;
         self.updates += 1;
 
         solver.solve();
@@ -752,7 +725,7 @@ impl ConvexMpc {
 
         extract(
             &mut self.solution,
-            &cached.qp,
+            &self.qp,
             config,
             problem,
             &derived,
@@ -861,8 +834,7 @@ fn not_solved(status: String) -> Error {
 /// clarabel settings: tolerances from the config, quiet, and everything that would change the
 /// problem's structure off (presolve, zero-dropping), so in-place updates are accepted.
 /// Iterative refinement is off: at these tolerances it changed no iteration count on the
-/// benchmarks and made each cycle about 1.7 times slower. A maximum step fraction of 0.999
-/// (clarabel's default 0.99) saves the nominal trot's last iteration (5 → 4 at N = 10).
+/// benchmarks and made each cycle about 1.7 times slower.
 fn solver_settings(config: &MpcConfig) -> DefaultSettings<f64> {
     DefaultSettings {
         max_iter: config.max_iter,
@@ -874,19 +846,21 @@ fn solver_settings(config: &MpcConfig) -> DefaultSettings<f64> {
         presolve_enable: false,
         input_sparse_dropzeros: false,
         equilibrate_enable: config.equilibrate,
+        // 0.999 rather than clarabel's 0.99 saves the nominal trot's last iteration (5 → 4).
         max_step_fraction: 0.999,
         ..DefaultSettings::default()
     }
 }
 
-/// Writes the Hessian for `config`'s weights and the QP's contact schedule, in the QP's scaled
+/// Writes the Hessian for `config`'s weights and the schedule `contact`, in the QP's scaled
 /// units.
-fn set_hessian(qp: &mut SparseQp, config: &MpcConfig) {
+fn set_hessian(qp: &mut SparseQp, config: &MpcConfig, contact: &[[bool; 4]]) {
     let s2 = config.force_scale * config.force_scale;
     qp.set_hessian(
         &config.q_weights,
         config.r_weight * s2,
         config.du_weight * s2,
+        contact,
     );
 }
 
@@ -942,11 +916,6 @@ fn fill(
     derived: &Derived,
     contact: &[[bool; 4]],
 ) {
-    debug_assert_eq!(
-        qp.contact(),
-        contact,
-        "the QP's pattern is for another schedule"
-    );
     let layout = qp.layout();
     let s = config.force_scale;
     let a_d = zoh.a_d.fixed_view::<NX, NX>(0, 0);
@@ -992,11 +961,15 @@ fn fill(
         let b_f = gamma_ff * b.fixed_rows::<{ NX - IDX_OMEGA }>(IDX_OMEGA);
         qp.set_input_matrix(k, |i, j| -s * b_f[(i - IDX_OMEGA, j)]);
         for (leg, leg_rows) in rows.iter().enumerate() {
-            // A swing leg has no rows in this schedule's QP (module docs).
-            if let Some(row) = qp.friction_row(k, leg) {
+            let row = layout.friction_row(k, leg);
+            if stance[leg] {
                 qp.set_friction_rows(k, leg, leg_rows);
                 qp.b[row..row + ROWS_PER_LEG - 1].fill(0.0);
                 qp.b[row + ROWS_PER_LEG - 1] = config.f_max / s;
+            } else {
+                // Swing: the rows become `0 ≤ 1`, always strictly satisfied (module docs).
+                qp.set_friction_rows(k, leg, &[[0.0; 3]; ROWS_PER_LEG]);
+                qp.b[row..row + ROWS_PER_LEG].fill(1.0);
             }
         }
 
@@ -1046,11 +1019,10 @@ fn extract(
             for (c, f) in force.iter_mut().enumerate() {
                 *f = s * x[col + 3 * leg + c];
             }
-            if let Some(row) = qp.friction_row(k, leg) {
-                active += (row..row + ROWS_PER_LEG)
-                    .filter(|&i| z[i] > slack[i])
-                    .count() as u32;
-            }
+            let row = layout.friction_row(k, leg);
+            active += (row..row + ROWS_PER_LEG)
+                .filter(|&i| z[i] > slack[i])
+                .count() as u32;
         }
 
         let col = layout.state_col(k + 1);

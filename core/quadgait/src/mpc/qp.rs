@@ -1,5 +1,4 @@
-//! The sparse QP of the convex MPC: its sparsity pattern (fixed per contact schedule) and
-//! in-place value updates.
+//! The sparse QP of the convex MPC: its fixed sparsity pattern and in-place value updates.
 //!
 //! Decision variables (clarabel's `x`), in this order:
 //!
@@ -12,14 +11,12 @@
 //! - rows `12k .. 12k+12` (zero cone): the step-`k` dynamics `T z_{k+1} − T Ā z_k − s T B̄_k u_k
 //!   = rhs_k`, premultiplied by the invertible `T` of the `mpc` module docs so that the
 //!   orientation and position rows hold no force terms (the ω and velocity rows are unchanged);
-//! - then, for each step `k` and stance leg `i` in order, five rows (nonnegative cone,
-//!   `a·u ≤ b`): the four pyramid faces `(±t_j − μ n)·u ≤ 0` (which with μ > 0 imply
-//!   `n·u ≥ 0`) and `n·u ≤ f_max/s`; a swing leg has no rows.
+//! - then, for each step `k` and leg `i`, five rows (nonnegative cone, `a·u ≤ b`): the four
+//!   pyramid faces `(±t_j − μ n)·u ≤ 0` (which with μ > 0 imply `n·u ≥ 0`) and
+//!   `n·u ≤ f_max/s`; a swing leg's rows read `0·u ≤ 1`.
 //!
-//! The pattern is laid out for one contact schedule: a stance leg's every entry that can ever be
-//! nonzero is stored, zeros included, so the pattern never changes for that schedule and
-//! clarabel's `update_P/update_A` accept new values; a swing leg's force coefficients (all zero)
-//! are not stored at all.
+//! Every entry that can ever be nonzero is stored, zeros included, so the pattern never changes
+//! and clarabel's `update_P/update_A` accept new values.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::SupportedConeT;
@@ -35,8 +32,8 @@ pub(super) const ROWS_PER_LEG: usize = 5;
 /// The first dynamics row that holds forces (ω, then ṗ); the rows above (Θ, p) hold none after
 /// the transformation by `T`.
 pub(super) const FIRST_FORCE_ROW: usize = IDX_OMEGA;
-/// Slot of an entry that this QP's pattern does not store (a swing leg's force coefficient).
-const ABSENT: usize = usize::MAX;
+/// Inequality rows per step.
+const ROWS_PER_STEP: usize = 4 * ROWS_PER_LEG;
 
 /// Collects `(row, col)` entries and turns them into a CSC pattern.
 struct PatternBuilder {
@@ -92,12 +89,6 @@ impl PatternBuilder {
 /// The QP data in clarabel's form, with index maps for writing values in place.
 pub(super) struct SparseQp {
     horizon: usize,
-    /// The contact schedule the pattern was laid out for: only stance legs' force columns hold
-    /// dynamics and friction entries.
-    contact: Vec<[bool; 4]>,
-    /// First of the five constraint rows of each step's and leg's force, `N × 4`
-    /// ([`ABSENT`] for swing legs, which have no rows).
-    friction_rows: Vec<usize>,
     /// Upper triangle of the cost Hessian.
     pub(super) p: CscMatrix<f64>,
     /// Linear cost.
@@ -122,22 +113,18 @@ pub(super) struct SparseQp {
     /// `−T Ā` entries (coefficients of `z_k`), `(N − 1) × state_pattern.len()` (step 0's
     /// `T Ā z_0` is data).
     a_state: Vec<usize>,
-    /// `−s B̄_k` entries, `N × input_pattern.len()` ([`ABSENT`] for swing legs).
+    /// `−s B̄_k` entries, `N × input_pattern.len()`.
     a_input: Vec<usize>,
-    /// Friction rows, `N × 4 × ROWS_PER_LEG × 3` ([`ABSENT`] for swing legs).
+    /// Friction rows, `N × 4 × ROWS_PER_LEG × 3`.
     a_friction: Vec<usize>,
 }
 
 impl SparseQp {
-    /// Lays out the QP for the contact schedule `contact` (`horizon` steps); `with_input_rate`
-    /// adds the Δu couplings to `P`. A swing leg's force columns hold only their `P` diagonal
-    /// and its five rows hold no entries (`0 ≤ 1`), so both are isolated in the KKT system.
-    pub(super) fn new(horizon: usize, with_input_rate: bool, contact: &[[bool; 4]]) -> Self {
-        assert_eq!(contact.len(), horizon, "one contact flag set per step");
+    /// Lays out the QP for `horizon` steps; `with_input_rate` adds the Δu couplings to `P`.
+    pub(super) fn new(horizon: usize, with_input_rate: bool) -> Self {
         let n_var = horizon * (NX + NU);
         let n_eq = horizon * NX;
-        let stance_legs = contact.as_flattened().iter().filter(|&&c| c).count();
-        let n_ineq = stance_legs * ROWS_PER_LEG;
+        let n_ineq = horizon * ROWS_PER_STEP;
 
         // P: diagonal, plus −w on (u_k[j], u_{k+1}[j]) for the Δu cost (upper triangle only).
         let mut p = PatternBuilder::new(n_var, n_var);
@@ -178,9 +165,7 @@ impl SparseQp {
         let mut a_state = Vec::new();
         let mut a_input = Vec::new();
         let mut a_friction = Vec::new();
-        let mut friction_rows = Vec::with_capacity(4 * horizon);
-        let mut next_row = n_eq;
-        for (k, &stance) in contact.iter().enumerate() {
+        for k in 0..horizon {
             let row = layout.dynamics_row(k);
             let next = layout.state_col(k + 1);
             a_next.extend(
@@ -193,42 +178,22 @@ impl SparseQp {
                 a_state.extend(state_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
             }
             let col = layout.input_col(k);
-            a_input.extend(input_pattern.iter().map(|&(i, j)| {
-                if stance[j / 3] {
-                    a.push(row + i, col + j)
-                } else {
-                    ABSENT
-                }
-            }));
-            for (leg, &down) in stance.iter().enumerate() {
-                let row = if down { next_row } else { ABSENT };
-                friction_rows.push(row);
-                if down {
-                    next_row += ROWS_PER_LEG;
-                }
+            a_input.extend(input_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
+            for leg in 0..4 {
+                let row = layout.friction_row(k, leg);
                 for r in 0..ROWS_PER_LEG {
                     for c in 0..3 {
-                        a_friction.push(if down {
-                            a.push(row + r, col + 3 * leg + c)
-                        } else {
-                            ABSENT
-                        });
+                        a_friction.push(a.push(row + r, col + 3 * leg + c));
                     }
                 }
             }
         }
         let (a, a_map) = a.finish();
-        let remap = |slots: Vec<usize>| -> Vec<usize> {
-            slots
-                .into_iter()
-                .map(|s| if s == ABSENT { ABSENT } else { a_map[s] })
-                .collect()
-        };
+        let remap =
+            |slots: Vec<usize>| -> Vec<usize> { slots.into_iter().map(|s| a_map[s]).collect() };
 
         Self {
             horizon,
-            contact: contact.to_vec(),
-            friction_rows,
             p,
             q: vec![0.0; n_var],
             a,
@@ -249,17 +214,6 @@ impl SparseQp {
         }
     }
 
-    /// The contact schedule this QP's pattern was laid out for.
-    pub(super) fn contact(&self) -> &[[bool; 4]] {
-        &self.contact
-    }
-
-    /// First of the five constraint rows of leg `leg` at step `k`; `None` for a swing leg.
-    pub(super) fn friction_row(&self, k: usize, leg: usize) -> Option<usize> {
-        let row = self.friction_rows[4 * k + leg];
-        (row != ABSENT).then_some(row)
-    }
-
     /// Index arithmetic of this QP.
     pub(super) fn layout(&self) -> Layout {
         Layout {
@@ -277,8 +231,8 @@ impl SparseQp {
         state_weights: &[f64; NX],
         input_weight: f64,
         rate_weight: f64,
+        contact: &[[bool; 4]],
     ) {
-        let contact = &self.contact;
         for chunk in self.p_state_diag.chunks_exact(NX) {
             for (&nz, &w) in chunk.iter().zip(state_weights) {
                 self.p.nzval[nz] = 2.0 * w;
@@ -323,9 +277,7 @@ impl SparseQp {
         let len = self.input_pattern.len();
         let slots = &self.a_input[k * len..(k + 1) * len];
         for (&nz, &(i, j)) in slots.iter().zip(&self.input_pattern) {
-            if nz != ABSENT {
-                self.a.nzval[nz] = b_d(i, j);
-            }
+            self.a.nzval[nz] = b_d(i, j);
         }
     }
 
@@ -340,9 +292,7 @@ impl SparseQp {
         let start = (k * 4 + leg) * ROWS_PER_LEG * 3;
         let slots = &self.a_friction[start..start + ROWS_PER_LEG * 3];
         for (&nz, &v) in slots.iter().zip(rows.as_flattened()) {
-            if nz != ABSENT {
-                self.a.nzval[nz] = v;
-            }
+            self.a.nzval[nz] = v;
         }
     }
 }
@@ -368,6 +318,11 @@ impl Layout {
     pub(super) fn dynamics_row(self, k: usize) -> usize {
         k * NX
     }
+
+    /// First of the five constraint rows of leg `leg` at step `k`.
+    pub(super) fn friction_row(self, k: usize, leg: usize) -> usize {
+        self.horizon * NX + k * ROWS_PER_STEP + leg * ROWS_PER_LEG
+    }
 }
 
 #[cfg(test)]
@@ -378,7 +333,7 @@ mod tests {
     #[test]
     fn pattern_is_valid_csc_with_expected_counts() {
         for (n, rate) in [(1, false), (10, false), (16, true)] {
-            let qp = SparseQp::new(n, rate, &vec![[true; 4]; n]);
+            let qp = SparseQp::new(n, rate);
             assert!(qp.a.check_format().is_ok());
             assert!(qp.p.check_format().is_ok());
             assert!(qp.p.is_triu());
@@ -396,34 +351,15 @@ mod tests {
     }
 
     #[test]
-    fn swing_legs_have_no_entries_and_no_rows() {
-        let contact = [[true, false, false, true]; 2];
-        let qp = SparseQp::new(2, false, &contact);
-        assert!(qp.a.check_format().is_ok());
-        // 24 dynamics rows, then five rows per stance leg and step.
-        assert_eq!(qp.a.m, 24 + 2 * 2 * ROWS_PER_LEG);
-        // Per step: states 20 (+ 20 from step 1), ω rows 3 × 6 and ṗ rows 3 × 2 of the two
-        // stance legs, friction 2 × 15.
-        assert_eq!(qp.a.nnz(), 2 * (20 + 24 + 30) + 20);
-        assert_eq!(qp.friction_row(0, 0), Some(24));
-        assert_eq!(qp.friction_row(0, 1), None);
-        assert_eq!(qp.friction_row(0, 3), Some(24 + ROWS_PER_LEG));
-        assert_eq!(qp.friction_row(1, 0), Some(24 + 2 * ROWS_PER_LEG));
-        // The swing force columns are empty in A.
-        let col = qp.layout().input_col(1) + 3;
-        assert_eq!(qp.a.colptr[col], qp.a.colptr[col + 3]);
-    }
-
-    #[test]
     fn input_rate_couples_only_legs_in_stance_at_both_steps() {
+        let mut qp = SparseQp::new(3, true);
         // FL stands throughout; FR lifts off after step 0.
         let contact = [
             [true, true, false, false],
             [true, false, false, false],
             [true; 4],
         ];
-        let mut qp = SparseQp::new(3, true, &contact);
-        qp.set_hessian(&[1.0; NX], 0.5, 2.0);
+        qp.set_hessian(&[1.0; NX], 0.5, 2.0, &contact);
         let entry = |row: usize, col: usize| -> f64 {
             let range = qp.p.colptr[col]..qp.p.colptr[col + 1];
             range
