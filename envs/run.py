@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -112,17 +113,17 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
         [],
     )
     frames: list[NDArray[np.uint8]] = []
-    renderer = None
-    if spec.video:
-        from envs.render import offscreen
-
-        renderer_cm = offscreen(model, 640, 360, shadows=False)
-        renderer = renderer_cm.__enter__()
+    frame_every = round(1 / (VIDEO_FPS * dt))
     fell = False
     reached_end = False
     # A course ends: stop a metre before its last edge (beyond it there is no ground).
     x_end = math.inf if ground is None else ground.x_max - 1.0
-    try:
+    with ExitStack() as stack:
+        renderer = None
+        if spec.video:
+            from envs.render import offscreen
+
+            renderer = stack.enter_context(offscreen(model, 640, 360, shadows=False))
         for step in tqdm(
             range(steps), desc=f"{spec.gait} {spec.speed:g} m/s", unit="step", mininterval=1.0
         ):
@@ -138,7 +139,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
                 meas = [data.sensordata[sensors[f"{leg}_foot_force"]] for leg in LEG_NAMES]
                 force_meas.append([-m[1:4] for m in meas])  # sensor: foot on ground
                 contact_meas.append([m[0] > 0 for m in meas])
-            if renderer is not None and step % round(1 / (VIDEO_FPS * dt)) == 0:
+            if renderer is not None and step % frame_every == 0:
                 frames.append(renderer.rgb(data))
             if _fallen(model, data, fall_geoms):
                 fell = True
@@ -146,9 +147,6 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
             if data.qpos[0] >= x_end:
                 reached_end = True
                 break
-    finally:
-        if renderer is not None:
-            renderer_cm.__exit__(None, None, None)
     t = np.array(t_log)
     qpos = np.array(qpos_log)
     qvel = np.array(qvel_log)

@@ -21,11 +21,12 @@ import mujoco
 from envs.controller import GAITS, make_controller
 from envs.robot_model import HOME_JOINT_POS, build_model, joint_pd
 from envs.scene import TERRAIN_NAMES, make_terrain, place_robot
+from envs.terrain import Terrain
 
 
-def _physics_only(model: mujoco.MjModel, ground: object, steps: int) -> float:
+def _physics_only(model: mujoco.MjModel, ground: Terrain | None, steps: int) -> float:
     data = mujoco.MjData(model)
-    place_robot(model, data, ground)  # type: ignore[arg-type]
+    place_robot(model, data, ground)
     start = time.perf_counter()
     for _ in range(steps):
         data.ctrl[:] = joint_pd(data, HOME_JOINT_POS)
@@ -34,11 +35,11 @@ def _physics_only(model: mujoco.MjModel, ground: object, steps: int) -> float:
 
 
 def _closed_loop(
-    model: mujoco.MjModel, ground: object, steps: int, gait: str, speed: float
+    model: mujoco.MjModel, ground: Terrain | None, steps: int, gait: str, speed: float
 ) -> tuple[float, float]:
     data = mujoco.MjData(model)
-    place_robot(model, data, ground)  # type: ignore[arg-type]
-    controller = make_controller(model, ground, gait=gait)  # type: ignore[arg-type]
+    place_robot(model, data, ground)
+    controller = make_controller(model, ground, gait=gait)
     command = (speed, 0.0, 0.0, 0.46)
     controller_time = 0.0
     start = time.perf_counter()
