@@ -50,6 +50,11 @@ class Controller:
         swing_height: float = 0.1,
         q_weights: tuple[float, ...] | None = None,
         r_weight: float | None = None,
+        reference: str = "terrain_height",
+        reference_sine: tuple[float, float, float] = ...,
+        track_position: bool = False,
+        transition_min_margin: float = 0.02,
+        transition_max_delay_s: float = 1.0,
     ) -> Controller: ...
     def step(
         self,
@@ -62,9 +67,36 @@ class Controller:
     def gait(self) -> str: ...
     def stats(self) -> dict[str, Any]: ...
     def last_output(self) -> dict[str, Any]: ...
+    def start_landing(self) -> None: ...
+    @property
+    def is_landing(self) -> bool: ...
+    def setpoint(self) -> tuple[float, float, float] | None: ...
+
+@final
+class StallTimer:
+    def __new__(
+        cls,
+        window_s: float = 0.5,
+        epsilon_m: float = 0.02,
+        *,
+        grace_s: float = 1.0,
+        from_gait: str = "bound",
+        to_gait: str = "trot",
+    ) -> StallTimer: ...
+    def update(self, t: float, progress: float) -> str: ...
+    @property
+    def gait(self) -> str: ...
+    @property
+    def fired_at(self) -> float | None: ...
+    @property
+    def window_s(self) -> float: ...
+    @property
+    def epsilon_m(self) -> float: ...
+    def reset(self) -> None: ...
 
 __all__ = [
     "Controller",
+    "StallTimer",
     "__version__",
     "composite_body",
     "foot_jacobians",

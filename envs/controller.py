@@ -21,6 +21,9 @@ LINK_BODIES: tuple[str, ...] = (
 GAITS: tuple[str, ...] = ("stand", "walk", "trot", "pace", "bound", "pronk", "gallop")
 """Gait names the controller accepts."""
 
+REFERENCE_MODELS: tuple[str, ...] = ("constant", "ramp", "sine", "terrain_height", "terrain_aware")
+"""Torso reference models the controller accepts (see ``quadgait::reference``)."""
+
 
 def link_inertials(
     model: mujoco.MjModel,
@@ -56,8 +59,20 @@ def make_controller(
     swing_height: float = 0.10,
     q_weights: tuple[float, ...] | None = None,
     r_weight: float | None = None,
+    reference: str = "terrain_height",
+    reference_sine: tuple[float, float, float] = (0.0, 1.0, 0.0),
+    track_position: bool = False,
+    transition_min_margin: float = 0.02,
+    transition_max_delay_s: float = 1.0,
 ) -> _core.Controller:
     """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).
+
+    ``reference`` is the torso reference model (:data:`REFERENCE_MODELS`; ``sine`` takes
+    ``reference_sine`` = (amplitude [m], wavelength [m], phase [rad]) along x);
+    ``track_position`` makes the reference start from the set-point trajectory (so a push is
+    undone) instead of the current pose; a gait switch waits until the CoM is
+    ``transition_min_margin`` [m] inside the support polygon, for at most
+    ``transition_max_delay_s``.
 
     Raises:
         ConfigError: an invalid gait name or setting (the message names the field and range).
@@ -88,4 +103,9 @@ def make_controller(
         swing_height=swing_height,
         q_weights=q_weights,
         r_weight=r_weight,
+        reference=reference,
+        reference_sine=reference_sine,
+        track_position=track_position,
+        transition_min_margin=transition_min_margin,
+        transition_max_delay_s=transition_max_delay_s,
     )

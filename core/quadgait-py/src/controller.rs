@@ -9,6 +9,7 @@ use quadgait::control::{Controller, ControllerConfig};
 use quadgait::gait::Gait;
 use quadgait::inertia::{LinkInertial, MassProperties};
 use quadgait::mpc::MpcConfig;
+use quadgait::reference::ReferenceModel;
 use quadgait::state::{Command, RobotState};
 use quadgait::terrain::TerrainMap;
 
@@ -110,7 +111,8 @@ impl PyController {
         link_masses, link_coms, link_inertias, heights=None, origin=(0.0, 0.0),
         spacing=(1.0, 1.0), box_centers=None, box_half_sizes=None, *, gait="trot",
         mpc_hz=30.0, horizon=10, sim_dt=0.002, mu=0.6, swing_height=0.10, q_weights=None,
-        r_weight=None
+        r_weight=None, reference="terrain_height", reference_sine=(0.0, 1.0, 0.0),
+        track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -131,6 +133,11 @@ impl PyController {
         swing_height: f64,
         q_weights: Option<[f64; 12]>,
         r_weight: Option<f64>,
+        reference: &str,
+        reference_sine: (f64, f64, f64),
+        track_position: bool,
+        transition_min_margin: f64,
+        transition_max_delay_s: f64,
     ) -> PyResult<Self> {
         let context = "Controller";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -167,10 +174,16 @@ impl PyController {
             .du_weight(defaults.mpc.du_weight())
             .build()
             .map_err(|e| fail(e.into()))?;
+        let reference =
+            ReferenceModel::parse(reference, reference_sine).map_err(|e| fail(e.into()))?;
         let config = ControllerConfig {
             sim_dt,
             mpc,
             swing_height,
+            reference,
+            track_position,
+            transition_min_margin,
+            transition_max_delay_s,
             ..defaults
         };
         let inner = Controller::new(config, mass, terrain, gait).map_err(|e| fail(e.into()))?;
@@ -230,6 +243,24 @@ impl PyController {
         self.inner.gait().name()
     }
 
+    /// Enters landing mode (for a drop): legs held ready under the hips, each a stance leg from
+    /// its touchdown; the robot stands once settled.
+    fn start_landing(&mut self) {
+        self.inner.start_landing();
+    }
+
+    /// Whether the controller is in landing mode.
+    #[getter]
+    fn is_landing(&self) -> bool {
+        self.inner.is_landing()
+    }
+
+    /// The set-point (CoM x, y [m], yaw [rad]) the command has integrated to from the start,
+    /// or None before the first step.
+    fn setpoint(&self) -> Option<(f64, f64, f64)> {
+        self.inner.setpoint().map(|[x, y, yaw]| (x, y, yaw))
+    }
+
     /// Counters: mpc_solves, mpc_fallbacks, solve_times_s (array), max_torque_ratio.
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
@@ -239,6 +270,14 @@ impl PyController {
         d.set_item("mpc_solver_builds", self.inner.mpc_solver_builds())?;
         d.set_item("solve_times_s", s.solve_times_s.clone().into_pyarray(py))?;
         d.set_item("max_torque_ratio", s.max_torque_ratio)?;
+        d.set_item("gait_switches", s.gait_switches)?;
+        d.set_item("forced_switches", s.forced_switches)?;
+        d.set_item("deferred_switch_steps", s.deferred_switch_steps)?;
+        let switches: Vec<f64> = s.switches.iter().flat_map(|&(t, m)| [t, m]).collect();
+        d.set_item(
+            "switches",
+            switches.into_pyarray(py).reshape([s.switches.len(), 2])?,
+        )?;
         Ok(d)
     }
 
@@ -252,6 +291,7 @@ impl PyController {
         d.set_item("contact", out.contact.to_vec())?;
         d.set_item("tau", out.tau.to_vec().into_pyarray(py))?;
         d.set_item("tau_requested", out.tau_requested.to_vec().into_pyarray(py))?;
+        d.set_item("support_margin", out.support_margin)?;
         Ok(d)
     }
 }

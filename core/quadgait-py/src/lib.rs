@@ -20,6 +20,7 @@ use rayon::prelude::*;
 use quadgait::{kinematics, robot, Error, Leg, SpotGeometry};
 
 mod controller;
+mod selector;
 
 /// An error raised to Python: the name of the class in `envs.errors`, its message and, for
 /// `UnreachableError`, its keyword attributes.
@@ -460,6 +461,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(composite_body, m)?)?;
     m.add_function(wrap_pyfunction!(terrain_height_and_normal, m)?)?;
     m.add_class::<controller::PyController>()?;
+    m.add_class::<selector::PyStallTimer>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

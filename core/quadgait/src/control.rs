@@ -24,8 +24,10 @@ use crate::gait::{Gait, GaitParams, GaitScheduler};
 use crate::inertia::MassProperties;
 use crate::kinematics::{foot_jacobian, foot_position};
 use crate::mpc::{static_force_distribution, ConvexMpc, MpcConfig, MpcProblem};
+use crate::reference::{fit_plane, ReferenceModel};
 use crate::robot::{leg_torque_limits, Leg, SpotGeometry};
 use crate::state::{Command, RobotState};
+use crate::support::support_margin;
 use crate::swing::SwingTrajectory;
 use crate::terrain::TerrainMap;
 
@@ -82,6 +84,33 @@ pub struct ControllerConfig {
     /// motors). The closest feasible force keeps the support and gives up the horizontal part.
     /// Measured on a 0.3 s / duty 0.55 bound at 2 m/s: peak pitch 22.7° → 7.8°.
     pub stance_force_projection: bool,
+    /// How the MPC's reference height and attitude are made; default
+    /// [`ReferenceModel::TerrainHeight`].
+    pub reference: ReferenceModel,
+    /// Whether the robot is held on the set-point trajectory (the integrated command from the
+    /// start pose); default false.
+    ///
+    /// The MPC's reference starts at the current pose at every solve, so without tracking a push
+    /// leaves a permanent offset in position and heading. With tracking, the set-point error
+    /// times [`position_gain`](Self::position_gain) is added to the velocity command (at most
+    /// 0.5 m/s and 0.5 rad/s), which pulls the robot back onto the trajectory.
+    pub track_position: bool,
+    /// Gain from set-point error to velocity command [1/s]; default 2.0.
+    pub position_gain: f64,
+    /// Largest offset of the tracked set-point from the robot, horizontal [m] (the set-point is
+    /// dragged along beyond it); default 0.3. Keeps a robot that is held back (stalled, pushed
+    /// far) from being asked to make up metres at once.
+    pub position_error_limit: f64,
+    /// Smallest support margin [m] (CoM projection inside the stance feet's polygon, see
+    /// [`crate::support`]) at which a gait switch is made; default 0.02. A switch whose margin
+    /// would be smaller waits for a later phase-safe instant, for at most
+    /// [`transition_max_delay_s`](Self::transition_max_delay_s).
+    pub transition_min_margin: f64,
+    /// Longest wait for a switch with enough margin [s]; default 1.0. After it, the switch is
+    /// made at the next phase-safe instant whatever the margin (and counted as forced).
+    pub transition_max_delay_s: f64,
+    /// Joint damping of stance legs in landing mode [N·m·s/rad]; default 3.0.
+    pub landing_damping: f64,
 }
 
 /// MPC state weights for a Spot-sized robot (roll, pitch, yaw, x, y, z, ω, v): Cheetah's
@@ -156,6 +185,13 @@ impl Default for ControllerConfig {
             velocity_integral_gain: 1.0,
             velocity_integral_limit: [0.05, 0.25],
             stance_force_projection: true,
+            reference: ReferenceModel::default(),
+            track_position: false,
+            position_gain: 2.0,
+            position_error_limit: 0.3,
+            transition_min_margin: 0.02,
+            transition_max_delay_s: 1.0,
+            landing_damping: 3.0,
         }
     }
 }
@@ -206,6 +242,22 @@ impl ControllerConfig {
             0.0,
             1.0,
         )?;
+        range("position_error_limit", self.position_error_limit, 0.0, 10.0)?;
+        range(
+            "transition_min_margin",
+            self.transition_min_margin,
+            -1.0,
+            1.0,
+        )?;
+        range(
+            "transition_max_delay_s",
+            self.transition_max_delay_s,
+            0.0,
+            60.0,
+        )?;
+        range("landing_damping", self.landing_damping, 0.0, 50.0)?;
+        range("position_gain", self.position_gain, 0.0, 20.0)?;
+        self.reference.validate()?;
         if self.mpc.dt() < self.sim_dt {
             return Err(Error::InvalidConfig {
                 field: "mpc.dt",
@@ -227,6 +279,14 @@ pub struct ControllerStats {
     pub solve_times_s: Vec<f64>,
     /// Largest |τ| / limit before saturation, over the run.
     pub max_torque_ratio: f64,
+    /// Gait switches made.
+    pub gait_switches: u64,
+    /// Switches made after the longest wait, whatever their margin.
+    pub forced_switches: u64,
+    /// Physics steps a due switch was held back for lack of support margin.
+    pub deferred_switch_steps: u64,
+    /// Time [s] and support margin [m] of each switch (most recent 1000).
+    pub switches: Vec<(f64, f64)>,
 }
 
 /// A force plan: world-frame ground reaction forces per leg per MPC step, from `t_start`.
@@ -248,7 +308,38 @@ pub struct StepOutput {
     pub forces: [[f64; 3]; 4],
     /// Planned contact per leg.
     pub contact: [bool; 4],
+    /// Support margin of the planned stance feet [m] (see [`crate::support`]); `None` with
+    /// no foot planned on the ground.
+    pub support_margin: Option<f64>,
 }
+
+/// Landing mode: the legs are held ready under the hips and each becomes a stance leg when its
+/// foot reaches the ground.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Landing {
+    touched: [bool; 4],
+    first_touch: Option<f64>,
+}
+
+/// Largest position-tracking velocity correction [m/s].
+const TRACK_SPEED_LIMIT: f64 = 0.5;
+/// Largest position-tracking yaw-rate correction [rad/s].
+const TRACK_YAW_RATE_LIMIT: f64 = 0.5;
+
+/// Height of a foot above the ground below which landing mode counts it as touched down [m].
+const TOUCHDOWN_CLEARANCE: f64 = 0.015;
+/// Foot height below the hips held in the air in landing mode when falling at 2.5 m/s or faster
+/// [m]: the legs reach further than in the standing pose (0.46 m) to leave more stroke for
+/// braking before a knee reaches the ground (measured at 0.46 m: the knees touched down in drops
+/// of 1.2 m, and at 1 m when pitched 15°).
+const LANDING_READY_HEIGHT: f64 = 0.55;
+/// Range of foot depth below its own hip in landing mode [m] (a tilted body's high legs cannot
+/// reach the common foot height; at full stretch the knee is singular).
+const LANDING_MAX_REACH: f64 = 0.56;
+const LANDING_MIN_REACH: f64 = 0.38;
+/// Time after the first touchdown after which landing mode, with every foot down, hands over
+/// to the stand gait [s].
+const LANDING_SETTLE_S: f64 = 0.5;
 
 /// The controller: one value per robot.
 #[derive(Debug)]
@@ -273,6 +364,17 @@ pub struct Controller {
     /// Integral of the heading-frame velocity error (vx, vy) [m/s], added to the MPC's
     /// reference velocity.
     v_bias: [f64; 2],
+    /// The set-point (CoM x, y [m], yaw [rad]): the integrated command from the start pose, and
+    /// the same dragged to within the error limit of the robot (what the reference starts at).
+    setpoint_ideal: Option<[f64; 3]>,
+    setpoint: [f64; 3],
+    /// Position-tracking correction to the command: heading-frame vx, vy [m/s], yaw rate [rad/s].
+    track: [f64; 3],
+    /// Ground height under the start position (for the constant and sine references).
+    start_ground: Option<f64>,
+    /// When the pending gait change was requested [s].
+    switch_requested_at: Option<f64>,
+    landing: Option<Landing>,
 }
 
 impl Controller {
@@ -325,6 +427,12 @@ impl Controller {
             stats: ControllerStats::default(),
             last: StepOutput::default(),
             v_bias: [0.0; 2],
+            setpoint_ideal: None,
+            setpoint: [0.0; 3],
+            track: [0.0; 3],
+            start_ground: None,
+            switch_requested_at: None,
+            landing: None,
             config,
         })
     }
@@ -359,7 +467,45 @@ impl Controller {
     /// # Errors
     /// [`Error::InvalidConfig`] for invalid gait parameters.
     pub fn request_gait(&mut self, gait: Gait) -> Result<()> {
-        self.scheduler.request(gait, GaitParams::for_gait(gait))
+        let already = self.scheduler.pending().map(|p| p.gait) == Some(gait);
+        self.scheduler.request(gait, GaitParams::for_gait(gait))?;
+        if self.scheduler.pending().is_none() {
+            self.switch_requested_at = None;
+        } else if !already {
+            self.switch_requested_at = Some(self.time);
+        }
+        Ok(())
+    }
+
+    /// Enters landing mode (for a drop): every leg is held ready under its hip and becomes a
+    /// stance leg (MPC forces, [`ControllerConfig::landing_damping`]) as its foot reaches the
+    /// ground; half a second after the first touchdown with every foot down, the robot stands.
+    /// The stand gait replaces the running gait at once.
+    pub fn start_landing(&mut self) {
+        self.scheduler = GaitScheduler::from_gait(Gait::Stand);
+        self.tuned_gait = Gait::Stand;
+        self.tuning = GaitTuning::for_gait(Gait::Stand);
+        self.switch_requested_at = None;
+        self.swing = [None, None, None, None];
+        self.plan = None;
+        self.landing = Some(Landing {
+            touched: [false; 4],
+            first_touch: None,
+        });
+    }
+
+    /// Whether the controller is in landing mode.
+    #[must_use]
+    pub fn is_landing(&self) -> bool {
+        self.landing.is_some()
+    }
+
+    /// The set-point (CoM x, y [m], yaw [rad]) the command has integrated to from the start
+    /// pose, `None` before the first step. With [`ControllerConfig::track_position`] the
+    /// reference starts from it (dragged to within the error limit).
+    #[must_use]
+    pub fn setpoint(&self) -> Option<[f64; 3]> {
+        self.setpoint_ideal
     }
 
     /// One physics step: torques [N·m] for `state` under `command`.
@@ -386,18 +532,24 @@ impl Controller {
             jacobians[leg.index()] = foot_jacobian(&self.geometry, leg, q);
         }
 
+        let body = self.mass.composite(&self.geometry, &state.q);
+        let com_world = p_base + r_world_body * body.com_body;
+        self.update_setpoint(com_world, state.euler()[2]);
+
         // Gait: contacts now, lift-offs start swing trajectories.
-        let was_contact = self.scheduler.contacts();
-        self.scheduler.advance(self.config.sim_dt)?;
+        let was_contact = self.planned_contacts();
+        self.advance_gait(&p_foot_world, com_world)?;
         if self.scheduler.current() != self.tuned_gait {
             self.tuned_gait = self.scheduler.current();
             self.tuning = GaitTuning::for_gait(self.tuned_gait);
         }
-        let contact = self.scheduler.contacts();
-        let body = self.mass.composite(&self.geometry, &state.q);
-        let com_world = p_base + r_world_body * body.com_body;
+        self.update_landing(&p_foot_world);
+        let contact = self.planned_contacts();
         for leg in Leg::ALL {
             let i = leg.index();
+            if self.landing.is_some() {
+                continue;
+            }
             if contact[i] {
                 self.swing[i] = None;
                 continue;
@@ -425,7 +577,7 @@ impl Controller {
         let contact_changed = self.config.solve_on_contact_change && contact != was_contact;
         if self.plan.is_none() || self.steps_since_solve >= self.steps_per_solve || contact_changed
         {
-            self.solve_mpc(state, &body, com_world, &p_foot_world)?;
+            self.solve_mpc(state, &body, com_world, &p_foot_world, &contact)?;
             self.steps_since_solve = 0;
         }
         let forces = self.current_forces(&contact);
@@ -433,14 +585,47 @@ impl Controller {
         // Torques.
         let r_body_world = r_world_body.transpose();
         let g_body = r_body_world * Vector3::new(0.0, 0.0, -GRAVITY);
+        // Mean height of the hips relative to the base, world frame (for the landing pose).
+        let mean_hip_z_world = Leg::ALL
+            .iter()
+            .map(|&leg| (r_world_body * nominal_hip_body(&self.geometry, leg)).z)
+            .sum::<f64>()
+            / 4.0;
+        // Landing: the faster the fall, the further the legs reach (more stroke to brake in); a
+        // slow drop lands in the standing pose.
+        let fall_speed = (-state.v_base_world[2]).max(0.0);
+        let ready_height = self.command.height
+            + (LANDING_READY_HEIGHT - self.command.height) * (fall_speed / 2.5).min(1.0);
         let mut tau = [0.0; 12];
         for leg in Leg::ALL {
             let i = leg.index();
             let jac = jacobians[i];
             let qd = Vector3::from(leg_q(&state.qd, leg));
+            let damping = if self.landing.is_some() {
+                self.config.landing_damping
+            } else {
+                self.config.stance_damping
+            };
             let leg_tau = if contact[i] {
                 let f = Vector3::from(forces[i]);
-                jac.transpose() * (r_body_world * (-f)) - self.config.stance_damping * qd
+                jac.transpose() * (r_body_world * (-f)) - damping * qd
+            } else if self.landing.is_some() {
+                // Ready: the foot held vertically under its hip, every foot at one world height
+                // (up to LANDING_READY_HEIGHT below the hips' mean, within each leg's reach), at
+                // rest relative to the body: a
+                // tilted body then lands on all four feet at once instead of tipping over the
+                // first one down.
+                let hip_world = r_world_body * nominal_hip_body(&self.geometry, leg);
+                let foot_z = (mean_hip_z_world - ready_height).clamp(
+                    hip_world.z - LANDING_MAX_REACH,
+                    hip_world.z - LANDING_MIN_REACH,
+                );
+                let p_ready_world = Vector3::new(hip_world.x, hip_world.y, foot_z);
+                let p_ready = r_body_world * p_ready_world;
+                let p_body = r_body_world * (p_foot_world[i] - p_base);
+                let kp = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kp));
+                let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
+                jac.transpose() * (kp * (p_ready - p_body) - kd * (jac * qd))
             } else if let Some(traj) = &self.swing[i] {
                 let (p_des, v_des, _a_des) = traj.sample(self.swing_elapsed(leg));
                 let p_rel = p_des - p_base;
@@ -465,13 +650,152 @@ impl Controller {
         let project = contact.map(|c| c && self.config.stance_force_projection);
         let tau = self.saturate(tau, &state.q, &jacobians, project)?;
         self.time += self.config.sim_dt;
+        let stance_xy: Vec<[f64; 2]> = Leg::ALL
+            .iter()
+            .filter(|leg| contact[leg.index()])
+            .map(|leg| [p_foot_world[leg.index()].x, p_foot_world[leg.index()].y])
+            .collect();
         self.last = StepOutput {
             tau,
             tau_requested,
             forces,
             contact,
+            support_margin: support_margin(&stance_xy, [com_world.x, com_world.y]),
         };
         Ok(tau)
+    }
+
+    /// The planned contacts: the scheduler's, or in landing mode the feet that have touched.
+    fn planned_contacts(&self) -> [bool; 4] {
+        match &self.landing {
+            Some(landing) => landing.touched,
+            None => self.scheduler.contacts(),
+        }
+    }
+
+    /// Advances the gait clock one physics step. A switch due in this step is made only when the
+    /// CoM lies at least [`ControllerConfig::transition_min_margin`] inside the polygon of the
+    /// feet that will then be on the ground; otherwise it waits (re-queued after the step) for
+    /// a later phase-safe instant, up to [`ControllerConfig::transition_max_delay_s`].
+    fn advance_gait(&mut self, p_foot_world: &[Vector3<f64>; 4], com: Vector3<f64>) -> Result<()> {
+        let dt = self.config.sim_dt;
+        let Some(pending) = self.scheduler.pending().copied() else {
+            return self.scheduler.advance(dt);
+        };
+        let mut probe = self.scheduler.clone();
+        probe.advance(dt)?;
+        if probe.pending().is_some() {
+            // Not due in this step.
+            self.scheduler = probe;
+            return Ok(());
+        }
+        let contacts = probe.contacts();
+        let feet: Vec<[f64; 2]> = Leg::ALL
+            .iter()
+            .filter(|leg| contacts[leg.index()])
+            .map(|leg| [p_foot_world[leg.index()].x, p_foot_world[leg.index()].y])
+            .collect();
+        let margin = support_margin(&feet, [com.x, com.y]).unwrap_or(f64::NEG_INFINITY);
+        let waited = self.switch_requested_at.map_or(0.0, |t| self.time - t);
+        let forced = waited >= self.config.transition_max_delay_s;
+        if margin >= self.config.transition_min_margin || forced {
+            self.scheduler = probe;
+            self.switch_requested_at = None;
+            self.stats.gait_switches += 1;
+            if margin < self.config.transition_min_margin {
+                self.stats.forced_switches += 1;
+            }
+            if self.stats.switches.len() < 1000 {
+                self.stats.switches.push((self.time + dt, margin));
+            }
+            return Ok(());
+        }
+        // Hold the switch back: run the current gait through this step, then queue it again.
+        self.stats.deferred_switch_steps += 1;
+        self.scheduler.cancel_request();
+        self.scheduler.advance(dt)?;
+        self.scheduler.request(pending.gait, pending.params)
+    }
+
+    /// Landing mode: latches touchdowns, and hands over to standing once settled.
+    fn update_landing(&mut self, p_foot_world: &[Vector3<f64>; 4]) {
+        let Some(landing) = &mut self.landing else {
+            return;
+        };
+        for leg in Leg::ALL {
+            let p = p_foot_world[leg.index()];
+            let clearance = p.z - self.terrain.height(p.x, p.y) - self.geometry.foot_radius;
+            if clearance < TOUCHDOWN_CLEARANCE {
+                landing.touched[leg.index()] = true;
+                landing.first_touch.get_or_insert(self.time);
+            }
+        }
+        let settled = landing
+            .first_touch
+            .is_some_and(|t| self.time - t >= LANDING_SETTLE_S);
+        if settled && landing.touched.iter().all(|&t| t) {
+            self.landing = None;
+            // The set-point restarts where the robot came to rest.
+            self.setpoint_ideal = None;
+        }
+    }
+
+    /// Integrates the ramped command into the set-point, and drags the tracked copy to within
+    /// the error limit of the robot.
+    fn update_setpoint(&mut self, com: Vector3<f64>, yaw: f64) {
+        let dt = self.config.sim_dt;
+        let ideal = self.setpoint_ideal.get_or_insert([com.x, com.y, yaw]);
+        let (s, c) = ideal[2].sin_cos();
+        let cmd = self.command;
+        ideal[0] += (c * cmd.vx - s * cmd.vy) * dt;
+        ideal[1] += (s * cmd.vx + c * cmd.vy) * dt;
+        ideal[2] += cmd.yaw_rate * dt;
+        if self.steps_since_solve == usize::MAX || self.landing.is_some() {
+            // First step (or landing): the tracked set-point starts at the ideal one.
+            self.setpoint = *ideal;
+        } else {
+            let (s, c) = self.setpoint[2].sin_cos();
+            self.setpoint[0] += (c * cmd.vx - s * cmd.vy) * dt;
+            self.setpoint[1] += (s * cmd.vx + c * cmd.vy) * dt;
+            self.setpoint[2] += cmd.yaw_rate * dt;
+        }
+        let (ex, ey) = (self.setpoint[0] - com.x, self.setpoint[1] - com.y);
+        let err = ex.hypot(ey);
+        let limit = self.config.position_error_limit;
+        if err > limit {
+            self.setpoint[0] = com.x + ex * limit / err;
+            self.setpoint[1] = com.y + ey * limit / err;
+        }
+        // Yaw: the same drag, at 0.35 rad (20°).
+        let yaw_err = wrap_pi(self.setpoint[2] - yaw).clamp(-0.35, 0.35);
+        self.setpoint[2] = yaw + yaw_err;
+        if self.config.track_position && self.landing.is_none() {
+            // Position feedback as a velocity command (heading frame), for the footholds and the
+            // MPC alike: a reference offset alone asks the MPC to move the body sideways over
+            // feet that the foothold heuristic keeps under the hips, and the body rolls instead
+            // (measured: a 150 N side push on a trot drifted 0.7 m and rolled 21°).
+            let gain = self.config.position_gain;
+            let (s, c) = yaw.sin_cos();
+            let (ex, ey) = (self.setpoint[0] - com.x, self.setpoint[1] - com.y);
+            let limit = TRACK_SPEED_LIMIT;
+            self.track = [
+                (gain * (c * ex + s * ey)).clamp(-limit, limit),
+                (gain * (-s * ex + c * ey)).clamp(-limit, limit),
+                (gain * yaw_err).clamp(-TRACK_YAW_RATE_LIMIT, TRACK_YAW_RATE_LIMIT),
+            ];
+        } else {
+            self.track = [0.0; 3];
+        }
+    }
+
+    /// The ramped command plus the position-tracking correction.
+    fn effective_command(&self) -> Command {
+        Command {
+            vx: self.command.vx + self.track[0],
+            vy: self.command.vy + self.track[1],
+            yaw_rate: self.command.yaw_rate + self.track[2],
+            height: self.command.height,
+        }
     }
 
     /// Integrates the heading-frame velocity error into `v_bias` (see
@@ -487,7 +811,8 @@ impl Controller {
         let (s, c) = state.euler()[2].sin_cos();
         let v = state.v_base_world;
         let v_heading = [c * v[0] + s * v[1], -s * v[0] + c * v[1]];
-        let commanded = [self.command.vx, self.command.vy];
+        let effective = self.effective_command();
+        let commanded = [effective.vx, effective.vy];
         let [limit_abs, limit_rel] = self.config.velocity_integral_limit;
         for k in 0..2 {
             let limit = limit_abs + limit_rel * commanded[k].abs();
@@ -532,11 +857,8 @@ impl Controller {
         let hip_world = p_base + r_world_body * (nominal_hip_body(&self.geometry, leg) + inset);
         let yaw = state.euler()[2];
         let (s, c) = yaw.sin_cos();
-        let v_cmd_world = Vector3::new(
-            c * self.command.vx - s * self.command.vy,
-            s * self.command.vx + c * self.command.vy,
-            0.0,
-        );
+        let cmd = self.effective_command();
+        let v_cmd_world = Vector3::new(c * cmd.vx - s * cmd.vy, s * cmd.vx + c * cmd.vy, 0.0);
         let terrain = |x: f64, y: f64| {
             let (h, n) = self.terrain.height_and_normal(x, y);
             (h, [n.x, n.y, n.z])
@@ -546,7 +868,7 @@ impl Controller {
             p_base_world: p_base,
             v_base_world: Vector3::from(state.v_base_world),
             v_cmd_world,
-            yaw_rate_cmd: self.command.yaw_rate,
+            yaw_rate_cmd: cmd.yaw_rate,
             time_to_touchdown: self.scheduler.time_to_touchdown(leg).unwrap_or(0.0),
             stance_duration: self.scheduler.stance_duration(),
             height: self.command.height,
@@ -562,7 +884,13 @@ impl Controller {
         body: &crate::inertia::CompositeBody,
         com_world: Vector3<f64>,
         p_foot_world: &[Vector3<f64>; 4],
+        contact_now: &[bool; 4],
     ) -> Result<()> {
+        if self.landing.is_some() && !contact_now.iter().any(|&c| c) {
+            // In the air before the first touchdown: nothing to plan.
+            self.plan = None;
+            return Ok(());
+        }
         let n = self.config.mpc.horizon();
         let dt = self.config.mpc.dt();
         let [roll, pitch, yaw] = state.euler();
@@ -587,10 +915,31 @@ impl Controller {
         ];
         // Reference: integrate the ramped command from the current pose; height above the ground
         // under the torso; level attitude.
-        let mut cmd = self.command;
+        let mut cmd = self.effective_command();
         cmd.vx += self.v_bias[0];
         cmd.vy += self.v_bias[1];
         let com_offset_z = (r_world_body * body.com_body).z;
+        let start_ground = *self
+            .start_ground
+            .get_or_insert_with(|| self.terrain.height(com_world.x, com_world.y));
+        // The ramp's plane: through the ground under the feet planned on it now.
+        let stance: Vec<([f64; 2], f64)> = Leg::ALL
+            .iter()
+            .filter(|leg| contact_now[leg.index()])
+            .map(|leg| {
+                let p = p_foot_world[leg.index()];
+                ([p.x, p.y], self.terrain.height(p.x, p.y))
+            })
+            .collect();
+        let stance_plane = if stance.is_empty() {
+            [self.terrain.height(com_world.x, com_world.y), 0.0, 0.0]
+        } else {
+            fit_plane(&stance)
+        };
+        let hips = Leg::ALL.map(|leg| {
+            let h = nominal_hip_body(&self.geometry, leg);
+            [h.x, h.y]
+        });
         let mut x_ref = Vec::with_capacity(n);
         let (mut px, mut py, mut psi) = (com_world.x, com_world.y, yaw);
         for _ in 0..n {
@@ -600,10 +949,17 @@ impl Controller {
             px += vx * dt;
             py += vy * dt;
             psi += cmd.yaw_rate * dt;
-            let ground = self.terrain.height(px, py);
+            let (ground, roll_ref, pitch_ref) = self.config.reference.ground(
+                &self.terrain,
+                [px, py],
+                psi,
+                start_ground,
+                stance_plane,
+                &hips,
+            );
             x_ref.push([
-                0.0,
-                0.0,
+                roll_ref,
+                pitch_ref,
                 psi,
                 px,
                 py,
@@ -617,7 +973,17 @@ impl Controller {
                 -GRAVITY,
             ]);
         }
-        let contact = self.scheduler.contact_schedule(n, dt)?;
+        let contact = match &self.landing {
+            // Landing: the feet down now; the others are expected down from the next step on
+            // (a leg held ready lands within a few steps of the first).
+            Some(landing) => {
+                let mut plan = vec![[true; 4]; n];
+                plan[0] = landing.touched;
+                plan
+            }
+            None => self.scheduler.contact_schedule(n, dt)?,
+        };
+
         // Foot positions over the horizon: stance feet stay; a swinging foot lands where its
         // trajectory ends (only matters once the schedule puts it in contact).
         let mut r_foot = Vec::with_capacity(n);
@@ -644,9 +1010,9 @@ impl Controller {
             let (_, nrm) = self.terrain.height_and_normal(p.x, p.y);
             [nrm.x, nrm.y, nrm.z]
         });
-        let inertia =
-            self.mass
-                .planning_inertia(&self.geometry, &state.q, &self.scheduler.contacts(), body);
+        let inertia = self
+            .mass
+            .planning_inertia(&self.geometry, &state.q, contact_now, body);
         let inertia_body = [
             [inertia[(0, 0)], inertia[(0, 1)], inertia[(0, 2)]],
             [inertia[(1, 0)], inertia[(1, 1)], inertia[(1, 2)]],
@@ -799,6 +1165,16 @@ fn project_torque(tau: Vector3<f64>, limits: [f64; 3], jac: &Matrix3<f64>) -> Ve
         }
     }
     best.map_or(tau, |(_, t)| t)
+}
+
+/// `angle` wrapped into (−π, π].
+fn wrap_pi(angle: f64) -> f64 {
+    let wrapped = angle.rem_euclid(std::f64::consts::TAU);
+    if wrapped > std::f64::consts::PI {
+        wrapped - std::f64::consts::TAU
+    } else {
+        wrapped
+    }
 }
 
 fn leg_q(q: &[f64; 12], leg: Leg) -> [f64; 3] {

@@ -1,0 +1,82 @@
+//! `envs._core.StallTimer`: the paper's stall-timer gait selector.
+
+use pyo3::prelude::*;
+
+use quadgait::gait::Gait;
+use quadgait::selector::{StallTimer, StallTimerConfig};
+
+use crate::PyFailure;
+
+/// The paper's stall-timer rule: run ``from_gait`` (bound); when the torso's progress along the
+/// course over the last ``window_s`` seconds is below ``epsilon_m``, switch to ``to_gait``
+/// (trot) for good. The rule waits ``grace_s`` after the start (from rest the first window's
+/// progress is small however well the gait runs).
+#[pyclass(name = "StallTimer", module = "envs._core")]
+pub(crate) struct PyStallTimer {
+    inner: StallTimer,
+}
+
+#[pymethods]
+impl PyStallTimer {
+    #[new]
+    #[pyo3(signature = (window_s=0.5, epsilon_m=0.02, *, grace_s=1.0, from_gait="bound", to_gait="trot"))]
+    fn new(
+        py: Python<'_>,
+        window_s: f64,
+        epsilon_m: f64,
+        grace_s: f64,
+        from_gait: &str,
+        to_gait: &str,
+    ) -> PyResult<Self> {
+        let fail = |e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, "StallTimer");
+        let from: Gait = from_gait.parse().map_err(fail)?;
+        let to: Gait = to_gait.parse().map_err(fail)?;
+        let config = StallTimerConfig {
+            window_s,
+            epsilon_m,
+            grace_s,
+            from,
+            to,
+        };
+        Ok(Self {
+            inner: StallTimer::new(config).map_err(fail)?,
+        })
+    }
+
+    /// Records ``progress`` [m] along the course at time ``t`` [s]; returns the gait to run.
+    fn update(&mut self, py: Python<'_>, t: f64, progress: f64) -> PyResult<&'static str> {
+        self.inner
+            .update(t, progress)
+            .map(Gait::name)
+            .map_err(|e| PyFailure::Core(e).into_pyerr(py, "StallTimer.update"))
+    }
+
+    /// The gait the rule now selects.
+    #[getter]
+    fn gait(&self) -> &'static str {
+        self.inner.gait().name()
+    }
+
+    /// When the rule fired [s], or None.
+    #[getter]
+    fn fired_at(&self) -> Option<f64> {
+        self.inner.fired_at()
+    }
+
+    /// The window T [s].
+    #[getter]
+    fn window_s(&self) -> f64 {
+        self.inner.config().window_s
+    }
+
+    /// The threshold ε [m].
+    #[getter]
+    fn epsilon_m(&self) -> f64 {
+        self.inner.config().epsilon_m
+    }
+
+    /// Back to the start gait with an empty history.
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+}

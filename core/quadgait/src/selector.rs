@@ -1,0 +1,269 @@
+//! Gait selectors: rules that pick the gait from what the robot has done.
+//!
+//! [`StallTimer`] is the paper's rule (§V): run a fast gait (bound); when the torso's
+//! displacement along the course over the last `window_s` seconds falls below `epsilon_m`, the
+//! fast gait has stalled (typically on an incline or rough ground) and the robot switches to a
+//! slower, more stable gait (trot), for good.
+//!
+//! The same displacement signal ([`DisplacementHistory`]) is what a learned selector observes.
+
+use std::collections::VecDeque;
+
+use crate::error::{Error, Result};
+use crate::gait::Gait;
+
+/// Settings of the [`StallTimer`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StallTimerConfig {
+    /// The window T over which displacement is measured [s], in (0, 60]; default 0.5.
+    pub window_s: f64,
+    /// The stall threshold ε on the displacement over the window [m], in [0, 10]; default 0.02.
+    pub epsilon_m: f64,
+    /// Time after start before the rule may fire [s], in [0, 600]; default 1.0. From rest the
+    /// displacement over the first window is small however well the gait runs (the command
+    /// ramps up): without a grace time the rule fires at once.
+    pub grace_s: f64,
+    /// The gait started in; default bound.
+    pub from: Gait,
+    /// The gait switched to on a stall; default trot.
+    pub to: Gait,
+}
+
+impl Default for StallTimerConfig {
+    fn default() -> Self {
+        Self {
+            window_s: 0.5,
+            epsilon_m: 0.02,
+            grace_s: 1.0,
+            from: Gait::Bound,
+            to: Gait::Trot,
+        }
+    }
+}
+
+impl StallTimerConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming the field and its allowed range.
+    pub fn validate(&self) -> Result<()> {
+        let check = |field: &'static str, v: f64, lo: f64, hi: f64, lo_open: bool| {
+            let ok = v.is_finite() && v <= hi && (v > lo || (!lo_open && v == lo));
+            if ok {
+                Ok(())
+            } else {
+                let open = if lo_open { "(" } else { "[" };
+                Err(Error::InvalidConfig {
+                    field,
+                    reason: format!("must be in {open}{lo}, {hi}], got {v}"),
+                })
+            }
+        };
+        check("window_s", self.window_s, 0.0, 60.0, true)?;
+        check("epsilon_m", self.epsilon_m, 0.0, 10.0, false)?;
+        check("grace_s", self.grace_s, 0.0, 600.0, false)
+    }
+}
+
+/// Progress samples (time, distance along the course) kept over a bounded span, answering
+/// "how far did the torso move over the last T seconds".
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DisplacementHistory {
+    samples: VecDeque<(f64, f64)>,
+    span_s: f64,
+}
+
+impl DisplacementHistory {
+    /// A history answering for windows up to `span_s` seconds.
+    #[must_use]
+    pub fn new(span_s: f64) -> Self {
+        Self {
+            samples: VecDeque::new(),
+            span_s,
+        }
+    }
+
+    /// Records `progress` [m] at time `t` [s] (times must not decrease; an earlier time clears
+    /// the history, as after a reset).
+    pub fn push(&mut self, t: f64, progress: f64) {
+        if self.samples.back().is_some_and(|&(last, _)| t < last) {
+            self.samples.clear();
+        }
+        self.samples.push_back((t, progress));
+        // Keep one sample at or before t − span so a full window always has its start.
+        while self.samples.len() >= 2 && self.samples[1].0 <= t - self.span_s {
+            self.samples.pop_front();
+        }
+    }
+
+    /// Progress over the last `window_s` seconds [m]: now minus the latest sample at or before
+    /// `now − window_s`; `None` until the history spans the window.
+    #[must_use]
+    pub fn displacement(&self, window_s: f64) -> Option<f64> {
+        let &(t_now, x_now) = self.samples.back()?;
+        let start = t_now - window_s;
+        // Rounding: a sample within a nanosecond of the window start counts as at it.
+        let &(_, x_then) = self
+            .samples
+            .iter()
+            .rev()
+            .find(|&&(t, _)| t <= start + 1e-9)?;
+        Some(x_now - x_then)
+    }
+
+    /// Drops every sample.
+    pub fn clear(&mut self) {
+        self.samples.clear();
+    }
+}
+
+/// The paper's stall-timer gait selector (module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StallTimer {
+    config: StallTimerConfig,
+    history: DisplacementHistory,
+    /// When the rule fired [s].
+    fired_at: Option<f64>,
+}
+
+impl StallTimer {
+    /// A stall timer with `config`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] from [`StallTimerConfig::validate`].
+    pub fn new(config: StallTimerConfig) -> Result<Self> {
+        config.validate()?;
+        Ok(Self {
+            history: DisplacementHistory::new(config.window_s),
+            config,
+            fired_at: None,
+        })
+    }
+
+    /// Its settings.
+    #[must_use]
+    pub fn config(&self) -> &StallTimerConfig {
+        &self.config
+    }
+
+    /// Records the torso's `progress` along the course [m] at time `t` [s] and returns the
+    /// gait to run: `from` until a stall, `to` from then on.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a NaN/inf `t` or `progress`; the timer is then unchanged.
+    pub fn update(&mut self, t: f64, progress: f64) -> Result<Gait> {
+        crate::error::check_finite("t", &[t])?;
+        crate::error::check_finite("progress", &[progress])?;
+        self.history.push(t, progress);
+        if self.fired_at.is_none() && t >= self.config.grace_s {
+            if let Some(d) = self.history.displacement(self.config.window_s) {
+                if d < self.config.epsilon_m {
+                    self.fired_at = Some(t);
+                }
+            }
+        }
+        Ok(self.gait())
+    }
+
+    /// The gait the rule now selects.
+    #[must_use]
+    pub fn gait(&self) -> Gait {
+        if self.fired_at.is_some() {
+            self.config.to
+        } else {
+            self.config.from
+        }
+    }
+
+    /// When the rule fired [s], if it has.
+    #[must_use]
+    pub fn fired_at(&self) -> Option<f64> {
+        self.fired_at
+    }
+
+    /// Back to the start: `from`, empty history.
+    pub fn reset(&mut self) {
+        self.history.clear();
+        self.fired_at = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn timer(window_s: f64, epsilon_m: f64) -> StallTimer {
+        let config = StallTimerConfig {
+            window_s,
+            epsilon_m,
+            grace_s: 1.0,
+            ..StallTimerConfig::default()
+        };
+        StallTimer::new(config).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn a_moving_robot_keeps_bounding_and_a_stalled_one_switches_for_good() {
+        let mut t = timer(0.5, 0.02);
+        let dt = 0.01;
+        // 1 m/s for 3 s: never fires (0.5 m per window).
+        for k in 0..300 {
+            let time = f64::from(k) * dt;
+            assert_eq!(t.update(time, time).ok(), Some(Gait::Bound));
+        }
+        // Stalls at x = 3: fires once the window holds only the stall, 0.48–0.5 s later.
+        let mut fired = None;
+        for k in 300..400 {
+            let time = f64::from(k) * dt;
+            if t.update(time, 3.0).ok() == Some(Gait::Trot) && fired.is_none() {
+                fired = Some(time);
+            }
+        }
+        let fired = fired.unwrap_or(f64::NAN);
+        assert!((fired - 3.0 - 0.49).abs() < 0.02, "{fired}");
+        // Moving again does not switch back.
+        assert_eq!(t.update(5.0, 10.0).ok(), Some(Gait::Trot));
+        assert_eq!(t.fired_at(), Some(fired));
+        t.reset();
+        assert_eq!(t.gait(), Gait::Bound);
+    }
+
+    #[test]
+    fn the_grace_time_holds_the_rule_from_rest() {
+        let mut t = timer(0.25, 0.05);
+        for k in 0..100 {
+            let time = f64::from(k) * 0.01;
+            // Accelerating from rest at 1 m/s²: 3 cm in the first quarter second.
+            assert_eq!(t.update(time, 0.5 * time * time).ok(), Some(Gait::Bound));
+        }
+        assert_eq!(t.update(1.0, 0.5).ok(), Some(Gait::Bound));
+    }
+
+    #[test]
+    fn bad_settings_and_inputs_are_refused() {
+        for (w, e) in [(0.0, 0.02), (-1.0, 0.02), (0.5, -0.01), (f64::NAN, 0.02)] {
+            let config = StallTimerConfig {
+                window_s: w,
+                epsilon_m: e,
+                ..StallTimerConfig::default()
+            };
+            assert!(StallTimer::new(config).is_err(), "{w} {e}");
+        }
+        let mut t = timer(0.5, 0.02);
+        assert!(t.update(f64::NAN, 0.0).is_err());
+        assert!(t.update(0.0, f64::INFINITY).is_err());
+    }
+
+    #[test]
+    fn displacement_needs_a_full_window() {
+        let mut h = DisplacementHistory::new(1.0);
+        h.push(0.0, 0.0);
+        h.push(0.4, 0.4);
+        assert_eq!(h.displacement(0.5), None);
+        h.push(0.6, 0.6);
+        assert_eq!(h.displacement(0.5), Some(0.6));
+        h.push(2.0, 2.0);
+        // Only one sample older than the span is kept.
+        assert_eq!(h.displacement(1.0), Some(1.4));
+    }
+}

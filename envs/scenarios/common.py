@@ -1,0 +1,116 @@
+"""What every scenario shares: running trials in parallel with a progress bar, writing
+``metrics.json`` atomically, smoothing, and plot setup."""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+T = TypeVar("T")
+
+
+def default_workers() -> int:
+    """One worker per core."""
+    return max(1, os.cpu_count() or 1)
+
+
+def run_trials(
+    trial: Callable[[T], dict[str, Any]],
+    params: Sequence[T],
+    *,
+    workers: int | None = None,
+    desc: str = "trials",
+) -> list[dict[str, Any]]:
+    """``trial(p)`` for every ``p``, in ``workers`` processes (1: in this one), in order, with a
+    progress bar. ``trial`` must be a module-level function (it is pickled)."""
+    workers = default_workers() if workers is None else workers
+    if workers <= 1 or len(params) <= 1:
+        return [trial(p) for p in tqdm(params, desc=desc, unit="trial", mininterval=1.0)]
+    # Fork: the children inherit the imported modules; no GL context exists yet to be copied.
+    with mp.get_context("fork").Pool(workers) as pool:
+        return list(
+            tqdm(
+                pool.imap(trial, params),
+                total=len(params),
+                desc=desc,
+                unit="trial",
+                mininterval=1.0,
+            )
+        )
+
+
+def write_json(path: Path, payload: dict[str, Any]) -> None:
+    """Writes ``payload`` as JSON atomically (a temporary file renamed over ``path``): a sweep
+    killed mid-write never leaves a truncated file behind."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(payload, indent=2, default=_jsonable) + "\n"
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def centered_mean(t: NDArray[np.float64], x: NDArray[np.float64], window: float) -> NDArray[Any]:
+    """The mean of ``x`` over ``[t − window/2, t + window/2]`` at each sample (x: (N,) or (N, k))."""
+    if len(t) == 0:
+        return x.astype(float)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    half = max(0, round(window / (2 * dt)))
+    kernel = np.ones(2 * half + 1)
+    x2 = x.reshape(len(t), -1).astype(float)
+    out = np.empty_like(x2)
+    counts = np.convolve(np.ones(len(t)), kernel, mode="same")
+    for j in range(x2.shape[1]):
+        out[:, j] = np.convolve(x2[:, j], kernel, mode="same") / counts
+    return out.reshape(x.shape)
+
+
+def settle_time(
+    t: NDArray[np.float64], ok: NDArray[np.bool_], t_from: float
+) -> float:
+    """The first time ≥ ``t_from`` after which ``ok`` holds to the end, minus ``t_from``;
+    ``inf`` when it never does (or fails at the last sample)."""
+    after = t >= t_from
+    if not after.any() or not ok[after][-1]:
+        return math.inf
+    bad = np.flatnonzero(after & ~ok)
+    if len(bad) == 0:
+        return 0.0
+    return float(t[bad[-1] + 1] - t_from) if bad[-1] + 1 < len(t) else math.inf
+
+
+def rate(values: Sequence[bool]) -> float:
+    """Fraction true (nan for none)."""
+    return float(np.mean(values)) if len(values) else math.nan
+
+
+def pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt

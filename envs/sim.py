@@ -1,0 +1,175 @@
+"""One robot simulated closed loop: the MuJoCo model on a terrain, the Rust controller, an optional
+external push on the torso, and a log of what happened. The scenarios (``envs.scenarios``) are
+built on it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from envs import LEG_NAMES
+from envs.controller import make_controller
+from envs.robot_model import FALL_GEOM_NAMES, MassModel, build_model, sensor_slices
+from envs.scene import place_robot
+from envs.terrain import Terrain
+
+NOMINAL_HEIGHT = 0.46
+"""Commanded torso height above the ground [m] (the home pose)."""
+FALL_TILT_DEG = 60.0
+"""A torso tipped further than this from upright has fallen [deg]."""
+
+
+def fallen(model: mujoco.MjModel, data: mujoco.MjData, fall_geoms: set[int]) -> bool:
+    """Torso or knee touching the ground, or the torso tipped past :data:`FALL_TILT_DEG`."""
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if c.geom1 in fall_geoms or c.geom2 in fall_geoms:
+            return True
+    up_z = 1.0 - 2.0 * (data.qpos[4] ** 2 + data.qpos[5] ** 2)  # R[2, 2] from the quaternion
+    return bool(up_z < math.cos(math.radians(FALL_TILT_DEG)))
+
+
+def euler(quat: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 4) wxyz quaternions → (N, 3) roll, pitch, yaw [rad] (ZYX)."""
+    w, x, y, z = np.atleast_2d(quat).T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.column_stack((roll, pitch, yaw))
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
+    """ZYX Euler angles [rad] → wxyz quaternion."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+@dataclass
+class Log:
+    """Samples every ``Sim.log_every`` steps."""
+
+    t: list[float] = field(default_factory=list)
+    qpos: list[NDArray[np.float64]] = field(default_factory=list)
+    qvel: list[NDArray[np.float64]] = field(default_factory=list)
+    gait: list[str] = field(default_factory=list)
+    margin: list[float] = field(default_factory=list)
+    contact_force: list[float] = field(default_factory=list)
+    setpoint: list[tuple[float, float, float]] = field(default_factory=list)
+    com: list[NDArray[np.float64]] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, NDArray[Any]]:
+        """The log as arrays (``euler`` added: roll, pitch, yaw [rad])."""
+        qpos = np.array(self.qpos).reshape(-1, 19)
+        return {
+            "t": np.array(self.t),
+            "qpos": qpos,
+            "qvel": np.array(self.qvel).reshape(-1, 18),
+            "euler": euler(qpos[:, 3:7]) if len(qpos) else np.zeros((0, 3)),
+            "gait": np.array(self.gait),
+            "margin": np.array(self.margin),
+            "contact_force": np.array(self.contact_force),
+            "setpoint": np.array(self.setpoint).reshape(-1, 3),
+            "com": np.array(self.com).reshape(-1, 3),
+        }
+
+
+class Sim:
+    """The robot on ``ground`` (None: an unbounded plane) under the Rust controller.
+
+    ``lift`` raises the torso above the standing pose [m] (feet ``lift`` above the ground), and
+    ``roll_deg``/``pitch_deg`` tilt it, for drops. Controller keyword arguments go to
+    :func:`envs.controller.make_controller`.
+    """
+
+    def __init__(
+        self,
+        ground: Terrain | None,
+        *,
+        gait: str = "trot",
+        x0: float = 0.0,
+        lift: float = 0.0,
+        roll_deg: float = 0.0,
+        pitch_deg: float = 0.0,
+        mass_model: MassModel = "published",
+        log_every: int = 5,
+        **controller_kwargs: Any,
+    ) -> None:
+        self.ground = ground
+        self.model = build_model(ground, mass_model=mass_model)
+        self.data = mujoco.MjData(self.model)
+        place_robot(self.model, self.data, ground, x0)
+        if lift or roll_deg or pitch_deg:
+            self.data.qpos[2] += lift
+            self.data.qpos[3:7] = quat_from_euler(
+                math.radians(roll_deg), math.radians(pitch_deg), 0.0
+            )
+            mujoco.mj_forward(self.model, self.data)
+        self.controller = make_controller(self.model, ground, gait=gait, **controller_kwargs)
+        self.sensors = sensor_slices(self.model)
+        self.fall_geoms = {self.model.geom(name).id for name in FALL_GEOM_NAMES}
+        self.torso = self.model.body("body").id
+        self.dt = float(self.model.opt.timestep)
+        self.log_every = log_every
+        self.log = Log()
+        self.steps = 0
+        self.fell = False
+        self.peak_contact_force = 0.0
+        self.weight = float(self.model.body_subtreemass[self.torso]) * 9.81
+
+    def foot_contact_force(self) -> float:
+        """Vertical ground reaction force on all four feet now [N] (the sensor gives the force
+        the foot exerts on the ground)."""
+        return float(
+            -sum(self.data.sensordata[self.sensors[f"{leg}_foot_force"]][3] for leg in LEG_NAMES)
+        )
+
+    def step(
+        self,
+        command: tuple[float, float, float, float],
+        push_world: tuple[float, float, float] | None = None,
+    ) -> bool:
+        """One physics step under ``command`` (vx, vy, yaw rate, height) with an optional force
+        on the torso's centre of mass [N, world frame]; returns whether the robot has fallen."""
+        data = self.data
+        data.xfrc_applied[self.torso, :3] = push_world if push_world is not None else 0.0
+        data.ctrl[:] = self.controller.step(data.qpos, data.qvel, command)
+        mujoco.mj_step(self.model, data)
+        self.steps += 1
+        force = self.foot_contact_force()
+        self.peak_contact_force = max(self.peak_contact_force, force)
+        if self.steps % self.log_every == 0:
+            last = self.controller.last_output()
+            log = self.log
+            log.t.append(float(data.time))
+            log.qpos.append(data.qpos.copy())
+            log.qvel.append(data.qvel.copy())
+            log.gait.append(self.controller.gait)
+            margin = last["support_margin"]
+            log.margin.append(math.nan if margin is None else float(margin))
+            log.contact_force.append(force)
+            log.setpoint.append(self.controller.setpoint() or (math.nan, math.nan, math.nan))
+            log.com.append(data.subtree_com[self.torso].copy())
+        self.fell = fallen(self.model, data, self.fall_geoms)
+        return self.fell
+
+    def run(self, seconds: float, command: tuple[float, float, float, float]) -> bool:
+        """Steps ``seconds`` under ``command``; stops early on a fall. Returns whether it fell."""
+        for _ in range(round(seconds / self.dt)):
+            if self.step(command):
+                return True
+        return False
