@@ -9,7 +9,7 @@ export PYOPENGL_PLATFORM ?= $(MUJOCO_GL)
 OUT ?= out/demo
 
 .DEFAULT_GOAL := help
-.PHONY: help setup build gl-deps demo test test-rust test-python lint lint-rust lint-python \
+.PHONY: help setup build gl-deps demo report test test-rust test-python lint lint-rust lint-python \
         test-slow bench clean
 
 help: ## List the targets with what they do
@@ -63,6 +63,9 @@ test: setup ## Set up, then run every check and the default (fast) test suite
 
 test-slow: setup ## The slow tests (long simulations), run on purpose
 	$(PY) -m pytest -m slow -q
+
+report: setup ## Run the paper's experiments (about 15 min on 2 cores) and write reports/paper/README.md
+	$(VENV)/bin/quadgait report --out reports/paper
 
 bench: setup ## Physics cost and fidelity of the simulation options (JSON in out/bench/)
 	$(VENV)/bin/quadgait bench physics --out out/bench/physics.json

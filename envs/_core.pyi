@@ -71,6 +71,22 @@ class Controller:
     @property
     def is_landing(self) -> bool: ...
     def setpoint(self) -> tuple[float, float, float] | None: ...
+    def slope_ahead(self, distance: float = 0.6) -> float | None: ...
+
+@final
+class SlopeSelector:
+    def __new__(
+        cls,
+        threshold_deg: float = 10.0,
+        hysteresis_deg: float = 5.0,
+        hold_s: float = 1.0,
+        *,
+        fast_gait: str = "bound",
+        slow_gait: str = "trot",
+    ) -> SlopeSelector: ...
+    def update(self, t: float, slope_rad: float) -> str: ...
+    @property
+    def gait(self) -> str: ...
 
 @final
 class StallTimer:
@@ -96,6 +112,7 @@ class StallTimer:
 
 __all__ = [
     "Controller",
+    "SlopeSelector",
     "StallTimer",
     "__version__",
     "composite_body",

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from envs.errors import GL_HELP, QuadgaitError
+from envs.scenarios import SCENARIO_NAMES
 
 
 def _add_terrain_args(parser: argparse.ArgumentParser) -> None:
@@ -102,6 +103,54 @@ def _cmd_bench_controller(args: argparse.Namespace) -> int:
     return bench_controller.main(list(args.rest))
 
 
+def _cmd_scenario(args: argparse.Namespace) -> int:
+    import json
+
+    from envs.scenarios import scenario
+
+    summary = scenario(args.scenario).main(args)
+    print(json.dumps(summary, indent=2, default=str)[:4000])
+    print(f"wrote {Path(args.out) / 'metrics.json'} and plots")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from envs.report import write_report
+
+    only = tuple(args.only) if args.only else None
+    path = write_report(Path(args.out), quick=args.quick, workers=args.workers, only=only)
+    print(f"wrote {path}")
+    return 0
+
+
+def _add_scenario_parsers(sub: argparse._SubParsersAction) -> None:
+    from envs.scenarios import SCENARIO_NAMES, scenario
+
+    parser = sub.add_parser(
+        "scenario",
+        help="the paper's experiments: transition, push, drop, incline, reference",
+        description="Runs one of the paper's experiments as a seeded sweep and writes "
+        "DIR/metrics.json (summary and every trial) and PNG plots. See "
+        "`quadgait scenario NAME --help` for each protocol.",
+    )
+    names = parser.add_subparsers(dest="scenario", required=True, metavar="NAME")
+    for name in SCENARIO_NAMES:
+        module = scenario(name)
+        doc = (module.__doc__ or "").strip()
+        p = names.add_parser(
+            name,
+            help=doc.splitlines()[0] if doc else name,
+            description=doc,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        module.add_arguments(p)
+        p.add_argument("--out", required=True, help="output directory")
+        p.add_argument(
+            "--workers", type=int, default=None, help="worker processes (default: one per core)"
+        )
+        p.set_defaults(func=_cmd_scenario)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``quadgait`` argument parser (subcommands: render, demo, bench)."""
     parser = argparse.ArgumentParser(
@@ -159,6 +208,29 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     demo.add_argument("--seed", type=int, default=0, help="terrain seed (default: %(default)s)")
     demo.set_defaults(func=_cmd_demo)
+
+    _add_scenario_parsers(sub)
+    report = sub.add_parser(
+        "report",
+        help="run every scenario and write reports/paper/README.md with its plots",
+        description="Runs the five scenarios' full sweeps (about 15 minutes on 2 cores) into "
+        "OUT/<scenario>/ and writes OUT/README.md: each paper claim, the paper's number, ours, "
+        "and the command that reproduces ours.",
+    )
+    report.add_argument("--out", default="reports/paper", help="default: %(default)s")
+    report.add_argument(
+        "--quick", action="store_true", help="tiny grids (a smoke test of the pipeline)"
+    )
+    report.add_argument(
+        "--workers", type=int, default=None, help="worker processes (default: one per core)"
+    )
+    report.add_argument(
+        "--only",
+        nargs="+",
+        choices=SCENARIO_NAMES,
+        help="rerun only these scenarios; the others' results are read from OUT/<name>/",
+    )
+    report.set_defaults(func=_cmd_report)
 
     bench = sub.add_parser("bench", help="benchmarks (see `quadgait bench physics --help`)")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")

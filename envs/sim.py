@@ -169,7 +169,4 @@ class Sim:
 
     def run(self, seconds: float, command: tuple[float, float, float, float]) -> bool:
         """Steps ``seconds`` under ``command``; stops early on a fall. Returns whether it fell."""
-        for _ in range(round(seconds / self.dt)):
-            if self.step(command):
-                return True
-        return False
+        return any(self.step(command) for _ in range(round(seconds / self.dt)))

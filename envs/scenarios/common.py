@@ -73,7 +73,8 @@ def _jsonable(value: Any) -> Any:
 
 
 def centered_mean(t: NDArray[np.float64], x: NDArray[np.float64], window: float) -> NDArray[Any]:
-    """The mean of ``x`` over ``[t − window/2, t + window/2]`` at each sample (x: (N,) or (N, k))."""
+    """The mean of ``x`` (shape (N,) or (N, k)) over ``[t − window/2, t + window/2]`` at each
+    sample."""
     if len(t) == 0:
         return x.astype(float)
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
@@ -87,9 +88,7 @@ def centered_mean(t: NDArray[np.float64], x: NDArray[np.float64], window: float)
     return out.reshape(x.shape)
 
 
-def settle_time(
-    t: NDArray[np.float64], ok: NDArray[np.bool_], t_from: float
-) -> float:
+def settle_time(t: NDArray[np.float64], ok: NDArray[np.bool_], t_from: float) -> float:
     """The first time ≥ ``t_from`` after which ``ok`` holds to the end, minus ``t_from``;
     ``inf`` when it never does (or fails at the last sample)."""
     after = t >= t_from

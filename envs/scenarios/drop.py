@@ -43,6 +43,7 @@ class DropTrial:
     height_m: float
     orientation: str
     seed: int
+    landing: bool = True
 
 
 def trial(p: DropTrial) -> dict[str, Any]:
@@ -60,7 +61,8 @@ def trial(p: DropTrial) -> dict[str, Any]:
     data.qpos[2] += p.height_m - lowest
     data.qvel[:2] = rng.uniform(-0.1, 0.1, size=2)
     mujoco.mj_forward(sim.model, data)
-    sim.controller.start_landing()
+    if p.landing:
+        sim.controller.start_landing()
     command = (0.0, 0.0, 0.0, NOMINAL_HEIGHT)
     fell = sim.run(SETTLE_S, command)
     a = sim.log.arrays()
@@ -95,7 +97,10 @@ def grid(args: argparse.Namespace) -> list[DropTrial]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The scenario's options."""
     parser.add_argument(
-        "--heights", nargs="+", type=float, default=[0.1 * k for k in range(2, 13)],
+        "--heights",
+        nargs="+",
+        type=float,
+        default=[0.1 * k for k in range(2, 13)],
         help="release heights, lowest foot to ground [m] (default 0.2 … 1.2)",
     )
     parser.add_argument(
@@ -115,9 +120,13 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
                 "height_m": h,
                 "trials": len(ts),
                 "success_rate": rate([t["success"] for t in ts]),
-                "success_rate_level": rate([t["success"] for t in ts if t["orientation"] == "level"]),
+                "success_rate_level": rate(
+                    [t["success"] for t in ts if t["orientation"] == "level"]
+                ),
                 "peak_torque_ratio_median": float(np.median([t["peak_torque_ratio"] for t in ts])),
-                "peak_impact_body_weights_median": float(np.median([t["peak_impact_body_weights"] for t in ts])),
+                "peak_impact_body_weights_median": float(
+                    np.median([t["peak_impact_body_weights"] for t in ts])
+                ),
             }
         )
     survived = [c["height_m"] for c in per_height if c["success_rate"] >= 0.9]
@@ -139,10 +148,32 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
         if not sel:
             continue
         hs = [h for h in heights if any(t["height_m"] == h for t in sel)]
-        axes[0].plot([100 * h for h in hs], [rate([t["success"] for t in sel if t["height_m"] == h]) for h in hs], "o-", label=o)
-        axes[1].plot([100 * h for h in hs], [np.median([t["peak_torque_ratio"] for t in sel if t["height_m"] == h]) for h in hs], "o-", label=o)
-        axes[2].plot([100 * h for h in hs], [np.median([t["peak_impact_body_weights"] for t in sel if t["height_m"] == h]) for h in hs], "o-", label=o)
-    for ax, label in zip(axes, ["success rate", "peak |τ| / limit (median)", "peak impact [body weights] (median)"], strict=True):
+        axes[0].plot(
+            [100 * h for h in hs],
+            [rate([t["success"] for t in sel if t["height_m"] == h]) for h in hs],
+            "o-",
+            label=o,
+        )
+        axes[1].plot(
+            [100 * h for h in hs],
+            [np.median([t["peak_torque_ratio"] for t in sel if t["height_m"] == h]) for h in hs],
+            "o-",
+            label=o,
+        )
+        axes[2].plot(
+            [100 * h for h in hs],
+            [
+                np.median([t["peak_impact_body_weights"] for t in sel if t["height_m"] == h])
+                for h in hs
+            ],
+            "o-",
+            label=o,
+        )
+    for ax, label in zip(
+        axes,
+        ["success rate", "peak |τ| / limit (median)", "peak impact [body weights] (median)"],
+        strict=True,
+    ):
         ax.axvline(80, color="grey", ls=":", lw=1)
         ax.set_xlabel("release height, feet to ground [cm]")
         ax.set_ylabel(label)

@@ -110,7 +110,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--directions", nargs="+", choices=list(DIRECTIONS), default=list(DIRECTIONS)
     )
     parser.add_argument(
-        "--forces", nargs="+", type=float, default=[50.0 * k for k in range(1, 9)],
+        "--forces",
+        nargs="+",
+        type=float,
+        default=[50.0 * k for k in range(1, 9)],
         help="push magnitudes [N] (default 50 … 400 in 50 N steps)",
     )
     parser.add_argument(
@@ -173,18 +176,30 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     modes = sorted({t["mode"] for t in trials})
     durations = sorted({t["duration_s"] for t in trials})
     fig, axes = plt.subplots(
-        len(modes), len(durations), figsize=(5 * len(durations), 3.4 * len(modes)),
-        squeeze=False, sharey=True,
+        len(modes),
+        len(durations),
+        figsize=(5 * len(durations), 3.4 * len(modes)),
+        squeeze=False,
+        sharey=True,
     )
     for i, mode in enumerate(modes):
         for j, dur in enumerate(durations):
             ax = axes[i][j]
             for d in DIRECTIONS:
-                sel = [t for t in trials if t["mode"] == mode and t["duration_s"] == dur and t["direction"] == d]
+                sel = [
+                    t
+                    for t in trials
+                    if t["mode"] == mode and t["duration_s"] == dur and t["direction"] == d
+                ]
                 forces = sorted({t["force_n"] for t in sel})
                 if not forces:
                     continue
-                ax.plot(forces, [rate([t["success"] for t in sel if t["force_n"] == f]) for f in forces], "o-", label=d)
+                ax.plot(
+                    forces,
+                    [rate([t["success"] for t in sel if t["force_n"] == f]) for f in forces],
+                    "o-",
+                    label=d,
+                )
             ax.axvline(150.0, color="grey", ls=":", lw=1)
             ax.set_title(f"{mode}, Δt = {dur:g} s")
             ax.set_xlabel("push force F [N]")
@@ -196,7 +211,7 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     paths.append(out / "success_vs_force.png")
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
-    return paths + [pose_plot(sorted({t["force_n"] for t in trials}), out)]
+    return [*paths, pose_plot(sorted({t["force_n"] for t in trials}), out)]
 
 
 def pose_plot(forces: list[float], out: Path, mode: str = "trot") -> Path:
@@ -220,13 +235,19 @@ def pose_plot(forces: list[float], out: Path, mode: str = "trot") -> Path:
         axes[1].plot(a["t"], a["com"][:, 1] - a["setpoint"][:, 1], color=color)
         axes[2].plot(a["t"], a["qpos"][:, 2], color=color)
         axes[3].plot(a["t"], np.degrees(a["euler"][:, 1]), color=color)
-    for ax, label in zip(axes, ["x − x_set [m]", "y − y_set [m]", "z [m]", "pitch [°]"], strict=True):
+    for ax, label in zip(
+        axes, ["x − x_set [m]", "y − y_set [m]", "z [m]", "pitch [°]"], strict=True
+    ):
         ax.axvspan(1.5, 1.6, color="red", alpha=0.15)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"Front push of 0.1 s at t = 1.5 s while {mode}ting at {speed:g} m/s" if mode == "trot" else "Front push of 0.1 s while standing")
+    fig.suptitle(
+        f"Front push of 0.1 s at t = 1.5 s while {mode}ting at {speed:g} m/s"
+        if mode == "trot"
+        else "Front push of 0.1 s while standing"
+    )
     fig.tight_layout()
     path = out / "pose_vs_force.png"
     fig.savefig(path, dpi=100)

@@ -249,6 +249,14 @@ impl PyController {
         self.inner.start_landing();
     }
 
+    /// Slope of the terrain map ahead along the heading [rad] (positive uphill), fitted to the
+    /// ground from the torso to ``distance`` [m] ahead at the last step's pose; None before the
+    /// first step.
+    #[pyo3(signature = (distance=0.6))]
+    fn slope_ahead(&self, distance: f64) -> Option<f64> {
+        self.inner.slope_ahead(distance)
+    }
+
     /// Whether the controller is in landing mode.
     #[getter]
     fn is_landing(&self) -> bool {

@@ -462,6 +462,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(terrain_height_and_normal, m)?)?;
     m.add_class::<controller::PyController>()?;
     m.add_class::<selector::PyStallTimer>()?;
+    m.add_class::<selector::PySlopeSelector>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -3,7 +3,7 @@
 use pyo3::prelude::*;
 
 use quadgait::gait::Gait;
-use quadgait::selector::{StallTimer, StallTimerConfig};
+use quadgait::selector::{SlopeSelector, SlopeSelectorConfig, StallTimer, StallTimerConfig};
 
 use crate::PyFailure;
 
@@ -78,5 +78,53 @@ impl PyStallTimer {
     /// Back to the start gait with an empty history.
     fn reset(&mut self) {
         self.inner.reset();
+    }
+}
+
+/// A perception-based gait selector: ``slow_gait`` (trot) while the ground ahead is steeper than
+/// ``threshold_deg``, ``fast_gait`` (bound) again once it has been gentler than
+/// ``threshold_deg − hysteresis_deg`` for ``hold_s``. Feed it ``Controller.slope_ahead()``.
+#[pyclass(name = "SlopeSelector", module = "envs._core")]
+pub(crate) struct PySlopeSelector {
+    inner: SlopeSelector,
+}
+
+#[pymethods]
+impl PySlopeSelector {
+    #[new]
+    #[pyo3(signature = (threshold_deg=10.0, hysteresis_deg=5.0, hold_s=1.0, *, fast_gait="bound", slow_gait="trot"))]
+    fn new(
+        py: Python<'_>,
+        threshold_deg: f64,
+        hysteresis_deg: f64,
+        hold_s: f64,
+        fast_gait: &str,
+        slow_gait: &str,
+    ) -> PyResult<Self> {
+        let fail = |e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, "SlopeSelector");
+        let config = SlopeSelectorConfig {
+            threshold_rad: threshold_deg.to_radians(),
+            hysteresis_rad: hysteresis_deg.to_radians(),
+            hold_s,
+            fast: fast_gait.parse().map_err(fail)?,
+            slow: slow_gait.parse().map_err(fail)?,
+        };
+        Ok(Self {
+            inner: SlopeSelector::new(config).map_err(fail)?,
+        })
+    }
+
+    /// Records the slope ahead [rad] at time ``t`` [s]; returns the gait to run.
+    fn update(&mut self, py: Python<'_>, t: f64, slope_rad: f64) -> PyResult<&'static str> {
+        self.inner
+            .update(t, slope_rad)
+            .map(Gait::name)
+            .map_err(|e| PyFailure::Core(e).into_pyerr(py, "SlopeSelector.update"))
+    }
+
+    /// The gait now selected.
+    #[getter]
+    fn gait(&self) -> &'static str {
+        self.inner.gait().name()
     }
 }

@@ -375,6 +375,8 @@ pub struct Controller {
     /// When the pending gait change was requested [s].
     switch_requested_at: Option<f64>,
     landing: Option<Landing>,
+    /// Base position and yaw at the last step (for terrain queries ahead of the robot).
+    last_pose: Option<([f64; 3], f64)>,
 }
 
 impl Controller {
@@ -433,6 +435,7 @@ impl Controller {
             start_ground: None,
             switch_requested_at: None,
             landing: None,
+            last_pose: None,
             config,
         })
     }
@@ -494,6 +497,29 @@ impl Controller {
         });
     }
 
+    /// Slope of the terrain map ahead of the robot along its heading [rad] (positive uphill):
+    /// the least-squares slope of the ground heights sampled every 5 cm from the torso's centre
+    /// to `distance` [m] ahead (clamped to [0.1, 5] m), at the pose of the last step; `None`
+    /// before the first step.
+    #[must_use]
+    pub fn slope_ahead(&self, distance: f64) -> Option<f64> {
+        let ([x, y, _], yaw) = self.last_pose?;
+        let distance = if distance.is_finite() {
+            distance.clamp(0.1, 5.0)
+        } else {
+            0.6
+        };
+        let (s, c) = yaw.sin_cos();
+        let n = (distance / 0.05).round() as usize + 1;
+        let samples: Vec<([f64; 2], f64)> = (0..n)
+            .map(|k| {
+                let d = distance * k as f64 / (n - 1) as f64;
+                ([d, 0.0], self.terrain.height(x + c * d, y + s * d))
+            })
+            .collect();
+        Some(fit_plane(&samples)[1].atan())
+    }
+
     /// Whether the controller is in landing mode.
     #[must_use]
     pub fn is_landing(&self) -> bool {
@@ -532,6 +558,7 @@ impl Controller {
             jacobians[leg.index()] = foot_jacobian(&self.geometry, leg, q);
         }
 
+        self.last_pose = Some((state.p_base_world, state.euler()[2]));
         let body = self.mass.composite(&self.geometry, &state.q);
         let com_world = p_base + r_world_body * body.com_body;
         self.update_setpoint(com_world, state.euler()[2]);

@@ -188,6 +188,120 @@ impl StallTimer {
     }
 }
 
+/// Settings of the [`SlopeSelector`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlopeSelectorConfig {
+    /// Slope of the ground ahead above which the slow gait runs [rad], in (0, π/2); default
+    /// 10° (0.1745).
+    pub threshold_rad: f64,
+    /// Hysteresis: the fast gait comes back only below `threshold_rad − hysteresis_rad` [rad],
+    /// in [0, threshold]; default 5° (0.0873).
+    pub hysteresis_rad: f64,
+    /// Time the slope must stay below the lower threshold before switching back [s], in
+    /// [0, 60]; default 1.0.
+    pub hold_s: f64,
+    /// The fast gait (flat ground); default bound.
+    pub fast: Gait,
+    /// The slow gait (slopes); default trot.
+    pub slow: Gait,
+}
+
+impl Default for SlopeSelectorConfig {
+    fn default() -> Self {
+        Self {
+            threshold_rad: 10f64.to_radians(),
+            hysteresis_rad: 5f64.to_radians(),
+            hold_s: 1.0,
+            fast: Gait::Bound,
+            slow: Gait::Trot,
+        }
+    }
+}
+
+/// A perception-based gait selector (the paper's future work, in its simplest form): it looks
+/// at the terrain map ahead of the robot instead of waiting for the fast gait to stall. Slow
+/// gait while the ground ahead is steeper than the threshold; fast gait again once it has been
+/// gentler than the threshold minus the hysteresis for `hold_s`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SlopeSelector {
+    config: SlopeSelectorConfig,
+    gait: Gait,
+    gentle_since: Option<f64>,
+}
+
+impl SlopeSelector {
+    /// A selector with `config`, starting in the fast gait.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming the field and its allowed range.
+    pub fn new(config: SlopeSelectorConfig) -> Result<Self> {
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        if !(config.threshold_rad.is_finite()
+            && config.threshold_rad > 0.0
+            && config.threshold_rad < half_pi)
+        {
+            return Err(Error::InvalidConfig {
+                field: "threshold_rad",
+                reason: format!("must be in (0, π/2), got {}", config.threshold_rad),
+            });
+        }
+        if !(config.hysteresis_rad.is_finite()
+            && (0.0..=config.threshold_rad).contains(&config.hysteresis_rad))
+        {
+            return Err(Error::InvalidConfig {
+                field: "hysteresis_rad",
+                reason: format!(
+                    "must be in [0, threshold_rad = {}], got {}",
+                    config.threshold_rad, config.hysteresis_rad
+                ),
+            });
+        }
+        if !(config.hold_s.is_finite() && (0.0..=60.0).contains(&config.hold_s)) {
+            return Err(Error::InvalidConfig {
+                field: "hold_s",
+                reason: format!("must be in [0, 60], got {}", config.hold_s),
+            });
+        }
+        Ok(Self {
+            gait: config.fast,
+            config,
+            gentle_since: None,
+        })
+    }
+
+    /// Records the slope of the ground ahead [rad] (its magnitude counts: up or down) at time
+    /// `t` [s]; returns the gait to run.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a NaN/inf input; the selector is then unchanged.
+    pub fn update(&mut self, t: f64, slope_rad: f64) -> Result<Gait> {
+        crate::error::check_finite("t", &[t])?;
+        crate::error::check_finite("slope_rad", &[slope_rad])?;
+        let slope = slope_rad.abs();
+        if slope > self.config.threshold_rad {
+            self.gait = self.config.slow;
+            self.gentle_since = None;
+        } else if self.gait == self.config.slow
+            && slope < self.config.threshold_rad - self.config.hysteresis_rad
+        {
+            let since = *self.gentle_since.get_or_insert(t);
+            if t - since >= self.config.hold_s {
+                self.gait = self.config.fast;
+                self.gentle_since = None;
+            }
+        } else {
+            self.gentle_since = None;
+        }
+        Ok(self.gait)
+    }
+
+    /// The gait now selected.
+    #[must_use]
+    pub fn gait(&self) -> Gait {
+        self.gait
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -265,5 +379,26 @@ mod tests {
         h.push(2.0, 2.0);
         // Only one sample older than the span is kept.
         assert_eq!(h.displacement(1.0), Some(1.4));
+    }
+    #[test]
+    fn the_slope_selector_trots_on_slopes_and_bounds_again_after_the_hold() {
+        let mut s =
+            SlopeSelector::new(SlopeSelectorConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+        let deg = f64::to_radians;
+        assert_eq!(s.update(0.0, deg(3.0)).ok(), Some(Gait::Bound));
+        assert_eq!(s.update(0.1, deg(-12.0)).ok(), Some(Gait::Trot));
+        // Inside the hysteresis band: stays.
+        assert_eq!(s.update(0.2, deg(7.0)).ok(), Some(Gait::Trot));
+        assert_eq!(s.update(5.0, deg(7.0)).ok(), Some(Gait::Trot));
+        // Gentle, but not yet for the hold time.
+        assert_eq!(s.update(5.1, deg(2.0)).ok(), Some(Gait::Trot));
+        assert_eq!(s.update(5.6, deg(2.0)).ok(), Some(Gait::Trot));
+        assert_eq!(s.update(6.2, deg(2.0)).ok(), Some(Gait::Bound));
+        assert!(s.update(6.3, f64::NAN).is_err());
+        let bad = SlopeSelectorConfig {
+            hysteresis_rad: 1.0,
+            ..SlopeSelectorConfig::default()
+        };
+        assert!(SlopeSelector::new(bad).is_err());
     }
 }

@@ -1,0 +1,272 @@
+"""``quadgait report``: runs every scenario and writes ``reports/paper/README.md``, a table of the
+paper's claims, the paper's numbers, ours and the command behind each of ours, with the
+scenarios' plots beside it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+from envs.errors import ConfigError
+from envs.scenarios import SCENARIO_NAMES, scenario
+from envs.scenarios.common import write_json
+
+FULL_OPTIONS: dict[str, list[str]] = {
+    "transition": ["--timer-sweep"],
+    "push": [],
+    "drop": [],
+    "incline": [],
+    "reference": [],
+}
+"""Options of each scenario's full sweep (beyond its defaults)."""
+QUICK_OPTIONS: dict[str, list[str]] = {
+    "transition": ["--slopes", "10", "--seeds", "1"],
+    "push": [
+        "--modes",
+        "trot",
+        "--directions",
+        "front",
+        "--forces",
+        "150",
+        "--durations",
+        "0.1",
+        "--seeds",
+        "1",
+    ],
+    "drop": ["--heights", "1.0", "--orientations", "level", "--seeds", "1"],
+    "incline": ["--slopes", "20", "--up-only", "--references", "terrain_aware", "--seeds", "1"],
+    "reference": ["--models", "constant", "terrain_height", "--seeds", "1", "--duration", "4"],
+}
+"""Tiny grids: a smoke test of the whole pipeline (``--quick``)."""
+
+
+def _parse(name: str, options: list[str], out: Path, workers: int | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog=f"quadgait scenario {name}")
+    scenario(name).add_arguments(parser)
+    args = parser.parse_args(options)
+    args.out = str(out / name)
+    args.workers = workers
+    return args
+
+
+def command(name: str, options: list[str], out: Path) -> str:
+    """The shell command that reruns scenario ``name`` as the report ran it."""
+    return " ".join(["quadgait", "scenario", name, *options, "--out", str(out / name)])
+
+
+def write_report(
+    out: Path,
+    *,
+    quick: bool = False,
+    workers: int | None = None,
+    only: tuple[str, ...] | None = None,
+) -> Path:
+    """Runs the scenarios into ``out/<name>/`` and writes ``out/README.md``; returns its path.
+
+    With ``only``, just those scenarios run; the others' summaries are read back from their
+    ``metrics.json`` (which must exist)."""
+    options = QUICK_OPTIONS if quick else FULL_OPTIONS
+    summaries: dict[str, dict[str, Any]] = {}
+    seconds: dict[str, float] = {}
+    for name in SCENARIO_NAMES:
+        if only is not None and name not in only:
+            metrics = out / name / "metrics.json"
+            if not metrics.exists():
+                raise ConfigError(f"{metrics} is missing: run the report without --only first")
+            payload = json.loads(metrics.read_text())
+            summaries[name] = payload["summary"]
+            seconds[name] = float(payload.get("wall_s", math.nan))
+            continue
+        start = time.perf_counter()
+        summaries[name] = scenario(name).main(_parse(name, options[name], out, workers))
+        seconds[name] = time.perf_counter() - start
+        _record_wall_time(out / name / "metrics.json", seconds[name])
+    commands = {n: command(n, options[n], out) for n in SCENARIO_NAMES}
+    text = render(summaries, commands, seconds, quick, out)
+    path = out / "README.md"
+    path.write_text(text)
+    return path
+
+
+def _record_wall_time(path: Path, seconds: float) -> None:
+    payload = json.loads(path.read_text())
+    payload["wall_s"] = seconds
+    write_json(path, payload)
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.0f} %"
+
+
+def _num(x: Any, fmt: str = ".2f", unit: str = "") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    return f"{x:{fmt}}{unit}"
+
+
+def render(
+    s: dict[str, dict[str, Any]],
+    commands: dict[str, str],
+    seconds: dict[str, float],
+    quick: bool,
+    out: Path,
+) -> str:
+    """The report's Markdown."""
+    tr, push, drop, inc, ref = (s[n] for n in SCENARIO_NAMES)
+    rows = []
+    for c in tr["per_slope"]:
+        who = "stall timer (paper's rule)" if c["selector"] == "stall" else "slope ahead (ours)"
+        rows.append(
+            (
+                f"Bound → trot, {who}, {c['slope_deg']:g}° inclined uneven course",
+                "executed successfully (one run, 20°)" if c["selector"] == "stall" else "–",
+                f"success {_pct(c['success_rate'])} of {c['trials']}; switched to trot in "
+                f"{_pct(c['switched_rate'])}; {c['falls_within_2s_of_switch']} falls within 2 s "
+                "of a "
+                f"switch; onset → switch {_num(c['onset_to_switch_s_median'], '.2f', ' s')}; "
+                f"climbed {_num(c['height_climbed_m_median'], '.2f', ' m')}",
+                "transition",
+            )
+        )
+    for c in tr["per_timer_20deg"]:
+        rows.append(
+            (
+                f"Stall timer T = {c['window_s']:g} s, ε = {100 * c['epsilon_m']:g} cm, 20° course",
+                "–",
+                f"success {_pct(c['success_rate'])}, fired {_pct(c['switched_rate'])}, "
+                f"falls {_pct(c['fall_rate'])}",
+                "transition",
+            )
+        )
+    for mode in ("trot", "stand"):
+        if mode not in push:
+            continue
+        m = push[mode]
+        by_dir = ", ".join(
+            f"{d} {_pct(v)}"
+            for d, v in m["paper_150N_0.1s_recovered_within_1.5s_by_direction"].items()
+        )
+        cells = [
+            c
+            for c in push["cells"]
+            if c["mode"] == mode and c["force_n"] == 150.0 and c["duration_s"] == 0.1
+        ]
+        rec = [c["recovery_s_median"] for c in cells if math.isfinite(c["recovery_s_median"])]
+        worst = _num(max(rec) if rec else None, ".2f", " s")
+        doing = "trotting at 0.5 m/s" if mode == "trot" else "standing"
+        rows.append(
+            (
+                f"Push 150 N for 0.1 s while {doing}",
+                "recovered; 2 s, rising to 4.5 s at 150 N",
+                f"recovered within 1.5 s: {by_dir}; median recovery {worst} (worst direction)",
+                "push",
+            )
+        )
+        rows.append(
+            (
+                f"Largest impulse recovered in ≥ 90 % of trials ({mode})",
+                "150 N (duration not given)",
+                f"{_num(m['largest_impulse_recovered_90pct_ns'], 'g', ' N·s')}",
+                "push",
+            )
+        )
+    for c in drop["per_height"]:
+        if c["height_m"] in (0.8, 1.0, 1.2) or len(drop["per_height"]) == 1:
+            rows.append(
+                (
+                    f"Drop from {100 * c['height_m']:.0f} cm (feet to ground), level and "
+                    "±15° roll/pitch",
+                    "survives up to 80 cm",
+                    f"success {_pct(c['success_rate'])} of {c['trials']} "
+                    f"(level {_pct(c['success_rate_level'])}); "
+                    f"peak torque / limit {_num(c['peak_torque_ratio_median'])}; "
+                    f"impact {_num(c['peak_impact_body_weights_median'], '.1f', ' × weight')}",
+                    "drop",
+                )
+            )
+    rows.append(
+        (
+            "Highest drop survived in ≥ 90 % of trials",
+            "80 cm",
+            _num(100 * drop["highest_survived_90pct_m"], ".0f", " cm"),
+            "drop",
+        )
+    )
+    for refname, best in inc["steepest"].items():
+        rows.append(
+            (
+                f"Trot up / down inclined uneven terrain, {refname} reference",
+                "climbs 20°",
+                f"steepest ≥ 90 %: up {_num(best['steepest_up_90pct_deg'], 'g', '°')}, "
+                f"down {_num(best['steepest_down_90pct_deg'], 'g', '°')}",
+                "incline",
+            )
+        )
+    for r in ref["per_model"]:
+        rows.append(
+            (
+                f"Torso reference model: {r['model']} (sine ground, MPC 20 Hz)",
+                "sine holds the set-point, constant drifts"
+                if r["model"] in ("sine", "constant")
+                else "–",
+                f"height error RMS {_num(100 * r['height_error_rms_m'], '.1f', ' cm')}, "
+                f"position error RMS {_num(100 * r['position_error_rms_m'], '.1f', ' cm')}, "
+                f"final yaw {_num(r['final_abs_yaw_deg'], '.2f', '°')}, falls {r['falls']}",
+                "reference",
+            )
+        )
+    targets = [
+        (
+            "push 150 N / 0.1 s recovered within 1.5 s in ≥ 95 % from every direction (trot)",
+            push.get("trot", {}).get("paper_150N_0.1s_target_met"),
+        ),
+        (
+            "push 150 N / 0.1 s recovered within 1.5 s in ≥ 95 % from every direction (stand)",
+            push.get("stand", {}).get("paper_150N_0.1s_target_met"),
+        ),
+        ("drop 100 cm survived in ≥ 90 %", drop["target_100cm_90pct_met"]),
+        ("incline 30° climbed in trot", inc["target_30deg_up_met"]),
+    ]
+    targets += [
+        (f"transition bound→trot ≥ 95 % on 20° over 20 seeds, no fall in a transition ({k})", v)
+        for k, v in tr["target_20deg_95pct_met"].items()
+    ]
+    lines = [
+        "# The paper's experiments, reproduced",
+        "",
+        "Generated by `quadgait report` (`make report`); every number below comes from the",
+        "scenario command in its row's last column, rerunnable as it stands. Protocols: "
+        "`quadgait scenario NAME --help`.",
+    ]
+    if quick:
+        lines += ["", "**Quick mode: tiny grids, a smoke test only. Not results.**"]
+    lines += [
+        "",
+        f"Machine: {platform.machine()}, {platform.system()}; wall time per scenario: "
+        + ", ".join(f"{n} {_num(seconds[n], '.0f', ' s')}" for n in SCENARIO_NAMES)
+        + ".",
+        "",
+        "## Claims",
+        "",
+        "| claim | paper | ours | scenario |",
+        "|---|---|---|---|",
+    ]
+    lines += [f"| {a} | {b} | {c} | [{d}](#{d}) |" for a, b, c, d in rows]
+    lines += ["", "## Targets", "", "| target | met |", "|---|---|"]
+    lines += [f"| {t} | {'yes' if ok else ('–' if ok is None else 'no')} |" for t, ok in targets]
+    pictures = {
+        "transition": ["trace.png", "success_vs_slope.png", "timer_sweep.png"],
+        "push": ["success_vs_force.png", "pose_vs_force.png"],
+        "drop": ["success_vs_height.png"],
+        "incline": ["success_vs_slope.png"],
+        "reference": ["torso_vs_time.png"],
+    }
+    for name in SCENARIO_NAMES:
+        lines += ["", f"## {name}", "", f"`{commands[name]}`", ""]
+        lines += [f"![{name} {p}]({name}/{p})" for p in pictures[name] if (out / name / p).exists()]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,197 @@
+"""``incline``: trot up and down inclined uneven terrain, with and without the terrain-aware
+reference.
+
+Protocol (one trial): 2 m flat, 4 m of incline at ±slope with 2 cm seeded roughness, 2 m flat.
+Trot at 0.5 m/s for up to 30 s with the MPC friction coefficient 0.7 (the simulated feet have
+0.8; 30° needs tan 30° = 0.58). ``terrain_aware``: the reference height follows the terrain
+under each reference point and the body's pitch and roll follow the plane under the hips;
+``terrain_height``: the same height, level attitude. Both put each foot's friction cone along
+the terrain normal under it. Success: no fall and the CoM reaches 0.5 m past the incline's end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from envs.scenarios.common import pyplot, rate, run_trials, write_json
+from envs.sim import NOMINAL_HEIGHT, Sim
+from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
+
+REFERENCES = ("terrain_aware", "terrain_height")
+SPEED = 0.5
+TIME_LIMIT_S = 30.0
+MU = 0.7
+
+
+@dataclass(frozen=True)
+class InclineTrial:
+    """One run over the incline."""
+
+    slope_deg: float
+    reference: str
+    seed: int
+
+
+def course(slope_deg: float, seed: int) -> Terrain:
+    """2 m flat, 4 m incline (negative: downhill), 2 m flat."""
+    return Course(
+        (
+            FlatSegment(2.0),
+            InclineSegment(length=4.0, slope_deg=slope_deg, roughness=0.02),
+            FlatSegment(2.0),
+        ),
+        seed=seed,
+        run_up=0.0,
+        name=f"incline_{slope_deg:g}deg",
+    ).build()
+
+
+def trial(p: InclineTrial) -> dict[str, Any]:
+    """Runs one trial; returns its metrics."""
+    sim = Sim(course(p.slope_deg, p.seed), gait="trot", reference=p.reference, mu=MU)
+    goal_x = 6.5
+    fell = reached = False
+    command = (SPEED, 0.0, 0.0, NOMINAL_HEIGHT)
+    for _ in range(round(TIME_LIMIT_S / sim.dt)):
+        if sim.step(command):
+            fell = True
+            break
+        if sim.data.subtree_com[sim.torso][0] >= goal_x:
+            reached = True
+            break
+    a = sim.log.arrays()
+    on_slope = (a["com"][:, 0] > 2.5) & (a["com"][:, 0] < 5.5)
+    pitch = np.degrees(a["euler"][:, 1])
+    slope_pitch = -p.slope_deg
+    stats = sim.controller.stats()
+    return {
+        **asdict(p),
+        "success": reached and not fell,
+        "fell": fell,
+        "x_reached_m": float(a["com"][:, 0].max()) if len(a["t"]) else 0.0,
+        "mean_pitch_on_slope_deg": float(pitch[on_slope].mean()) if on_slope.any() else math.nan,
+        "pitch_minus_slope_rms_deg": float(np.sqrt(np.mean((pitch[on_slope] - slope_pitch) ** 2)))
+        if on_slope.any()
+        else math.nan,
+        "max_abs_roll_deg": float(np.degrees(np.abs(a["euler"][:, 0]).max()))
+        if len(a["t"])
+        else math.nan,
+        "max_torque_ratio": float(stats["max_torque_ratio"]),
+        "mpc_fallbacks": int(stats["mpc_fallbacks"]),
+    }
+
+
+def grid(args: argparse.Namespace) -> list[InclineTrial]:
+    """Every slope, up and down, both references, every seed."""
+    slopes = sorted({s for v in args.slopes for s in (v, -v)}) if args.both_ways else args.slopes
+    return [
+        InclineTrial(float(s), ref, seed)
+        for s in slopes
+        for ref in args.references
+        for seed in range(args.seeds)
+    ]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The scenario's options."""
+    parser.add_argument(
+        "--slopes",
+        nargs="+",
+        type=float,
+        default=[0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0],
+        help="slopes [deg]; each is also run downhill unless --up-only",
+    )
+    parser.add_argument("--up-only", dest="both_ways", action="store_false")
+    parser.add_argument("--references", nargs="+", choices=REFERENCES, default=list(REFERENCES))
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per cell (default 5)")
+
+
+def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    """Success rate per (slope, reference); the steepest slope climbed (and descended) in ≥ 90 %
+    of trials per reference."""
+    cells = []
+    for s in sorted({t["slope_deg"] for t in trials}):
+        for ref in REFERENCES:
+            ts = [t for t in trials if t["slope_deg"] == s and t["reference"] == ref]
+            if ts:
+                cells.append(
+                    {
+                        "slope_deg": s,
+                        "reference": ref,
+                        "trials": len(ts),
+                        "success_rate": rate([t["success"] for t in ts]),
+                        "mean_pitch_on_slope_deg": float(
+                            np.nanmean([t["mean_pitch_on_slope_deg"] for t in ts])
+                        ),
+                    }
+                )
+    best: dict[str, Any] = {}
+    for ref in REFERENCES:
+        up = [
+            c["slope_deg"]
+            for c in cells
+            if c["reference"] == ref and c["slope_deg"] >= 0 and c["success_rate"] >= 0.9
+        ]
+        down = [
+            c["slope_deg"]
+            for c in cells
+            if c["reference"] == ref and c["slope_deg"] <= 0 and c["success_rate"] >= 0.9
+        ]
+        best[ref] = {
+            "steepest_up_90pct_deg": max(up) if up else None,
+            "steepest_down_90pct_deg": min(down) if down else None,
+        }
+    return {
+        "cells": cells,
+        "steepest": best,
+        "target_30deg_up_met": any(
+            c["slope_deg"] == 30.0 and c["success_rate"] >= 0.9 for c in cells
+        ),
+    }
+
+
+def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
+    """``success_vs_slope.png``: success and body pitch on the slope vs slope per reference."""
+    plt = pyplot()
+    cells = summarize(trials)["cells"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for ref in REFERENCES:
+        sel = [c for c in cells if c["reference"] == ref]
+        axes[0].plot(
+            [c["slope_deg"] for c in sel], [c["success_rate"] for c in sel], "o-", label=ref
+        )
+        axes[1].plot(
+            [c["slope_deg"] for c in sel],
+            [c["mean_pitch_on_slope_deg"] for c in sel],
+            "o-",
+            label=ref,
+        )
+    axes[1].plot([-30, 30], [30, -30], color="grey", ls=":", lw=1, label="−slope")
+    axes[0].set_ylim(-0.05, 1.05)
+    axes[0].set_ylabel("success rate")
+    axes[1].set_ylabel("mean body pitch on the slope [°]")
+    for ax in axes:
+        ax.set_xlabel("slope [°] (negative: downhill)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "success_vs_slope.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return [path]
+
+
+def main(args: argparse.Namespace) -> dict[str, Any]:
+    """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
+    out = Path(args.out)
+    trials = run_trials(trial, grid(args), workers=args.workers, desc="incline")
+    summary = summarize(trials)
+    write_json(out / "metrics.json", {"scenario": "incline", "summary": summary, "trials": trials})
+    plot(trials, out)
+    return summary

@@ -1,0 +1,194 @@
+"""The paper's experiments: a short seeded version of each scenario (the full sweeps are
+``quadgait report``), the gait selectors, margin-gated switches and the report pipeline."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from envs import _core
+from envs.cli import main as cli_main
+from envs.errors import ConfigError, NonFiniteError
+from envs.report import write_report
+from envs.scenarios import drop, incline, push, reference, scenario, transition
+from envs.scenarios.common import centered_mean, settle_time
+from envs.sim import NOMINAL_HEIGHT, Sim
+
+
+def test_a_150_newton_push_on_the_trot_is_recovered_within_a_second_and_a_half() -> None:
+    for direction in ("front", "left"):
+        r = push.trial(push.PushTrial("trot", direction, 150.0, 0.1, seed=0))
+        assert r["success"] and not r["fell"], r
+        assert r["recovery_s"] <= 1.5
+        # The push really moved the robot off its set-point before it came back.
+        assert r["peak_position_error_m"] > 0.02
+        assert r["mpc_fallbacks"] == 0
+
+
+def test_a_standing_robot_cannot_take_a_large_side_push() -> None:
+    # It has no steps to take: 400 N for 0.2 s (80 N·s) from the side knocks it over. The
+    # success criterion can fail.
+    r = push.trial(push.PushTrial("stand", "left", 400.0, 0.2, seed=0))
+    assert not r["success"]
+
+
+def test_a_one_metre_drop_lands_and_stands() -> None:
+    r = drop.trial(drop.DropTrial(1.0, "roll+15", seed=0))
+    assert r["success"] and not r["fell"], r
+    assert r["final_tilt_deg"] < 2.0
+    assert r["peak_impact_body_weights"] > 2.0  # it did hit the ground
+
+
+def test_without_landing_mode_one_metre_drops_fail() -> None:
+    # The standing controller alone (its feet planned on the ground while in the air): what
+    # landing mode is for.
+    for orientation in ("level", "pitch+15"):
+        r = drop.trial(drop.DropTrial(1.0, orientation, seed=0, landing=False))
+        assert not r["success"], orientation
+
+
+def test_the_slope_selector_switches_to_trot_on_the_incline_and_climbs() -> None:
+    r = transition.trial(transition.TransitionTrial(20.0, seed=0, selector="slope"))
+    assert r["success"] and not r["fell"], r
+    assert math.isfinite(r["switch_s"])
+    assert r["height_climbed_m"] > 1.3  # 4 m at 20°: 1.46 m
+    # The switch was made in a four-foot window with the CoM inside the feet.
+    assert r["switch_margin_m"] >= 0.02
+
+
+def test_a_gentle_slope_needs_no_switch() -> None:
+    r = transition.trial(transition.TransitionTrial(10.0, seed=0, selector="stall"))
+    assert r["success"]
+    assert math.isnan(r["switch_s"])
+
+
+def test_the_terrain_aware_reference_leans_into_the_incline() -> None:
+    aware = incline.trial(incline.InclineTrial(20.0, "terrain_aware", 0))
+    assert aware["success"], aware
+    assert abs(aware["mean_pitch_on_slope_deg"] + 20.0) < 4.0
+    level = incline.trial(incline.InclineTrial(20.0, "terrain_height", 0))
+    assert abs(level["mean_pitch_on_slope_deg"]) < 4.0
+    # Leaning in keeps the hind legs in range: less torque needed.
+    assert aware["max_torque_ratio"] < level["max_torque_ratio"]
+
+
+def test_the_terrain_reference_holds_height_better_than_the_constant() -> None:
+    const = reference.trial(reference.ReferenceTrial("constant", 0, duration_s=6.0))
+    terrain = reference.trial(reference.ReferenceTrial("terrain_height", 0, duration_s=6.0))
+    assert not const["fell"] and not terrain["fell"]
+    assert terrain["height_error_rms_m"] < 0.5 * const["height_error_rms_m"]
+    amp, wavelength, _ = terrain["sine_fit"]
+    assert 0.02 < amp < 0.04 and wavelength == 1.5  # half the 6 cm peak is along x
+
+
+def test_the_stall_timer_binding() -> None:
+    timer = _core.StallTimer(0.5, 0.02, grace_s=0.0)
+    assert timer.gait == "bound"
+    for k in range(100):
+        timer.update(k * 0.01, 1.0)  # not moving
+    assert timer.gait == "trot" and timer.fired_at is not None
+    assert timer.fired_at == pytest.approx(0.5, abs=0.02)
+    with pytest.raises(ConfigError, match="window_s"):
+        _core.StallTimer(0.0, 0.02)
+    with pytest.raises(ConfigError, match="gait"):
+        _core.StallTimer(0.5, 0.02, to_gait="canter")
+    with pytest.raises(NonFiniteError):
+        timer.update(math.nan, 0.0)
+
+
+def test_the_slope_selector_binding() -> None:
+    sel = _core.SlopeSelector()
+    assert sel.update(0.0, math.radians(15.0)) == "trot"
+    assert sel.update(0.5, 0.0) == "trot"
+    assert sel.update(1.6, 0.0) == "bound"
+    with pytest.raises(ConfigError, match="hysteresis"):
+        _core.SlopeSelector(10.0, 20.0)
+
+
+def test_a_switch_that_never_has_margin_is_forced_after_the_longest_wait() -> None:
+    # A margin no posture has (1 m) defers the trot → pace switch to the longest wait.
+    sim = Sim(None, gait="trot", transition_min_margin=1.0, transition_max_delay_s=0.5)
+    command = (0.3, 0.0, 0.0, NOMINAL_HEIGHT)
+    sim.run(1.0, command)
+    sim.controller.request_gait("walk")
+    requested = float(sim.data.time)
+    sim.run(2.0, command)
+    stats = sim.controller.stats()
+    assert stats["gait_switches"] == 1 and stats["forced_switches"] == 1
+    assert stats["deferred_switch_steps"] > 0
+    switch_t = float(stats["switches"][0, 0])
+    assert switch_t - requested >= 0.5
+    margins = sim.log.arrays()["margin"]
+    assert np.isfinite(margins).any()
+
+
+def test_switches_are_made_with_the_com_inside_the_feet() -> None:
+    sim = Sim(None, gait="trot")
+    command = (0.5, 0.0, 0.0, NOMINAL_HEIGHT)
+    sim.run(1.5, command)
+    for gait in ("walk", "trot", "bound", "trot"):
+        sim.controller.request_gait(gait)
+        assert not sim.run(1.5, command), gait
+    stats = sim.controller.stats()
+    assert stats["gait_switches"] == 4 and stats["forced_switches"] == 0
+    assert (stats["switches"][:, 1] >= 0.02).all()
+
+
+def test_smoothing_and_settling_helpers() -> None:
+    t = np.arange(0.0, 1.0, 0.01)
+    x = np.where(t < 0.5, 1.0, 0.0)
+    assert centered_mean(t, x, 0.2)[0] == 1.0
+    ok = t >= 0.3
+    assert settle_time(t, ok, 0.1) == pytest.approx(0.2)
+    assert settle_time(t, ~ok, 0.1) == math.inf
+
+
+def test_unknown_scenario_and_bad_options_are_clear_errors(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(ConfigError, match="scenario must be one of"):
+        scenario("cartwheel")
+    with pytest.raises(SystemExit):
+        cli_main(["scenario", "push", "--modes", "gallop", "--out", "x"])
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_a_scenario_command_writes_metrics_and_plots(tmp_path: Path) -> None:
+    code = cli_main(
+        [
+            "scenario",
+            "drop",
+            "--heights",
+            "0.5",
+            "--orientations",
+            "level",
+            "--seeds",
+            "1",
+            "--workers",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 0
+    payload = json.loads((tmp_path / "metrics.json").read_text())
+    assert payload["scenario"] == "drop" and len(payload["trials"]) == 1
+    assert payload["summary"]["per_height"][0]["success_rate"] == 1.0
+    assert (tmp_path / "success_vs_height.png").stat().st_size > 10_000
+
+
+def test_the_quick_report_writes_its_table_and_pictures(tmp_path: Path) -> None:
+    path = write_report(tmp_path, quick=True, workers=1)
+    text = path.read_text()
+    assert "| claim | paper | ours | scenario |" in text
+    assert "Quick mode" in text
+    for line in text.splitlines():
+        if line.startswith("![") and "(" in line:
+            assert (tmp_path / line.split("(")[1].rstrip(")")).exists(), line
+    # Rerunning one scenario reuses the others' results.
+    write_report(tmp_path, quick=True, workers=1, only=("reference",))
+    assert "## push" in path.read_text()
