@@ -716,7 +716,10 @@ impl Controller {
             self.scheduler = probe;
             return Ok(());
         }
-        let contacts = probe.contacts();
+        // The feet on the ground at the switch instant: at a phase-safe instant both gaits agree
+        // on them, and the switch is due within this step, so they are those down now (the
+        // probe's, after the rest of the step in the new gait, may have lifted off already).
+        let contacts = self.scheduler.contacts();
         let feet: Vec<[f64; 2]> = Leg::ALL
             .iter()
             .filter(|leg| contacts[leg.index()])
