@@ -74,6 +74,47 @@ class Controller:
     def slope_ahead(self, distance: float = 0.6) -> float | None: ...
 
 @final
+class BatchController:
+    def __new__(
+        cls,
+        link_masses: NDArray[np.float64],
+        link_coms: NDArray[np.float64],
+        link_inertias: NDArray[np.float64],
+        num_envs: int,
+        *,
+        mpc_hz: float = 30.0,
+        horizon: int = 10,
+        sim_dt: float = 0.002,
+        mu: float = 0.6,
+        swing_height: float = 0.1,
+        reference: str = "terrain_height",
+        track_position: bool = False,
+        stagger: bool = False,
+    ) -> BatchController: ...
+    @property
+    def num_envs(self) -> int: ...
+    def reset(
+        self,
+        i: int,
+        heights: NDArray[np.float64] | None = None,
+        origin: tuple[float, float] = ...,
+        spacing: tuple[float, float] = ...,
+        box_centers: NDArray[np.float64] | None = None,
+        box_half_sizes: NDArray[np.float64] | None = None,
+        gait: str = "trot",
+    ) -> None: ...
+    def step(
+        self,
+        qpos: NDArray[np.float64],
+        qvel: NDArray[np.float64],
+        commands: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]: ...
+    def failure(self, i: int) -> str | None: ...
+    def request_gait(self, i: int, gait: str) -> None: ...
+    def can_switch(self, i: int, gait: str) -> bool: ...
+    def status(self) -> dict[str, Any]: ...
+
+@final
 class SlopeSelector:
     def __new__(
         cls,
@@ -111,6 +152,7 @@ class StallTimer:
     def reset(self) -> None: ...
 
 __all__ = [
+    "BatchController",
     "Controller",
     "SlopeSelector",
     "StallTimer",

@@ -103,6 +103,12 @@ def _cmd_bench_controller(args: argparse.Namespace) -> int:
     return bench_controller.main(list(args.rest))
 
 
+def _cmd_bench_env(args: argparse.Namespace) -> int:
+    from training import bench_env
+
+    return bench_env.main(list(args.rest))
+
+
 def _cmd_scenario(args: argparse.Namespace) -> int:
     import json
 
@@ -240,6 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub.add_parser(
         "controller", help="real-time factor of one simulation with and without the controller"
     )
+    bench_sub.add_parser(
+        "env", help="throughput of the batched environment: physics only vs closed loop (JSON)"
+    )
     return parser
 
 
@@ -261,6 +270,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             args = argparse.Namespace(command="bench", func=_cmd_bench_physics, rest=argv[2:])
         elif argv[:2] == ["bench", "controller"]:
             args = argparse.Namespace(command="bench", func=_cmd_bench_controller, rest=argv[2:])
+        elif argv[:2] == ["bench", "env"]:
+            args = argparse.Namespace(command="bench", func=_cmd_bench_env, rest=argv[2:])
         else:
             args = build_parser().parse_args(argv)
         code: int = args.func(args)

@@ -66,6 +66,20 @@ def default_camera(data: mujoco.MjData, body: str = "body") -> mujoco.MjvCamera:
     return camera
 
 
+def _load_triton_first() -> None:
+    """Imports triton (torch's compiler backend) if it is installed and not yet loaded.
+
+    Measured: a process that has opened a Mesa EGL context segfaults when triton's native
+    library is loaded afterwards, which torch does lazily (building an SB3 PPO model after
+    rendering an environment frame crashed in ``triton/knobs.py``). Loaded first, both work.
+    """
+    import importlib.util
+    import sys
+
+    if "triton" not in sys.modules and importlib.util.find_spec("triton") is not None:
+        import triton  # type: ignore[import-untyped]  # noqa: F401
+
+
 @contextmanager
 def offscreen(
     model: mujoco.MjModel, width: int = 960, height: int = 540, *, shadows: bool = True
@@ -77,6 +91,7 @@ def offscreen(
     Raises:
         RenderError: no GL backend, or a frame larger than the model's offscreen buffer.
     """
+    _load_triton_first()
     renderer = _open_renderer(model, width, height)
     if not shadows:
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0

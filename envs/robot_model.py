@@ -189,6 +189,9 @@ SENSOR_NAMES: Final[tuple[str, ...]] = (
   then the net force the foot exerts on the terrain [N], world frame (MuJoCo ``contact`` sensor,
   ``reduce="netforce"``): fz < 0 while the foot pushes down, so the ground reaction on the robot
   is ``−f``.
+- ``fall_{GEOM}`` (1) for each of :data:`FALL_GEOM_NAMES`: the number of that geom's contacts
+  (0 unless the robot has fallen): fall detection from sensor data alone, as a batch of
+  simulations needs it.
 """
 
 FALL_GEOM_NAMES: Final[tuple[str, ...]] = ("torso", *(f"{leg}_knee" for leg in LEG_NAMES))
@@ -479,6 +482,10 @@ def build_mjcf(
         f'reduce="netforce"/>'
         for leg in LEG_NAMES
     )
+    fall_sensors = "\n".join(
+        f'  <contact name="fall_{geom}" geom1="{geom}" num="1" data="found"/>'
+        for geom in FALL_GEOM_NAMES
+    )
     home_qpos = _f(0.0, 0.0, HOME_BASE_HEIGHT, 1.0, 0.0, 0.0, 0.0, *HOME_JOINT_POS)
     mu, tors, roll = opts.foot_friction
     # Non-foot collision geoms: default contact parameters, so the terrain's friction (max rule)
@@ -535,6 +542,7 @@ def build_mjcf(
   <accelerometer name="imu_accel" site="imu"/>
 {foot_sensors}
 {force_sensors}
+{fall_sensors}
 </sensor>
 <keyframe>
   <key name="home" qpos="{home_qpos}" qvel="{_f(*([0.0] * 18))}" ctrl="{_f(*([0.0] * 12))}"/>

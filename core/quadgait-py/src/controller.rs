@@ -104,6 +104,56 @@ pub(crate) fn parse_terrain(
     )?)
 }
 
+/// The controller settings a Python caller can give (see [`controller_config`]).
+pub(crate) struct ConfigArgs<'a> {
+    pub(crate) mpc_hz: f64,
+    pub(crate) horizon: usize,
+    pub(crate) sim_dt: f64,
+    pub(crate) mu: f64,
+    pub(crate) swing_height: f64,
+    pub(crate) q_weights: Option<[f64; 12]>,
+    pub(crate) r_weight: Option<f64>,
+    pub(crate) reference: &'a str,
+    pub(crate) reference_sine: (f64, f64, f64),
+    pub(crate) track_position: bool,
+    pub(crate) transition_min_margin: f64,
+    pub(crate) transition_max_delay_s: f64,
+}
+
+/// The defaults with the caller's settings, validated.
+pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfig, PyFailure> {
+    if !(args.mpc_hz.is_finite() && args.mpc_hz > 0.0) {
+        return Err(quadgait::Error::InvalidConfig {
+            field: "mpc_hz",
+            reason: format!("must be > 0 Hz, got {}", args.mpc_hz),
+        }
+        .into());
+    }
+    let defaults = ControllerConfig::default();
+    let mpc = MpcConfig::builder()
+        .horizon(args.horizon)
+        .dt(1.0 / args.mpc_hz)
+        .mu(args.mu)
+        .q_weights(args.q_weights.unwrap_or(defaults.mpc.q_weights()))
+        .r_weight(args.r_weight.unwrap_or(defaults.mpc.r_weight()))
+        .f_max(defaults.mpc.f_max())
+        .du_weight(defaults.mpc.du_weight())
+        .build()?;
+    let reference = ReferenceModel::parse(args.reference, args.reference_sine)?;
+    let config = ControllerConfig {
+        sim_dt: args.sim_dt,
+        mpc,
+        swing_height: args.swing_height,
+        reference,
+        track_position: args.track_position,
+        transition_min_margin: args.transition_min_margin,
+        transition_max_delay_s: args.transition_max_delay_s,
+        ..defaults
+    };
+    config.validate()?;
+    Ok(config)
+}
+
 #[pymethods]
 impl PyController {
     #[new]
@@ -154,38 +204,21 @@ impl PyController {
             .map_err(fail)?,
         };
         let gait: Gait = gait.parse().map_err(|e: quadgait::Error| fail(e.into()))?;
-        if !(mpc_hz.is_finite() && mpc_hz > 0.0) {
-            return Err(fail(
-                quadgait::Error::InvalidConfig {
-                    field: "mpc_hz",
-                    reason: format!("must be > 0 Hz, got {mpc_hz}"),
-                }
-                .into(),
-            ));
-        }
-        let defaults = ControllerConfig::default();
-        let mpc = MpcConfig::builder()
-            .horizon(horizon)
-            .dt(1.0 / mpc_hz)
-            .mu(mu)
-            .q_weights(q_weights.unwrap_or(defaults.mpc.q_weights()))
-            .r_weight(r_weight.unwrap_or(defaults.mpc.r_weight()))
-            .f_max(defaults.mpc.f_max())
-            .du_weight(defaults.mpc.du_weight())
-            .build()
-            .map_err(|e| fail(e.into()))?;
-        let reference =
-            ReferenceModel::parse(reference, reference_sine).map_err(|e| fail(e.into()))?;
-        let config = ControllerConfig {
+        let config = controller_config(&ConfigArgs {
+            mpc_hz,
+            horizon,
             sim_dt,
-            mpc,
+            mu,
             swing_height,
+            q_weights,
+            r_weight,
             reference,
+            reference_sine,
             track_position,
             transition_min_margin,
             transition_max_delay_s,
-            ..defaults
-        };
+        })
+        .map_err(fail)?;
         let inner = Controller::new(config, mass, terrain, gait).map_err(|e| fail(e.into()))?;
         Ok(Self { inner })
     }

@@ -19,6 +19,7 @@ use rayon::prelude::*;
 
 use quadgait::{kinematics, robot, Error, Leg, SpotGeometry};
 
+mod batch;
 mod controller;
 mod selector;
 
@@ -461,6 +462,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(composite_body, m)?)?;
     m.add_function(wrap_pyfunction!(terrain_height_and_normal, m)?)?;
     m.add_class::<controller::PyController>()?;
+    m.add_class::<batch::PyBatchController>()?;
     m.add_class::<selector::PyStallTimer>()?;
     m.add_class::<selector::PySlopeSelector>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

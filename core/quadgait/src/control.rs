@@ -377,6 +377,9 @@ pub struct Controller {
     landing: Option<Landing>,
     /// Base position and yaw at the last step (for terrain queries ahead of the robot).
     last_pose: Option<([f64; 3], f64)>,
+    last_mpc_cost: f64,
+    /// Steps by which the periodic solves are moved earlier (see [`Controller::stagger_mpc`]).
+    mpc_offset: usize,
 }
 
 impl Controller {
@@ -436,6 +439,8 @@ impl Controller {
             switch_requested_at: None,
             landing: None,
             last_pose: None,
+            last_mpc_cost: 0.0,
+            mpc_offset: 0,
             config,
         })
     }
@@ -478,6 +483,39 @@ impl Controller {
             self.switch_requested_at = Some(self.time);
         }
         Ok(())
+    }
+
+    /// The gait clock's cycle phase in [0, 1).
+    #[must_use]
+    pub fn gait_phase(&self) -> f64 {
+        self.scheduler.phase()
+    }
+
+    /// Whether a requested gait change is waiting for its phase-safe instant.
+    #[must_use]
+    pub fn switch_pending(&self) -> bool {
+        self.scheduler.pending().is_some()
+    }
+
+    /// Whether [`request_gait`](Self::request_gait)`(gait)` would be accepted now: the gait
+    /// running, or one the scheduler can switch to at some phase-safe instant.
+    #[must_use]
+    pub fn can_switch_to(&self, gait: Gait) -> bool {
+        let mut probe = self.scheduler.clone();
+        probe.request(gait, GaitParams::for_gait(gait)).is_ok()
+    }
+
+    /// The objective of the last successful MPC solve (0 before any).
+    #[must_use]
+    pub fn last_mpc_cost(&self) -> f64 {
+        self.last_mpc_cost
+    }
+
+    /// Moves this controller's periodic MPC solves `offset` physics steps earlier in their
+    /// period (from the second solve on), so that robots simulated side by side do not all
+    /// solve on the same step.
+    pub fn stagger_mpc(&mut self, offset: usize) {
+        self.mpc_offset = offset % self.steps_per_solve;
     }
 
     /// Enters landing mode (for a drop): every leg is held ready under its hip and becomes a
@@ -604,8 +642,9 @@ impl Controller {
         let contact_changed = self.config.solve_on_contact_change && contact != was_contact;
         if self.plan.is_none() || self.steps_since_solve >= self.steps_per_solve || contact_changed
         {
+            let first = self.stats.mpc_solves == 0;
             self.solve_mpc(state, &body, com_world, &p_foot_world, &contact)?;
-            self.steps_since_solve = 0;
+            self.steps_since_solve = if first { self.mpc_offset } else { 0 };
         }
         let forces = self.current_forces(&contact);
 
@@ -1062,6 +1101,7 @@ impl Controller {
         let t_start = self.time;
         match self.mpc.solve(&problem) {
             Ok(solution) => {
+                self.last_mpc_cost = solution.cost;
                 if self.stats.solve_times_s.len() < 10_000 {
                     self.stats.solve_times_s.push(solution.solve_time_s);
                 }
@@ -1293,6 +1333,13 @@ mod tests {
                 .map(|s| s.leg_cycle_phase(Leg::FL))
                 .unwrap_or(f64::NAN)
         );
+    }
+
+    #[test]
+    fn a_controller_can_move_between_threads() {
+        // The batched binding steps controllers on rayon's threads.
+        fn is_send<T: Send>() {}
+        is_send::<Controller>();
     }
 
     #[test]

@@ -1,0 +1,319 @@
+//! `envs._core.BatchController`: N controllers stepped in parallel (rayon) with the GIL released.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyArrayMethods, PyReadonlyArray3, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use rayon::prelude::*;
+
+use quadgait::control::{Controller, ControllerConfig};
+use quadgait::gait::Gait;
+use quadgait::inertia::MassProperties;
+use quadgait::state::{Command, RobotState};
+use quadgait::terrain::TerrainMap;
+
+use crate::controller::{controller_config, parse_mass, parse_terrain, ConfigArgs};
+use crate::{check_shape, to_vec, PyFailure};
+
+/// What `step` returns: torques (N, 12) and per-environment health (N,).
+type TorquesAndOk<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>);
+
+/// Why an environment's controller stopped; its torques are zero from then until its reset.
+#[derive(Debug, Clone, PartialEq)]
+enum Health {
+    Ok,
+    Failed(String),
+}
+
+/// The controllers of N simulated robots, one per environment, each on its own terrain.
+///
+/// ``step`` computes every robot's torques in one call, in parallel across robots, with the GIL
+/// released. A robot whose state is bad (NaN/inf, wrong for the model) or whose controller
+/// fails gets zero torques and ``ok[i] = False`` from then on, with the reason in
+/// ``failure(i)``, until ``reset(i, ...)``; the other robots are not affected.
+///
+/// Args:
+///     link_masses, link_coms, link_inertias: the 13 link inertials (see ``Controller``).
+///     num_envs: N ≥ 1.
+///     mpc_hz, horizon, sim_dt, mu, swing_height, reference, track_position: as ``Controller``.
+///     stagger: spread the robots' periodic MPC solves over the MPC period (robot i's solves
+///         come i mod k steps earlier, k the physics steps per MPC period). Off by default:
+///         measured with 16 robots on 2 cores (``quadgait bench env``), synchronized solves ran
+///         12.5k robot-steps/s and staggered 12.4k: rayon shares a step's solves between the
+///         threads either way, and a step with one solve leaves one thread idle.
+#[pyclass(name = "BatchController", module = "envs._core")]
+pub(crate) struct PyBatchController {
+    mass: MassProperties,
+    config: ControllerConfig,
+    stagger: bool,
+    envs: Vec<Option<Controller>>,
+    health: Vec<Health>,
+}
+
+fn gait_of(py: Python<'_>, name: &str, context: &str) -> PyResult<Gait> {
+    name.parse()
+        .map_err(|e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, context))
+}
+
+impl PyBatchController {
+    fn index(&self, py: Python<'_>, i: usize, context: &str) -> PyResult<usize> {
+        if i < self.envs.len() {
+            Ok(i)
+        } else {
+            Err(PyFailure::Shape(format!(
+                "environment index {i} out of range for {} environments",
+                self.envs.len()
+            ))
+            .into_pyerr(py, context))
+        }
+    }
+
+    fn controller(&self, py: Python<'_>, i: usize, context: &str) -> PyResult<&Controller> {
+        let i = self.index(py, i, context)?;
+        self.envs[i].as_ref().ok_or_else(|| {
+            PyFailure::Shape(format!("environment {i} has not been reset yet"))
+                .into_pyerr(py, context)
+        })
+    }
+}
+
+#[pymethods]
+impl PyBatchController {
+    #[new]
+    #[pyo3(signature = (
+        link_masses, link_coms, link_inertias, num_envs, *, mpc_hz=30.0, horizon=10,
+        sim_dt=0.002, mu=0.6, swing_height=0.10, reference="terrain_height",
+        track_position=false, stagger=false
+    ))]
+    #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
+    fn new(
+        py: Python<'_>,
+        link_masses: PyReadonlyArray1<'_, f64>,
+        link_coms: PyReadonlyArray2<'_, f64>,
+        link_inertias: PyReadonlyArray3<'_, f64>,
+        num_envs: usize,
+        mpc_hz: f64,
+        horizon: usize,
+        sim_dt: f64,
+        mu: f64,
+        swing_height: f64,
+        reference: &str,
+        track_position: bool,
+        stagger: bool,
+    ) -> PyResult<Self> {
+        let fail = |f: PyFailure| f.into_pyerr(py, "BatchController");
+        if num_envs == 0 || num_envs > 4096 {
+            return Err(fail(
+                quadgait::Error::InvalidConfig {
+                    field: "num_envs",
+                    reason: format!("must be in [1, 4096], got {num_envs}"),
+                }
+                .into(),
+            ));
+        }
+        let mass = parse_mass(&link_masses, &link_coms, &link_inertias).map_err(fail)?;
+        let config = controller_config(&ConfigArgs {
+            mpc_hz,
+            horizon,
+            sim_dt,
+            mu,
+            swing_height,
+            q_weights: None,
+            r_weight: None,
+            reference,
+            reference_sine: (0.0, 1.0, 0.0),
+            track_position,
+            transition_min_margin: ControllerConfig::default().transition_min_margin,
+            transition_max_delay_s: ControllerConfig::default().transition_max_delay_s,
+        })
+        .map_err(fail)?;
+        Ok(Self {
+            mass,
+            config,
+            stagger,
+            envs: (0..num_envs).map(|_| None).collect(),
+            health: vec![Health::Ok; num_envs],
+        })
+    }
+
+    /// Number of environments.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// A fresh controller for environment ``i`` on the terrain grid ``heights`` (rows along
+    /// +y; None: flat ground) with its boxes, starting in ``gait``.
+    #[pyo3(signature = (i, heights=None, origin=(0.0, 0.0), spacing=(1.0, 1.0), box_centers=None, box_half_sizes=None, gait="trot"))]
+    #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
+    fn reset(
+        &mut self,
+        py: Python<'_>,
+        i: usize,
+        heights: Option<PyReadonlyArray2<'_, f64>>,
+        origin: (f64, f64),
+        spacing: (f64, f64),
+        box_centers: Option<PyReadonlyArray2<'_, f64>>,
+        box_half_sizes: Option<PyReadonlyArray2<'_, f64>>,
+        gait: &str,
+    ) -> PyResult<()> {
+        let context = "BatchController.reset";
+        let i = self.index(py, i, context)?;
+        let fail = |f: PyFailure| f.into_pyerr(py, context);
+        let terrain = match heights {
+            None => TerrainMap::flat(),
+            Some(h) => parse_terrain(
+                &h,
+                origin,
+                spacing,
+                box_centers.as_ref(),
+                box_half_sizes.as_ref(),
+            )
+            .map_err(fail)?,
+        };
+        let gait = gait_of(py, gait, context)?;
+        let mut controller = Controller::new(self.config.clone(), self.mass.clone(), terrain, gait)
+            .map_err(|e| fail(e.into()))?;
+        if self.stagger {
+            controller.stagger_mpc(i);
+        }
+        self.envs[i] = Some(controller);
+        self.health[i] = Health::Ok;
+        Ok(())
+    }
+
+    /// Torques (N, 12) [N·m] and ``ok`` (N,) for one physics step of every environment.
+    ///
+    /// Args:
+    ///     qpos: (N, 19). qvel: (N, 18). commands: (N, 4) rows (vx, vy, yaw_rate, height).
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        qpos: PyReadonlyArray2<'py, f64>,
+        qvel: PyReadonlyArray2<'py, f64>,
+        commands: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<TorquesAndOk<'py>> {
+        let context = "BatchController.step";
+        let n = self.envs.len();
+        let fail = |f: PyFailure| f.into_pyerr(py, context);
+        check_shape("qpos", qpos.shape(), &[Some(n), Some(19)]).map_err(fail)?;
+        check_shape("qvel", qvel.shape(), &[Some(n), Some(18)]).map_err(fail)?;
+        check_shape("commands", commands.shape(), &[Some(n), Some(4)]).map_err(fail)?;
+        let (qpos, qvel, commands) = (to_vec(&qpos), to_vec(&qvel), to_vec(&commands));
+        let envs = &mut self.envs;
+        let health = &mut self.health;
+        let tau = py.detach(|| {
+            let mut tau = vec![0.0; 12 * n];
+            envs.par_iter_mut()
+                .zip(health.par_iter_mut())
+                .zip(tau.par_chunks_mut(12))
+                .enumerate()
+                .for_each(|(i, ((env, health), out))| {
+                    let Some(controller) = env else {
+                        *health = Health::Failed("not reset".to_owned());
+                        return;
+                    };
+                    if *health != Health::Ok {
+                        return;
+                    }
+                    let c = &commands[4 * i..4 * i + 4];
+                    let command = Command {
+                        vx: c[0],
+                        vy: c[1],
+                        yaw_rate: c[2],
+                        height: c[3],
+                    };
+                    let result = catch_unwind(AssertUnwindSafe(|| {
+                        let state = RobotState::from_mujoco(
+                            &qpos[19 * i..19 * i + 19],
+                            &qvel[18 * i..18 * i + 18],
+                        )?;
+                        controller.step(&state, &command)
+                    }));
+                    match result {
+                        Ok(Ok(t)) => out.copy_from_slice(&t),
+                        Ok(Err(e)) => *health = Health::Failed(e.to_string()),
+                        Err(_) => *health = Health::Failed("panic in the controller".to_owned()),
+                    }
+                });
+            tau
+        });
+        let ok: Vec<bool> = self.health.iter().map(|h| *h == Health::Ok).collect();
+        let tau = tau.into_pyarray(py).reshape([n, 12])?;
+        Ok((tau, ok.into_pyarray(py)))
+    }
+
+    /// Why environment ``i``'s controller stopped, or None while it runs.
+    fn failure(&self, py: Python<'_>, i: usize) -> PyResult<Option<String>> {
+        let i = self.index(py, i, "BatchController.failure")?;
+        Ok(match &self.health[i] {
+            Health::Ok => None,
+            Health::Failed(reason) => Some(reason.clone()),
+        })
+    }
+
+    /// Requests a gait change for environment ``i`` (made at its next phase-safe instant).
+    fn request_gait(&mut self, py: Python<'_>, i: usize, gait: &str) -> PyResult<()> {
+        let context = "BatchController.request_gait";
+        let gait = gait_of(py, gait, context)?;
+        let i = self.index(py, i, context)?;
+        let controller = self.envs[i].as_mut().ok_or_else(|| {
+            PyFailure::Shape(format!("environment {i} has not been reset yet"))
+                .into_pyerr(py, context)
+        })?;
+        controller
+            .request_gait(gait)
+            .map_err(|e| PyFailure::Core(e).into_pyerr(py, context))
+    }
+
+    /// Whether environment ``i`` may be asked for ``gait`` now: the gait running, or one its
+    /// scheduler can switch to at a phase-safe instant.
+    fn can_switch(&self, py: Python<'_>, i: usize, gait: &str) -> PyResult<bool> {
+        let context = "BatchController.can_switch";
+        let gait = gait_of(py, gait, context)?;
+        Ok(self.controller(py, i, context)?.can_switch_to(gait))
+    }
+
+    /// Per environment: gait name, gait phase, whether a switch is pending, MPC solves and
+    /// fallbacks, the last MPC objective, gait switches made, peak torque ratio.
+    fn status<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        let each = |f: &dyn Fn(&Controller) -> f64| -> Vec<f64> {
+            self.envs
+                .iter()
+                .map(|c| c.as_ref().map_or(f64::NAN, f))
+                .collect()
+        };
+        let gaits: Vec<&str> = self
+            .envs
+            .iter()
+            .map(|c| c.as_ref().map_or("", |c| c.gait().name()))
+            .collect();
+        d.set_item("gait", gaits)?;
+        d.set_item("phase", each(&|c| c.gait_phase()).into_pyarray(py))?;
+        d.set_item(
+            "pending",
+            each(&|c| f64::from(u8::from(c.switch_pending()))).into_pyarray(py),
+        )?;
+        d.set_item(
+            "mpc_solves",
+            each(&|c| c.stats().mpc_solves as f64).into_pyarray(py),
+        )?;
+        d.set_item(
+            "mpc_fallbacks",
+            each(&|c| c.stats().mpc_fallbacks as f64).into_pyarray(py),
+        )?;
+        d.set_item("mpc_cost", each(&|c| c.last_mpc_cost()).into_pyarray(py))?;
+        d.set_item(
+            "gait_switches",
+            each(&|c| c.stats().gait_switches as f64).into_pyarray(py),
+        )?;
+        d.set_item(
+            "max_torque_ratio",
+            each(&|c| c.stats().max_torque_ratio).into_pyarray(py),
+        )?;
+        Ok(d)
+    }
+}

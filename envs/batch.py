@@ -1,0 +1,192 @@
+"""N robots simulated side by side: ``mujoco.batch.Batch`` steps the physics on native threads,
+``envs._core.BatchController`` computes every robot's torques in one parallel call, and each
+robot runs on its own course.
+
+Per-robot courses, and why this way: MuJoCo's batch cannot give each simulation its own
+heightfield data through per-simulation model fields (``hfield_data`` is not among
+``mujoco.batch.MODEL_FIELDS``), so each robot gets its own ``MjModel`` (``Batch.set_models``).
+The models must share MjData's layout, so every course has the same grid (the same extent,
+width and resolution: :func:`batch_course` pads each course to :data:`COURSE_X_MAX`) and the same
+number of box geoms (:data:`BOX_POOL`; unused boxes are parked under the ground). A model is
+compiled without the elevation text (``inline=False``) and the heights are copied in after,
+which keeps a reset to tens of milliseconds (``quadgait bench env`` reports it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import mujoco
+import mujoco.batch
+import numpy as np
+from numpy.typing import NDArray
+
+from envs import _core
+from envs.controller import link_inertials
+from envs.errors import ConfigError
+from envs.robot_model import FALL_GEOM_NAMES, HOME_BASE_HEIGHT, build_model, sensor_slices
+from envs.sim import FALL_TILT_DEG
+from envs.terrain import Course, FlatSegment, Terrain, random_course
+
+COURSE_X_MAX = 28.0
+"""Every batch course ends here [m] (its segments take at least 18 m of it)."""
+COURSE_SEGMENT_LENGTH = 18.0
+"""Length of segments (and connectors) drawn for a course [m]."""
+BOX_POOL = 160
+"""Box geoms in every batch model (the most a course of 18 m has drawn is 132)."""
+EVAL_SEED_OFFSET = 1_000_000
+"""Evaluation course seeds start here; training seeds lie below it (disjoint by construction)."""
+
+
+def course_seed(split: str, index: int) -> int:
+    """The course seed of episode ``index`` of ``split`` ('train' or 'eval')."""
+    if not 0 <= index < EVAL_SEED_OFFSET:
+        raise ConfigError(f"index must be in [0, {EVAL_SEED_OFFSET}), got {index}")
+    if split == "train":
+        return index
+    if split == "eval":
+        return EVAL_SEED_OFFSET + index
+    raise ConfigError(f"split must be 'train' or 'eval', got {split!r}")
+
+
+def batch_course(level: float, seed: int, kinds: Sequence[str] | None = None) -> Terrain:
+    """A seeded mixed course at difficulty ``level``, padded to end at :data:`COURSE_X_MAX`."""
+    course = (
+        random_course(level, seed, COURSE_SEGMENT_LENGTH)
+        if kinds is None
+        else random_course(level, seed, COURSE_SEGMENT_LENGTH, kinds=kinds)
+    )
+    used = course.run_up + sum(s.length for s in course.segments)
+    course = dataclasses.replace(course, end_pad=COURSE_X_MAX - used)
+    return course.build()
+
+
+def flat_course() -> Terrain:
+    """Level ground of the batch grid (for benchmarks)."""
+    run_up, end_pad = Course().run_up, 1.0
+    flat = FlatSegment(COURSE_X_MAX - run_up - end_pad)
+    return Course(segments=(flat,), end_pad=end_pad, name="flat").build()
+
+
+class _PooledTerrain:
+    """A terrain as MJCF fragments with exactly :data:`BOX_POOL` boxes and no inline heights."""
+
+    def __init__(self, terrain: Terrain) -> None:
+        if len(terrain.box_centers) > BOX_POOL:
+            raise ConfigError(
+                f"course has {len(terrain.box_centers)} boxes, more than BOX_POOL = {BOX_POOL}"
+            )
+        self.terrain = terrain
+
+    def mjcf_asset(self) -> str:
+        return self.terrain.mjcf_asset(inline=False)
+
+    def mjcf_worldbody(self) -> str:
+        body = self.terrain.mjcf_worldbody()
+        parked = [
+            f'<geom name="terrain_box_{i}" type="box" pos="0 0 -20" size="0.01 0.01 0.01" '
+            'contype="1" conaffinity="1" rgba="0 0 0 0"/>'
+            for i in range(len(self.terrain.box_centers), BOX_POOL)
+        ]
+        return "\n".join([body, *parked])
+
+
+def batch_model(terrain: Terrain) -> mujoco.MjModel:
+    """The robot on ``terrain`` with the batch layout (box pool, heights copied in)."""
+    model = build_model(_PooledTerrain(terrain))
+    terrain.write_hfield(model)
+    return model
+
+
+class BatchSim:
+    """``num_envs`` robots, each on its own course, under one batched controller.
+
+    Args:
+        num_envs: N ≥ 1.
+        nthread: physics threads (0: every core).
+        controller_kwargs: passed to ``envs._core.BatchController`` (``mpc_hz``, ``reference``,
+            ``stagger``…).
+    """
+
+    def __init__(self, num_envs: int, *, nthread: int = 0, **controller_kwargs: Any) -> None:
+        if num_envs < 1:
+            raise ConfigError(f"num_envs must be ≥ 1, got {num_envs}")
+        self.num_envs = num_envs
+        self.terrains: list[Terrain] = [flat_course() for _ in range(num_envs)]
+        self.models: list[mujoco.MjModel] = [batch_model(t) for t in self.terrains]
+        template = self.models[0]
+        self.batch = mujoco.batch.Batch(template, num_envs, nthread=nthread, persistent=True)
+        self.batch.set_models(self.models)
+        self.dt = float(template.opt.timestep)
+        self.qpos = self.batch.bind("qpos")
+        self.qvel = self.batch.bind("qvel")
+        self.ctrl = self.batch.bind("ctrl")
+        self.sensordata = self.batch.bind("sensordata")
+        self.subtree_com = self.batch.bind("subtree_com")
+        self.time = self.batch.bind("time")
+        slices = sensor_slices(template)
+        self._fall_columns = [slices[f"fall_{g}"].start for g in FALL_GEOM_NAMES]
+        self.torso = template.body("body").id
+        self.key = template.key("home").id
+        masses, coms, inertias = link_inertials(template)
+        self.mass = float(np.sum(template.body_mass))
+        self.controller = _core.BatchController(
+            masses, coms, inertias, num_envs, sim_dt=self.dt, **controller_kwargs
+        )
+        self.commands = np.zeros((num_envs, 4))
+        self.commands[:, 3] = 0.46
+        self.ok = np.ones(num_envs, dtype=bool)
+        for i in range(num_envs):
+            self.reset(i, self.terrains[i])
+
+    def reset(self, i: int, terrain: Terrain, gait: str = "trot", x0: float = 0.0) -> None:
+        """Puts robot ``i`` on ``terrain`` at ``(x0, 0)`` in the home pose with a fresh
+        controller."""
+        if terrain is not self.terrains[i]:
+            self.terrains[i] = terrain
+            self.models[i] = batch_model(terrain)
+            self.batch.set_models(self.models)
+        self.batch.reset(ids=[i], keyframe=self.key, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        feet_x = np.array([0.27, 0.27, -0.33, -0.33]) + x0
+        feet = np.column_stack((feet_x, [0.166, -0.166, 0.166, -0.166]))
+        floor = float(terrain.height(feet, outside="clamp").max())
+        self.qpos[i, 0] = x0
+        self.qpos[i, 2] = floor + HOME_BASE_HEIGHT
+        self.batch.forward(ids=[i])
+        t = terrain
+        self.controller.reset(
+            i,
+            np.ascontiguousarray(t.heights),
+            (t.x_min, t.y_min),
+            (t.dx, t.dy),
+            np.ascontiguousarray(t.box_centers, dtype=np.float64).reshape(-1, 3),
+            np.ascontiguousarray(t.box_half_sizes, dtype=np.float64).reshape(-1, 3),
+            gait=gait,
+        )
+        self.ok[i] = True
+
+    def step(self) -> NDArray[np.bool_]:
+        """One physics step of every robot under :attr:`commands`; returns ``ok`` (N,): False
+        for a robot whose controller has failed (its torques are zero)."""
+        tau, ok = self.controller.step(self.qpos, self.qvel, self.commands)
+        self.ctrl[:] = tau
+        self.batch.step()
+        self.ok = ok
+        return ok
+
+    def fallen(self) -> NDArray[np.bool_]:
+        """(N,) torso or knee on the ground, torso tipped past the fall tilt, or a non-finite
+        state."""
+        contact = (self.sensordata[:, self._fall_columns] > 0).any(axis=1)
+        q = self.qpos
+        up_z = 1.0 - 2.0 * (q[:, 4] ** 2 + q[:, 5] ** 2)
+        tipped = up_z < math.cos(math.radians(FALL_TILT_DEG))
+        bad = ~np.isfinite(q).all(axis=1) | ~np.isfinite(self.qvel).all(axis=1)
+        return np.asarray(contact | tipped | bad)
+
+    def com(self) -> NDArray[np.float64]:
+        """(N, 3) whole-robot centres of mass [m, world]."""
+        return np.asarray(self.subtree_com[:, self.torso])

@@ -1,0 +1,492 @@
+"""The gait-selection MDP: a policy picks the gait every decision period while the Rust
+controller walks; batched as an SB3 ``VecEnv`` (:class:`GaitVecEnv`) and single as a
+``gymnasium.Env`` (:class:`GaitEnv`, registered as ``quadgait/GaitSelect-v0``).
+
+Action: ``Discrete(K)`` over :attr:`GaitEnvConfig.gaits`; each gait runs at its nominal speed
+(:data:`GAIT_SPEEDS`: the paper's bound for high speed, trot for medium pace). A switch is made
+by the controller at its next phase-safe instant with enough support margin. ``action_masks()``
+marks the gaits the scheduler can switch to now (the gait running is always allowed); with
+``sb3_contrib.MaskablePPO`` use ``env_method("action_masks")`` (what its ``get_action_masks``
+calls).
+
+Observation (float32, :data:`OBSERVATION_DOC` names each entry):
+
+| index | meaning | unit | frame |
+|---|---|---|---|
+| 0–2 | base linear velocity | m/s | heading (yaw-only) frame |
+| 3–5 | base angular velocity | rad/s | body |
+| 6–7 | roll, pitch | rad | ZYX Euler |
+| 8 | torso height above the ground under it | m | world z |
+| 9–11 | command: vx, vy, yaw rate | m/s, m/s, rad/s | heading |
+| 12 … 12+K−1 | current gait, one-hot | – | – |
+| 12+K, 13+K | gait phase as (sin, cos) of 2π ψ | – | – |
+| 14+K | time since the last gait switch (clipped at 5 s) | s | – |
+| 15+K … 17+K | CoM progress along the course over the last 0.5, 1, 2 s | m | world x |
+| 18+K | MPC fallbacks in the last decision period | count | – |
+| 19+K | log(1 + last MPC objective) | – | – |
+| 20+K … | terrain height ahead minus ground under the torso, per `strip` distance | m | z |
+
+Reward per decision, as named terms (each logged in ``info["reward_terms"]``):
+``progress`` = w_p · Δx of the CoM along the course [m]; ``fall`` = −w_f on a fall;
+``energy`` = −w_e · E / (m g) with E the actuator energy over the period [J] from the power model
+P = Σ_joints (max(τ q̇, 0) + c_J τ²) (positive mechanical work — the motors do not recover
+negative work — plus Joule heating with the lumped coefficient c_J = 0.01 W/(N·m)²), so that
+``energy`` per metre of progress is the cost of transport; ``switch`` = −w_s per gait change.
+
+Termination: a fall (torso or knee contact, tilt past 60°, or a non-finite state: a diverged
+simulation ends its own episode, never the batch), or the end of the course. Truncation: the
+episode time limit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+from stable_baselines3.common.vec_env import VecEnv
+
+from envs.batch import COURSE_X_MAX, BatchSim, batch_course, course_seed
+from envs.errors import ConfigError, ShapeError
+from envs.sim import NOMINAL_HEIGHT
+
+GAIT_SPEEDS: dict[str, float] = {
+    "stand": 0.0,
+    "walk": 0.3,
+    "trot": 0.5,
+    "pace": 0.5,
+    "bound": 1.0,
+    "pronk": 0.5,
+    "gallop": 1.5,
+}
+"""Nominal forward speed of each gait [m/s]."""
+JOULE_COEFFICIENT = 0.01
+"""c_J of the power model [W/(N·m)²]."""
+HISTORY_WINDOWS = (0.5, 1.0, 2.0)
+"""Windows of the progress signals [s] (the stall timer's signal)."""
+
+
+@dataclass(frozen=True)
+class GaitEnvConfig:
+    """Settings of the MDP (every field checked)."""
+
+    gaits: tuple[str, ...] = ("trot", "bound")
+    """The action set, in action order."""
+    decision_s: float = 0.25
+    """Decision period [s]; a multiple of the physics step."""
+    episode_s: float = 40.0
+    """Episode time limit [s] (truncation)."""
+    level: float = 0.4
+    """Course difficulty in [0, 1]."""
+    kinds: tuple[str, ...] | None = None
+    """Segment kinds of the courses (None: all)."""
+    split: str = "train"
+    """Course seeds: 'train' or 'eval' (disjoint ranges)."""
+    strip: tuple[float, ...] = tuple(0.2 * k for k in range(1, 11))
+    """Distances ahead of the torso at which terrain heights are observed [m]."""
+    w_progress: float = 1.0
+    w_fall: float = 10.0
+    w_energy: float = 0.05
+    w_switch: float = 0.05
+    start_gait: str = "trot"
+    mpc_hz: float = 30.0
+    reference: str = "terrain_aware"
+
+    def __post_init__(self) -> None:
+        if len(self.gaits) < 2 or any(g not in GAIT_SPEEDS for g in self.gaits):
+            raise ConfigError(
+                f"gaits must be at least two of {', '.join(GAIT_SPEEDS)}, got {self.gaits!r}"
+            )
+        if self.start_gait not in self.gaits:
+            raise ConfigError(
+                f"start_gait must be one of gaits {self.gaits}, got {self.start_gait!r}"
+            )
+        if not (0.01 <= self.decision_s <= 5.0):
+            raise ConfigError(f"decision_s must be in [0.01, 5] s, got {self.decision_s}")
+        if not (1.0 <= self.episode_s <= 3600.0):
+            raise ConfigError(f"episode_s must be in [1, 3600] s, got {self.episode_s}")
+        if not (0.0 <= self.level <= 1.0):
+            raise ConfigError(f"level must be in [0, 1], got {self.level}")
+        if self.split not in ("train", "eval"):
+            raise ConfigError(f"split must be 'train' or 'eval', got {self.split!r}")
+        if not self.strip or any(not (0.0 < d <= 5.0) for d in self.strip):
+            raise ConfigError(f"strip distances must be in (0, 5] m, got {self.strip!r}")
+
+    @property
+    def obs_size(self) -> int:
+        """Length of the observation."""
+        return 20 + len(self.gaits) + len(self.strip)
+
+
+def observation_doc(config: GaitEnvConfig) -> list[str]:
+    """The name of each observation entry (index order)."""
+    names = ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z", "roll", "pitch", "height"]
+    names += ["cmd_vx", "cmd_vy", "cmd_yaw_rate"]
+    names += [f"gait_{g}" for g in config.gaits]
+    names += ["phase_sin", "phase_cos", "time_since_switch"]
+    names += [f"progress_{w:g}s" for w in HISTORY_WINDOWS]
+    names += ["mpc_fallbacks", "log1p_mpc_cost"]
+    names += [f"terrain_ahead_{d:.2f}m" for d in config.strip]
+    return names
+
+
+@dataclass
+class _Episode:
+    """Book-keeping of one environment's episode."""
+
+    index: int
+    seed: int
+    t0: float = 0.0
+    x_hist: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
+    last_switch_t: float = 0.0
+    fallbacks_at_decision: float = 0.0
+    switches_at_decision: float = 0.0
+    energy_j: float = 0.0
+    ret: float = 0.0
+    length: int = 0
+
+
+class GaitVecEnv(VecEnv):
+    """``num_envs`` gait-selection environments over one :class:`envs.batch.BatchSim`.
+
+    SB3 semantics: ``step`` returns the next observation; a finished environment is reset in
+    the same step, its last observation in ``infos[i]["terminal_observation"]`` and
+    ``infos[i]["TimeLimit.truncated"]`` true when only the time limit ended it.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 16,
+        config: GaitEnvConfig | None = None,
+        *,
+        seed: int = 0,
+        nthread: int = 0,
+        render_mode: str | None = None,
+    ) -> None:
+        self.config = config or GaitEnvConfig()
+        cfg = self.config
+        self.sim = BatchSim(num_envs, nthread=nthread, mpc_hz=cfg.mpc_hz, reference=cfg.reference)
+        self.substeps = round(cfg.decision_s / self.sim.dt)
+        if abs(self.substeps * self.sim.dt - cfg.decision_s) > 1e-9:
+            raise ConfigError(
+                f"decision_s must be a multiple of the physics step {self.sim.dt} s, "
+                f"got {cfg.decision_s}"
+            )
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (cfg.obs_size,), np.float32)
+        action_space = gym.spaces.Discrete(len(cfg.gaits))
+        super().__init__(num_envs, observation_space, action_space)
+        self.render_mode = render_mode
+        self._next_index = seed
+        self._episodes: list[_Episode] = [self._new_episode() for _ in range(num_envs)]
+        self._actions: NDArray[np.int64] = np.zeros(num_envs, dtype=np.int64)
+        for i in range(num_envs):
+            self._reset_env(i)
+
+    # ---- VecEnv API ------------------------------------------------------------------------
+
+    def reset(self) -> NDArray[np.float32]:
+        for i in range(self.num_envs):
+            if self._seeds[i] is not None:
+                self._next_index = int(self._seeds[i])  # type: ignore[arg-type]
+            self._episodes[i] = self._new_episode()
+            self._reset_env(i)
+        self._reset_seeds()
+        return self._observe()
+
+    def step_async(self, actions: NDArray[Any]) -> None:
+        actions = np.asarray(actions)
+        if actions.shape not in ((self.num_envs,), (self.num_envs, 1)):
+            raise ShapeError(f"actions must have shape ({self.num_envs},), got {actions.shape}")
+        actions = actions.reshape(self.num_envs)
+        integral = np.issubdtype(actions.dtype, np.integer) or (
+            np.all(np.isfinite(actions)) and np.all(actions == np.round(actions))
+        )
+        if not integral:
+            raise ConfigError(f"actions must be integers, got {actions!r}")
+        k = len(self.config.gaits)
+        if np.any((actions < 0) | (actions >= k)):
+            raise ConfigError(f"actions must be in [0, {k}), got {actions!r}")
+        self._actions = actions.astype(np.int64)
+
+    def step_wait(
+        self,
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_], list[dict[str, Any]]]:
+        cfg = self.config
+        sim = self.sim
+        n = self.num_envs
+        status = sim.controller.status()
+        switch_requested = np.zeros(n, dtype=bool)
+        for i, a in enumerate(self._actions):
+            gait = cfg.gaits[int(a)]
+            if gait != status["gait"][i] and sim.controller.can_switch(i, gait):
+                sim.controller.request_gait(i, gait)
+                switch_requested[i] = True
+            sim.commands[i, 0] = GAIT_SPEEDS[gait]
+        x_before = sim.com()[:, 0].copy()
+        energy = np.zeros(n)
+        fallen = np.zeros(n, dtype=bool)
+        for _ in range(self.substeps):
+            sim.step()
+            tau = sim.ctrl
+            qd = sim.qvel[:, 6:18]
+            power = np.maximum(tau * qd, 0.0).sum(axis=1) + JOULE_COEFFICIENT * (tau**2).sum(axis=1)
+            energy += np.where(fallen, 0.0, power) * sim.dt
+            fallen |= sim.fallen() | ~sim.ok
+        x_after = sim.com()[:, 0]
+        status = sim.controller.status()
+        obs = self._observe()
+        rewards = np.zeros(n, dtype=np.float32)
+        dones = np.zeros(n, dtype=bool)
+        infos: list[dict[str, Any]] = []
+        weight = sim.mass * 9.81
+        for i in range(n):
+            ep = self._episodes[i]
+            progress = float(x_after[i] - x_before[i]) if math.isfinite(x_after[i]) else 0.0
+            switches = float(status["gait_switches"][i])
+            switched = switches - ep.switches_at_decision
+            ep.switches_at_decision = switches
+            if switched > 0:
+                ep.last_switch_t = float(sim.time[i])
+            terms = {
+                "progress": cfg.w_progress * progress,
+                "fall": -cfg.w_fall if fallen[i] else 0.0,
+                "energy": -cfg.w_energy * float(energy[i]) / weight,
+                "switch": -cfg.w_switch * switched,
+            }
+            reward = float(sum(terms.values()))
+            ep.energy_j += float(energy[i])
+            ep.ret += reward
+            ep.length += 1
+            rewards[i] = reward
+            t = float(sim.time[i]) - ep.t0
+            end_of_course = x_after[i] >= COURSE_X_MAX - 1.5
+            terminated = bool(fallen[i] or end_of_course)
+            truncated = (not terminated) and t >= cfg.episode_s - 1e-9
+            info: dict[str, Any] = {
+                "reward_terms": terms,
+                "gait": status["gait"][i],
+                "switch_requested": bool(switch_requested[i]),
+                "fell": bool(fallen[i]),
+            }
+            if terminated or truncated:
+                distance = float(x_after[i]) - 0.0
+                info["terminal_observation"] = obs[i].copy()
+                info["TimeLimit.truncated"] = truncated
+                info["episode"] = {"r": ep.ret, "l": ep.length, "t": t}
+                info["course_seed"] = ep.seed
+                info["distance_m"] = distance
+                info["cost_of_transport"] = (
+                    ep.energy_j / (weight * distance) if distance > 0.1 else math.nan
+                )
+                if not sim.ok[i]:
+                    info["controller_failure"] = sim.controller.failure(i)
+                dones[i] = True
+                self._episodes[i] = self._new_episode()
+                self._reset_env(i)
+                obs[i] = self._observe_one(i)
+            infos.append(info)
+        return obs, rewards, dones, infos
+
+    def close(self) -> None:
+        """Nothing to release: rendering holds no context between calls."""
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any
+    ) -> list[Any]:
+        if method_name == "action_masks":
+            return [self.action_mask(i) for i in self._indices(indices)]
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: Any = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self) -> Sequence[NDArray[np.uint8] | None]:
+        return [self.render_env(0)] + [None] * (self.num_envs - 1)
+
+    # ---- the MDP ---------------------------------------------------------------------------
+
+    def action_mask(self, i: int) -> NDArray[np.bool_]:
+        """(K,) the gaits environment ``i`` may be asked for now."""
+        current = self.sim.controller.status()["gait"][i]
+        return np.array(
+            [g == current or self.sim.controller.can_switch(i, g) for g in self.config.gaits]
+        )
+
+    def action_masks(self) -> NDArray[np.bool_]:
+        """(N, K) :meth:`action_mask` of every environment."""
+        return np.stack([self.action_mask(i) for i in range(self.num_envs)])
+
+    def render_env(self, i: int = 0) -> NDArray[np.uint8]:
+        """An offscreen RGB frame of environment ``i`` (640 × 360).
+
+        Each call makes and releases its own GL context: a context kept alive between calls
+        was measured to crash the process later, when torch trained in it.
+        """
+        from envs.render import offscreen
+
+        model = self.sim.models[i]
+        data = self.sim.batch.get_data(i)
+        with offscreen(model, 640, 360, shadows=False) as frames:
+            frame: NDArray[np.uint8] = frames.rgb(data)
+        return frame
+
+    def _indices(self, indices: Any) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+    def _new_episode(self) -> _Episode:
+        index = self._next_index
+        self._next_index += 1
+        return _Episode(index=index, seed=course_seed(self.config.split, index))
+
+    def _reset_env(self, i: int) -> None:
+        ep = self._episodes[i]
+        cfg = self.config
+        terrain = batch_course(cfg.level, ep.seed, cfg.kinds)
+        self.sim.reset(i, terrain, gait=cfg.start_gait)
+        self.sim.commands[i] = (GAIT_SPEEDS[cfg.start_gait], 0.0, 0.0, NOMINAL_HEIGHT)
+        ep.t0 = float(self.sim.time[i])
+        ep.last_switch_t = ep.t0
+        ep.x_hist.clear()
+        ep.x_hist.append((ep.t0, float(self.sim.com()[i, 0])))
+        ep.fallbacks_at_decision = 0.0
+        ep.switches_at_decision = 0.0
+
+    def _observe(self) -> NDArray[np.float32]:
+        return np.stack([self._observe_one(i) for i in range(self.num_envs)])
+
+    def _observe_one(self, i: int) -> NDArray[np.float32]:
+        cfg = self.config
+        sim = self.sim
+        ep = self._episodes[i]
+        status = sim.controller.status()
+        q, qd = sim.qpos[i], sim.qvel[i]
+        w, x, y, z = q[3:7]
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        c, s = math.cos(yaw), math.sin(yaw)
+        v_heading = [c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2]]
+        terrain = sim.terrains[i]
+        xy = np.array([[q[0], q[1]]])
+        ahead = np.array([[q[0] + c * d, q[1] + s * d] for d in cfg.strip])
+        ground = terrain.height(np.vstack((xy, ahead)), outside="clamp")
+        gait = status["gait"][i]
+        one_hot = [1.0 if g == gait else 0.0 for g in cfg.gaits]
+        phase = float(status["phase"][i]) if math.isfinite(status["phase"][i]) else 0.0
+        now = float(sim.time[i])
+        com_x = float(sim.com()[i, 0])
+        if not ep.x_hist or now > ep.x_hist[-1][0] + 1e-9:
+            ep.x_hist.append((now, com_x))
+        progress = []
+        for window in HISTORY_WINDOWS:
+            past = [xv for tv, xv in ep.x_hist if tv <= now - window + 1e-9]
+            progress.append(com_x - past[-1] if past else 0.0)
+        fallbacks = float(status["mpc_fallbacks"][i])
+        new_fallbacks = fallbacks - ep.fallbacks_at_decision
+        ep.fallbacks_at_decision = fallbacks
+        cost = float(status["mpc_cost"][i])
+        obs = [
+            *v_heading,
+            *qd[3:6],
+            roll,
+            pitch,
+            q[2] - ground[0],
+            *sim.commands[i, :3],
+            *one_hot,
+            math.sin(2 * math.pi * phase),
+            math.cos(2 * math.pi * phase),
+            min(5.0, now - ep.last_switch_t),
+            *progress,
+            new_fallbacks,
+            math.log1p(max(0.0, cost)) if math.isfinite(cost) else 0.0,
+            *(ground[1:] - ground[0]),
+        ]
+        out = np.asarray(obs, dtype=np.float32)
+        # A diverged simulation ends its episode (fallen() sees the non-finite state); its last
+        # observation must still be a valid number for the policy.
+        return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+class GaitEnv(gym.Env[NDArray[np.float32], np.int64]):
+    """One gait-selection environment (a :class:`GaitVecEnv` of one), as a ``gymnasium.Env``.
+
+    ``reset(seed=s)`` starts on training course ``s`` (``options={"course_index": k}`` too).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}  # noqa: RUF012 (gymnasium's API)
+
+    def __init__(self, config: GaitEnvConfig | None = None, render_mode: str | None = None) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self._vec = GaitVecEnv(1, config, nthread=1)
+        self.config = self._vec.config
+        self.observation_space = self._vec.observation_space
+        self.action_space = self._vec.action_space
+        self.render_mode = render_mode
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        index = None
+        if options and "course_index" in options:
+            index = int(options["course_index"])
+        elif seed is not None:
+            index = int(seed) % 1_000_000
+        if index is not None:
+            self._vec._next_index = index
+        self._vec._episodes[0] = self._vec._new_episode()
+        self._vec._reset_env(0)
+        obs = self._vec._observe_one(0)
+        return obs, {"course_seed": self._vec._episodes[0].seed}
+
+    def step(
+        self, action: np.int64 | int
+    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        if not self.action_space.contains(np.int64(action)):
+            raise ConfigError(f"action must be in {self.action_space}, got {action!r}")
+        self._vec.step_async(np.array([action]))
+        obs, rewards, dones, infos = self._vec.step_wait()
+        info = infos[0]
+        if dones[0]:
+            obs_out = info.pop("terminal_observation")
+            truncated = bool(info["TimeLimit.truncated"])
+            return obs_out, float(rewards[0]), not truncated, truncated, info
+        return obs[0], float(rewards[0]), False, False, info
+
+    def action_masks(self) -> NDArray[np.bool_]:
+        """(K,) the gaits that may be asked for now."""
+        return self._vec.action_mask(0)
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode != "rgb_array":
+            return None
+        return self._vec.render_env(0)
+
+    def close(self) -> None:
+        self._vec.close()
+
+
+def make_config(**overrides: Any) -> GaitEnvConfig:
+    """A :class:`GaitEnvConfig` with ``overrides`` (checked)."""
+    return dataclasses.replace(GaitEnvConfig(), **overrides)
+
+
+gym.register(id="quadgait/GaitSelect-v0", entry_point="envs.gait_env:GaitEnv")

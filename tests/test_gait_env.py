@@ -1,0 +1,149 @@
+"""The batched gait-selection environment: the batched controller's isolation of bad robots,
+the VecEnv and gymnasium APIs, the MDP's bookkeeping, and (slow) PPO smoke training."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from envs import _core
+from envs.batch import EVAL_SEED_OFFSET, BatchSim, batch_course, course_seed
+from envs.errors import ConfigError, ShapeError
+from envs.gait_env import GaitEnv, GaitVecEnv, make_config, observation_doc
+
+
+@pytest.fixture(scope="module")
+def sim() -> BatchSim:
+    return BatchSim(3, nthread=1)
+
+
+def test_a_bad_robot_stops_alone_and_comes_back_on_reset(sim: BatchSim) -> None:
+    for i in range(3):
+        sim.reset(i, sim.terrains[i])
+    sim.commands[:, 0] = 0.3
+    for _ in range(20):
+        assert sim.step().all()
+    sim.qpos[1, 3] = math.nan  # a diverged simulation
+    ok = sim.step()
+    assert list(ok) == [True, False, True]
+    assert np.all(sim.ctrl[1] == 0.0)  # no NaN torque, no torque at all
+    assert np.isfinite(sim.ctrl).all()
+    assert "qpos" in (sim.controller.failure(1) or "")
+    assert sim.fallen()[1]
+    for _ in range(20):
+        ok = sim.step()
+    assert list(ok) == [True, False, True]
+    sim.reset(1, sim.terrains[1])
+    assert sim.step().all()
+
+
+def test_the_batched_controller_checks_shapes_and_indices(sim: BatchSim) -> None:
+    with pytest.raises(ShapeError, match="qpos"):
+        sim.controller.step(sim.qpos[:2], sim.qvel, sim.commands)
+    with pytest.raises(ShapeError, match="out of range"):
+        sim.controller.request_gait(7, "trot")
+    with pytest.raises(ConfigError, match="gait"):
+        sim.controller.request_gait(0, "canter")
+    masses = np.ones(13)
+    with pytest.raises(ConfigError, match="num_envs"):
+        _core.BatchController(masses, np.zeros((13, 3)), np.tile(np.eye(3), (13, 1, 1)), 0)
+
+
+def test_batch_courses_share_one_grid_and_the_seed_ranges_are_disjoint() -> None:
+    a, b = batch_course(0.8, 1), batch_course(0.2, 2)
+    assert a.heights.shape == b.heights.shape
+    assert (a.x_max, a.y_min) == (b.x_max, b.y_min)
+    assert course_seed("train", EVAL_SEED_OFFSET - 1) < course_seed("eval", 0)
+    with pytest.raises(ConfigError):
+        course_seed("test", 0)
+
+
+def test_the_vec_env_steps_logs_reward_terms_and_autoresets() -> None:
+    env = GaitVecEnv(2, make_config(episode_s=1.0, level=0.0), nthread=1)
+    obs = env.reset()
+    assert obs.shape == (2, env.config.obs_size) and obs.dtype == np.float32
+    assert len(observation_doc(env.config)) == env.config.obs_size
+    done_seen = False
+    for _ in range(4):
+        obs, rewards, dones, infos = env.step(np.array([0, 0]))
+        assert np.isfinite(obs).all() and np.isfinite(rewards).all()
+        assert set(infos[0]["reward_terms"]) == {"progress", "fall", "energy", "switch"}
+        assert infos[0]["reward_terms"]["progress"] > 0.0  # trotting forward
+        if dones.any():
+            done_seen = True
+            i = int(np.flatnonzero(dones)[0])
+            assert infos[i]["TimeLimit.truncated"] is True
+            assert infos[i]["terminal_observation"].shape == (env.config.obs_size,)
+            assert "episode" in infos[i]
+    assert done_seen
+    masks = env.env_method("action_masks")
+    assert len(masks) == 2 and masks[0].dtype == bool and masks[0].all()
+    with pytest.raises(ShapeError):
+        env.step_async(np.array([0, 1, 0]))
+    with pytest.raises(ConfigError):
+        env.step_async(np.array([0, 5]))
+    env.close()
+
+
+def test_a_diverged_robot_ends_its_own_episode_only() -> None:
+    env = GaitVecEnv(2, make_config(level=0.0), nthread=1)
+    env.reset()
+    env.step(np.array([0, 0]))
+    env.sim.qvel[0, 0] = math.inf
+    obs, _, dones, infos = env.step(np.array([0, 0]))
+    assert dones[0] and not dones[1]
+    assert infos[0]["fell"] and np.isfinite(infos[0]["terminal_observation"]).all()
+    assert np.isfinite(obs).all()
+    env.close()
+
+
+def test_the_single_env_passes_the_checkers() -> None:
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    check_env(GaitEnv(make_config(level=0.0)), skip_render_check=True)
+    sb3_check_env(GaitEnv(make_config(level=0.0)))
+    env = gym.make("quadgait/GaitSelect-v0")
+    obs, info = env.reset(seed=3)
+    assert info["course_seed"] == 3
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
+def test_the_vec_env_works_under_monitor_and_normalize() -> None:
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    env = VecNormalize(VecMonitor(GaitVecEnv(2, make_config(level=0.0), nthread=1)))
+    obs = env.reset()
+    for _ in range(3):
+        obs, rewards, _, _ = env.step(np.array([1, 0]))
+    assert np.isfinite(obs).all() and np.isfinite(rewards).all()
+    env.close()
+
+
+@pytest.mark.render
+def test_rgb_array_renders_one_environment() -> None:
+    env = GaitEnv(make_config(level=0.0), render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame is not None and frame.shape == (360, 640, 3) and frame.dtype == np.uint8
+    assert frame.std() > 5.0
+    env.close()
+
+
+@pytest.mark.slow
+def test_ppo_and_maskable_ppo_train_end_to_end_without_nan() -> None:
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    for algo in (PPO, MaskablePPO):
+        env = VecMonitor(GaitVecEnv(4, make_config(level=0.3), nthread=0))
+        model = algo("MlpPolicy", env, n_steps=256, batch_size=256, n_epochs=2, seed=0, verbose=0)
+        model.learn(total_timesteps=2048)
+        params = [p.detach().numpy() for p in model.policy.parameters()]
+        assert all(np.isfinite(p).all() for p in params), algo.__name__
+        env.close()

@@ -1,0 +1,132 @@
+"""``quadgait bench env``: throughput of the batched gait-selection environment.
+
+In one run, on one batch of ``--num-envs`` robots on the same kind of course:
+
+- physics only: ``mujoco.batch.Batch.step`` with the robots held standing by a vectorised
+  joint PD in numpy (no controller);
+- closed loop: the same batch under the Rust ``BatchController``, trotting, each physics step
+  one batched controller call and one batched physics step;
+- the environment: ``GaitVecEnv.step`` with a fixed action, which adds observations, rewards
+  and resets.
+
+Prints JSON: steps/s of each (robot-steps: one robot advanced one physics step), their ratio,
+decisions/s, and simulated seconds per wall-clock second; with ``--stagger both`` the closed loop
+is run with the MPC solves of the robots synchronized and staggered.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from envs.batch import BatchSim, batch_course
+from envs.robot_model import STAND_KD, STAND_KP, TORQUE_LIMITS
+
+
+def _closed_loop(sim: BatchSim, seconds: float) -> tuple[float, int]:
+    steps = 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for _ in range(50):
+            sim.step()
+        steps += 50
+    return time.perf_counter() - start, steps
+
+
+def measure(
+    num_envs: int, seconds: float, level: float, nthread: int, stagger: bool
+) -> dict[str, Any]:
+    """One batch's physics-only and closed-loop rates."""
+    sim = BatchSim(num_envs, nthread=nthread, stagger=stagger, reference="terrain_aware")
+    reset_s = []
+    for i in range(num_envs):
+        terrain = batch_course(level, 1000 + i)
+        start = time.perf_counter()
+        sim.reset(i, terrain)
+        reset_s.append(time.perf_counter() - start)
+    sim.commands[:, 0] = 0.5
+    # Warm-up: the first MPC solves build the solvers.
+    for _ in range(20):
+        sim.step()
+    wall, steps = _closed_loop(sim, seconds)
+    closed = steps * num_envs / wall
+
+    # Physics only: the same robots back at the start of their courses, held standing by a
+    # vectorised joint PD (a few µs per batch step, no controller).
+    for i in range(num_envs):
+        sim.reset(i, sim.terrains[i])
+    q_home = np.array(sim.qpos[:, 7:19], copy=True)
+    start = time.perf_counter()
+    phys_steps = 0
+    while time.perf_counter() - start < seconds:
+        for _ in range(50):
+            tau = STAND_KP * (q_home - sim.qpos[:, 7:19]) - STAND_KD * sim.qvel[:, 6:18]
+            sim.ctrl[:] = np.clip(tau, -TORQUE_LIMITS, TORQUE_LIMITS)
+            sim.batch.step()
+        phys_steps += 50
+    physics = phys_steps * num_envs / (time.perf_counter() - start)
+    return {
+        "physics_only_steps_per_s": physics,
+        "closed_loop_steps_per_s": closed,
+        "ratio": closed / physics,
+        "closed_loop_sim_s_per_wall_s": closed * sim.dt,
+        "reset_ms_median": 1e3 * float(np.median(reset_s)),
+    }
+
+
+def measure_env(num_envs: int, seconds: float, level: float, nthread: int) -> dict[str, Any]:
+    """The full environment's decisions/s with a fixed action (trot)."""
+    from envs.gait_env import GaitVecEnv, make_config
+
+    env = GaitVecEnv(num_envs, make_config(level=level), nthread=nthread)
+    env.reset()
+    actions = np.zeros(num_envs, dtype=np.int64)
+    env.step(actions)
+    decisions = 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        env.step(actions)
+        decisions += num_envs
+    wall = time.perf_counter() - start
+    env.close()
+    return {
+        "decisions_per_s": decisions / wall,
+        "env_sim_s_per_wall_s": decisions * env.config.decision_s / wall,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (``quadgait bench env``)."""
+    parser = argparse.ArgumentParser(
+        prog="quadgait bench env",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--seconds", type=float, default=10.0, help="wall time per measurement")
+    parser.add_argument("--level", type=float, default=0.0, help="course difficulty in [0, 1]")
+    parser.add_argument("--nthread", type=int, default=0, help="physics threads (0: all cores)")
+    parser.add_argument(
+        "--stagger",
+        choices=("on", "off", "both"),
+        default="both",
+        help="MPC solves staggered across robots, synchronized, or both measured",
+    )
+    args = parser.parse_args(argv)
+    out: dict[str, Any] = {"num_envs": args.num_envs, "seconds": args.seconds, "level": args.level}
+    modes = {"on": [True], "off": [False], "both": [False, True]}[args.stagger]
+    for stagger in modes:
+        key = "staggered" if stagger else "synchronized"
+        out[key] = measure(args.num_envs, args.seconds, args.level, args.nthread, stagger)
+    out["env"] = measure_env(args.num_envs, args.seconds, args.level, args.nthread)
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
