@@ -180,8 +180,8 @@ class GaitVecEnv(VecEnv):
             )
         observation_space = gym.spaces.Box(-np.inf, np.inf, (cfg.obs_size,), np.float32)
         action_space = gym.spaces.Discrete(len(cfg.gaits))
+        self.render_mode = render_mode  # read by VecEnv.__init__
         super().__init__(num_envs, observation_space, action_space)
-        self.render_mode = render_mode
         self._next_index = seed
         self._episodes: list[_Episode] = [self._new_episode() for _ in range(num_envs)]
         self._actions: NDArray[np.int64] = np.zeros(num_envs, dtype=np.int64)

@@ -178,6 +178,8 @@ SENSOR_NAMES: Final[tuple[str, ...]] = (
     "imu_accel",
     *(f"{leg}_foot_pos" for leg in LEG_NAMES),
     *(f"{leg}_foot_force" for leg in LEG_NAMES),
+    "fall_torso",
+    *(f"fall_{leg}_knee" for leg in LEG_NAMES),
 )
 """Sensor names in sensordata order. Layouts (see :func:`sensor_slices` for the indices):
 

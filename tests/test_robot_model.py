@@ -295,6 +295,7 @@ def test_sensor_layout(model: mujoco.MjModel) -> None:
     assert list(slices) == list(SENSOR_NAMES)
     dims = {"imu_quat": 4, "imu_gyro": 3, "imu_accel": 3}
     dims |= {f"{leg}_foot_pos": 3 for leg in LEGS} | {f"{leg}_foot_force": 4 for leg in LEGS}
+    dims |= {"fall_torso": 1} | {f"fall_{leg}_knee": 1 for leg in LEGS}
     assert {k: s.stop - s.start for k, s in slices.items()} == dims
     assert sum(dims.values()) == model.nsensordata
     assert sensor_slice(model, "FR_foot_force") == slices["FR_foot_force"]
@@ -431,3 +432,15 @@ def test_bench_physics_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert rows[("ref", "flat")]["crouch_pos_err_mm"] == 0.0
     assert "| candidate |" in capsys.readouterr().out
     assert bench_physics.main(["--candidates", "nope"]) == 2
+
+
+def test_fall_sensors_count_torso_and_knee_contacts(model: mujoco.MjModel) -> None:
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    mujoco.mj_forward(model, data)
+    slices = sensor_slices(model)
+    assert data.sensordata[slices["fall_torso"]][0] == 0
+    # Torso on the ground: lowered until its box touches the plane.
+    data.qpos[2] = 0.05
+    mujoco.mj_forward(model, data)
+    assert data.sensordata[slices["fall_torso"]][0] > 0
