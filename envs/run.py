@@ -21,9 +21,9 @@ from envs.controller import make_controller
 from envs.errors import ConfigError
 from envs.robot_model import FALL_GEOM_NAMES, MassModel, build_model, sensor_slices
 from envs.scene import make_terrain, place_robot
+from envs.sim import NOMINAL_HEIGHT, fallen
+from envs.sim import euler as euler_angles
 
-NOMINAL_HEIGHT = 0.46
-"""Commanded torso height above the ground [m] (the home pose)."""
 VIDEO_FPS = 25.0
 """Frame rate of ``run.mp4`` (real time)."""
 
@@ -60,25 +60,6 @@ class RunSpec:
     def __post_init__(self) -> None:
         if not (0.0 < self.duration <= 600.0):
             raise ConfigError(f"duration must be in (0, 600] s, got {self.duration}")
-
-
-def _fallen(model: mujoco.MjModel, data: mujoco.MjData, fall_geoms: set[int]) -> bool:
-    """Torso or knee touching the ground, or the torso tipped past 60°."""
-    for i in range(data.ncon):
-        c = data.contact[i]
-        if c.geom1 in fall_geoms or c.geom2 in fall_geoms:
-            return True
-    up_z = 1.0 - 2.0 * (data.qpos[4] ** 2 + data.qpos[5] ** 2)  # R[2, 2] from the quaternion
-    return bool(up_z < math.cos(math.radians(60.0)))
-
-
-def _euler(quat: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(N, 4) wxyz quaternions → (N, 3) roll, pitch, yaw [rad] (ZYX)."""
-    w, x, y, z = quat.T
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.column_stack((roll, pitch, yaw))
 
 
 def run(spec: RunSpec, out: Path) -> dict[str, Any]:
@@ -141,7 +122,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
                 contact_meas.append([m[0] > 0 for m in meas])
             if renderer is not None and step % frame_every == 0:
                 frames.append(renderer.rgb(data))
-            if _fallen(model, data, fall_geoms):
+            if fallen(model, data, fall_geoms):
                 fell = True
                 break
             if data.qpos[0] >= x_end:
@@ -178,7 +159,7 @@ def _metrics(
     fell: bool,
     sim_time: float,
 ) -> dict[str, Any]:
-    euler = _euler(qpos[:, 3:7])
+    euler = euler_angles(qpos[:, 3:7])
     xy = qpos[:, :2]
     distance = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
     # Speed error after the 1 s command ramp, in the heading frame.
@@ -226,7 +207,7 @@ def _plots(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    euler = np.degrees(_euler(qpos[:, 3:7]))
+    euler = np.degrees(euler_angles(qpos[:, 3:7]))
     fig, axes = plt.subplots(2, 3, figsize=(12, 5.5), dpi=100, sharex=True)
     for ax, y, label in zip(
         axes.flat,

@@ -49,6 +49,25 @@ def run_trials(
         )
 
 
+def run_sweep(
+    name: str,
+    trial: Callable[[T], dict[str, Any]],
+    params: Sequence[T],
+    summarize: Callable[[list[dict[str, Any]]], dict[str, Any]],
+    plot: Callable[[list[dict[str, Any]], Path], list[Path]],
+    out: Path,
+    workers: int | None,
+) -> dict[str, Any]:
+    """Runs scenario ``name``'s trials, writes ``out/metrics.json`` (the summary and every trial,
+    less its plotting ``trace``) and the plots; returns the summary."""
+    trials = run_trials(trial, params, workers=workers, desc=name)
+    summary = summarize(trials)
+    slim = [{k: v for k, v in t.items() if k != "trace"} for t in trials]
+    write_json(out / "metrics.json", {"scenario": name, "summary": summary, "trials": slim})
+    plot(trials, out)
+    return summary
+
+
 def write_json(path: Path, payload: dict[str, Any]) -> None:
     """Writes ``payload`` as JSON atomically (a temporary file renamed over ``path``): a sweep
     killed mid-write never leaves a truncated file behind."""

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from envs.scenarios.common import pyplot, rate, run_trials, write_json
+from envs.scenarios.common import pyplot, rate, run_sweep
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
@@ -189,9 +189,4 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    out = Path(args.out)
-    trials = run_trials(trial, grid(args), workers=args.workers, desc="incline")
-    summary = summarize(trials)
-    write_json(out / "metrics.json", {"scenario": "incline", "summary": summary, "trials": trials})
-    plot(trials, out)
-    return summary
+    return run_sweep("incline", trial, grid(args), summarize, plot, Path(args.out), args.workers)

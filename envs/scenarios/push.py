@@ -20,7 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from envs.scenarios.common import centered_mean, pyplot, rate, run_trials, settle_time, write_json
+from envs.scenarios.common import (
+    centered_mean,
+    pyplot,
+    rate,
+    run_sweep,
+    settle_time,
+)
 from envs.sim import NOMINAL_HEIGHT, Sim
 
 DIRECTIONS: dict[str, tuple[float, float]] = {
@@ -257,9 +263,4 @@ def pose_plot(forces: list[float], out: Path, mode: str = "trot") -> Path:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    out = Path(args.out)
-    trials = run_trials(trial, grid(args), workers=args.workers, desc="push")
-    summary = summarize(trials)
-    write_json(out / "metrics.json", {"scenario": "push", "summary": summary, "trials": trials})
-    plot(trials, out)
-    return summary
+    return run_sweep("push", trial, grid(args), summarize, plot, Path(args.out), args.workers)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from envs.scenarios.common import pyplot, run_trials, write_json
+from envs.scenarios.common import pyplot, run_sweep
 from envs.scene import make_terrain
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Terrain
@@ -156,10 +156,4 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    out = Path(args.out)
-    trials = run_trials(trial, grid(args), workers=args.workers, desc="reference")
-    summary = summarize(trials)
-    slim = [{k: v for k, v in t.items() if k != "trace"} for t in trials]
-    write_json(out / "metrics.json", {"scenario": "reference", "summary": summary, "trials": slim})
-    plot(trials, out)
-    return summary
+    return run_sweep("reference", trial, grid(args), summarize, plot, Path(args.out), args.workers)

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from envs import _core
-from envs.scenarios.common import centered_mean, pyplot, rate, run_trials, write_json
+from envs.scenarios.common import centered_mean, pyplot, rate, run_sweep
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
@@ -354,10 +354,4 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    out = Path(args.out)
-    trials = run_trials(trial, grid(args), workers=args.workers, desc="transition")
-    summary = summarize(trials)
-    slim = [{k: v for k, v in t.items() if k != "trace"} for t in trials]
-    write_json(out / "metrics.json", {"scenario": "transition", "summary": summary, "trials": slim})
-    plot(trials, out)
-    return summary
+    return run_sweep("transition", trial, grid(args), summarize, plot, Path(args.out), args.workers)

@@ -12,9 +12,8 @@ use quadgait::control::{Controller, ControllerConfig};
 use quadgait::gait::Gait;
 use quadgait::inertia::MassProperties;
 use quadgait::state::{Command, RobotState};
-use quadgait::terrain::TerrainMap;
 
-use crate::controller::{controller_config, parse_mass, parse_terrain, ConfigArgs};
+use crate::controller::{controller_config, parse_mass, terrain_or_flat, ConfigArgs};
 use crate::{check_shape, to_vec, PyFailure};
 
 /// What `step` returns: torques (N, 12) and per-environment health (N,).
@@ -162,17 +161,14 @@ impl PyBatchController {
         let context = "BatchController.reset";
         let i = self.index(py, i, context)?;
         let fail = |f: PyFailure| f.into_pyerr(py, context);
-        let terrain = match heights {
-            None => TerrainMap::flat(),
-            Some(h) => parse_terrain(
-                &h,
-                origin,
-                spacing,
-                box_centers.as_ref(),
-                box_half_sizes.as_ref(),
-            )
-            .map_err(fail)?,
-        };
+        let terrain = terrain_or_flat(
+            heights.as_ref(),
+            origin,
+            spacing,
+            box_centers.as_ref(),
+            box_half_sizes.as_ref(),
+        )
+        .map_err(fail)?;
         let gait = gait_of(py, gait, context)?;
         let mut controller = Controller::new(self.config.clone(), self.mass.clone(), terrain, gait)
             .map_err(|e| fail(e.into()))?;

@@ -104,6 +104,20 @@ pub(crate) fn parse_terrain(
     )?)
 }
 
+/// The terrain map of a grid (see [`parse_terrain`]), or flat ground without one.
+pub(crate) fn terrain_or_flat(
+    heights: Option<&PyReadonlyArray2<'_, f64>>,
+    origin: (f64, f64),
+    spacing: (f64, f64),
+    box_centers: Option<&PyReadonlyArray2<'_, f64>>,
+    box_half_sizes: Option<&PyReadonlyArray2<'_, f64>>,
+) -> Result<TerrainMap, PyFailure> {
+    match heights {
+        None => Ok(TerrainMap::flat()),
+        Some(h) => parse_terrain(h, origin, spacing, box_centers, box_half_sizes),
+    }
+}
+
 /// The controller settings a Python caller can give (see [`controller_config`]).
 pub(crate) struct ConfigArgs<'a> {
     pub(crate) mpc_hz: f64,
@@ -192,17 +206,14 @@ impl PyController {
         let context = "Controller";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
         let mass = parse_mass(&link_masses, &link_coms, &link_inertias).map_err(fail)?;
-        let terrain = match heights {
-            None => TerrainMap::flat(),
-            Some(h) => parse_terrain(
-                &h,
-                origin,
-                spacing,
-                box_centers.as_ref(),
-                box_half_sizes.as_ref(),
-            )
-            .map_err(fail)?,
-        };
+        let terrain = terrain_or_flat(
+            heights.as_ref(),
+            origin,
+            spacing,
+            box_centers.as_ref(),
+            box_half_sizes.as_ref(),
+        )
+        .map_err(fail)?;
         let gait: Gait = gait.parse().map_err(|e: quadgait::Error| fail(e.into()))?;
         let config = controller_config(&ConfigArgs {
             mpc_hz,
