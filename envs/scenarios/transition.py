@@ -278,55 +278,14 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
 
+    # The figure shows a transition: a 20° trial that switched (the slope selector's, if run).
+    switched = [t for t in trials if math.isfinite(t["switch_s"])]
     sample = next(
-        (t for t in trials if t["slope_deg"] == 20.0 and t["selector"] == "stall"),
-        trials[0] if trials else None,
+        (t for t in switched if t["slope_deg"] == 20.0 and t["selector"] == "slope"),
+        next(iter(switched), trials[0] if trials else None),
     )
     if sample is not None:
-        tr = sample["trace"]
-        t = np.array(tr["t"])
-        trot = np.array(tr["trot"], dtype=bool)
-        fig, axes = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True)
-        for ax, key, label in zip(
-            axes, ["x", "z", "pitch_deg"], ["CoM x [m]", "torso z [m]", "pitch [°]"], strict=True
-        ):
-            ax.plot(t, tr[key], lw=1.2)
-            ax.fill_between(
-                t,
-                0,
-                1,
-                where=trot,
-                transform=ax.get_xaxis_transform(),
-                color="C2",
-                alpha=0.15,
-                label="trot",
-            )
-            ax.fill_between(
-                t,
-                0,
-                1,
-                where=~trot,
-                transform=ax.get_xaxis_transform(),
-                color="C1",
-                alpha=0.10,
-                label="bound",
-            )
-            if math.isfinite(sample["stall_fired_s"]):
-                ax.axvline(
-                    sample["stall_fired_s"], color="red", ls="--", lw=1, label="stall timer fires"
-                )
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8, loc="upper left")
-        axes[-1].set_xlabel("time [s]")
-        fig.suptitle(
-            f"Bound → trot on the {sample['slope_deg']:g}° inclined uneven course, "
-            f"{sample['selector']} selector (seed {sample['seed']})"
-        )
-        fig.tight_layout()
-        paths.append(out / "trace.png")
-        fig.savefig(paths[-1], dpi=100)
-        plt.close(fig)
+        paths.append(trace_plot(sample, out))
 
     timers = summary["per_timer_20deg"]
     if len(timers) > 1:
@@ -350,6 +309,57 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
         fig.savefig(paths[-1], dpi=100)
         plt.close(fig)
     return paths
+
+
+def trace_plot(sample: dict[str, Any], out: Path) -> Path:
+    """``trace.png``: CoM x, torso z and pitch against time of one trial, bound and trot
+    shaded, the stall timer's firing marked (the paper's transition figure)."""
+    plt = pyplot()
+    tr = sample["trace"]
+    t = np.array(tr["t"])
+    trot = np.array(tr["trot"], dtype=bool)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True)
+    for ax, key, label in zip(
+        axes, ["x", "z", "pitch_deg"], ["CoM x [m]", "torso z [m]", "pitch [°]"], strict=True
+    ):
+        ax.plot(t, tr[key], lw=1.2)
+        ax.fill_between(
+            t,
+            0,
+            1,
+            where=trot,
+            transform=ax.get_xaxis_transform(),
+            color="C2",
+            alpha=0.15,
+            label="trot",
+        )
+        ax.fill_between(
+            t,
+            0,
+            1,
+            where=~trot,
+            transform=ax.get_xaxis_transform(),
+            color="C1",
+            alpha=0.10,
+            label="bound",
+        )
+        if math.isfinite(sample["stall_fired_s"]):
+            ax.axvline(
+                sample["stall_fired_s"], color="red", ls="--", lw=1, label="stall timer fires"
+            )
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper left")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(
+        f"Bound → trot on the {sample['slope_deg']:g}° inclined uneven course, "
+        f"{sample['selector']} selector (seed {sample['seed']})"
+    )
+    fig.tight_layout()
+    path = out / "trace.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
