@@ -21,6 +21,19 @@ LINK_BODIES: tuple[str, ...] = (
 GAITS: tuple[str, ...] = ("stand", "walk", "trot", "pace", "bound", "pronk", "gallop")
 """Gait names the controller accepts."""
 
+GAIT_SPEEDS: dict[str, float] = {
+    "stand": 0.0,
+    "walk": 0.3,
+    "trot": 0.5,
+    "pace": 0.5,
+    "bound": 1.0,
+    "pronk": 0.5,
+    "gallop": 1.5,
+}
+"""Nominal forward speed of each gait [m/s]: the pace it is run at (the paper bounds for
+high speed and trots at a medium pace). The environment, the transition scenario and the
+per-gait map all run gaits at these speeds."""
+
 REFERENCE_MODELS: tuple[str, ...] = ("constant", "ramp", "sine", "terrain_height", "terrain_aware")
 """Torso reference models the controller accepts (see ``quadgait::reference``)."""
 

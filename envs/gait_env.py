@@ -53,19 +53,10 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
 from envs.batch import COURSE_X_MAX, BatchSim, batch_course, course_seed
+from envs.controller import GAIT_SPEEDS
 from envs.errors import ConfigError, ShapeError
 from envs.sim import NOMINAL_HEIGHT
 
-GAIT_SPEEDS: dict[str, float] = {
-    "stand": 0.0,
-    "walk": 0.3,
-    "trot": 0.5,
-    "pace": 0.5,
-    "bound": 1.0,
-    "pronk": 0.5,
-    "gallop": 1.5,
-}
-"""Nominal forward speed of each gait [m/s]."""
 JOULE_COEFFICIENT = 0.01
 """c_J of the power model [W/(N·m)²]."""
 HISTORY_WINDOWS = (0.5, 1.0, 2.0)

@@ -43,13 +43,13 @@ from typing import Any
 
 import numpy as np
 
+from envs.controller import GAIT_SPEEDS
 from envs.scenarios.common import default_workers, pyplot, rate, run_trials, write_json
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import SEGMENT_KINDS, Terrain, course_from_difficulty
 
-GAIT_SPEEDS: dict[str, float] = {"bound": 1.0, "trot": 0.5}
-"""Each gait's nominal speed [m/s]: the pace it is run at."""
-GAITS: tuple[str, ...] = tuple(GAIT_SPEEDS)
+GAITS: tuple[str, ...] = ("bound", "trot")
+"""The gaits mapped, each at its nominal speed (``envs.controller.GAIT_SPEEDS``)."""
 KINDS: tuple[str, ...] = tuple(k for k in SEGMENT_KINDS if k != "flat")
 """Segment kinds mapped: flat is left out, every gait manages it."""
 LEVELS: tuple[float, ...] = (0.25, 0.5, 0.75)
@@ -328,7 +328,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         out / "metrics.json",
         {
             "scenario": "gait_map",
-            "gait_speeds_mps": GAIT_SPEEDS,
+            "gait_speeds_mps": {g: GAIT_SPEEDS[g] for g in GAITS},
             "reference": REFERENCE,
             "seeds": args.seeds,
             "workers": workers,

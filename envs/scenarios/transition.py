@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from envs import _core
+from envs.controller import GAIT_SPEEDS
 from envs.scenarios.common import centered_mean, pyplot, rate, run_sweep
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
@@ -32,8 +33,8 @@ from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 FLAT_M = 4.0
 INCLINE_M = 4.0
 PLATEAU_M = 3.0
-BOUND_SPEED = 1.0
-TROT_SPEED = 0.5
+BOUND_SPEED = GAIT_SPEEDS["bound"]
+TROT_SPEED = GAIT_SPEEDS["trot"]
 TIME_LIMIT_S = 40.0
 DECISION_S = 0.01
 REFERENCE = "terrain_aware"
