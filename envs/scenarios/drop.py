@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from envs import LEG_NAMES
-from envs.scenarios.common import pyplot, rate, run_sweep
+from envs.scenarios.common import pyplot, rate, run_sweep, save_figure
 from envs.sim import NOMINAL_HEIGHT, Sim, quat_from_euler
 
 ORIENTATIONS: dict[str, tuple[float, float]] = {
@@ -180,11 +180,7 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     axes[0].set_ylim(-0.05, 1.05)
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "success_vs_height.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return [path]
+    return [save_figure(fig, out / "success_vs_height.png")]
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from envs.scenarios.common import pyplot, rate, run_sweep
+from envs.scenarios.common import pyplot, rate, run_sweep, save_figure
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
@@ -180,11 +180,7 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
         ax.set_xlabel("slope [°] (negative: downhill)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "success_vs_slope.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return [path]
+    return [save_figure(fig, out / "success_vs_slope.png")]
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from envs.scenarios.common import (
     pyplot,
     rate,
     run_sweep,
+    save_figure,
     settle_time,
 )
 from envs.sim import NOMINAL_HEIGHT, Sim
@@ -213,10 +214,7 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
             ax.set_ylim(-0.05, 1.05)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
-    fig.tight_layout()
-    paths.append(out / "success_vs_force.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "success_vs_force.png"))
     return [*paths, pose_plot(sorted({t["force_n"] for t in trials}), out)]
 
 
@@ -254,11 +252,7 @@ def pose_plot(forces: list[float], out: Path, mode: str = "trot") -> Path:
         if mode == "trot"
         else "Front push of 0.1 s while standing"
     )
-    fig.tight_layout()
-    path = out / "pose_vs_force.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / "pose_vs_force.png")
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:

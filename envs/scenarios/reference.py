@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from envs.scenarios.common import pyplot, run_sweep
+from envs.scenarios.common import pyplot, run_sweep, save_figure
 from envs.scene import make_terrain
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Terrain
@@ -147,11 +147,7 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     fig.suptitle(
         "Trot at 0.5 m/s over sine-uneven ground, MPC at 20 Hz: torso against its set-point"
     )
-    fig.tight_layout()
-    path = out / "torso_vs_time.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return [path]
+    return [save_figure(fig, out / "torso_vs_time.png")]
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:

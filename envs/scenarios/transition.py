@@ -26,7 +26,7 @@ import numpy as np
 
 from envs import _core
 from envs.controller import GAIT_SPEEDS
-from envs.scenarios.common import centered_mean, pyplot, rate, run_sweep
+from envs.scenarios.common import centered_mean, pyplot, rate, run_sweep, save_figure
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
@@ -274,10 +274,7 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     axes[1].set_ylabel("height climbed [m] (median)")
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    paths.append(out / "success_vs_slope.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "success_vs_slope.png"))
 
     # The figure shows a transition: a 20° trial that switched (the slope selector's, if run).
     switched = [t for t in trials if math.isfinite(t["switch_s"])]
@@ -305,10 +302,7 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        paths.append(out / "timer_sweep.png")
-        fig.savefig(paths[-1], dpi=100)
-        plt.close(fig)
+        paths.append(save_figure(fig, out / "timer_sweep.png"))
     return paths
 
 
@@ -356,11 +350,7 @@ def trace_plot(sample: dict[str, Any], out: Path) -> Path:
         f"Bound → trot on the {sample['slope_deg']:g}° inclined uneven course, "
         f"{sample['selector']} selector (seed {sample['seed']})"
     )
-    fig.tight_layout()
-    path = out / "trace.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / "trace.png")
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
