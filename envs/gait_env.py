@@ -231,7 +231,7 @@ class GaitVecEnv(VecEnv):
             fallen |= sim.fallen() | ~sim.ok
         x_after = sim.com()[:, 0]
         status = sim.controller.status()
-        obs = self._observe()
+        obs = self._observe(status)
         rewards = np.zeros(n, dtype=np.float32)
         dones = np.zeros(n, dtype=bool)
         infos: list[dict[str, Any]] = []
@@ -297,7 +297,8 @@ class GaitVecEnv(VecEnv):
         self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any
     ) -> list[Any]:
         if method_name == "action_masks":
-            return [self.action_mask(i) for i in self._indices(indices)]
+            status = self.sim.controller.status()
+            return [self.action_mask(i, status) for i in self._indices(indices)]
         method = getattr(self, method_name)
         return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
 
@@ -309,16 +310,19 @@ class GaitVecEnv(VecEnv):
 
     # ---- the MDP ---------------------------------------------------------------------------
 
-    def action_mask(self, i: int) -> NDArray[np.bool_]:
-        """(K,) the gaits environment ``i`` may be asked for now."""
-        current = self.sim.controller.status()["gait"][i]
+    def action_mask(self, i: int, status: dict[str, Any] | None = None) -> NDArray[np.bool_]:
+        """(K,) the gaits environment ``i`` may be asked for now (``status``: the batch's
+        ``controller.status()`` if the caller has it)."""
+        status = self.sim.controller.status() if status is None else status
+        current = status["gait"][i]
         return np.array(
             [g == current or self.sim.controller.can_switch(i, g) for g in self.config.gaits]
         )
 
     def action_masks(self) -> NDArray[np.bool_]:
         """(N, K) :meth:`action_mask` of every environment."""
-        return np.stack([self.action_mask(i) for i in range(self.num_envs)])
+        status = self.sim.controller.status()
+        return np.stack([self.action_mask(i, status) for i in range(self.num_envs)])
 
     def render_env(self, i: int = 0) -> NDArray[np.uint8]:
         """An offscreen RGB frame of environment ``i`` (640 × 360).
@@ -359,14 +363,16 @@ class GaitVecEnv(VecEnv):
         ep.fallbacks_at_decision = 0.0
         ep.switches_at_decision = 0.0
 
-    def _observe(self) -> NDArray[np.float32]:
-        return np.stack([self._observe_one(i) for i in range(self.num_envs)])
+    def _observe(self, status: dict[str, Any] | None = None) -> NDArray[np.float32]:
+        # One status() for the whole batch: it builds arrays over every environment.
+        status = self.sim.controller.status() if status is None else status
+        return np.stack([self._observe_one(i, status) for i in range(self.num_envs)])
 
-    def _observe_one(self, i: int) -> NDArray[np.float32]:
+    def _observe_one(self, i: int, status: dict[str, Any] | None = None) -> NDArray[np.float32]:
         cfg = self.config
         sim = self.sim
         ep = self._episodes[i]
-        status = sim.controller.status()
+        status = sim.controller.status() if status is None else status
         q, qd = sim.qpos[i], sim.qvel[i]
         w, x, y, z = q[3:7]
         roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))

@@ -596,10 +596,11 @@ impl Controller {
             jacobians[leg.index()] = foot_jacobian(&self.geometry, leg, q);
         }
 
-        self.last_pose = Some((state.p_base_world, state.euler()[2]));
+        let yaw = state.euler()[2];
+        self.last_pose = Some((state.p_base_world, yaw));
         let body = self.mass.composite(&self.geometry, &state.q);
         let com_world = p_base + r_world_body * body.com_body;
-        self.update_setpoint(com_world, state.euler()[2]);
+        self.update_setpoint(com_world, yaw);
 
         // Gait: contacts now, lift-offs start swing trajectories.
         let was_contact = self.planned_contacts();
@@ -651,17 +652,9 @@ impl Controller {
         // Torques.
         let r_body_world = r_world_body.transpose();
         let g_body = r_body_world * Vector3::new(0.0, 0.0, -GRAVITY);
-        // Mean height of the hips relative to the base, world frame (for the landing pose).
-        let mean_hip_z_world = Leg::ALL
-            .iter()
-            .map(|&leg| (r_world_body * nominal_hip_body(&self.geometry, leg)).z)
-            .sum::<f64>()
-            / 4.0;
-        // Landing: the faster the fall, the further the legs reach (more stroke to brake in); a
-        // slow drop lands in the standing pose.
-        let fall_speed = (-state.v_base_world[2]).max(0.0);
-        let ready_height = self.command.height
-            + (LANDING_READY_HEIGHT - self.command.height) * (fall_speed / 2.5).min(1.0);
+        let ready_feet = self
+            .landing
+            .map(|_| self.landing_ready_feet(&r_world_body, state.v_base_world[2]));
         let mut tau = [0.0; 12];
         for leg in Leg::ALL {
             let i = leg.index();
@@ -675,19 +668,9 @@ impl Controller {
             let leg_tau = if contact[i] {
                 let f = Vector3::from(forces[i]);
                 jac.transpose() * (r_body_world * (-f)) - damping * qd
-            } else if self.landing.is_some() {
-                // Ready: the foot held vertically under its hip, every foot at one world height
-                // (up to LANDING_READY_HEIGHT below the hips' mean, within each leg's reach), at
-                // rest relative to the body: a
-                // tilted body then lands on all four feet at once instead of tipping over the
-                // first one down.
-                let hip_world = r_world_body * nominal_hip_body(&self.geometry, leg);
-                let foot_z = (mean_hip_z_world - ready_height).clamp(
-                    hip_world.z - LANDING_MAX_REACH,
-                    hip_world.z - LANDING_MIN_REACH,
-                );
-                let p_ready_world = Vector3::new(hip_world.x, hip_world.y, foot_z);
-                let p_ready = r_body_world * p_ready_world;
+            } else if let Some(ready) = &ready_feet {
+                // Ready, at rest relative to the body.
+                let p_ready = r_body_world * ready[i];
                 let p_body = r_body_world * (p_foot_world[i] - p_base);
                 let kp = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kp));
                 let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
@@ -729,6 +712,24 @@ impl Controller {
             support_margin: support_margin(&stance_xy, [com_world.x, com_world.y]),
         };
         Ok(tau)
+    }
+
+    /// Landing mode's ready foot positions relative to the base [m, world axes]: each foot
+    /// vertically under its hip, every foot at one world height, so that a tilted body lands on
+    /// all four feet at once instead of tipping over the first one down. The faster the fall
+    /// (`vz` [m/s], world), the further below the hips' mean height that is (more stroke to
+    /// brake in; a slow drop lands in the standing pose), within each leg's reach.
+    fn landing_ready_feet(&self, r_world_body: &Matrix3<f64>, vz: f64) -> [Vector3<f64>; 4] {
+        let hips = Leg::ALL.map(|leg| r_world_body * nominal_hip_body(&self.geometry, leg));
+        let mean_hip_z = hips.iter().map(|h| h.z).sum::<f64>() / 4.0;
+        let fall_speed = (-vz).max(0.0);
+        let ready_height = self.command.height
+            + (LANDING_READY_HEIGHT - self.command.height) * (fall_speed / 2.5).min(1.0);
+        hips.map(|hip| {
+            let foot_z = (mean_hip_z - ready_height)
+                .clamp(hip.z - LANDING_MAX_REACH, hip.z - LANDING_MIN_REACH);
+            Vector3::new(hip.x, hip.y, foot_z)
+        })
     }
 
     /// The planned contacts: the scheduler's, or in landing mode the feet that have touched.
