@@ -134,6 +134,7 @@ class _Episode:
     index: int
     seed: int
     t0: float = 0.0
+    x0: float = 0.0
     x_hist: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
     last_switch_t: float = 0.0
     fallbacks_at_decision: float = 0.0
@@ -266,7 +267,7 @@ class GaitVecEnv(VecEnv):
                 "fell": bool(fallen[i]),
             }
             if terminated or truncated:
-                distance = float(x_after[i]) - 0.0
+                distance = float(x_after[i]) - ep.x0
                 info["terminal_observation"] = obs[i].copy()
                 info["TimeLimit.truncated"] = truncated
                 info["episode"] = {"r": ep.ret, "l": ep.length, "t": t}
@@ -357,6 +358,7 @@ class GaitVecEnv(VecEnv):
         self.sim.reset(i, terrain, gait=cfg.start_gait)
         self.sim.commands[i] = (GAIT_SPEEDS[cfg.start_gait], 0.0, 0.0, NOMINAL_HEIGHT)
         ep.t0 = float(self.sim.time[i])
+        ep.x0 = float(self.sim.com()[i, 0])
         ep.last_switch_t = ep.t0
         ep.x_hist.clear()
         ep.x_hist.append((ep.t0, float(self.sim.com()[i, 0])))

@@ -67,8 +67,10 @@ def test_the_vec_env_steps_logs_reward_terms_and_autoresets() -> None:
     assert obs.shape == (2, env.config.obs_size) and obs.dtype == np.float32
     assert len(observation_doc(env.config)) == env.config.obs_size
     done_seen = False
+    travelled = np.zeros(2)
     for _ in range(4):
         obs, rewards, dones, infos = env.step(np.array([0, 0]))
+        travelled += [info["reward_terms"]["progress"] for info in infos]
         assert np.isfinite(obs).all() and np.isfinite(rewards).all()
         assert set(infos[0]["reward_terms"]) == {"progress", "fall", "energy", "switch"}
         assert infos[0]["reward_terms"]["progress"] > 0.0  # trotting forward
@@ -78,6 +80,8 @@ def test_the_vec_env_steps_logs_reward_terms_and_autoresets() -> None:
             assert infos[i]["TimeLimit.truncated"] is True
             assert infos[i]["terminal_observation"].shape == (env.config.obs_size,)
             assert "episode" in infos[i]
+            # Distance is the CoM's travel over the episode: the sum of its progress terms.
+            assert infos[i]["distance_m"] == pytest.approx(travelled[i], abs=1e-9)
     assert done_seen
     masks = env.env_method("action_masks")
     assert len(masks) == 2 and masks[0].dtype == bool and masks[0].all()
