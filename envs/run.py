@@ -189,6 +189,10 @@ def _metrics(
         "mpc_fallbacks": int(stats["mpc_fallbacks"]),
         "mpc_solve_us_median": float(np.median(solve_us)) if solve_us.size else float("nan"),
         "mpc_solve_us_p95": float(np.percentile(solve_us, 95)) if solve_us.size else float("nan"),
+        "mpc_iterations_mean": (
+            float(np.mean(stats["solve_iterations"])) if solve_us.size else float("nan")
+        ),
+        "mpc_solver_builds": int(stats["mpc_solver_builds"]),
         "max_torque_ratio": float(stats["max_torque_ratio"]),
     }
 

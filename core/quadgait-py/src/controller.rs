@@ -313,7 +313,8 @@ impl PyController {
         self.inner.setpoint().map(|[x, y, yaw]| (x, y, yaw))
     }
 
-    /// Counters: mpc_solves, mpc_fallbacks, solve_times_s (array), max_torque_ratio.
+    /// Counters: mpc_solves, mpc_fallbacks, solve_times_s and solve_iterations (arrays),
+    /// max_torque_ratio.
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
         let d = PyDict::new(py);
@@ -321,6 +322,10 @@ impl PyController {
         d.set_item("mpc_fallbacks", s.mpc_fallbacks)?;
         d.set_item("mpc_solver_builds", self.inner.mpc_solver_builds())?;
         d.set_item("solve_times_s", s.solve_times_s.clone().into_pyarray(py))?;
+        d.set_item(
+            "solve_iterations",
+            s.solve_iterations.clone().into_pyarray(py),
+        )?;
         d.set_item("max_torque_ratio", s.max_torque_ratio)?;
         d.set_item("gait_switches", s.gait_switches)?;
         d.set_item("forced_switches", s.forced_switches)?;

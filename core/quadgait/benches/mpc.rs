@@ -156,7 +156,7 @@ fn bench_settings(c: &mut Criterion) {
         ("default", base.clone()),
         ("no_equilibration", base.clone().equilibrate(false)),
         ("tolerance_1e-8", base.clone().tolerance(1e-8)),
-        ("tolerance_1e-5", base.clone().tolerance(1e-5)),
+        ("tolerance_1e-6", base.clone().tolerance(1e-6)),
         ("tolerance_1e-4", base.clone().tolerance(1e-4)),
         ("force_scale_1N", base.clone().force_scale(1.0)),
     ];

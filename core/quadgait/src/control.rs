@@ -275,8 +275,10 @@ pub struct ControllerStats {
     pub mpc_solves: u64,
     /// Solves that did not return `Solved`, answered by the fallback.
     pub mpc_fallbacks: u64,
-    /// Wall-clock time of each solve [s] (most recent 10 000).
+    /// Wall-clock time of each successful solve [s] (the first 10 000).
     pub solve_times_s: Vec<f64>,
+    /// clarabel's interior-point iterations of each successful solve (the first 10 000).
+    pub solve_iterations: Vec<u32>,
     /// Largest |τ| / limit before saturation, over the run.
     pub max_torque_ratio: f64,
     /// Gait switches made.
@@ -451,8 +453,8 @@ impl Controller {
         &self.stats
     }
 
-    /// Clarabel solvers built so far (one per contact schedule the MPC has seen, more when its
-    /// cache evicts).
+    /// Clarabel solvers the MPC has built so far (one per QP layout kept, see
+    /// [`ConvexMpc::solver_builds`]).
     #[must_use]
     pub fn mpc_solver_builds(&self) -> u32 {
         self.mpc.solver_builds()
@@ -1105,6 +1107,7 @@ impl Controller {
                 self.last_mpc_cost = solution.cost;
                 if self.stats.solve_times_s.len() < 10_000 {
                     self.stats.solve_times_s.push(solution.solve_time_s);
+                    self.stats.solve_iterations.push(solution.iterations);
                 }
                 self.plan = Some(ForcePlan {
                     t_start,

@@ -203,6 +203,21 @@ fn higher_reference_pushes_harder() {
 }
 
 #[test]
+fn default_tolerance_plans_stay_close_to_tight_solves() {
+    // Over a trot cycle of push-recovery problems (the benchmark's), the default tolerance's
+    // plan is within 1 N of a tolerance-1e-10 solve at every step of the horizon.
+    let tight = MpcConfig::builder().tolerance(1e-10).build().expect("valid");
+    for shift in 0..10 {
+        let mut scenario = Scenario::push(10);
+        scenario.contact.rotate_left(shift);
+        let plan = solve(MpcConfig::default(), &scenario);
+        let reference = solve(tight.clone(), &scenario);
+        let diff = max_force_difference(&plan, &reference);
+        assert!(diff < 1.0, "shift {shift}: max |Δf| = {diff} N");
+    }
+}
+
+#[test]
 fn push_recovery_solves_with_active_friction_and_moves_towards_the_reference() {
     let config = MpcConfig::default();
     let scenario = Scenario::push(10);
@@ -264,7 +279,7 @@ fn max_force_difference(a: &MpcSolution, b: &MpcSolution) -> f64 {
 }
 
 #[test]
-fn solver_is_built_once_and_matches_fresh_solves() {
+fn solver_is_built_once_per_layout_and_matches_fresh_solves() {
     let mut scenarios = vec![
         Scenario::standing(10),
         Scenario::trot(10),
@@ -311,9 +326,67 @@ fn solver_is_built_once_and_matches_fresh_solves() {
             );
             assert_feasible(&config, scenario, &reused, 1e-4);
         }
-        assert_eq!(mpc.solver_builds(), 1);
+        // One layout with four slots at every step (standing), one with two (the trots).
+        assert_eq!(mpc.solver_builds(), 2);
         assert_eq!(mpc.solver_updates(), scenarios.len() as u64);
     }
+}
+
+/// A walk-like schedule, `phase` steps into a 14-step cycle in which each leg swings for two
+/// steps (starting at steps 0, 3, 8 and 11): the stance-leg counts per step (3 or 4) repeat only
+/// after 14 steps, so every phase needs a different layout.
+fn walk(phase: usize) -> Scenario {
+    let mut s = Scenario::standing(10);
+    for (k, c) in s.contact.iter_mut().enumerate() {
+        let t = (phase + k) % 14;
+        for (leg, start) in [0, 3, 8, 11].into_iter().enumerate() {
+            if (start..start + 2).contains(&t) {
+                c[leg] = false;
+            }
+        }
+    }
+    s.x_ref.iter_mut().for_each(|x| x[9] = 0.3);
+    s
+}
+
+#[test]
+fn many_layouts_build_few_solvers_and_hosted_schedules_solve_exactly() {
+    // Without equilibration, a schedule solved in a layout with spare (empty) slots sees the same
+    // problem as in its own layout, so the plans agree to the solver tolerance.
+    let config = MpcConfig::builder()
+        .equilibrate(false)
+        .tolerance(1e-9)
+        .build()
+        .expect("valid");
+    let mut mpc = ConvexMpc::new(config.clone()).expect("valid");
+    let weight = MASS * G;
+    for cycle in 0..5 {
+        for phase in 0..14 {
+            let scenario = walk(phase);
+            let reused = mpc.solve(&scenario.problem()).expect("solves").clone();
+            assert_feasible(&config, &scenario, &reused, 1e-6);
+            if cycle == 4 {
+                let fresh = solve(config.clone(), &scenario);
+                let diff = max_force_difference(&reused, &fresh);
+                assert!(diff < 1e-5 * weight, "phase {phase}: max |Δf| = {diff} N");
+            }
+        }
+    }
+    // 14 distinct layouts, but only eight packed ones are kept (each in use, so none is
+    // replaced) and the all-legs layout hosts the rest.
+    assert_eq!(mpc.solver_builds(), 9);
+
+    // A trot is first hosted by a walk layout (it has spare slots); once the oldest has gone
+    // unused for 100 solves, it is replaced by the trot's own layout, and only it.
+    let trot = Scenario::trot(10);
+    for i in 0..120 {
+        let plan = mpc.solve(&trot.problem()).expect("solves").clone();
+        assert_feasible(&config, &trot, &plan, 1e-6);
+        if i < 80 {
+            assert_eq!(mpc.solver_builds(), 9, "solve {i}");
+        }
+    }
+    assert_eq!(mpc.solver_builds(), 10);
 }
 
 #[test]

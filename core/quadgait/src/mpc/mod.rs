@@ -38,14 +38,24 @@
 //!
 //! ## Swing legs
 //!
-//! A swing leg keeps its variables and rows (the sparsity pattern never changes) but gets
-//! different numbers: its `B_k` columns are zero (the force acts on nothing) and its five rows
-//! become `0·f ≤ 1`. Its force is then coupled to nothing but its own `r ‖f − 0‖²` term, so the
-//! optimum is `f = 0` exactly, and the rows stay strictly feasible. Forcing `f = 0` by bounds
-//! instead (`f·n ≤ 0` with the pyramid) leaves the interior-point method a feasible set with no
-//! interior and an unbounded set of multipliers; measured on the trot and push benchmarks that
-//! costs one more iteration per solve (6 → 5 nominal, 8.4 → 7.9 push at N = 10). The returned
-//! swing forces are set to exactly `0.0`.
+//! A swing leg's force is zero, so it is not a decision variable at all: each step has one
+//! force *slot* per stance leg, and the QP's layout is the list of slot counts per step (a trot
+//! is two slots at every step: 180 variables and 220 rows at N = 10 instead of 240 and 320).
+//! The KKT system shrinks with it, and the KKT factorisation is most of a solve. The module
+//! `qp` lays a QP out for any slot counts; a layout hosts every schedule with at most that many
+//! stance legs per step, a spare slot being *empty*: zero dynamics coefficients and rows
+//! `0·f ≤ 1`, so its optimum is `f = 0` exactly with the rows strictly feasible. (Forcing
+//! `f = 0` by bounds instead, `f·n ≤ 0` with the pyramid, leaves the interior-point method a
+//! feasible set with no interior: one more iteration per solve, measured.)
+//!
+//! Each layout has its own clarabel solver (a new sparsity pattern needs a new symbolic
+//! factorisation), kept and updated in place: a solve uses its schedule's own layout if kept,
+//! builds it if one of eight places for packed layouts is free or holds a layout unused for 100
+//! solves, and otherwise uses the kept layout with the fewest slots that hosts the schedule (in
+//! the end the all-legs layout, four slots at every step). The gaits' short four-foot windows
+//! make a steady trot meet a handful of layouts (their position in the horizon depends on the
+//! phase at the solve); measured over 10 s at 0.5 m/s from rest, every gait of the table met
+//! 5–10, including the stand it starts from, and then reused them.
 //!
 //! ## Force-free kinematic rows
 //!
@@ -73,13 +83,16 @@
 //!
 //! ## Solver
 //!
-//! The clarabel solver is built once, on the first [`ConvexMpc::solve`], with every leg in stance
-//! (so every entry that can ever be nonzero is stored; clarabel keeps explicit zeros because
-//! `input_sparse_dropzeros` is off); later solves only write new numbers with
-//! `update_P/q/A/b` (presolve is off too, else clarabel refuses updates). clarabel equilibrates
-//! the QP once, on the first problem's numbers, and reapplies that scaling to every update: the
-//! plan then agrees with a freshly built solver's to the solver tolerance (about 1e-4 of the
-//! weight at the default 1e-6), and exactly with equilibration off, which costs one iteration.
+//! Solvers are built on the solves that first need them (above), with every slot of the layout
+//! filled by a stance leg, so that clarabel equilibrates on representative values of every
+//! force column and row (an empty slot's are all zero, which Ruiz scaling can only clamp; the
+//! all-legs layout is built with every leg in stance and then given the real schedule).
+//! clarabel keeps explicit zeros because `input_sparse_dropzeros` is off; later solves only
+//! write new numbers with `update_P/q/A/b` (presolve is off too, else clarabel refuses
+//! updates). clarabel equilibrates a QP once, on the first problem's numbers, and reapplies
+//! that scaling to every update: the plan then agrees with a freshly built solver's to the
+//! solver tolerance (about 1e-3 of the weight at the default 1e-5), and exactly with
+//! equilibration off, which costs one iteration.
 //!
 //! # Example
 //!
@@ -166,7 +179,7 @@ impl Default for MpcConfig {
             r_weight: 1e-6,
             du_weight: 0.0,
             max_iter: 50,
-            tolerance: 1e-6,
+            tolerance: 1e-5,
             force_scale: 400.0,
             equilibrate: true,
         }
@@ -378,7 +391,10 @@ impl MpcConfigBuilder {
     }
 
     /// Absolute and relative duality-gap and feasibility tolerance of the scaled QP, in
-    /// `[1e-12, 1e-2]`; default 1e-6.
+    /// `[1e-12, 1e-2]`; default 1e-5. On the N = 10 push-recovery benchmark a 1e-5 plan stays
+    /// within 0.5 N (0.15 % of the weight) of a 1e-10 solve at every step and needs 6.3
+    /// iterations instead of 7.1 at 1e-6 (the duality gap is what ends the solve; the
+    /// feasibility tolerance alone changes nothing); 1e-4 drifts up to 1.4 N.
     #[must_use]
     pub fn tolerance(mut self, tolerance: f64) -> Self {
         self.config.tolerance = tolerance;
@@ -388,8 +404,7 @@ impl MpcConfigBuilder {
     /// The force unit of the QP's variables [N], in `[1e-3, 1e5]`; default 400 N, which makes
     /// the forces O(1) like the states. On the N = 10 benchmarks 400 N needs fewer interior-point
     /// iterations than 100 N (push 7.9 → 7.1; 250 N and below, or 1600 N, need more). The
-    /// tolerance applies in these units: at 400 N and 1e-6 the plan stays within 0.2 N of a
-    /// tolerance-1e-9 solve over a trot cycle.
+    /// tolerance applies in these units (see [`MpcConfigBuilder::tolerance`]).
     #[must_use]
     pub fn force_scale(mut self, force_scale: f64) -> Self {
         self.config.force_scale = force_scale;
@@ -545,21 +560,57 @@ struct Derived {
     gravity: f64,
 }
 
-/// The convex MPC: owns its QP and its clarabel solver, which is built on the first solve and
-/// updated in place afterwards. One value per robot; nothing is shared between values.
-pub struct ConvexMpc {
-    config: MpcConfig,
-    /// The discretisation at yaw 0; each solve rotates it to its linearisation yaw.
-    zoh_yaw_zero: ZeroOrderHold,
+/// Packed layouts (fewer than four slots at some step) kept at once, besides the one-slot-per-leg
+/// layout: enough for any gait of the table in steady state (module docs); schedules that find
+/// no room are served by a layout with more slots.
+const PACKED_LAYOUTS: usize = 8;
+
+/// A packed layout unused for this many solves (about 3 s at 30 Hz) may be replaced by a new one;
+/// a used one never is, so schedules that cycle through many layouts cannot rebuild every solve.
+const EVICT_AFTER_SOLVES: u64 = 100;
+
+/// One QP layout and its clarabel solver, built on the first problem it served and updated in
+/// place afterwards.
+struct LayoutSolver {
     qp: SparseQp,
-    solver: Option<DefaultSolver<f64>>,
+    solver: DefaultSolver<f64>,
     /// `P` changed since the solver last saw it.
     hessian_dirty: bool,
     /// The contact schedule `P`'s Δu couplings were last written for (`P` depends on it only
     /// when the Δu weight is on).
     hessian_contact: Vec<[bool; 4]>,
+    /// The solve count at its last use.
+    last_used: u64,
+}
+
+impl LayoutSolver {
+    fn is_packed(&self) -> bool {
+        self.qp.layout().slots().iter().any(|&c| c < 4)
+    }
+
+    /// Whether every step has at least `counts[k]` slots.
+    fn hosts(&self, counts: &[usize]) -> bool {
+        self.qp
+            .layout()
+            .slots()
+            .iter()
+            .zip(counts)
+            .all(|(&have, &need)| have >= need)
+    }
+}
+
+/// The convex MPC: owns its QPs and their clarabel solvers. A solve uses the QP laid out for its
+/// schedule's stance-leg count at each step (swing legs have no variables), built on first use
+/// and updated in place afterwards; see [`ConvexMpc::solver_builds`]. One value per robot;
+/// nothing is shared between values.
+pub struct ConvexMpc {
+    config: MpcConfig,
+    /// The discretisation at yaw 0; each solve rotates it to its linearisation yaw.
+    zoh_yaw_zero: ZeroOrderHold,
+    solvers: Vec<LayoutSolver>,
     builds: u32,
     updates: u64,
+    solves: u64,
     solution: MpcSolution,
 }
 
@@ -574,26 +625,21 @@ impl fmt::Debug for ConvexMpc {
 }
 
 impl ConvexMpc {
-    /// Lays out the QP for `config`'s horizon. The solver itself is built on the first solve,
-    /// when the first problem's numbers are known (clarabel equilibrates on them).
+    /// Makes an MPC for `config`. Solvers are built on the solves that first need them, when
+    /// the problem's numbers are known (clarabel equilibrates on them).
     ///
     /// # Errors
     /// [`Error::InvalidConfig`] if `config` is out of range (only possible for a config not made
     /// by [`MpcConfigBuilder::build`], which already checks).
     pub fn new(config: MpcConfig) -> Result<Self> {
         config.validate()?;
-        let mut qp = SparseQp::new(config.horizon, config.du_weight > 0.0);
-        let hessian_contact = vec![[true; 4]; config.horizon];
-        set_hessian(&mut qp, &config, &hessian_contact);
         Ok(Self {
             zoh_yaw_zero: ZeroOrderHold::new(&state_matrix(0.0), config.dt),
             config,
-            qp,
-            solver: None,
-            hessian_dirty: false,
-            hessian_contact,
+            solvers: Vec::new(),
             builds: 0,
             updates: 0,
+            solves: 0,
             solution: MpcSolution::empty(),
         })
     }
@@ -604,8 +650,9 @@ impl ConvexMpc {
         &self.config
     }
 
-    /// How many times the clarabel solver has been built (1 after any number of successful
-    /// solves: the pattern never changes).
+    /// How many clarabel solvers have been built: one per QP layout the schedules needed (one
+    /// for a trot, bound or pace after any number of solves; at most a handful per hundred
+    /// solves for schedules that change their stance-leg counts often).
     #[must_use]
     pub fn solver_builds(&self) -> u32 {
         self.builds
@@ -630,8 +677,10 @@ impl ConvexMpc {
         candidate.r_weight = r_weight;
         candidate.validate()?;
         self.config = candidate;
-        set_hessian(&mut self.qp, &self.config, &self.hessian_contact);
-        self.hessian_dirty = true;
+        for entry in &mut self.solvers {
+            set_hessian(&mut entry.qp, &self.config, &entry.hessian_contact);
+            entry.hessian_dirty = true;
+        }
         Ok(())
     }
 
@@ -651,57 +700,36 @@ impl ConvexMpc {
     pub fn solve(&mut self, problem: &MpcProblem<'_>) -> Result<&MpcSolution> {
         let start = Instant::now();
         let derived = self.check(problem)?;
-        let config = &self.config;
         let zoh = self.zoh_yaw_zero.rotated(problem.yaw);
 
-        let solver = match &mut self.solver {
-            Some(solver) => solver,
-            None => {
-                // The pattern is fixed by `SparseQp` whatever the numbers; build with every leg
-                // in stance so that clarabel equilibrates on representative values of every
-                // force column and row (a swing leg's are all zero, which Ruiz scaling can only
-                // clamp), then write the real schedule below.
-                let all_stance = vec![[true; 4]; config.horizon];
-                fill(&mut self.qp, config, &zoh, problem, &derived, &all_stance);
-                set_hessian(&mut self.qp, config, &all_stance);
-                self.hessian_contact.copy_from_slice(&all_stance);
-                let solver = DefaultSolver::new(
-                    &self.qp.p,
-                    &self.qp.q,
-                    &self.qp.a,
-                    &self.qp.b,
-                    &self.qp.cones,
-                    solver_settings(config),
-                )
-                .map_err(|e| not_solved(format!("setup failed: {e}")))?;
-                self.builds += 1;
-                self.hessian_dirty = false;
-                self.solver.insert(solver)
-            }
-        };
-
+        self.solves += 1;
+        let index = self.layout_for(problem, &zoh, &derived)?;
+        let config = &self.config;
+        let entry = &mut self.solvers[index];
+        entry.last_used = self.solves;
         fill(
-            &mut self.qp,
+            &mut entry.qp,
             config,
             &zoh,
             problem,
             &derived,
             problem.contact,
         );
-        if config.du_weight > 0.0 && self.hessian_contact != problem.contact {
-            set_hessian(&mut self.qp, config, problem.contact);
-            self.hessian_contact.copy_from_slice(problem.contact);
-            self.hessian_dirty = true;
+        if config.du_weight > 0.0 && entry.hessian_contact != problem.contact {
+            set_hessian(&mut entry.qp, config, problem.contact);
+            entry.hessian_contact.copy_from_slice(problem.contact);
+            entry.hessian_dirty = true;
         }
         let rejected =
             |e: clarabel::solver::DataUpdateError| not_solved(format!("update rejected: {e}"));
-        if self.hessian_dirty {
-            solver.update_P(&self.qp.p.nzval).map_err(rejected)?;
-            self.hessian_dirty = false;
+        let solver = &mut entry.solver;
+        if entry.hessian_dirty {
+            solver.update_P(&entry.qp.p.nzval).map_err(rejected)?;
+            entry.hessian_dirty = false;
         }
-        solver.update_q(&self.qp.q).map_err(rejected)?;
-        solver.update_A(&self.qp.a.nzval).map_err(rejected)?;
-        solver.update_b(&self.qp.b).map_err(rejected)?;
+        solver.update_q(&entry.qp.q).map_err(rejected)?;
+        solver.update_A(&entry.qp.a.nzval).map_err(rejected)?;
+        solver.update_b(&entry.qp.b).map_err(rejected)?;
         self.updates += 1;
 
         solver.solve();
@@ -725,7 +753,7 @@ impl ConvexMpc {
 
         extract(
             &mut self.solution,
-            &self.qp,
+            &entry.qp,
             config,
             problem,
             &derived,
@@ -737,6 +765,106 @@ impl ConvexMpc {
         self.solution.iterations = result.iterations;
         self.solution.solve_time_s = start.elapsed().as_secs_f64();
         Ok(&self.solution)
+    }
+
+    /// The index in `self.solvers` of the solver for `problem`'s schedule, building one if
+    /// needed: the layout with exactly the schedule's stance-leg count at each step if it is kept
+    /// or there is room for it (a free place, or a packed layout unused for
+    /// [`EVICT_AFTER_SOLVES`]), else the kept layout with the fewest slots that hosts the
+    /// schedule, else the one-slot-per-leg layout (the only one with the Δu cost on).
+    fn layout_for(
+        &mut self,
+        problem: &MpcProblem<'_>,
+        zoh: &ZeroOrderHold,
+        derived: &Derived,
+    ) -> Result<usize> {
+        let n = self.config.horizon;
+        let full = vec![4; n];
+        let counts: Vec<usize> = if self.config.du_weight > 0.0 {
+            full.clone()
+        } else {
+            problem
+                .contact
+                .iter()
+                .map(|stance| stance.iter().filter(|&&down| down).count())
+                .collect()
+        };
+        if let Some(i) = self
+            .solvers
+            .iter()
+            .position(|e| e.qp.layout().slots() == counts.as_slice())
+        {
+            return Ok(i);
+        }
+        let packed = self.solvers.iter().filter(|e| e.is_packed()).count();
+        let stale = self
+            .solvers
+            .iter()
+            .position(|e| e.is_packed() && self.solves - e.last_used >= EVICT_AFTER_SOLVES);
+        if counts != full && (packed < PACKED_LAYOUTS || stale.is_some()) {
+            // Built on this problem, whose stance legs fill every slot.
+            let entry = self.build(&counts, problem, problem.contact, zoh, derived)?;
+            return Ok(match stale.filter(|_| packed >= PACKED_LAYOUTS) {
+                Some(i) => {
+                    self.solvers[i] = entry;
+                    i
+                }
+                None => {
+                    self.solvers.push(entry);
+                    self.solvers.len() - 1
+                }
+            });
+        }
+        let host = self
+            .solvers
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.hosts(&counts))
+            .min_by_key(|(_, e)| e.qp.layout().slots().iter().sum::<usize>())
+            .map(|(i, _)| i);
+        if let Some(i) = host {
+            return Ok(i);
+        }
+        // Built with every leg in stance, so that clarabel equilibrates on representative values
+        // of every force column and row (an empty slot's are all zero, which Ruiz scaling can
+        // only clamp); the real schedule is written afterwards.
+        let all_stance = vec![[true; 4]; n];
+        let entry = self.build(&full, problem, &all_stance, zoh, derived)?;
+        self.solvers.push(entry);
+        Ok(self.solvers.len() - 1)
+    }
+
+    /// A solver for the layout with `slots` slots per step, equilibrated on `problem`'s numbers
+    /// with schedule `contact` (which must fit the layout).
+    fn build(
+        &mut self,
+        slots: &[usize],
+        problem: &MpcProblem<'_>,
+        contact: &[[bool; 4]],
+        zoh: &ZeroOrderHold,
+        derived: &Derived,
+    ) -> Result<LayoutSolver> {
+        let config = &self.config;
+        let mut qp = SparseQp::new(slots, config.du_weight > 0.0);
+        fill(&mut qp, config, zoh, problem, derived, contact);
+        set_hessian(&mut qp, config, contact);
+        let solver = DefaultSolver::new(
+            &qp.p,
+            &qp.q,
+            &qp.a,
+            &qp.b,
+            &qp.cones,
+            solver_settings(config),
+        )
+        .map_err(|e| not_solved(format!("setup failed: {e}")))?;
+        self.builds += 1;
+        Ok(LayoutSolver {
+            qp,
+            solver,
+            hessian_dirty: false,
+            hessian_contact: contact.to_vec(),
+            last_used: self.solves,
+        })
     }
 
     /// Validates `problem` and derives the unit normals, tangents and world inverse inertia.
@@ -916,7 +1044,7 @@ fn fill(
     derived: &Derived,
     contact: &[[bool; 4]],
 ) {
-    let layout = qp.layout();
+    let layout = qp.layout().clone();
     let s = config.force_scale;
     let a_d = zoh.a_d.fixed_view::<NX, NX>(0, 0);
     let t = force_free_transform(zoh, config.dt);
@@ -959,32 +1087,63 @@ fn fill(
         let b = input_matrix(problem.mass, &derived.inertia_world_inv, feet, *stance);
         // Only the force rows are stored, where `T B_d = B_d = Γ_FF B_F` (B's K rows are zero).
         let b_f = gamma_ff * b.fixed_rows::<{ NX - IDX_OMEGA }>(IDX_OMEGA);
-        qp.set_input_matrix(k, |i, j| -s * b_f[(i - IDX_OMEGA, j)]);
-        for (leg, leg_rows) in rows.iter().enumerate() {
-            let row = layout.friction_row(k, leg);
-            if stance[leg] {
-                qp.set_friction_rows(k, leg, leg_rows);
-                qp.b[row..row + ROWS_PER_LEG - 1].fill(0.0);
-                qp.b[row + ROWS_PER_LEG - 1] = config.f_max / s;
-            } else {
-                // Swing: the rows become `0 ≤ 1`, always strictly satisfied (module docs).
-                qp.set_friction_rows(k, leg, &[[0.0; 3]; ROWS_PER_LEG]);
-                qp.b[row..row + ROWS_PER_LEG].fill(1.0);
+        let f_bar = static_distribution(-g * problem.mass, *stance, &problem.normal);
+        let count = layout.slots()[k];
+        for (slot, leg) in slot_legs(*stance, count).into_iter().enumerate() {
+            let Some(leg) = leg else {
+                if slot < count {
+                    // An empty slot: no dynamics, rows `0 ≤ 1` (always strictly satisfied), no
+                    // linear cost, so its optimum is exactly zero (module docs).
+                    qp.set_input_matrix(k, slot, |_, _| 0.0);
+                    qp.set_friction_rows(k, slot, &[[0.0; 3]; ROWS_PER_LEG]);
+                    let row = layout.friction_row(k, slot);
+                    qp.b[row..row + ROWS_PER_LEG].fill(1.0);
+                    let col = layout.input_col(k, slot);
+                    qp.q[col..col + 3].fill(0.0);
+                }
+                continue;
+            };
+            qp.set_input_matrix(k, slot, |i, j| -s * b_f[(i - IDX_OMEGA, 3 * leg + j)]);
+            qp.set_friction_rows(k, slot, &rows[leg]);
+            let row = layout.friction_row(k, slot);
+            qp.b[row..row + ROWS_PER_LEG - 1].fill(0.0);
+            qp.b[row + ROWS_PER_LEG - 1] = config.f_max / s;
+            // Cost: −2 r s² ū for the input.
+            let col = layout.input_col(k, slot);
+            for (c, &f) in f_bar[leg].iter().enumerate() {
+                qp.q[col + c] = -2.0 * input_weight * f / s;
             }
         }
 
-        // Cost: −2 Q (x_ref − offset) for the state, −2 r s² ū for the input.
+        // Cost: −2 Q (x_ref − offset) for the state.
         let d = reference_offset(&problem.x_ref[k], &offset);
         let col = layout.state_col(k + 1);
         for j in 0..NX {
             qp.q[col + j] = -2.0 * weights[j] * d[j];
         }
-        let f_bar = static_distribution(-g * problem.mass, *stance, &problem.normal);
-        let col = layout.input_col(k);
-        for (j, &f) in f_bar.as_flattened().iter().enumerate() {
-            qp.q[col + j] = -2.0 * input_weight * f / s;
+    }
+}
+
+/// The leg whose force fills each of a step's `slots` slots (`None`: an empty slot, or beyond
+/// `slots`), for the stance flags `stance`. With four slots, slot `i` is leg `i` (the Δu cost
+/// pairs slot `i` across steps); with fewer, the stance legs fill the first slots in leg order.
+fn slot_legs(stance: [bool; 4], slots: usize) -> [Option<usize>; 4] {
+    let mut legs = [None; 4];
+    if slots == 4 {
+        for (leg, &down) in stance.iter().enumerate() {
+            legs[leg] = down.then_some(leg);
+        }
+    } else {
+        debug_assert!(
+            stance.iter().filter(|&&d| d).count() <= slots,
+            "layout too small"
+        );
+        let down = (0..4).filter(|&leg| stance[leg]);
+        for (slot, leg) in down.take(slots).enumerate() {
+            legs[slot] = Some(leg);
         }
     }
+    legs
 }
 
 /// Reads the plan out of clarabel's primal `x`, duals `z` and slacks `slack`.
@@ -1009,17 +1168,15 @@ fn extract(
     let mut previous: Option<([[f64; 3]; 4], [bool; 4])> = None;
     for k in 0..config.horizon {
         let stance = problem.contact[k];
-        let col = layout.input_col(k);
         let mut forces = [[0.0; 3]; 4];
-        for (leg, force) in forces.iter_mut().enumerate() {
-            if !stance[leg] {
-                // The swing force's optimum is exactly 0 (module docs); drop the roundoff.
-                continue;
+        // A swing leg's force is exactly 0 (no variable, or an empty slot's exact optimum).
+        for (slot, leg) in slot_legs(stance, layout.slots()[k]).into_iter().enumerate() {
+            let Some(leg) = leg else { continue };
+            let col = layout.input_col(k, slot);
+            for (c, f) in forces[leg].iter_mut().enumerate() {
+                *f = s * x[col + c];
             }
-            for (c, f) in force.iter_mut().enumerate() {
-                *f = s * x[col + 3 * leg + c];
-            }
-            let row = layout.friction_row(k, leg);
+            let row = layout.friction_row(k, slot);
             active += (row..row + ROWS_PER_LEG)
                 .filter(|&i| z[i] > slack[i])
                 .count() as u32;

@@ -1,22 +1,31 @@
-//! The sparse QP of the convex MPC: its fixed sparsity pattern and in-place value updates.
+//! The sparse QP of the convex MPC: its sparsity pattern (fixed per slot layout) and in-place
+//! value updates.
+//!
+//! Each step `k` has `c_k ≤ 4` force *slots*; a stance leg's force occupies one slot, a swing
+//! leg's occupies none (its force is zero and not a decision variable). A layout with fewer slots
+//! is a smaller KKT system: a trot with two slots per step drops a third of the rows and columns
+//! of the all-legs layout. A layout hosts any schedule with at most `c_k` stance legs at every
+//! step; a slot no stance leg fills is *empty*: zero dynamics coefficients and rows `0·u ≤ 1`,
+//! so its optimum is exactly zero and its rows stay strictly feasible.
 //!
 //! Decision variables (clarabel's `x`), in this order:
 //!
 //! - `z_1 … z_N`: the 12 physical states of steps 1..=N as offsets from the current pose
 //!   (module `mpc` docs), 12 each;
-//! - `u_0 … u_{N−1}`: the 12 foot forces of steps 0..N as multiples of the force scale, 12 each.
+//! - `u_0 … u_{N−1}`: the slots' forces of steps 0..N as multiples of the force scale, `3 c_k`
+//!   each.
 //!
 //! Constraints (clarabel's `A x + s = b`):
 //!
 //! - rows `12k .. 12k+12` (zero cone): the step-`k` dynamics `T z_{k+1} − T Ā z_k − s T B̄_k u_k
 //!   = rhs_k`, premultiplied by the invertible `T` of the `mpc` module docs so that the
 //!   orientation and position rows hold no force terms (the ω and velocity rows are unchanged);
-//! - then, for each step `k` and leg `i`, five rows (nonnegative cone, `a·u ≤ b`): the four
+//! - then, for each step `k` and slot, five rows (nonnegative cone, `a·u ≤ b`): the four
 //!   pyramid faces `(±t_j − μ n)·u ≤ 0` (which with μ > 0 imply `n·u ≥ 0`) and
-//!   `n·u ≤ f_max/s`; a swing leg's rows read `0·u ≤ 1`.
+//!   `n·u ≤ f_max/s`; an empty slot's rows read `0·u ≤ 1`.
 //!
 //! Every entry that can ever be nonzero is stored, zeros included, so the pattern never changes
-//! and clarabel's `update_P/update_A` accept new values.
+//! for a layout and clarabel's `update_P/update_A` accept new values.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::SupportedConeT;
@@ -32,9 +41,6 @@ pub(super) const ROWS_PER_LEG: usize = 5;
 /// The first dynamics row that holds forces (ω, then ṗ); the rows above (Θ, p) hold none after
 /// the transformation by `T`.
 pub(super) const FIRST_FORCE_ROW: usize = IDX_OMEGA;
-/// Inequality rows per step.
-const ROWS_PER_STEP: usize = 4 * ROWS_PER_LEG;
-
 /// Collects `(row, col)` entries and turns them into a CSC pattern.
 struct PatternBuilder {
     nrows: usize,
@@ -88,7 +94,7 @@ impl PatternBuilder {
 
 /// The QP data in clarabel's form, with index maps for writing values in place.
 pub(super) struct SparseQp {
-    horizon: usize,
+    layout: Layout,
     /// Upper triangle of the cost Hessian.
     pub(super) p: CscMatrix<f64>,
     /// Linear cost.
@@ -102,7 +108,8 @@ pub(super) struct SparseQp {
     /// Entries `(i, j)` of the 12 × 12 physical blocks of `A_d`, `T` and `T A_d` that can be
     /// nonzero (one pattern covers all three).
     state_pattern: Vec<(usize, usize)>,
-    /// Entries `(i, j)` of the force rows (ω, ṗ) of `B_d` that can be nonzero.
+    /// Entries `(i, j)` of one slot's force rows (ω, ṗ) of `B_d` that can be nonzero, `j < 3`
+    /// (every leg's columns have the same structure).
     input_pattern: Vec<(usize, usize)>,
     p_state_diag: Vec<usize>,
     p_input_diag: Vec<usize>,
@@ -113,25 +120,36 @@ pub(super) struct SparseQp {
     /// `−T Ā` entries (coefficients of `z_k`), `(N − 1) × state_pattern.len()` (step 0's
     /// `T Ā z_0` is data).
     a_state: Vec<usize>,
-    /// `−s B̄_k` entries, `N × input_pattern.len()`.
+    /// `−s B̄_k` entries, `input_pattern.len()` per slot, slots in order.
     a_input: Vec<usize>,
-    /// Friction rows, `N × 4 × ROWS_PER_LEG × 3`.
+    /// Friction rows, `ROWS_PER_LEG × 3` per slot, slots in order.
     a_friction: Vec<usize>,
 }
 
 impl SparseQp {
-    /// Lays out the QP for `horizon` steps; `with_input_rate` adds the Δu couplings to `P`.
-    pub(super) fn new(horizon: usize, with_input_rate: bool) -> Self {
-        let n_var = horizon * (NX + NU);
+    /// Lays out the QP for `slots[k]` force slots at step `k` (each at most 4);
+    /// `with_input_rate` adds the Δu couplings to `P`, which pair slot `j` of step `k` with
+    /// slot `j` of step `k + 1` and so need four slots at every step (slot = leg).
+    pub(super) fn new(slots: &[usize], with_input_rate: bool) -> Self {
+        assert!(
+            slots.iter().all(|&c| c <= 4),
+            "at most four force slots per step"
+        );
+        assert!(
+            !with_input_rate || slots.iter().all(|&c| c == 4),
+            "the Δu cost needs one slot per leg"
+        );
+        let layout = Layout::new(slots);
+        let horizon = slots.len();
+        let n_inputs = 3 * slots.iter().sum::<usize>();
+        let n_var = horizon * NX + n_inputs;
         let n_eq = horizon * NX;
-        let n_ineq = horizon * ROWS_PER_STEP;
+        let n_ineq = ROWS_PER_LEG * slots.iter().sum::<usize>();
 
         // P: diagonal, plus −w on (u_k[j], u_{k+1}[j]) for the Δu cost (upper triangle only).
         let mut p = PatternBuilder::new(n_var, n_var);
         let p_state_diag = (0..horizon * NX).map(|i| p.push(i, i)).collect();
-        let p_input_diag = (0..horizon * NU)
-            .map(|i| p.push(n_eq + i, n_eq + i))
-            .collect();
+        let p_input_diag = (0..n_inputs).map(|i| p.push(n_eq + i, n_eq + i)).collect();
         let p_input_offdiag = if with_input_rate {
             (0..horizon.saturating_sub(1) * NU)
                 .map(|i| p.push(n_eq + i, n_eq + i + NU))
@@ -155,17 +173,16 @@ impl SparseQp {
             .filter(|&(i, j)| s_a[i][j])
             .collect();
         let input_pattern: Vec<(usize, usize)> = (FIRST_FORCE_ROW..NX)
-            .flat_map(|i| (0..NU).map(move |j| (i, j)))
+            .flat_map(|i| (0..3).map(move |j| (i, j)))
             .filter(|&(i, j)| s_b[i][j])
             .collect();
 
-        let layout = Layout { horizon };
         let mut a = PatternBuilder::new(n_eq + n_ineq, n_var);
         let mut a_next = Vec::new();
         let mut a_state = Vec::new();
         let mut a_input = Vec::new();
         let mut a_friction = Vec::new();
-        for k in 0..horizon {
+        for (k, &count) in slots.iter().enumerate() {
             let row = layout.dynamics_row(k);
             let next = layout.state_col(k + 1);
             a_next.extend(
@@ -177,13 +194,13 @@ impl SparseQp {
                 let col = layout.state_col(k);
                 a_state.extend(state_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
             }
-            let col = layout.input_col(k);
-            a_input.extend(input_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
-            for leg in 0..4 {
-                let row = layout.friction_row(k, leg);
+            for slot in 0..count {
+                let col = layout.input_col(k, slot);
+                a_input.extend(input_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
+                let friction = layout.friction_row(k, slot);
                 for r in 0..ROWS_PER_LEG {
                     for c in 0..3 {
-                        a_friction.push(a.push(row + r, col + 3 * leg + c));
+                        a_friction.push(a.push(friction + r, col + c));
                     }
                 }
             }
@@ -193,7 +210,7 @@ impl SparseQp {
             |slots: Vec<usize>| -> Vec<usize> { slots.into_iter().map(|s| a_map[s]).collect() };
 
         Self {
-            horizon,
+            layout,
             p,
             q: vec![0.0; n_var],
             a,
@@ -215,17 +232,15 @@ impl SparseQp {
     }
 
     /// Index arithmetic of this QP.
-    pub(super) fn layout(&self) -> Layout {
-        Layout {
-            horizon: self.horizon,
-        }
+    pub(super) fn layout(&self) -> &Layout {
+        &self.layout
     }
 
     /// Writes the cost Hessian: `2 w_j` on the state diagonal, `2 r` on the input diagonal and,
     /// for each leg in stance at both `k` and `k + 1`, the Δu Laplacian `2 d [1 −1; −1 1]`
-    /// (weights in scaled units). Touchdown and lift-off are not penalised: the force of a leg
-    /// that lands or lifts must jump, and penalising the jump would only make the plan unload
-    /// the leg early.
+    /// (weights in scaled units; the Δu couplings exist only in the one-slot-per-leg layout).
+    /// Touchdown and lift-off are not penalised: the force of a leg that lands or lifts must
+    /// jump, and penalising the jump would only make the plan unload the leg early.
     pub(super) fn set_hessian(
         &mut self,
         state_weights: &[f64; NX],
@@ -271,26 +286,33 @@ impl SparseQp {
         }
     }
 
-    /// Writes the input coefficients of step `k`'s force rows: `b_d(i, j)` gives `−s T B̄_k`
-    /// (which equals `−s B̄_k` in those rows).
-    pub(super) fn set_input_matrix(&mut self, k: usize, b_d: impl Fn(usize, usize) -> f64) {
+    /// Writes the input coefficients of slot `slot` of step `k` in the force rows: `b_d(i, j)`
+    /// (`j < 3`) gives `−s T B̄_k` (which equals `−s B̄_k` in those rows).
+    pub(super) fn set_input_matrix(
+        &mut self,
+        k: usize,
+        slot: usize,
+        b_d: impl Fn(usize, usize) -> f64,
+    ) {
         let len = self.input_pattern.len();
-        let slots = &self.a_input[k * len..(k + 1) * len];
+        let start = self.layout.slot_index(k, slot) * len;
+        let slots = &self.a_input[start..start + len];
         for (&nz, &(i, j)) in slots.iter().zip(&self.input_pattern) {
             self.a.nzval[nz] = b_d(i, j);
         }
     }
 
-    /// Writes the five constraint rows (coefficients of the leg's scaled force) of leg `leg` at
-    /// step `k`.
+    /// Writes the five constraint rows (coefficients of the slot's scaled force) of slot `slot`
+    /// at step `k`.
     pub(super) fn set_friction_rows(
         &mut self,
         k: usize,
-        leg: usize,
+        slot: usize,
         rows: &[[f64; 3]; ROWS_PER_LEG],
     ) {
-        let start = (k * 4 + leg) * ROWS_PER_LEG * 3;
-        let slots = &self.a_friction[start..start + ROWS_PER_LEG * 3];
+        let len = ROWS_PER_LEG * 3;
+        let start = self.layout.slot_index(k, slot) * len;
+        let slots = &self.a_friction[start..start + len];
         for (&nz, &v) in slots.iter().zip(rows.as_flattened()) {
             self.a.nzval[nz] = v;
         }
@@ -298,30 +320,63 @@ impl SparseQp {
 }
 
 /// Index arithmetic: where each step's variables and rows live.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub(super) struct Layout {
-    horizon: usize,
+    /// Force slots per step.
+    slots: Vec<usize>,
+    /// Slots before step `k` (`N + 1` entries).
+    slots_before: Vec<usize>,
 }
 
 impl Layout {
+    fn new(slots: &[usize]) -> Self {
+        let mut slots_before = Vec::with_capacity(slots.len() + 1);
+        let mut total = 0;
+        slots_before.push(0);
+        for &c in slots {
+            total += c;
+            slots_before.push(total);
+        }
+        Self {
+            slots: slots.to_vec(),
+            slots_before,
+        }
+    }
+
+    /// Steps in the horizon.
+    pub(super) fn horizon(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Force slots per step.
+    pub(super) fn slots(&self) -> &[usize] {
+        &self.slots
+    }
+
+    /// Position of slot `slot` of step `k` among all slots.
+    fn slot_index(&self, k: usize, slot: usize) -> usize {
+        debug_assert!(slot < self.slots[k]);
+        self.slots_before[k] + slot
+    }
+
     /// First column of the state `z_k`, `k` in `1..=N`.
-    pub(super) fn state_col(self, k: usize) -> usize {
+    pub(super) fn state_col(&self, k: usize) -> usize {
         (k - 1) * NX
     }
 
-    /// First column of the input `u_k`, `k` in `0..N`.
-    pub(super) fn input_col(self, k: usize) -> usize {
-        self.horizon * NX + k * NU
+    /// First of the three columns of slot `slot`'s force at step `k`, `k` in `0..N`.
+    pub(super) fn input_col(&self, k: usize, slot: usize) -> usize {
+        self.horizon() * NX + 3 * self.slot_index(k, slot)
     }
 
     /// First row of the dynamics `z_{k+1} = …`, `k` in `0..N`.
-    pub(super) fn dynamics_row(self, k: usize) -> usize {
+    pub(super) fn dynamics_row(&self, k: usize) -> usize {
         k * NX
     }
 
-    /// First of the five constraint rows of leg `leg` at step `k`.
-    pub(super) fn friction_row(self, k: usize, leg: usize) -> usize {
-        self.horizon * NX + k * ROWS_PER_STEP + leg * ROWS_PER_LEG
+    /// First of the five constraint rows of slot `slot` at step `k`.
+    pub(super) fn friction_row(&self, k: usize, slot: usize) -> usize {
+        self.horizon() * NX + ROWS_PER_LEG * self.slot_index(k, slot)
     }
 }
 
@@ -333,14 +388,14 @@ mod tests {
     #[test]
     fn pattern_is_valid_csc_with_expected_counts() {
         for (n, rate) in [(1, false), (10, false), (16, true)] {
-            let qp = SparseQp::new(n, rate);
+            let qp = SparseQp::new(&vec![4; n], rate);
             assert!(qp.a.check_format().is_ok());
             assert!(qp.p.check_format().is_ok());
             assert!(qp.p.is_triu());
             assert_eq!(qp.a.n, n * 24);
             assert_eq!(qp.a.m, n * 12 + n * 20);
-            // ω rows dense (3 × 12), ṗ rows one entry per leg (3 × 4).
-            assert_eq!(qp.input_pattern.len(), 48);
+            // Per slot: ω rows dense (3 × 3), ṗ rows one entry each (3).
+            assert_eq!(qp.input_pattern.len(), 12);
             // Identity, R_zᵀ(ψ) dt (5 entries), dt on p ← ṗ (3).
             assert_eq!(qp.state_pattern.len(), 20);
             let nnz = n * (20 + 48 + 60) + (n - 1) * 20;
@@ -351,8 +406,24 @@ mod tests {
     }
 
     #[test]
+    fn fewer_slots_make_a_smaller_system() {
+        let qp = SparseQp::new(&[2, 0, 3], false);
+        assert!(qp.a.check_format().is_ok());
+        assert!(qp.p.check_format().is_ok());
+        // 36 state columns, then 3 per slot; 36 dynamics rows, then 5 per slot.
+        assert_eq!(qp.a.n, 36 + 3 * 5);
+        assert_eq!(qp.a.m, 36 + ROWS_PER_LEG * 5);
+        assert_eq!(qp.a.nnz(), 3 * 20 + 2 * 20 + 5 * (12 + 15));
+        let layout = qp.layout();
+        assert_eq!(layout.input_col(0, 1), 36 + 3);
+        assert_eq!(layout.input_col(2, 0), 36 + 6);
+        assert_eq!(layout.friction_row(2, 2), 36 + ROWS_PER_LEG * 4);
+        assert_eq!(layout.slots(), &[2, 0, 3]);
+    }
+
+    #[test]
     fn input_rate_couples_only_legs_in_stance_at_both_steps() {
-        let mut qp = SparseQp::new(3, true);
+        let mut qp = SparseQp::new(&[4; 3], true);
         // FL stands throughout; FR lifts off after step 0.
         let contact = [
             [true, true, false, false],
@@ -369,9 +440,9 @@ mod tests {
         };
         let layout = qp.layout();
         let (u0, u1, u2) = (
-            layout.input_col(0),
-            layout.input_col(1),
-            layout.input_col(2),
+            layout.input_col(0, 0),
+            layout.input_col(1, 0),
+            layout.input_col(2, 0),
         );
         // FL x: coupled 0–1 and 1–2, so its diagonal at step 1 has two neighbours.
         assert_eq!(entry(u0, u1), -4.0);
