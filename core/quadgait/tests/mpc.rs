@@ -206,7 +206,10 @@ fn higher_reference_pushes_harder() {
 fn default_tolerance_plans_stay_close_to_tight_solves() {
     // Over a trot cycle of push-recovery problems (the benchmark's), the default tolerance's
     // plan is within 1 N of a tolerance-1e-10 solve at every step of the horizon.
-    let tight = MpcConfig::builder().tolerance(1e-10).build().expect("valid");
+    let tight = MpcConfig::builder()
+        .tolerance(1e-10)
+        .build()
+        .expect("valid");
     for shift in 0..10 {
         let mut scenario = Scenario::push(10);
         scenario.contact.rotate_left(shift);
