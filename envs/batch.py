@@ -27,7 +27,14 @@ from numpy.typing import NDArray
 from envs import _core
 from envs.controller import link_inertials
 from envs.errors import ConfigError
-from envs.robot_model import FALL_GEOM_NAMES, HOME_BASE_HEIGHT, build_model, sensor_slices
+from envs.robot_model import (
+    DEFAULT_OPTIONS,
+    FALL_GEOM_NAMES,
+    HOME_BASE_HEIGHT,
+    SimOptions,
+    build_model,
+    sensor_slices,
+)
 from envs.sim import FALL_TILT_DEG
 from envs.terrain import Course, FlatSegment, Terrain, random_course
 
@@ -94,9 +101,9 @@ class _PooledTerrain:
         return "\n".join([body, *parked])
 
 
-def batch_model(terrain: Terrain) -> mujoco.MjModel:
+def batch_model(terrain: Terrain, options: SimOptions = DEFAULT_OPTIONS) -> mujoco.MjModel:
     """The robot on ``terrain`` with the batch layout (box pool, heights copied in)."""
-    model = build_model(_PooledTerrain(terrain))
+    model = build_model(_PooledTerrain(terrain), options=options)
     terrain.write_hfield(model)
     return model
 
@@ -107,16 +114,25 @@ class BatchSim:
     Args:
         num_envs: N ≥ 1.
         nthread: physics threads (0: every core).
+        options: physics options; their timestep is also the controller's step.
         controller_kwargs: passed to ``envs._core.BatchController`` (``mpc_hz``, ``reference``,
             ``stagger``…).
     """
 
-    def __init__(self, num_envs: int, *, nthread: int = 0, **controller_kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        *,
+        nthread: int = 0,
+        options: SimOptions = DEFAULT_OPTIONS,
+        **controller_kwargs: Any,
+    ) -> None:
         if num_envs < 1:
             raise ConfigError(f"num_envs must be ≥ 1, got {num_envs}")
         self.num_envs = num_envs
+        self.options = options
         self.terrains: list[Terrain] = [flat_course() for _ in range(num_envs)]
-        self.models: list[mujoco.MjModel] = [batch_model(t) for t in self.terrains]
+        self.models: list[mujoco.MjModel] = [batch_model(t, options) for t in self.terrains]
         template = self.models[0]
         self.batch = mujoco.batch.Batch(template, num_envs, nthread=nthread, persistent=True)
         self.batch.set_models(self.models)
@@ -147,7 +163,7 @@ class BatchSim:
         controller."""
         if terrain is not self.terrains[i]:
             self.terrains[i] = terrain
-            self.models[i] = batch_model(terrain)
+            self.models[i] = batch_model(terrain, self.options)
             self.batch.set_models(self.models)
         self.batch.reset(ids=[i], keyframe=self.key, stage=mujoco.mjtStage.mjSTAGE_NONE)
         feet_x = np.array([0.27, 0.27, -0.33, -0.33]) + x0

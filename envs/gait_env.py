@@ -55,6 +55,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from envs.batch import COURSE_X_MAX, BatchSim, batch_course, course_seed
 from envs.controller import GAIT_SPEEDS
 from envs.errors import ConfigError, ShapeError
+from envs.robot_model import SimOptions
 from envs.sim import NOMINAL_HEIGHT
 
 JOULE_COEFFICIENT = 0.01
@@ -88,6 +89,10 @@ class GaitEnvConfig:
     start_gait: str = "trot"
     mpc_hz: float = 30.0
     reference: str = "terrain_aware"
+    sim_dt: float = 0.002
+    """Physics step [s], also the controller's (one controller step per physics step). 0.004
+    halves the physics cost per simulated second; see the README's environment throughput for
+    what it changes."""
 
     def __post_init__(self) -> None:
         if len(self.gaits) < 2 or any(g not in GAIT_SPEEDS for g in self.gaits):
@@ -108,6 +113,11 @@ class GaitEnvConfig:
             raise ConfigError(f"split must be 'train' or 'eval', got {self.split!r}")
         if not self.strip or any(not (0.0 < d <= 5.0) for d in self.strip):
             raise ConfigError(f"strip distances must be in (0, 5] m, got {self.strip!r}")
+        self.sim_options()  # checks sim_dt (range, and the contact time constant ≥ 2 sim_dt)
+
+    def sim_options(self) -> SimOptions:
+        """The physics options: the defaults with :attr:`sim_dt` as the timestep."""
+        return SimOptions(timestep=self.sim_dt)
 
     @property
     def obs_size(self) -> int:
@@ -163,7 +173,13 @@ class GaitVecEnv(VecEnv):
     ) -> None:
         self.config = config or GaitEnvConfig()
         cfg = self.config
-        self.sim = BatchSim(num_envs, nthread=nthread, mpc_hz=cfg.mpc_hz, reference=cfg.reference)
+        self.sim = BatchSim(
+            num_envs,
+            nthread=nthread,
+            options=cfg.sim_options(),
+            mpc_hz=cfg.mpc_hz,
+            reference=cfg.reference,
+        )
         self.substeps = round(cfg.decision_s / self.sim.dt)
         if abs(self.substeps * self.sim.dt - cfg.decision_s) > 1e-9:
             raise ConfigError(

@@ -15,7 +15,14 @@ from numpy.typing import NDArray
 
 from envs import LEG_NAMES
 from envs.controller import make_controller
-from envs.robot_model import FALL_GEOM_NAMES, MassModel, build_model, sensor_slices
+from envs.robot_model import (
+    DEFAULT_OPTIONS,
+    FALL_GEOM_NAMES,
+    MassModel,
+    SimOptions,
+    build_model,
+    sensor_slices,
+)
 from envs.scene import place_robot
 from envs.terrain import Terrain
 
@@ -92,7 +99,8 @@ class Sim:
     """The robot on ``ground`` (None: an unbounded plane) under the Rust controller.
 
     ``lift`` raises the torso above the standing pose [m] (feet ``lift`` above the ground), and
-    ``roll_deg``/``pitch_deg`` tilt it, for drops. Controller keyword arguments go to
+    ``roll_deg``/``pitch_deg`` tilt it, for drops. ``options`` are the physics options (its
+    timestep is also the controller's). Controller keyword arguments go to
     :func:`envs.controller.make_controller`.
     """
 
@@ -106,11 +114,12 @@ class Sim:
         roll_deg: float = 0.0,
         pitch_deg: float = 0.0,
         mass_model: MassModel = "published",
+        options: SimOptions = DEFAULT_OPTIONS,
         log_every: int = 5,
         **controller_kwargs: Any,
     ) -> None:
         self.ground = ground
-        self.model = build_model(ground, mass_model=mass_model)
+        self.model = build_model(ground, mass_model=mass_model, options=options)
         self.data = mujoco.MjData(self.model)
         place_robot(self.model, self.data, ground, x0)
         if lift or roll_deg or pitch_deg:

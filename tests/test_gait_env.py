@@ -92,6 +92,23 @@ def test_the_vec_env_steps_logs_reward_terms_and_autoresets() -> None:
     env.close()
 
 
+def test_the_physics_step_is_configurable_and_checked() -> None:
+    # 4 ms: half the physics cost per simulated second; the decision period must fit it.
+    env = GaitVecEnv(2, make_config(sim_dt=0.004, decision_s=0.24, level=0.0), nthread=1)
+    assert env.sim.dt == 0.004 and env.substeps == 60
+    assert all(m.opt.timestep == 0.004 for m in env.sim.models)
+    env.reset()
+    for _ in range(4):
+        _, rewards, dones, infos = env.step(np.array([0, 1]))
+        assert np.isfinite(rewards).all() and not dones.any()
+    assert all(info["reward_terms"]["progress"] > 0.0 for info in infos)
+    env.close()
+    with pytest.raises(ConfigError, match="decision_s"):
+        GaitVecEnv(1, make_config(sim_dt=0.004), nthread=1)  # 0.25 s is 62.5 steps
+    with pytest.raises(ConfigError, match="timeconst"):
+        make_config(sim_dt=0.005)  # the 8 ms foot contact needs dt ≤ 4 ms
+
+
 def test_a_diverged_robot_ends_its_own_episode_only() -> None:
     env = GaitVecEnv(2, make_config(level=0.0), nthread=1)
     env.reset()

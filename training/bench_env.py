@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from envs.batch import BatchSim, batch_course
-from envs.robot_model import STAND_KD, STAND_KP, TORQUE_LIMITS
+from envs.robot_model import STAND_KD, STAND_KP, TORQUE_LIMITS, SimOptions
 
 
 def _closed_loop(sim: BatchSim, seconds: float) -> tuple[float, int]:
@@ -39,10 +39,23 @@ def _closed_loop(sim: BatchSim, seconds: float) -> tuple[float, int]:
 
 
 def measure(
-    num_envs: int, seconds: float, level: float, nthread: int, stagger: bool
+    num_envs: int,
+    seconds: float,
+    level: float,
+    nthread: int,
+    stagger: bool,
+    sim_dt: float = 0.002,
+    mpc_hz: float = 30.0,
 ) -> dict[str, Any]:
     """One batch's physics-only and closed-loop rates."""
-    sim = BatchSim(num_envs, nthread=nthread, stagger=stagger, reference="terrain_aware")
+    sim = BatchSim(
+        num_envs,
+        nthread=nthread,
+        options=SimOptions(timestep=sim_dt),
+        stagger=stagger,
+        reference="terrain_aware",
+        mpc_hz=mpc_hz,
+    )
     reset_s = []
     for i in range(num_envs):
         terrain = batch_course(level, 1000 + i)
@@ -79,11 +92,20 @@ def measure(
     }
 
 
-def measure_env(num_envs: int, seconds: float, level: float, nthread: int) -> dict[str, Any]:
+def measure_env(
+    num_envs: int,
+    seconds: float,
+    level: float,
+    nthread: int,
+    sim_dt: float = 0.002,
+    mpc_hz: float = 30.0,
+    decision_s: float = 0.25,
+) -> dict[str, Any]:
     """The full environment's decisions/s with a fixed action (trot)."""
     from envs.gait_env import GaitVecEnv, make_config
 
-    env = GaitVecEnv(num_envs, make_config(level=level), nthread=nthread)
+    config = make_config(level=level, sim_dt=sim_dt, mpc_hz=mpc_hz, decision_s=decision_s)
+    env = GaitVecEnv(num_envs, config, nthread=nthread)
     env.reset()
     actions = np.zeros(num_envs, dtype=np.int64)
     env.step(actions)
@@ -112,18 +134,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--level", type=float, default=0.0, help="course difficulty in [0, 1]")
     parser.add_argument("--nthread", type=int, default=0, help="physics threads (0: all cores)")
     parser.add_argument(
+        "--sim-dt", type=float, default=0.002, help="physics and controller step [s]"
+    )
+    parser.add_argument("--mpc-hz", type=float, default=30.0, help="MPC rate [Hz]")
+    parser.add_argument(
+        "--decision-s",
+        type=float,
+        default=0.25,
+        help="the environment's decision period [s], a multiple of --sim-dt",
+    )
+    parser.add_argument(
         "--stagger",
         choices=("on", "off", "both"),
         default="both",
         help="MPC solves staggered across robots, synchronized, or both measured",
     )
     args = parser.parse_args(argv)
-    out: dict[str, Any] = {"num_envs": args.num_envs, "seconds": args.seconds, "level": args.level}
+    out: dict[str, Any] = {
+        "num_envs": args.num_envs,
+        "seconds": args.seconds,
+        "level": args.level,
+        "sim_dt": args.sim_dt,
+        "mpc_hz": args.mpc_hz,
+        "decision_s": args.decision_s,
+    }
     modes = {"on": [True], "off": [False], "both": [False, True]}[args.stagger]
+    rates = (args.sim_dt, args.mpc_hz)
     for stagger in modes:
         key = "staggered" if stagger else "synchronized"
-        out[key] = measure(args.num_envs, args.seconds, args.level, args.nthread, stagger)
-    out["env"] = measure_env(args.num_envs, args.seconds, args.level, args.nthread)
+        out[key] = measure(args.num_envs, args.seconds, args.level, args.nthread, stagger, *rates)
+    out["env"] = measure_env(
+        args.num_envs, args.seconds, args.level, args.nthread, *rates, args.decision_s
+    )
     print(json.dumps(out, indent=2))
     return 0
 

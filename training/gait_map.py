@@ -44,6 +44,8 @@ from typing import Any
 import numpy as np
 
 from envs.controller import GAIT_SPEEDS
+from envs.errors import ConfigError
+from envs.robot_model import SimOptions
 from envs.scenarios.common import default_workers, pyplot, rate, run_trials, write_json
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import SEGMENT_KINDS, Terrain, course_from_difficulty
@@ -68,6 +70,8 @@ class GaitMapTrial:
     level: float
     gait: str
     seed: int
+    sim_dt: float = 0.002
+    mpc_hz: float = 30.0
 
 
 def goal_x(ground: Terrain) -> float:
@@ -89,7 +93,8 @@ def trial(p: GaitMapTrial) -> dict[str, Any]:
     """Runs one trial; returns its metrics (see the module docstring)."""
     wall0 = time.perf_counter()
     ground = course_from_difficulty(p.kind, p.level, p.seed).build()
-    sim = Sim(ground, gait=p.gait, reference=REFERENCE)
+    options = SimOptions(timestep=p.sim_dt)
+    sim = Sim(ground, gait=p.gait, reference=REFERENCE, options=options, mpc_hz=p.mpc_hz)
     speed = GAIT_SPEEDS[p.gait]
     command = (speed, 0.0, 0.0, NOMINAL_HEIGHT)
     com = sim.data.subtree_com[sim.torso]  # a view: it follows the simulation
@@ -126,10 +131,16 @@ def trial(p: GaitMapTrial) -> dict[str, Any]:
     }
 
 
-def grid(kinds: Sequence[str], levels: Sequence[float], seeds: int) -> list[GaitMapTrial]:
+def grid(
+    kinds: Sequence[str],
+    levels: Sequence[float],
+    seeds: int,
+    sim_dt: float = 0.002,
+    mpc_hz: float = 30.0,
+) -> list[GaitMapTrial]:
     """Every kind, level, gait and seed."""
     return [
-        GaitMapTrial(kind, float(level), gait, seed)
+        GaitMapTrial(kind, float(level), gait, seed, sim_dt, mpc_hz)
         for kind in kinds
         for level in levels
         for gait in GAITS
@@ -236,13 +247,21 @@ def table(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_readme(path: Path, summary: dict[str, Any], seeds: int, wall_s: float) -> None:
+def write_readme(
+    path: Path,
+    summary: dict[str, Any],
+    seeds: int,
+    wall_s: float,
+    sim_dt: float = 0.002,
+    mpc_hz: float = 30.0,
+) -> None:
     """``README.md``: what was run, the table and which cells the bound wins."""
     wins = ", ".join(f"{k}@{lv:g}" for k, lv in summary["bound_wins"]) or "none"
     text = (
         "# Per-gait map: fixed bound vs fixed trot\n\n"
         f"Bound at {GAIT_SPEEDS['bound']:g} m/s and trot at {GAIT_SPEEDS['trot']:g} m/s, "
-        f"{REFERENCE} reference, no gait switches, {seeds} seeds per cell. Success: the CoM "
+        f"{REFERENCE} reference, no gait switches, {seeds} seeds per cell, physics and "
+        f"controller step {1e3 * sim_dt:g} ms, MPC at {mpc_hz:g} Hz. Success: the CoM "
         f"passes the segment's end + {GOAL_PAST_SEGMENT_M:g} m without a fall, within "
         f"{TIME_FACTOR:g} × distance / speed + {TIME_SLACK_S:g} s. Speed: distance along x / "
         "time, over all trials (failed ones count what they covered). Protocol: the docstring "
@@ -303,11 +322,19 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--workers", type=int, default=None, help="worker processes (default: one per core)"
     )
+    parser.add_argument(
+        "--sim-dt", type=float, default=0.002, help="physics and controller step [s]"
+    )
+    parser.add_argument("--mpc-hz", type=float, default=30.0, help="MPC rate [Hz]")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be at least 1")
     if any(not 0.0 <= lv <= 1.0 for lv in args.levels):
         parser.error("--levels must lie in [0, 1]")
+    try:
+        SimOptions(timestep=args.sim_dt)
+    except ConfigError as e:
+        parser.error(f"--sim-dt: {e}")
     return args
 
 
@@ -320,7 +347,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     workers = default_workers() if args.workers is None else args.workers
     start = time.perf_counter()
     trials = run_trials(
-        trial, grid(args.kinds, args.levels, args.seeds), workers=workers, desc="gait map"
+        trial,
+        grid(args.kinds, args.levels, args.seeds, args.sim_dt, args.mpc_hz),
+        workers=workers,
+        desc="gait map",
     )
     wall_s = time.perf_counter() - start
     summary = summarize(trials)
@@ -330,6 +360,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "scenario": "gait_map",
             "gait_speeds_mps": {g: GAIT_SPEEDS[g] for g in GAITS},
             "reference": REFERENCE,
+            "sim_dt_s": args.sim_dt,
+            "mpc_hz": args.mpc_hz,
             "seeds": args.seeds,
             "workers": workers,
             "wall_s": wall_s,
@@ -337,7 +369,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "trials": trials,
         },
     )
-    write_readme(out / "README.md", summary, args.seeds, wall_s)
+    write_readme(out / "README.md", summary, args.seeds, wall_s, args.sim_dt, args.mpc_hz)
     plot(summary, out)
     print(table(summary), end="")
     return summary
