@@ -20,6 +20,7 @@ import argparse
 import json
 import time
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -38,27 +39,33 @@ def _closed_loop(sim: BatchSim, seconds: float) -> tuple[float, int]:
     return time.perf_counter() - start, steps
 
 
-def measure(
-    num_envs: int,
-    seconds: float,
-    level: float,
-    nthread: int,
-    stagger: bool,
-    sim_dt: float = 0.002,
-    mpc_hz: float = 30.0,
-) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Setting:
+    """What one benchmark run measures (the command line's options)."""
+
+    num_envs: int = 16
+    seconds: float = 10.0
+    level: float = 0.0
+    nthread: int = 0
+    sim_dt: float = 0.002
+    mpc_hz: float = 30.0
+    decision_s: float = 0.25
+
+
+def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
     """One batch's physics-only and closed-loop rates."""
+    num_envs, seconds = setting.num_envs, setting.seconds
     sim = BatchSim(
         num_envs,
-        nthread=nthread,
-        options=SimOptions(timestep=sim_dt),
+        nthread=setting.nthread,
+        options=SimOptions(timestep=setting.sim_dt),
         stagger=stagger,
         reference="terrain_aware",
-        mpc_hz=mpc_hz,
+        mpc_hz=setting.mpc_hz,
     )
     reset_s = []
     for i in range(num_envs):
-        terrain = batch_course(level, 1000 + i)
+        terrain = batch_course(setting.level, 1000 + i)
         start = time.perf_counter()
         sim.reset(i, terrain)
         reset_s.append(time.perf_counter() - start)
@@ -92,20 +99,18 @@ def measure(
     }
 
 
-def measure_env(
-    num_envs: int,
-    seconds: float,
-    level: float,
-    nthread: int,
-    sim_dt: float = 0.002,
-    mpc_hz: float = 30.0,
-    decision_s: float = 0.25,
-) -> dict[str, Any]:
+def measure_env(setting: Setting) -> dict[str, Any]:
     """The full environment's decisions/s with a fixed action (trot)."""
     from envs.gait_env import GaitVecEnv, make_config
 
-    config = make_config(level=level, sim_dt=sim_dt, mpc_hz=mpc_hz, decision_s=decision_s)
-    env = GaitVecEnv(num_envs, config, nthread=nthread)
+    num_envs, seconds = setting.num_envs, setting.seconds
+    config = make_config(
+        level=setting.level,
+        sim_dt=setting.sim_dt,
+        mpc_hz=setting.mpc_hz,
+        decision_s=setting.decision_s,
+    )
+    env = GaitVecEnv(num_envs, config, nthread=setting.nthread)
     env.reset()
     actions = np.zeros(num_envs, dtype=np.int64)
     env.step(actions)
@@ -150,22 +155,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="MPC solves staggered across robots, synchronized, or both measured",
     )
     args = parser.parse_args(argv)
-    out: dict[str, Any] = {
-        "num_envs": args.num_envs,
-        "seconds": args.seconds,
-        "level": args.level,
-        "sim_dt": args.sim_dt,
-        "mpc_hz": args.mpc_hz,
-        "decision_s": args.decision_s,
-    }
+    setting = Setting(
+        args.num_envs,
+        args.seconds,
+        args.level,
+        args.nthread,
+        args.sim_dt,
+        args.mpc_hz,
+        args.decision_s,
+    )
+    out: dict[str, Any] = asdict(setting)
     modes = {"on": [True], "off": [False], "both": [False, True]}[args.stagger]
-    rates = (args.sim_dt, args.mpc_hz)
     for stagger in modes:
         key = "staggered" if stagger else "synchronized"
-        out[key] = measure(args.num_envs, args.seconds, args.level, args.nthread, stagger, *rates)
-    out["env"] = measure_env(
-        args.num_envs, args.seconds, args.level, args.nthread, *rates, args.decision_s
-    )
+        out[key] = measure(setting, stagger)
+    out["env"] = measure_env(setting)
     print(json.dumps(out, indent=2))
     return 0
 
