@@ -55,6 +55,7 @@ class Controller:
         track_position: bool = False,
         transition_min_margin: float = 0.02,
         transition_max_delay_s: float = 1.0,
+        friction_faces: int = 4,
     ) -> Controller: ...
     def step(
         self,
@@ -90,6 +91,7 @@ class BatchController:
         reference: str = "terrain_height",
         track_position: bool = False,
         stagger: bool = False,
+        friction_faces: int = 4,
     ) -> BatchController: ...
     @property
     def num_envs(self) -> int: ...

@@ -77,6 +77,7 @@ def make_controller(
     track_position: bool = False,
     transition_min_margin: float = 0.02,
     transition_max_delay_s: float = 1.0,
+    friction_faces: int = 4,
 ) -> _core.Controller:
     """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).
 
@@ -85,7 +86,8 @@ def make_controller(
     ``track_position`` makes the reference start from the set-point trajectory (so a push is
     undone) instead of the current pose; a gait switch waits until the CoM is
     ``transition_min_margin`` [m] inside the support polygon, for at most
-    ``transition_max_delay_s``.
+    ``transition_max_delay_s``; ``friction_faces`` picks the MPC's friction pyramid (4: the
+    square, 8: the octagon inscribed in the cone, for steep ground; see ``mpc/mod.rs``).
 
     Raises:
         ConfigError: an invalid gait name or setting (the message names the field and range).
@@ -121,4 +123,5 @@ def make_controller(
         track_position=track_position,
         transition_min_margin=transition_min_margin,
         transition_max_delay_s=transition_max_delay_s,
+        friction_faces=friction_faces,
     )

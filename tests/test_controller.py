@@ -105,6 +105,8 @@ def test_invalid_configuration_names_the_field(flat_model: mujoco.MjModel) -> No
         make_controller(flat_model, gait="moonwalk")
     with pytest.raises(ConfigError, match="mpc_hz"):
         make_controller(flat_model, mpc_hz=0.0)
+    with pytest.raises(ConfigError, match="friction_faces"):
+        make_controller(flat_model, friction_faces=6)
     controller = make_controller(flat_model)
     data = mujoco.MjData(flat_model)
     place_robot(flat_model, data, None)

@@ -76,6 +76,11 @@ def test_the_terrain_aware_reference_leans_into_the_incline() -> None:
     assert aware["max_torque_ratio"] < level["max_torque_ratio"]
 
 
+def test_the_octagonal_friction_pyramid_climbs_25_degrees() -> None:
+    r = incline.trial(incline.InclineTrial(25.0, "terrain_aware", 0, friction_faces=8))
+    assert r["success"], r
+
+
 def test_the_terrain_reference_holds_height_better_than_the_constant() -> None:
     const = reference.trial(reference.ReferenceTrial("constant", 0, duration_s=6.0))
     terrain = reference.trial(reference.ReferenceTrial("terrain_height", 0, duration_s=6.0))

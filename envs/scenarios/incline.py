@@ -7,6 +7,8 @@ Trot at 0.5 m/s for up to 30 s with the MPC friction coefficient 0.7 (the simula
 under each reference point and the body's pitch and roll follow the plane under the hips;
 ``terrain_height``: the same height, level attitude. Both put each foot's friction cone along
 the terrain normal under it. Success: no fall and the CoM reaches 0.5 m past the incline's end.
+``--friction-faces 8`` gives the MPC the octagonal friction pyramid inscribed in the cone instead
+of the square one (whose corners reach √2 μ, more friction than the ground gives).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ class InclineTrial:
     slope_deg: float
     reference: str
     seed: int
+    friction_faces: int = 4
 
 
 def course(slope_deg: float, seed: int) -> Terrain:
@@ -54,7 +57,13 @@ def course(slope_deg: float, seed: int) -> Terrain:
 
 def trial(p: InclineTrial) -> dict[str, Any]:
     """Runs one trial; returns its metrics."""
-    sim = Sim(course(p.slope_deg, p.seed), gait="trot", reference=p.reference, mu=MU)
+    sim = Sim(
+        course(p.slope_deg, p.seed),
+        gait="trot",
+        reference=p.reference,
+        mu=MU,
+        friction_faces=p.friction_faces,
+    )
     goal_x = 6.5
     fell = reached = False
     command = (SPEED, 0.0, 0.0, NOMINAL_HEIGHT)
@@ -91,7 +100,7 @@ def grid(args: argparse.Namespace) -> list[InclineTrial]:
     """Every slope, up and down, both references, every seed."""
     slopes = sorted({s for v in args.slopes for s in (v, -v)}) if args.both_ways else args.slopes
     return [
-        InclineTrial(float(s), ref, seed)
+        InclineTrial(float(s), ref, seed, args.friction_faces)
         for s in slopes
         for ref in args.references
         for seed in range(args.seeds)
@@ -110,6 +119,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--up-only", dest="both_ways", action="store_false")
     parser.add_argument("--references", nargs="+", choices=REFERENCES, default=list(REFERENCES))
     parser.add_argument("--seeds", type=int, default=5, help="seeds per cell (default 5)")
+    parser.add_argument(
+        "--friction-faces",
+        type=int,
+        choices=(4, 8),
+        default=4,
+        help="faces of the MPC's friction pyramid (default 4: the square)",
+    )
 
 
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:

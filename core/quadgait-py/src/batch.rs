@@ -36,7 +36,8 @@ enum Health {
 /// Args:
 ///     link_masses, link_coms, link_inertias: the 13 link inertials (see ``Controller``).
 ///     num_envs: N ≥ 1.
-///     mpc_hz, horizon, sim_dt, mu, swing_height, reference, track_position: as ``Controller``.
+///     mpc_hz, horizon, sim_dt, mu, swing_height, reference, track_position, friction_faces: as
+///     ``Controller``.
 ///     stagger: spread the robots' periodic MPC solves over the MPC period (robot i's solves
 ///         come i mod k steps earlier, k the physics steps per MPC period). Off by default:
 ///         measured with 16 robots on 2 cores (``quadgait bench env``), synchronized solves ran
@@ -84,7 +85,7 @@ impl PyBatchController {
     #[pyo3(signature = (
         link_masses, link_coms, link_inertias, num_envs, *, mpc_hz=30.0, horizon=10,
         sim_dt=0.002, mu=0.6, swing_height=0.10, reference="terrain_height",
-        track_position=false, stagger=false
+        track_position=false, stagger=false, friction_faces=4
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -101,6 +102,7 @@ impl PyBatchController {
         reference: &str,
         track_position: bool,
         stagger: bool,
+        friction_faces: usize,
     ) -> PyResult<Self> {
         let fail = |f: PyFailure| f.into_pyerr(py, "BatchController");
         if num_envs == 0 || num_envs > 4096 {
@@ -126,6 +128,7 @@ impl PyBatchController {
             track_position,
             transition_min_margin: ControllerConfig::default().transition_min_margin,
             transition_max_delay_s: ControllerConfig::default().transition_max_delay_s,
+            friction_faces,
         })
         .map_err(fail)?;
         Ok(Self {

@@ -26,6 +26,7 @@ use crate::{check_shape, to_vec, PyFailure};
 ///     box_centers, box_half_sizes: (K, 3) terrain boxes [m], world frame.
 ///     gait: starting gait name (stand, walk, trot, pace, bound, pronk, gallop).
 ///     mpc_hz: MPC rate [Hz]. horizon: MPC steps. sim_dt: physics step [s]. mu: friction.
+///     friction_faces: faces of the MPC's friction pyramid, 4 (square) or 8 (inscribed octagon).
 #[pyclass(name = "Controller", module = "envs._core", unsendable)]
 pub(crate) struct PyController {
     inner: Controller,
@@ -132,6 +133,7 @@ pub(crate) struct ConfigArgs<'a> {
     pub(crate) track_position: bool,
     pub(crate) transition_min_margin: f64,
     pub(crate) transition_max_delay_s: f64,
+    pub(crate) friction_faces: usize,
 }
 
 /// The defaults with the caller's settings, validated.
@@ -148,6 +150,7 @@ pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfi
         .horizon(args.horizon)
         .dt(1.0 / args.mpc_hz)
         .mu(args.mu)
+        .friction_faces(args.friction_faces)
         .q_weights(args.q_weights.unwrap_or(defaults.mpc.q_weights()))
         .r_weight(args.r_weight.unwrap_or(defaults.mpc.r_weight()))
         .f_max(defaults.mpc.f_max())
@@ -176,7 +179,8 @@ impl PyController {
         spacing=(1.0, 1.0), box_centers=None, box_half_sizes=None, *, gait="trot",
         mpc_hz=30.0, horizon=10, sim_dt=0.002, mu=0.6, swing_height=0.10, q_weights=None,
         r_weight=None, reference="terrain_height", reference_sine=(0.0, 1.0, 0.0),
-        track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0
+        track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0,
+        friction_faces=4
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -202,6 +206,7 @@ impl PyController {
         track_position: bool,
         transition_min_margin: f64,
         transition_max_delay_s: f64,
+        friction_faces: usize,
     ) -> PyResult<Self> {
         let context = "Controller";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -228,6 +233,7 @@ impl PyController {
             track_position,
             transition_min_margin,
             transition_max_delay_s,
+            friction_faces,
         })
         .map_err(fail)?;
         let inner = Controller::new(config, mass, terrain, gait).map_err(|e| fail(e.into()))?;

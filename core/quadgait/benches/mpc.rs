@@ -159,6 +159,7 @@ fn bench_settings(c: &mut Criterion) {
         ("tolerance_1e-6", base.clone().tolerance(1e-6)),
         ("tolerance_1e-4", base.clone().tolerance(1e-4)),
         ("force_scale_1N", base.clone().force_scale(1.0)),
+        ("friction_faces_8", base.clone().friction_faces(8)),
     ];
     let mut group = c.benchmark_group("mpc_settings");
     for (name, builder) in variants {

@@ -202,6 +202,48 @@ fn higher_reference_pushes_harder() {
     );
 }
 
+/// Largest `‖f_t‖ − μ f·n` over the plan's stance forces [N] (positive: outside the cone).
+fn cone_excess(mu: f64, scenario: &Scenario, solution: &MpcSolution) -> f64 {
+    let mut worst = f64::NEG_INFINITY;
+    for (forces, contact) in solution.forces.iter().zip(&scenario.contact) {
+        for leg in (0..4).filter(|&leg| contact[leg]) {
+            let f = Vector3::from(forces[leg]);
+            let n = Vector3::from(scenario.normal[leg]).normalize();
+            let f_n = f.dot(&n);
+            worst = worst.max((f - n * f_n).norm() - mu * f_n);
+        }
+    }
+    worst
+}
+
+#[test]
+fn the_octagonal_pyramid_keeps_plans_inside_the_friction_cone() {
+    // A hard sideways-and-forward demand on a slippery floor: the square pyramid's corners
+    // (√2 μ) let the plan leave the cone; the inscribed octagon never does.
+    let mut scenario = Scenario::push(10);
+    scenario.x0[9] = -0.8;
+    let mu = 0.3;
+    let square = MpcConfig::builder().mu(mu).build().expect("valid");
+    let octagon = MpcConfig::builder()
+        .mu(mu)
+        .friction_faces(8)
+        .build()
+        .expect("valid");
+    assert_eq!(octagon.friction_faces(), 8);
+    let plan_square = solve(square, &scenario);
+    let plan_octagon = solve(octagon.clone(), &scenario);
+    assert!(cone_excess(mu, &scenario, &plan_square) > 1.0);
+    assert!(cone_excess(mu, &scenario, &plan_octagon) < 1e-3);
+    assert_feasible(&octagon, &scenario, &plan_octagon, 1e-3);
+    assert!(matches!(
+        MpcConfig::builder().friction_faces(6).build(),
+        Err(Error::InvalidConfig {
+            field: "friction_faces",
+            ..
+        })
+    ));
+}
+
 #[test]
 fn default_tolerance_plans_stay_close_to_tight_solves() {
     // Over a trot cycle of push-recovery problems (the benchmark's), the default tolerance's

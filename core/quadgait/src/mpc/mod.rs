@@ -57,6 +57,21 @@
 //! phase at the solve); measured over 10 s at 0.5 m/s from rest, every gait of the table met
 //! 5–10, including the stand it starts from, and then reused them.
 //!
+//! ## Friction pyramid
+//!
+//! [`MpcConfigBuilder::friction_faces`] picks the pyramid:
+//!
+//! - **4 faces** (default): `|f·t1| ≤ μ f·n`, `|f·t2| ≤ μ f·n`, the square of Di Carlo et al.
+//!   Its corners lie at `√2 μ`, outside the cone `‖f_t‖ ≤ μ f·n`, so a plan may ask for more
+//!   friction than the ground gives (the simulation's cone is elliptic). With forces close to the
+//!   normal that never happens; on a 30° slope it does: the feet then slide 10–22 cm in every
+//!   trot stance.
+//! - **8 faces**: the octagon inscribed in the cone, faces every 45° at `μ cos 22.5°`. Every plan
+//!   lies inside the cone, and at least 92 % of it is reachable in every direction. It costs 9
+//!   rows per stance leg instead of 5, so a larger KKT system.
+//!
+//! The tangents `t1`, `t2` are the heading projected onto the terrain plane and normal × that.
+//!
 //! ## Force-free kinematic rows
 //!
 //! Stated as `x_{k+1} − A_d x_k − B_d,k f_k = 0`, every orientation and position row would hold
@@ -134,7 +149,7 @@ use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use crate::error::{check_finite, Error, Result};
-use qp::{SparseQp, NX, ROWS_PER_LEG};
+use qp::{SparseQp, MAX_ROWS_PER_SLOT, NX};
 use srb::{
     input_matrix, state_matrix, world_inertia, ZeroOrderHold, IDX_GRAVITY, IDX_OMEGA, IDX_THETA,
     NUM_STATES,
@@ -161,6 +176,7 @@ pub struct MpcConfig {
     tolerance: f64,
     force_scale: f64,
     equilibrate: bool,
+    friction_faces: usize,
 }
 
 impl Default for MpcConfig {
@@ -182,6 +198,7 @@ impl Default for MpcConfig {
             tolerance: 1e-5,
             force_scale: 400.0,
             equilibrate: true,
+            friction_faces: 4,
         }
     }
 }
@@ -211,6 +228,12 @@ impl MpcConfig {
     #[must_use]
     pub fn mu(&self) -> f64 {
         self.mu
+    }
+
+    /// Faces of the friction pyramid: 4 (square) or 8 (octagon inscribed in the cone).
+    #[must_use]
+    pub fn friction_faces(&self) -> usize {
+        self.friction_faces
     }
 
     /// Largest normal force per leg [N].
@@ -264,6 +287,12 @@ impl MpcConfig {
 
     /// Checks every field against its allowed range.
     fn validate(&self) -> Result<()> {
+        if !matches!(self.friction_faces, 4 | 8) {
+            return Err(Error::InvalidConfig {
+                field: "friction_faces",
+                reason: format!("must be 4 or 8, got {}", self.friction_faces),
+            });
+        }
         let invalid =
             |field: &'static str, reason: String| Err(Error::InvalidConfig { field, reason });
         if !(1..=MAX_HORIZON).contains(&self.horizon) {
@@ -387,6 +416,13 @@ impl MpcConfigBuilder {
     #[must_use]
     pub fn max_iter(mut self, max_iter: u32) -> Self {
         self.config.max_iter = max_iter;
+        self
+    }
+
+    /// Faces of the friction pyramid, 4 or 8; default 4 (module docs, "Friction pyramid").
+    #[must_use]
+    pub fn friction_faces(mut self, faces: usize) -> Self {
+        self.config.friction_faces = faces;
         self
     }
 
@@ -845,7 +881,7 @@ impl ConvexMpc {
         derived: &Derived,
     ) -> Result<LayoutSolver> {
         let config = &self.config;
-        let mut qp = SparseQp::new(slots, config.du_weight > 0.0);
+        let mut qp = SparseQp::new(slots, config.du_weight > 0.0, config.friction_faces + 1);
         fill(&mut qp, config, zoh, problem, derived, contact);
         set_hessian(&mut qp, config, contact);
         let solver = DefaultSolver::new(
@@ -1069,16 +1105,23 @@ fn fill(
     let offset = pose_offset(&problem.x0);
     let g = derived.gravity;
 
-    // Friction pyramid rows (coefficients of the scaled force), the same at every step.
-    let mu = config.mu;
-    let mut rows = [[[0.0; 3]; ROWS_PER_LEG]; 4];
+    // Friction pyramid rows (coefficients of the scaled force), the same at every step, then
+    // the normal-force bound's.
+    let n_rows = layout.rows_per_slot();
+    let mut rows = [[[0.0; 3]; MAX_ROWS_PER_SLOT]; 4];
     for (leg, leg_rows) in rows.iter_mut().enumerate() {
         let n = derived.normal[leg];
         let [t1, t2] = derived.tangents[leg];
-        let faces = [t1 - n * mu, -t1 - n * mu, t2 - n * mu, -t2 - n * mu, n];
-        for (row, face) in leg_rows.iter_mut().zip(faces) {
+        for (row, face) in leg_rows.iter_mut().zip(pyramid_faces(
+            config.friction_faces,
+            config.mu,
+            &n,
+            &t1,
+            &t2,
+        )) {
             *row = face.into();
         }
+        leg_rows[n_rows - 1] = n.into();
     }
 
     let weights = &config.q_weights;
@@ -1095,19 +1138,19 @@ fn fill(
                     // An empty slot: no dynamics, rows `0 ≤ 1` (always strictly satisfied), no
                     // linear cost, so its optimum is exactly zero (module docs).
                     qp.set_input_matrix(k, slot, |_, _| 0.0);
-                    qp.set_friction_rows(k, slot, &[[0.0; 3]; ROWS_PER_LEG]);
+                    qp.set_friction_rows(k, slot, &[[0.0; 3]; MAX_ROWS_PER_SLOT][..n_rows]);
                     let row = layout.friction_row(k, slot);
-                    qp.b[row..row + ROWS_PER_LEG].fill(1.0);
+                    qp.b[row..row + n_rows].fill(1.0);
                     let col = layout.input_col(k, slot);
                     qp.q[col..col + 3].fill(0.0);
                 }
                 continue;
             };
             qp.set_input_matrix(k, slot, |i, j| -s * b_f[(i - IDX_OMEGA, 3 * leg + j)]);
-            qp.set_friction_rows(k, slot, &rows[leg]);
+            qp.set_friction_rows(k, slot, &rows[leg][..n_rows]);
             let row = layout.friction_row(k, slot);
-            qp.b[row..row + ROWS_PER_LEG - 1].fill(0.0);
-            qp.b[row + ROWS_PER_LEG - 1] = config.f_max / s;
+            qp.b[row..row + n_rows - 1].fill(0.0);
+            qp.b[row + n_rows - 1] = config.f_max / s;
             // Cost: −2 r s² ū for the input.
             let col = layout.input_col(k, slot);
             for (c, &f) in f_bar[leg].iter().enumerate() {
@@ -1122,6 +1165,29 @@ fn fill(
             qp.q[col + j] = -2.0 * weights[j] * d[j];
         }
     }
+}
+
+/// The `faces` face normals `a` (rows `a·f ≤ 0`) of the friction pyramid with coefficient `mu`
+/// about the unit normal `n`, tangents `t1`, `t2` (module docs, "Friction pyramid").
+fn pyramid_faces(
+    faces: usize,
+    mu: f64,
+    n: &Vector3<f64>,
+    t1: &Vector3<f64>,
+    t2: &Vector3<f64>,
+) -> Vec<Vector3<f64>> {
+    if faces == 4 {
+        return vec![t1 - n * mu, -t1 - n * mu, t2 - n * mu, -t2 - n * mu];
+    }
+    // Faces every 2π / faces, each at the inscribed distance μ cos(π / faces).
+    let step = std::f64::consts::TAU / faces as f64;
+    let mu_face = mu * (0.5 * step).cos();
+    (0..faces)
+        .map(|j| {
+            let angle = step * j as f64;
+            t1 * angle.cos() + t2 * angle.sin() - n * mu_face
+        })
+        .collect()
 }
 
 /// The leg whose force fills each of a step's `slots` slots (`None`: an empty slot, or beyond
@@ -1177,7 +1243,7 @@ fn extract(
                 *f = s * x[col + c];
             }
             let row = layout.friction_row(k, slot);
-            active += (row..row + ROWS_PER_LEG)
+            active += (row..row + layout.rows_per_slot())
                 .filter(|&i| z[i] > slack[i])
                 .count() as u32;
         }

@@ -20,9 +20,9 @@
 //! - rows `12k .. 12k+12` (zero cone): the step-`k` dynamics `T z_{k+1} − T Ā z_k − s T B̄_k u_k
 //!   = rhs_k`, premultiplied by the invertible `T` of the `mpc` module docs so that the
 //!   orientation and position rows hold no force terms (the ω and velocity rows are unchanged);
-//! - then, for each step `k` and slot, five rows (nonnegative cone, `a·u ≤ b`): the four
-//!   pyramid faces `(±t_j − μ n)·u ≤ 0` (which with μ > 0 imply `n·u ≥ 0`) and
-//!   `n·u ≤ f_max/s`; an empty slot's rows read `0·u ≤ 1`.
+//! - then, for each step `k` and slot, `faces + 1` rows (nonnegative cone, `a·u ≤ b`): the
+//!   friction pyramid's faces `(t − μ' n)·u ≤ 0` (which with μ' > 0 imply `n·u ≥ 0`; see the
+//!   `mpc` module docs) and `n·u ≤ f_max/s`; an empty slot's rows read `0·u ≤ 1`.
 //!
 //! Every entry that can ever be nonzero is stored, zeros included, so the pattern never changes
 //! for a layout and clarabel's `update_P/update_A` accept new values.
@@ -36,8 +36,8 @@ use super::srb::{discrete_input_structure, discrete_state_structure, IDX_OMEGA, 
 pub(super) const NX: usize = 12;
 /// Inputs per step.
 pub(super) const NU: usize = NUM_INPUTS;
-/// Inequality rows per leg and step.
-pub(super) const ROWS_PER_LEG: usize = 5;
+/// Most inequality rows per slot: an 8-face pyramid and the normal-force bound.
+pub(super) const MAX_ROWS_PER_SLOT: usize = 9;
 /// The first dynamics row that holds forces (ω, then ṗ); the rows above (Θ, p) hold none after
 /// the transformation by `T`.
 pub(super) const FIRST_FORCE_ROW: usize = IDX_OMEGA;
@@ -122,15 +122,20 @@ pub(super) struct SparseQp {
     a_state: Vec<usize>,
     /// `−s B̄_k` entries, `input_pattern.len()` per slot, slots in order.
     a_input: Vec<usize>,
-    /// Friction rows, `ROWS_PER_LEG × 3` per slot, slots in order.
+    /// Friction rows, `rows_per_slot × 3` per slot, slots in order.
     a_friction: Vec<usize>,
 }
 
 impl SparseQp {
-    /// Lays out the QP for `slots[k]` force slots at step `k` (each at most 4);
-    /// `with_input_rate` adds the Δu couplings to `P`, which pair slot `j` of step `k` with
-    /// slot `j` of step `k + 1` and so need four slots at every step (slot = leg).
-    pub(super) fn new(slots: &[usize], with_input_rate: bool) -> Self {
+    /// Lays out the QP for `slots[k]` force slots at step `k` (each at most 4), each with
+    /// `rows_per_slot` inequality rows (at most [`MAX_ROWS_PER_SLOT`]); `with_input_rate` adds
+    /// the Δu couplings to `P`, which pair slot `j` of step `k` with slot `j` of step `k + 1`
+    /// and so need four slots at every step (slot = leg).
+    pub(super) fn new(slots: &[usize], with_input_rate: bool, rows_per_slot: usize) -> Self {
+        assert!(
+            (1..=MAX_ROWS_PER_SLOT).contains(&rows_per_slot),
+            "rows per slot in 1..={MAX_ROWS_PER_SLOT}"
+        );
         assert!(
             slots.iter().all(|&c| c <= 4),
             "at most four force slots per step"
@@ -139,12 +144,12 @@ impl SparseQp {
             !with_input_rate || slots.iter().all(|&c| c == 4),
             "the Δu cost needs one slot per leg"
         );
-        let layout = Layout::new(slots);
+        let layout = Layout::new(slots, rows_per_slot);
         let horizon = slots.len();
         let n_inputs = 3 * slots.iter().sum::<usize>();
         let n_var = horizon * NX + n_inputs;
         let n_eq = horizon * NX;
-        let n_ineq = ROWS_PER_LEG * slots.iter().sum::<usize>();
+        let n_ineq = rows_per_slot * slots.iter().sum::<usize>();
 
         // P: diagonal, plus −w on (u_k[j], u_{k+1}[j]) for the Δu cost (upper triangle only).
         let mut p = PatternBuilder::new(n_var, n_var);
@@ -198,7 +203,7 @@ impl SparseQp {
                 let col = layout.input_col(k, slot);
                 a_input.extend(input_pattern.iter().map(|&(i, j)| a.push(row + i, col + j)));
                 let friction = layout.friction_row(k, slot);
-                for r in 0..ROWS_PER_LEG {
+                for r in 0..rows_per_slot {
                     for c in 0..3 {
                         a_friction.push(a.push(friction + r, col + c));
                     }
@@ -302,15 +307,15 @@ impl SparseQp {
         }
     }
 
-    /// Writes the five constraint rows (coefficients of the slot's scaled force) of slot `slot`
-    /// at step `k`.
-    pub(super) fn set_friction_rows(
-        &mut self,
-        k: usize,
-        slot: usize,
-        rows: &[[f64; 3]; ROWS_PER_LEG],
-    ) {
-        let len = ROWS_PER_LEG * 3;
+    /// Writes the constraint rows (coefficients of the slot's scaled force) of slot `slot` at
+    /// step `k`; `rows` holds [`Layout::rows_per_slot`] rows.
+    pub(super) fn set_friction_rows(&mut self, k: usize, slot: usize, rows: &[[f64; 3]]) {
+        assert_eq!(
+            rows.len(),
+            self.layout.rows_per_slot,
+            "one row per slot row"
+        );
+        let len = self.layout.rows_per_slot * 3;
         let start = self.layout.slot_index(k, slot) * len;
         let slots = &self.a_friction[start..start + len];
         for (&nz, &v) in slots.iter().zip(rows.as_flattened()) {
@@ -324,12 +329,14 @@ impl SparseQp {
 pub(super) struct Layout {
     /// Force slots per step.
     slots: Vec<usize>,
+    /// Inequality rows per slot.
+    rows_per_slot: usize,
     /// Slots before step `k` (`N + 1` entries).
     slots_before: Vec<usize>,
 }
 
 impl Layout {
-    fn new(slots: &[usize]) -> Self {
+    fn new(slots: &[usize], rows_per_slot: usize) -> Self {
         let mut slots_before = Vec::with_capacity(slots.len() + 1);
         let mut total = 0;
         slots_before.push(0);
@@ -339,8 +346,14 @@ impl Layout {
         }
         Self {
             slots: slots.to_vec(),
+            rows_per_slot,
             slots_before,
         }
+    }
+
+    /// Inequality rows per slot.
+    pub(super) fn rows_per_slot(&self) -> usize {
+        self.rows_per_slot
     }
 
     /// Steps in the horizon.
@@ -374,9 +387,9 @@ impl Layout {
         k * NX
     }
 
-    /// First of the five constraint rows of slot `slot` at step `k`.
+    /// First of the constraint rows of slot `slot` at step `k`.
     pub(super) fn friction_row(&self, k: usize, slot: usize) -> usize {
-        self.horizon() * NX + ROWS_PER_LEG * self.slot_index(k, slot)
+        self.horizon() * NX + self.rows_per_slot * self.slot_index(k, slot)
     }
 }
 
@@ -388,7 +401,7 @@ mod tests {
     #[test]
     fn pattern_is_valid_csc_with_expected_counts() {
         for (n, rate) in [(1, false), (10, false), (16, true)] {
-            let qp = SparseQp::new(&vec![4; n], rate);
+            let qp = SparseQp::new(&vec![4; n], rate, 5);
             assert!(qp.a.check_format().is_ok());
             assert!(qp.p.check_format().is_ok());
             assert!(qp.p.is_triu());
@@ -407,23 +420,29 @@ mod tests {
 
     #[test]
     fn fewer_slots_make_a_smaller_system() {
-        let qp = SparseQp::new(&[2, 0, 3], false);
+        let qp = SparseQp::new(&[2, 0, 3], false, 5);
         assert!(qp.a.check_format().is_ok());
         assert!(qp.p.check_format().is_ok());
         // 36 state columns, then 3 per slot; 36 dynamics rows, then 5 per slot.
         assert_eq!(qp.a.n, 36 + 3 * 5);
-        assert_eq!(qp.a.m, 36 + ROWS_PER_LEG * 5);
+        assert_eq!(qp.a.m, 36 + 5 * 5);
         assert_eq!(qp.a.nnz(), 3 * 20 + 2 * 20 + 5 * (12 + 15));
         let layout = qp.layout();
         assert_eq!(layout.input_col(0, 1), 36 + 3);
         assert_eq!(layout.input_col(2, 0), 36 + 6);
-        assert_eq!(layout.friction_row(2, 2), 36 + ROWS_PER_LEG * 4);
+        assert_eq!(layout.friction_row(2, 2), 36 + 5 * 4);
         assert_eq!(layout.slots(), &[2, 0, 3]);
+        // Nine rows per slot (8-face pyramid): 15 more rows, each with 3 entries.
+        let octagon = SparseQp::new(&[2, 0, 3], false, 9);
+        assert!(octagon.a.check_format().is_ok());
+        assert_eq!(octagon.a.m, 36 + 9 * 5);
+        assert_eq!(octagon.a.nnz(), qp.a.nnz() + 5 * 4 * 3);
+        assert_eq!(octagon.layout().friction_row(2, 2), 36 + 9 * 4);
     }
 
     #[test]
     fn input_rate_couples_only_legs_in_stance_at_both_steps() {
-        let mut qp = SparseQp::new(&[4; 3], true);
+        let mut qp = SparseQp::new(&[4; 3], true, 5);
         // FL stands throughout; FR lifts off after step 0.
         let contact = [
             [true, true, false, false],
