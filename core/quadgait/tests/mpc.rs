@@ -435,6 +435,34 @@ fn many_layouts_build_few_solvers_and_hosted_schedules_solve_exactly() {
 }
 
 #[test]
+fn the_force_bound_rows_are_added_only_when_a_plan_exceeds_it() {
+    let scenario = Scenario::push(10);
+    // 600 N is never reached here: one solve, one layout, no bound rows.
+    let config = MpcConfig::default();
+    let mut mpc = ConvexMpc::new(config.clone()).expect("valid");
+    let free = mpc.solve(&scenario.problem()).expect("solves").clone();
+    assert_eq!(mpc.solver_builds(), 1);
+    assert!(free.forces.iter().flatten().all(|f| f[2] < config.f_max()));
+    // At 200 N two stance legs cannot carry the weight (319 N), so the first plan exceeds the
+    // bound and the bounded layout is solved: the plan respects it exactly.
+    let tight = MpcConfig::builder().f_max(200.0).build().expect("valid");
+    let mut mpc = ConvexMpc::new(tight.clone()).expect("valid");
+    let bounded = mpc.solve(&scenario.problem()).expect("solves").clone();
+    assert_eq!(mpc.solver_builds(), 2);
+    assert_feasible(&tight, &scenario, &bounded, 1e-3);
+    let peak = bounded
+        .forces
+        .iter()
+        .flatten()
+        .map(|f| f[2])
+        .fold(0.0, f64::max);
+    assert!(peak > 199.0 && peak <= 200.0 + 1e-3, "peak f_z {peak} N");
+    // The next solve of the same problem reuses both layouts.
+    mpc.solve(&scenario.problem()).expect("solves");
+    assert_eq!(mpc.solver_builds(), 2);
+}
+
+#[test]
 fn set_weights_updates_the_hessian_in_place() {
     // Without equilibration a solver updated in place sees exactly the numbers a fresh one does.
     let base = MpcConfig::builder().equilibrate(false);
@@ -445,7 +473,10 @@ fn set_weights_updates_the_hessian_in_place() {
     q[10] *= 20.0; // care much more about lateral velocity
     mpc.set_weights(q, 1e-6).expect("valid weights");
     let after = mpc.solve(&scenario.problem()).expect("solves").clone();
-    assert_eq!(mpc.solver_builds(), 1);
+    // No rebuild for the new weights; the heavier lateral weight makes the plan hit f_max, so
+    // the layout with the force-bound rows is built once as well.
+    assert_eq!(mpc.solver_builds(), 2);
+    assert!(after.forces.iter().flatten().all(|f| f[2] <= 600.0 + 1e-3));
     assert_eq!(mpc.config().q_weights(), q);
     let fresh = solve(base.q_weights(q).build().expect("valid"), &scenario);
     assert!(total(&after.forces[0]).y < total(&before.forces[0]).y - 1.0);

@@ -20,9 +20,10 @@
 //! - rows `12k .. 12k+12` (zero cone): the step-`k` dynamics `T z_{k+1} − T Ā z_k − s T B̄_k u_k
 //!   = rhs_k`, premultiplied by the invertible `T` of the `mpc` module docs so that the
 //!   orientation and position rows hold no force terms (the ω and velocity rows are unchanged);
-//! - then, for each step `k` and slot, `faces + 1` rows (nonnegative cone, `a·u ≤ b`): the
-//!   friction pyramid's faces `(t − μ' n)·u ≤ 0` (which with μ' > 0 imply `n·u ≥ 0`; see the
-//!   `mpc` module docs) and `n·u ≤ f_max/s`; an empty slot's rows read `0·u ≤ 1`.
+//! - then, for each step `k` and slot, the rows (nonnegative cone, `a·u ≤ b`) of the friction
+//!   pyramid's faces `(t − μ' n)·u ≤ 0` (which with μ' > 0 imply `n·u ≥ 0`; see the `mpc` module
+//!   docs) and, in a layout with the force bound, `n·u ≤ f_max/s`; an empty slot's rows read
+//!   `0·u ≤ 1`.
 //!
 //! Every entry that can ever be nonzero is stored, zeros included, so the pattern never changes
 //! for a layout and clarabel's `update_P/update_A` accept new values.
