@@ -67,8 +67,8 @@
 //!   normal that never happens; on a 30° slope it does: the feet then slide 10–22 cm in every
 //!   trot stance.
 //! - **8 faces**: the octagon inscribed in the cone, faces every 45° at `μ cos 22.5°`. Every plan
-//!   lies inside the cone, and at least 92 % of it is reachable in every direction. It costs 9
-//!   rows per stance leg instead of 5, so a larger KKT system.
+//!   lies inside the cone, and at least 92 % of it is reachable in every direction. It costs 8
+//!   face rows per stance leg instead of 4, so a larger KKT system.
 //!
 //! The tangents `t1`, `t2` are the heading projected onto the terrain plane and normal × that.
 //!
