@@ -438,7 +438,7 @@ impl MpcConfigBuilder {
     /// Absolute and relative duality-gap and feasibility tolerance of the scaled QP, in
     /// `[1e-12, 1e-2]`; default 1e-5. On the N = 10 push-recovery benchmark a 1e-5 plan stays
     /// within 0.5 N (0.15 % of the weight) of a 1e-10 solve at every step and needs 6.3
-    /// iterations instead of 7.1 at 1e-6 (the duality gap is what ends the solve; the
+    /// iterations instead of 7.1 at 1e-6 (measured with the force-bound rows always in) (the duality gap is what ends the solve; the
     /// feasibility tolerance alone changes nothing); 1e-4 drifts up to 1.4 N.
     #[must_use]
     pub fn tolerance(mut self, tolerance: f64) -> Self {
@@ -529,7 +529,8 @@ pub struct MpcSolution {
     pub states: Vec<[f64; 13]>,
     /// How the solve ended.
     pub status: MpcStatus,
-    /// Interior-point iterations.
+    /// Interior-point iterations of the cycle: both solves' when the plan first exceeded
+    /// `f_max` and was solved again with the bound rows (module docs, "Force limit").
     pub iterations: u32,
     /// Wall time of the whole cycle (checks, discretisation, assembly, update and solve) [s].
     pub solve_time_s: f64,
@@ -700,9 +701,10 @@ impl ConvexMpc {
         &self.config
     }
 
-    /// How many clarabel solvers have been built: one per QP layout the schedules needed (one
-    /// for a trot, bound or pace after any number of solves; at most a handful per hundred
-    /// solves for schedules that change their stance-leg counts often).
+    /// How many clarabel solvers have been built: one per QP layout the schedules needed (5–10
+    /// for any gait of the table over 10 s from rest, then none; at most eight
+    /// packed ones and the all-legs one kept at a time, each with or without the force-bound
+    /// rows).
     #[must_use]
     pub fn solver_builds(&self) -> u32 {
         self.builds
