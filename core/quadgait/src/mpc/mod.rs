@@ -76,8 +76,9 @@
 //!
 //! The bound `f·n ≤ f_max` (600 N by default, nearly four times a trotting leg's static share,
 //! m g / 2) is rarely active, and its row costs a fifth of the inequality rows. So each cycle
-//! first solves without it, and solves again in a layout with the bound rows only when that plan pushes some leg
-//! harder than `f_max`; the second plan is the answer, and the iterations of both are reported.
+//! first solves without it, and solves again in a layout with the bound rows only when that plan
+//! pushes some leg harder than `f_max`; the second plan is the answer, and the iterations of
+//! both are reported.
 //! Measured on the N = 10 push benchmark: 6.0 instead of 6.3 iterations and about 10 % less time
 //! per cycle, with no second solve there (the bound is met).
 //!
