@@ -58,6 +58,7 @@ class Controller:
         friction_faces: int = 4,
         mpc_tolerance: float = 1e-5,
         trot_duty: float = 0.6,
+        foothold_search: float = 0.0,
     ) -> Controller: ...
     def step(
         self,
@@ -96,6 +97,7 @@ class BatchController:
         friction_faces: int = 4,
         mpc_tolerance: float = 1e-5,
         trot_duty: float = 0.6,
+        foothold_search: float = 0.0,
         fall_sensors: list[int] | None = None,
         fall_tilt_deg: float = 60.0,
     ) -> BatchController: ...

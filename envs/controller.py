@@ -80,6 +80,7 @@ def make_controller(
     friction_faces: int = 4,
     mpc_tolerance: float = 1e-5,
     trot_duty: float = 0.6,
+    foothold_search: float = 0.0,
 ) -> _core.Controller:
     """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).
 
@@ -91,7 +92,9 @@ def make_controller(
     ``transition_max_delay_s``; ``friction_faces`` picks the MPC's friction pyramid (4: the
     square, 8: the octagon inscribed in the cone, for steep ground; see ``mpc/mod.rs``);
     ``mpc_tolerance`` is the MPC solver's (1e-4 is about 10 % faster, with plans within 1.4 N of
-    a tight solve against 0.5 N at the default); ``trot_duty`` is the trot's duty factor.
+    a tight solve against 0.5 N at the default); ``trot_duty`` is the trot's duty factor;
+    ``foothold_search`` [m] is the radius of the terrain-aware foothold search around the
+    heuristic's foothold (0: off; see ``foothold_search.rs``).
 
     Raises:
         ConfigError: an invalid gait name or setting (the message names the field and range).
@@ -130,4 +133,5 @@ def make_controller(
         friction_faces=friction_faces,
         mpc_tolerance=mpc_tolerance,
         trot_duty=trot_duty,
+        foothold_search=foothold_search,
     )

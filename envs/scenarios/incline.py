@@ -50,6 +50,7 @@ class InclineTrial:
     trot_duty: float = TROT_DUTY
     mu: float = MU
     foot_friction: float = FOOT_FRICTION
+    foothold_search: float = 0.0
 
 
 def course(slope_deg: float, seed: int) -> Terrain:
@@ -77,6 +78,7 @@ def trial(p: InclineTrial) -> dict[str, Any]:
         mu=p.mu,
         friction_faces=p.friction_faces,
         trot_duty=p.trot_duty,
+        foothold_search=p.foothold_search,
         options=options,
     )
     goal_x = 6.5
@@ -123,6 +125,7 @@ def grid(args: argparse.Namespace) -> list[InclineTrial]:
             args.trot_duty,
             args.mu,
             args.foot_friction,
+            args.foothold_search,
         )
         for s in slopes
         for ref in args.references
@@ -160,6 +163,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=FOOT_FRICTION,
         help=f"the simulated feet's sliding friction (default {FOOT_FRICTION})",
+    )
+    parser.add_argument(
+        "--foothold-search",
+        type=float,
+        default=0.0,
+        help="radius [m] of the terrain-aware foothold search (default 0: off)",
     )
 
 

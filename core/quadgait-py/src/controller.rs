@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use quadgait::control::{Controller, ControllerConfig};
+use quadgait::foothold_search::FootholdSearch;
 use quadgait::gait::Gait;
 use quadgait::inertia::{LinkInertial, MassProperties};
 use quadgait::mpc::MpcConfig;
@@ -28,6 +29,8 @@ use crate::{check_shape, to_vec, PyFailure};
 ///     mpc_hz: MPC rate [Hz]. horizon: MPC steps. sim_dt: physics step [s]. mu: friction.
 ///     friction_faces: faces of the MPC's friction pyramid, 4 (square) or 8 (inscribed octagon).
 ///     trot_duty: the trot's duty factor, in [0.5, 0.85] (default 0.6).
+///     foothold_search: radius [m] of the terrain-aware foothold search around the heuristic's
+///         foothold, in [0, 0.2]; 0 (the default) keeps the heuristic's foothold.
 ///     mpc_tolerance: the MPC solver's tolerance (gap and feasibility), in [1e-12, 1e-2]: 1e-5 keeps
 ///         plans within 0.5 N of a tight solve; 1e-4 saves about an iteration in six.
 #[pyclass(name = "Controller", module = "envs._core", unsendable)]
@@ -139,6 +142,7 @@ pub(crate) struct ConfigArgs<'a> {
     pub(crate) friction_faces: usize,
     pub(crate) mpc_tolerance: f64,
     pub(crate) trot_duty: f64,
+    pub(crate) foothold_search: f64,
 }
 
 /// The defaults with the caller's settings, validated.
@@ -172,6 +176,10 @@ pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfi
         transition_min_margin: args.transition_min_margin,
         transition_max_delay_s: args.transition_max_delay_s,
         trot_duty: args.trot_duty,
+        foothold_search: FootholdSearch {
+            radius: args.foothold_search,
+            ..FootholdSearch::default()
+        },
         ..defaults
     };
     config.validate()?;
@@ -187,7 +195,7 @@ impl PyController {
         mpc_hz=30.0, horizon=10, sim_dt=0.002, mu=0.6, swing_height=0.10, q_weights=None,
         r_weight=None, reference="terrain_height", reference_sine=(0.0, 1.0, 0.0),
         track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0,
-        friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6
+        friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -216,6 +224,7 @@ impl PyController {
         friction_faces: usize,
         mpc_tolerance: f64,
         trot_duty: f64,
+        foothold_search: f64,
     ) -> PyResult<Self> {
         let context = "Controller";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -245,6 +254,7 @@ impl PyController {
             friction_faces,
             mpc_tolerance,
             trot_duty,
+            foothold_search,
         })
         .map_err(fail)?;
         let inner = Controller::new(config, mass, terrain, gait).map_err(|e| fail(e.into()))?;

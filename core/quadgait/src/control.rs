@@ -16,10 +16,11 @@
 //! per-joint clamp ([`ControllerConfig::stance_force_projection`]). Gait-dependent settings
 //! (swing apex, foothold inset) are in [`GaitTuning`].
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::error::{Error, Result};
 use crate::foothold::{nominal_hip_body, plan_foothold, FootholdConfig, FootholdQuery};
+use crate::foothold_search::FootholdSearch;
 use crate::gait::{Gait, GaitParams, GaitScheduler};
 use crate::inertia::MassProperties;
 use crate::kinematics::{foot_jacobian, foot_position};
@@ -116,7 +117,32 @@ pub struct ControllerConfig {
     /// cycle. On a rough 30° incline 0.7 climbed in 8 of 20 seeds against 1 of 10 at 0.6, but
     /// 0.65 climbed in none of 10: see the README's incline notes.
     pub trot_duty: f64,
+    /// Terrain-aware foothold selection around the heuristic's foothold; default off
+    /// ([`FootholdSearch::off`]). Measured on the rough incline: see the README's incline notes.
+    pub foothold_search: FootholdSearch,
+    /// Whether the swing control adds the feed-forward force `Λ a` (the swing trajectory's
+    /// acceleration times the foot's apparent mass) to its PD; default true.
+    ///
+    /// A trot swing of 0.2 s with a 0.10 m apex asks for up to 58 m/s² at the foot, about
+    /// 100 N on Spot's leg: without it, the 1500 N/m PD lags the trajectory by centimetres and
+    /// the foot comes down at 1.7–2.6 m/s instead of at rest. Measured on a smooth 30° incline:
+    /// touchdown speed 0.3–0.4 → 0.05–0.1 m/s, and the trot climbs at 0.5 m/s where it crept at
+    /// 0.1 m/s and fell (the impacts and slips ate the plan's friction margin).
+    pub swing_feedforward: bool,
 }
+
+/// Joint armature of the simulated motors [kg·m²] (`SimOptions.joint_armature` in the MJCF);
+/// the swing feed-forward's leg inertia includes it.
+const LEG_ARMATURE: f64 = 0.02;
+
+/// Added to the inverse apparent mass of a swinging foot [1/kg]: caps the feed-forward's mass at
+/// 10 kg along a stretched leg, where `J M⁻¹ Jᵀ` loses rank (the leg's own mass is 4.4 kg).
+const FOOT_INERTIA_FLOOR: f64 = 0.1;
+
+/// How far the heuristic's foothold may move before the spot chosen for it is searched again
+/// [m]: half the default lattice spacing, so the choice follows a drifting foothold lattice
+/// point by lattice point, and a swing costs a handful of searches instead of one per step.
+const RESEARCH_DISTANCE: f64 = 0.01;
 
 /// MPC state weights for a Spot-sized robot (roll, pitch, yaw, x, y, z, ω, v): Cheetah's
 /// weights are for a 9 kg robot whose forces are a quarter of Spot's, so attitude and height are
@@ -198,6 +224,8 @@ impl Default for ControllerConfig {
             transition_max_delay_s: 1.0,
             landing_damping: 3.0,
             trot_duty: Gait::Trot.default_params().duty,
+            foothold_search: FootholdSearch::off(),
+            swing_feedforward: true,
         }
     }
 }
@@ -276,6 +304,7 @@ impl ControllerConfig {
         range("landing_damping", self.landing_damping, 0.0, 50.0)?;
         range("position_gain", self.position_gain, 0.0, 20.0)?;
         self.reference.validate()?;
+        self.foothold_search.validate()?;
         if self.mpc.dt() < self.sim_dt {
             return Err(Error::InvalidConfig {
                 field: "mpc.dt",
@@ -375,6 +404,8 @@ pub struct Controller {
     mpc: ConvexMpc,
     plan: Option<ForcePlan>,
     swing: [Option<SwingTrajectory>; 4],
+    /// Per swinging leg: the heuristic's foothold at the last search and the spot chosen then.
+    searched: [Option<(Vector2<f64>, Vector2<f64>)>; 4],
     command: Command,
     time: f64,
     steps_since_solve: usize,
@@ -445,6 +476,7 @@ impl Controller {
             mpc,
             plan: None,
             swing: [None, None, None, None],
+            searched: [None; 4],
             command: Command::default(),
             time: 0.0,
             steps_since_solve: usize::MAX,
@@ -645,6 +677,7 @@ impl Controller {
             }
             if contact[i] {
                 self.swing[i] = None;
+                self.searched[i] = None;
                 continue;
             }
             let target = self.foothold(leg, state, &r_world_body)?;
@@ -687,6 +720,9 @@ impl Controller {
             let i = leg.index();
             let jac = jacobians[i];
             let qd = Vector3::from(leg_q(&state.qd, leg));
+            let gravity =
+                self.mass
+                    .leg_gravity_torques(&self.geometry, leg, leg_q(&state.q, leg), g_body);
             let damping = if self.landing.is_some() {
                 self.config.landing_damping
             } else {
@@ -703,7 +739,7 @@ impl Controller {
                 let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
                 jac.transpose() * (kp * (p_ready - p_body) - kd * (jac * qd))
             } else if let Some(traj) = &self.swing[i] {
-                let (p_des, v_des, _a_des) = traj.sample(self.swing_elapsed(leg));
+                let (p_des, v_des, a_des) = traj.sample(self.swing_elapsed(leg));
                 let p_rel = p_des - p_base;
                 let p_des_body = r_body_world * p_rel;
                 let v_des_body = r_body_world * (v_des - v_base - w_world.cross(&p_rel));
@@ -712,14 +748,19 @@ impl Controller {
                 let kp = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kp));
                 let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
                 let f_body = kp * (p_des_body - p_body) + kd * (v_des_body - v_body);
-                jac.transpose() * f_body
+                let tau_pd = jac.transpose() * f_body;
+                if self.config.swing_feedforward {
+                    let f_ff = self.foot_inertia(leg, &state.q, &jac) * (r_body_world * a_des);
+                    let tau_ff = jac.transpose() * f_ff;
+                    let limits = leg_torque_limits(state.q[3 * i + 2]);
+                    tau_pd + within_limits(tau_pd + gravity, tau_ff, limits)
+                } else {
+                    tau_pd
+                }
             } else {
                 -self.config.stance_damping * qd
             };
-            let leg_tau = leg_tau
-                + self
-                    .mass
-                    .leg_gravity_torques(&self.geometry, leg, leg_q(&state.q, leg), g_body);
+            let leg_tau = leg_tau + gravity;
             tau[3 * i..3 * i + 3].copy_from_slice(leg_tau.as_slice());
         }
         let tau_requested = tau;
@@ -739,6 +780,21 @@ impl Controller {
             support_margin: support_margin(&stance_xy, [com_world.x, com_world.y]),
         };
         Ok(tau)
+    }
+
+    /// The swinging foot's apparent mass [kg], body axes: `Λ = (J M⁻¹ Jᵀ)⁻¹` for the leg's
+    /// joint-space mass matrix `M` (with the model's joint armature), with `Λ⁻¹` shifted by
+    /// [`FOOT_INERTIA_FLOOR`] so that a stretched leg's singular direction stays bounded.
+    fn foot_inertia(&self, leg: Leg, q: &[f64; 12], jac: &Matrix3<f64>) -> Matrix3<f64> {
+        let m = self
+            .mass
+            .leg_mass_matrix(&self.geometry, leg, leg_q(q, leg), LEG_ARMATURE);
+        let Some(m_inv) = m.try_inverse() else {
+            return Matrix3::zeros();
+        };
+        let lam_inv =
+            jac * m_inv * jac.transpose() + Matrix3::from_diagonal_element(FOOT_INERTIA_FLOOR);
+        lam_inv.try_inverse().unwrap_or_else(Matrix3::zeros)
     }
 
     /// Landing mode's ready foot positions relative to the base [m, world axes]: each foot
@@ -944,7 +1000,7 @@ impl Controller {
 
     /// The touchdown point (foot-sphere centre) of `leg`'s current swing, world frame.
     fn foothold(
-        &self,
+        &mut self,
         leg: Leg,
         state: &RobotState,
         r_world_body: &Matrix3<f64>,
@@ -971,8 +1027,26 @@ impl Controller {
             height: self.command.height,
         };
         let foothold = plan_foothold(&self.config.foothold, &query, &terrain)?;
+        let search = self.config.foothold_search;
+        let (position, normal) = if search.is_on() {
+            let nominal = foothold.position.xy();
+            let map = |x: f64, y: f64| self.terrain.height_and_normal(x, y);
+            let choice = match self.searched[leg.index()] {
+                // The chosen spot stands until the heuristic's foothold has moved on.
+                Some((at, choice)) if (nominal - at).norm() < RESEARCH_DISTANCE => choice,
+                previous => {
+                    let chosen = search.select(foothold.position, previous.map(|p| p.1), &map);
+                    self.searched[leg.index()] = Some((nominal, chosen.position.xy()));
+                    chosen.position.xy()
+                }
+            };
+            let (h, n) = map(choice.x, choice.y);
+            (Vector3::new(choice.x, choice.y, h), n)
+        } else {
+            (foothold.position, foothold.normal)
+        };
         // The planner returns the ground point; the foot centre sits one radius along the normal.
-        Ok(foothold.position + self.geometry.foot_radius * foothold.normal)
+        Ok(position + self.geometry.foot_radius * normal)
     }
 
     fn solve_mpc(
@@ -1216,6 +1290,20 @@ impl Controller {
     }
 }
 
+/// `extra` cut, joint by joint, to the room `base` leaves under `limits` (none on a joint
+/// already past its limit): the share of the swing feed-forward the motors can still give.
+/// Per joint, not scaled as a whole: one saturated joint (the hip pitch in the trot's lift)
+/// would otherwise take the feed-forward away from the other two (measured on the rough 30°
+/// incline: 13 of 20 climbs scaled, 18 of 20 per joint).
+fn within_limits(base: Vector3<f64>, extra: Vector3<f64>, limits: [f64; 3]) -> Vector3<f64> {
+    Vector3::from_fn(|j, _| {
+        let (b, l) = (base[j], limits[j]);
+        // A hair under the limit so that `base + extra` does not round past it.
+        let margin = 1e-12 * l;
+        extra[j].clamp((-l - b + margin).min(0.0), (l - b - margin).max(0.0))
+    })
+}
+
 /// The torque within the box `|τ_j| ≤ limits[j]` whose foot force is closest to the one `tau`
 /// asks for: min ‖J⁻ᵀ(τ − tau)‖² over the box. Clamping each joint on its own changes the foot
 /// force along whatever direction that joint alone pushes (for the hip pitch: along the shank,
@@ -1336,6 +1424,23 @@ mod tests {
             let clamped = Vector3::from_fn(|j, _| tau[j].clamp(-limits[j], limits[j]));
             let cost = |t: Vector3<f64>| (t - tau).dot(&(w * (t - tau)));
             assert!(cost(projected) <= cost(clamped) + 1e-9, "{tau}");
+        }
+    }
+
+    #[test]
+    fn the_feed_forward_is_cut_to_the_room_under_each_limit() {
+        let limits = [10.0, 20.0, 30.0];
+        // Room for all of it on the first joint, part on the second, none on the third (already
+        // past its limit: only a push back in is kept).
+        let base = Vector3::new(2.0, 15.0, 31.0);
+        let cut = within_limits(base, Vector3::new(-5.0, 8.0, 4.0), limits);
+        assert!((cut - Vector3::new(-5.0, 5.0, 0.0)).norm() < 1e-9, "{cut}");
+        let back = within_limits(base, Vector3::new(0.0, 0.0, -70.0), limits);
+        assert!((back[2] + 61.0).abs() < 1e-9, "{back}");
+        for (b, c, l) in [(base, cut, limits), (base, back, limits)] {
+            for j in 0..3 {
+                assert!((b[j] + c[j]).abs() <= l[j] || (b[j] + c[j]).abs() <= b[j].abs());
+            }
         }
     }
 

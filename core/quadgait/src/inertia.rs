@@ -223,6 +223,39 @@ impl MassProperties {
         }
         tau
     }
+
+    /// The joint-space mass matrix [kg·m²] of `leg`'s three links (hip, upper, lower leg) at
+    /// joint angles `q`, as if the torso were fixed, plus `armature` [kg·m²] on each joint:
+    /// `M = Σ m Jvᵀ Jv + Jωᵀ I Jω` over the links' centres of mass.
+    #[must_use]
+    pub fn leg_mass_matrix(
+        &self,
+        geometry: &SpotGeometry,
+        leg: Leg,
+        q: [f64; 3],
+        armature: f64,
+    ) -> Matrix3<f64> {
+        let poses = link_poses(geometry, leg, q);
+        let axes = [
+            Vector3::x(),
+            poses[1].0 * Vector3::y(),
+            poses[1].0 * Vector3::y(),
+        ];
+        let anchors = [poses[0].1, poses[1].1, poses[2].1];
+        let mut m = Matrix3::from_diagonal_element(armature);
+        for (j, (link, (r, p))) in self.legs[leg.index()].iter().zip(poses).enumerate() {
+            let com = p + r * Vector3::from(link.com);
+            let inertia = r * link.inertia_matrix() * r.transpose();
+            let mut jv = Matrix3::zeros();
+            let mut jw = Matrix3::zeros();
+            for k in 0..=j {
+                jv.set_column(k, &axes[k].cross(&(com - anchors[k])));
+                jw.set_column(k, &axes[k]);
+            }
+            m += link.mass * jv.transpose() * jv + jw.transpose() * inertia * jw;
+        }
+        m
+    }
 }
 
 #[cfg(test)]
@@ -279,6 +312,72 @@ mod tests {
         let jac = crate::kinematics::foot_jacobian(&g, Leg::FL, q);
         let expected = -(jac.transpose() * (2.0 * g_body));
         assert!((tau - expected).norm() < 1e-6, "{tau} vs {expected}");
+    }
+
+    #[test]
+    fn a_point_mass_on_the_foot_has_the_jacobians_mass_matrix() {
+        // All leg mass at the foot centre: M = m Jᵀ J (+ armature), so the foot's apparent mass
+        // (J M⁻¹ Jᵀ)⁻¹ is m in every direction.
+        let mut props = MassProperties {
+            torso: point(10.0, [0.0; 3]),
+            legs: [[point(1e-9, [0.0; 3]); 3]; 4],
+        };
+        props.legs[1][2] = point(2.0, [0.0, 0.0, -0.3365]);
+        let g = SpotGeometry::default();
+        let q = [-0.2, 0.7, -1.4];
+        let m = props.leg_mass_matrix(&g, Leg::FR, q, 0.02);
+        let jac = crate::kinematics::foot_jacobian(&g, Leg::FR, q);
+        let expected = 2.0 * jac.transpose() * jac + Matrix3::from_diagonal_element(0.02);
+        // Up to the 1e-6 kg·m² link inertias of the near-massless links.
+        assert!((m - expected).norm() < 1e-5, "{m} vs {expected}");
+        assert!((m - m.transpose()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn the_mass_matrix_gives_the_links_kinetic_energy() {
+        // ½ q̇ᵀ M q̇ against the links' energy from finite-differenced poses.
+        let props = MassProperties {
+            torso: point(10.0, [0.0; 3]),
+            legs: [[
+                LinkInertial {
+                    mass: 1.7,
+                    com: [-0.005, 0.013, 0.0],
+                    inertia: [[2e-3, 0.0, 0.0], [0.0, 1.8e-3, 0.0], [0.0, 0.0, 2.3e-3]],
+                },
+                LinkInertial {
+                    mass: 2.3,
+                    com: [0.005, -0.002, -0.12],
+                    inertia: [[0.028, 0.0, 0.0], [0.0, 0.027, 0.0], [0.0, 0.0, 0.003]],
+                },
+                LinkInertial {
+                    mass: 0.35,
+                    com: [0.002, 0.0, -0.18],
+                    inertia: [[4e-3, 0.0, 0.0], [0.0, 4e-3, 0.0], [0.0, 0.0, 1.5e-4]],
+                },
+            ]; 4],
+        };
+        let g = SpotGeometry::default();
+        let (q, qd) = ([0.15, 0.6, -1.3], Vector3::new(1.1, -2.0, 3.0));
+        let m = props.leg_mass_matrix(&g, Leg::HL, q, 0.0);
+        let h = 1e-6;
+        let shifted = |s: f64| link_poses(&g, Leg::HL, [0, 1, 2].map(|k| q[k] + s * qd[k]));
+        let (before, after) = (shifted(-h), shifted(h));
+        let mut energy = 0.0;
+        for (link, ((r0, p0), (r1, p1))) in props.legs[2].iter().zip(before.iter().zip(&after)) {
+            let c = Vector3::from(link.com);
+            let v = ((p1 + r1 * c) - (p0 + r0 * c)) / (2.0 * h);
+            // ω× ≈ Ṙ Rᵀ, in the body frame.
+            let r = (r0 + r1) / 2.0;
+            let w_hat = (r1 - r0) / (2.0 * h) * r.transpose();
+            let w = Vector3::new(w_hat[(2, 1)], w_hat[(0, 2)], w_hat[(1, 0)]);
+            let inertia = r * link.inertia_matrix() * r.transpose();
+            energy += 0.5 * link.mass * v.norm_squared() + 0.5 * w.dot(&(inertia * w));
+        }
+        let from_matrix = 0.5 * qd.dot(&(m * qd));
+        assert!(
+            (from_matrix - energy).abs() < 1e-6 * energy,
+            "{from_matrix} vs {energy}"
+        );
     }
 
     #[test]

@@ -29,6 +29,7 @@
 pub mod control;
 mod error;
 pub mod foothold;
+pub mod foothold_search;
 pub mod gait;
 pub mod inertia;
 pub mod kinematics;
@@ -43,6 +44,7 @@ pub mod terrain;
 
 pub use error::{check_finite, Error, Result};
 pub use foothold::{plan_foothold, Foothold, FootholdConfig, FootholdQuery};
+pub use foothold_search::{FootholdSearch, SelectedFoothold};
 pub use gait::{Gait, GaitParams, GaitScheduler, LegPhase, PendingSwitch};
 pub use mpc::{ConvexMpc, MpcConfig, MpcProblem, MpcSolution, MpcStatus};
 pub use reference::ReferenceModel;
