@@ -6,11 +6,13 @@ Trot at 0.5 m/s for up to 30 s with the MPC friction coefficient 0.7 (the simula
 0.8; 30° needs tan 30° = 0.58). ``terrain_aware``: the reference height follows the terrain
 under each reference point and the body's pitch and roll follow the plane under the hips;
 ``terrain_height``: the same height, level attitude. Both put each foot's friction cone along
-the terrain normal under it. Success: no fall and the CoM reaches 0.5 m past the incline's end.
-``--friction-faces 8`` gives the MPC the octagonal friction pyramid inscribed in the cone instead
-of the square one (whose corners reach √2 μ, more friction than the ground gives). ``--trot-duty``,
-``--mu`` (the MPC's friction coefficient) and ``--foot-friction`` (the simulated feet's) vary the
-protocol for the 30° studies in the README.
+the terrain normal under it. ``terrain_aware`` also searches each foothold on the terrain map
+(``--foothold-search``, radius 0.08 m: the flattest, edge-free spot near the heuristic's
+foothold, ``foothold_search.rs``). Success: no fall and the CoM reaches 0.5 m past the incline's
+end. The MPC uses the octagonal friction pyramid inscribed in the cone (``--friction-faces 8``;
+the square one's corners reach √2 μ, more friction than the ground gives, and at 30° its plans
+slip: 0 of 20 climbs). ``--trot-duty``, ``--mu`` (the MPC's friction coefficient) and
+``--foot-friction`` (the simulated feet's) vary the protocol for the 30° studies in the README.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ FOOT_FRICTION = 0.8
 """The simulated feet's sliding friction (``SimOptions.foot_friction``'s default)."""
 TROT_DUTY = 0.6
 """The trot's duty factor (the gait table's)."""
+FOOTHOLD_SEARCH = 0.08
+"""Radius of the ``terrain_aware`` reference's foothold search [m]."""
 
 
 @dataclass(frozen=True)
@@ -46,11 +50,12 @@ class InclineTrial:
     slope_deg: float
     reference: str
     seed: int
-    friction_faces: int = 4
+    friction_faces: int = 8
     trot_duty: float = TROT_DUTY
     mu: float = MU
     foot_friction: float = FOOT_FRICTION
-    foothold_search: float = 0.0
+    foothold_search: float = FOOTHOLD_SEARCH
+    """Radius of the foothold search [m]; it applies to the ``terrain_aware`` reference only."""
 
 
 def course(slope_deg: float, seed: int) -> Terrain:
@@ -78,7 +83,7 @@ def trial(p: InclineTrial) -> dict[str, Any]:
         mu=p.mu,
         friction_faces=p.friction_faces,
         trot_duty=p.trot_duty,
-        foothold_search=p.foothold_search,
+        foothold_search=p.foothold_search if p.reference == "terrain_aware" else 0.0,
         options=options,
     )
     goal_x = 6.5
@@ -149,8 +154,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--friction-faces",
         type=int,
         choices=(4, 8),
-        default=4,
-        help="faces of the MPC's friction pyramid (default 4: the square)",
+        default=8,
+        help="faces of the MPC's friction pyramid (default 8: the octagon inscribed in the cone)",
     )
     parser.add_argument(
         "--trot-duty", type=float, default=TROT_DUTY, help=f"trot duty factor (default {TROT_DUTY})"
@@ -167,8 +172,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--foothold-search",
         type=float,
-        default=0.0,
-        help="radius [m] of the terrain-aware foothold search (default 0: off)",
+        default=FOOTHOLD_SEARCH,
+        help=f"radius [m] of the terrain_aware reference's foothold search (default "
+        f"{FOOTHOLD_SEARCH}; 0: off)",
     )
 
 
