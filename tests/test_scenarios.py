@@ -76,9 +76,11 @@ def test_the_terrain_aware_reference_leans_into_the_incline() -> None:
     assert aware["max_torque_ratio"] < level["max_torque_ratio"]
 
 
-def test_the_octagonal_friction_pyramid_climbs_25_degrees() -> None:
-    r = incline.trial(incline.InclineTrial(25.0, "terrain_aware", 0, friction_faces=8))
-    assert r["success"], r
+def test_the_terrain_aware_trot_climbs_30_degrees() -> None:
+    # The protocol's defaults: octagonal friction pyramid, foothold search on the map.
+    r = incline.trial(incline.InclineTrial(30.0, "terrain_aware", 3))
+    assert r["success"] and not r["fell"], r
+    assert abs(r["mean_pitch_on_slope_deg"] + 30.0) < 5.0
 
 
 def test_the_terrain_reference_holds_height_better_than_the_constant() -> None:

@@ -129,6 +129,16 @@ pub struct ControllerConfig {
     /// touchdown speed 0.3–0.4 → 0.05–0.1 m/s, and the trot climbs at 0.5 m/s where it crept at
     /// 0.1 m/s and fell (the impacts and slips ate the plan's friction margin).
     pub swing_feedforward: bool,
+    /// Whether a leg scheduled in stance whose foot is still above the terrain map (a late
+    /// touchdown, or a foot that lost the ground) reaches down for it with the swing PD instead
+    /// of pushing the planned force into the air; default true.
+    ///
+    /// The planned force on an unloaded leg accelerates the foot at hundreds of m/s²: measured
+    /// on the rough 30° incline, stance feet flew at 4–8 m/s and struck with 600–700 N. The
+    /// controller sees no contact forces; the map (it plans on the same one the simulation
+    /// uses) and the foot's kinematics tell it the foot's clearance. Measured: 30° climbed in
+    /// 38 of 40 seeds with it, 28 of 40 without.
+    pub reach_for_ground: bool,
 }
 
 /// Joint armature of the simulated motors [kg·m²] (`SimOptions.joint_armature` in the MJCF);
@@ -138,6 +148,19 @@ const LEG_ARMATURE: f64 = 0.02;
 /// Added to the inverse apparent mass of a swinging foot [1/kg]: caps the feed-forward's mass at
 /// 10 kg along a stretched leg, where `J M⁻¹ Jᵀ` loses rank (the leg's own mass is 4.4 kg).
 const FOOT_INERTIA_FLOOR: f64 = 0.1;
+
+/// A stance foot this far above the terrain map [m] is not down yet. Measured on the rough 30°
+/// incline (40 seeds): 0.025 m climbs in 31, 0.015 m in 34, 0.008 m and 0.005 m in 38.
+const TOUCH_CLEARANCE: f64 = 0.008;
+/// How far into the ground a stance foot that is not down reaches [m] (0.01 m: 36 of the 40
+/// climbs above, against 38 at 0.02 m).
+const REACH_DEPTH: f64 = 0.02;
+
+/// Fraction of a swing after which its foothold is no longer searched again. Measured on the
+/// rough 30° incline (40 seeds): 0.5 climbs in 35, 0.7 in 40; never freezing also climbs (38)
+/// but asks for swing torques of 3.6 times a limit. Moving the frozen choice along with the
+/// heuristic's late corrections instead: 22 of 40.
+const SEARCH_UNTIL: f64 = 0.7;
 
 /// How far the heuristic's foothold may move before the spot chosen for it is searched again
 /// [m]: half the default lattice spacing, so the choice follows a drifting foothold lattice
@@ -226,6 +249,7 @@ impl Default for ControllerConfig {
             trot_duty: Gait::Trot.default_params().duty,
             foothold_search: FootholdSearch::off(),
             swing_feedforward: true,
+            reach_for_ground: true,
         }
     }
 }
@@ -728,7 +752,22 @@ impl Controller {
             } else {
                 self.config.stance_damping
             };
-            let leg_tau = if contact[i] {
+            let reach = if contact[i] && self.config.reach_for_ground && self.landing.is_none() {
+                self.ground_below(p_foot_world[i])
+            } else {
+                None
+            };
+            let leg_tau = if let Some(ground) = reach {
+                // Scheduled in stance but not yet down (or already up): the planned force would
+                // fling the unloaded leg; reach for the ground under the foot instead.
+                let p_rel = ground - p_base;
+                let p_des_body = r_body_world * p_rel;
+                let v_des_body = r_body_world * (-v_base - w_world.cross(&p_rel));
+                let p_body = r_body_world * (p_foot_world[i] - p_base);
+                let kp = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kp));
+                let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
+                jac.transpose() * (kp * (p_des_body - p_body) + kd * (v_des_body - jac * qd))
+            } else if contact[i] {
                 let f = Vector3::from(forces[i]);
                 jac.transpose() * (r_body_world * (-f)) - damping * qd
             } else if let Some(ready) = &ready_feet {
@@ -780,6 +819,16 @@ impl Controller {
             support_margin: support_margin(&stance_xy, [com_world.x, com_world.y]),
         };
         Ok(tau)
+    }
+
+    /// Where a stance foot (centre at `p_foot`) clear of the terrain map by more than
+    /// [`TOUCH_CLEARANCE`] should reach to: [`REACH_DEPTH`] into the ground along its normal.
+    /// None when the foot is down.
+    fn ground_below(&self, p_foot: Vector3<f64>) -> Option<Vector3<f64>> {
+        let (h, n) = self.terrain.height_and_normal(p_foot.x, p_foot.y);
+        let clearance =
+            (p_foot - Vector3::new(p_foot.x, p_foot.y, h)).dot(&n) - self.geometry.foot_radius;
+        (clearance > TOUCH_CLEARANCE).then(|| p_foot - (clearance + REACH_DEPTH) * n)
     }
 
     /// The swinging foot's apparent mass [kg], body axes: `Λ = (J M⁻¹ Jᵀ)⁻¹` for the leg's
@@ -1031,7 +1080,11 @@ impl Controller {
         let (position, normal) = if search.is_on() {
             let nominal = foothold.position.xy();
             let map = |x: f64, y: f64| self.terrain.height_and_normal(x, y);
+            let progress = self.swing_elapsed(leg) / self.scheduler.swing_duration();
             let choice = match self.searched[leg.index()] {
+                // Late in the swing the choice stands: a jump to another spot then needs violent
+                // accelerations (swing torques asked for 3.6 times a hip's limit at 20°).
+                Some((_, choice)) if progress > SEARCH_UNTIL => choice,
                 // The chosen spot stands until the heuristic's foothold has moved on.
                 Some((at, choice)) if (nominal - at).norm() < RESEARCH_DISTANCE => choice,
                 previous => {
@@ -1442,6 +1495,83 @@ mod tests {
                 assert!((b[j] + c[j]).abs() <= l[j] || (b[j] + c[j]).abs() <= b[j].abs());
             }
         }
+    }
+
+    #[test]
+    fn a_stance_foot_above_the_ground_reaches_for_it() -> Result<()> {
+        let c = Controller::new(
+            ControllerConfig::default(),
+            spot_like(),
+            TerrainMap::flat(),
+            Gait::Stand,
+        )?;
+        let r = c.geometry.foot_radius;
+        // Resting (or pressed in): down.
+        assert_eq!(c.ground_below(Vector3::new(0.3, 0.1, r + 0.005)), None);
+        assert_eq!(c.ground_below(Vector3::new(0.3, 0.1, r - 0.01)), None);
+        // 5 cm up: the target is REACH_DEPTH into the ground, straight below.
+        let target = c.ground_below(Vector3::new(0.3, 0.1, r + 0.05));
+        let expected = Vector3::new(0.3, 0.1, r - REACH_DEPTH);
+        assert!(
+            target.is_some_and(|t| (t - expected).norm() < 1e-12),
+            "{target:?}"
+        );
+
+        // Standing 8 cm too high, every foot in the air: the stance legs pull their feet down
+        // with the PD instead of applying the plan's forces to the air.
+        let mut q = [0.0; 12];
+        for leg in Leg::ALL {
+            q[3 * leg.index()..3 * leg.index() + 3].copy_from_slice(&[0.0, 0.8, -1.6]);
+        }
+        let feet_z = Leg::ALL.map(|leg| foot_position(&c.geometry, leg, [0.0, 0.8, -1.6]).z);
+        let state = RobotState {
+            p_base_world: [0.0, 0.0, r - feet_z[0] + 0.08],
+            quat_world_body: [1.0, 0.0, 0.0, 0.0],
+            v_base_world: [0.0; 3],
+            w_base_body: [0.0; 3],
+            q,
+            qd: [0.0; 12],
+        };
+        let command = Command::default();
+        let mut reaching = c;
+        let tau = reaching.step(&state, &command)?;
+        let mut pushing = Controller::new(
+            ControllerConfig {
+                reach_for_ground: false,
+                ..ControllerConfig::default()
+            },
+            spot_like(),
+            TerrainMap::flat(),
+            Gait::Stand,
+        )?;
+        let tau_push = pushing.step(&state, &command)?;
+        for leg in Leg::ALL {
+            let i = 3 * leg.index();
+            let jac = foot_jacobian(&reaching.geometry, leg, [0.0, 0.8, -1.6]);
+            let gravity = reaching.mass.leg_gravity_torques(
+                &reaching.geometry,
+                leg,
+                [0.0, 0.8, -1.6],
+                Vector3::new(0.0, 0.0, -GRAVITY),
+            );
+            // Foot force (body frame) of the torques beyond the leg's own weight: the PD's
+            // 1500 N/m × 10 cm down with reach (8 cm up plus REACH_DEPTH); without it, the
+            // plan's force (here next to none: the MPC lets the body fall to its height).
+            let force = |t: &[f64; 12]| {
+                let leg_tau = Vector3::new(t[i], t[i + 1], t[i + 2]) - gravity;
+                jac.transpose().try_inverse().map(|m| m * leg_tau)
+            };
+            let (Some(reach), Some(push)) = (force(&tau), force(&tau_push)) else {
+                panic!("singular leg");
+            };
+            assert!(
+                (reach - Vector3::new(0.0, 0.0, -150.0)).norm() < 1e-6,
+                "{reach}"
+            );
+            let planned = Vector3::from(pushing.last_output().forces[leg.index()]);
+            assert!((push + planned).norm() < 1e-6, "{push} vs {planned}");
+        }
+        Ok(())
     }
 
     #[test]
