@@ -10,7 +10,8 @@ Protocol:
 - gaits: bound at its nominal speed 1.0 m/s, trot at its nominal speed 0.5 m/s; command
   ``(speed, 0, 0, NOMINAL_HEIGHT)`` held for the whole run, no gait switches; the
   ``terrain_aware`` torso reference (the body follows the terrain height and the plane under the
-  hips) for both.
+  hips) for both; the controller's square friction pyramid and no foothold search unless
+  ``--friction-faces 8`` / ``--foothold-search R`` (``reports/gait_map_terrain_aware`` has both).
 - kinds: every segment kind of :data:`envs.terrain.SEGMENT_KINDS` except ``flat`` (``--kinds``);
   difficulties 0.25, 0.5 and 0.75 (``--levels``); seeds 0 … S-1 (``--seeds``, default 3).
 - one trial: the robot starts at rest at the origin of
@@ -70,6 +71,20 @@ class GaitMapTrial:
     gait: str
     seed: int
     profile: Profile = DEFAULT_PROFILE
+    friction_faces: int = 4
+    """Faces of the MPC's friction pyramid (4: the controller's default square, 8: the octagon)."""
+    foothold_search: float = 0.0
+    """Radius of the controller's foothold search [m] (0: off, the default)."""
+
+    def describe_controller(self) -> str:
+        """The friction pyramid and foothold search, in words."""
+        search = (
+            f"foothold search {self.foothold_search:g} m"
+            if self.foothold_search
+            else "no foothold search"
+        )
+        pyramid = "octagonal" if self.friction_faces == 8 else "square"
+        return f"{pyramid} friction pyramid, {search}"
 
 
 def goal_x(ground: Terrain) -> float:
@@ -96,6 +111,8 @@ def trial(p: GaitMapTrial) -> dict[str, Any]:
         gait=p.gait,
         reference=REFERENCE,
         options=p.profile.sim_options(),
+        friction_faces=p.friction_faces,
+        foothold_search=p.foothold_search,
         **p.profile.controller_kwargs(),
     )
     speed = GAIT_SPEEDS[p.gait]
@@ -139,10 +156,12 @@ def grid(
     levels: Sequence[float],
     seeds: int,
     profile: Profile = DEFAULT_PROFILE,
+    friction_faces: int = 4,
+    foothold_search: float = 0.0,
 ) -> list[GaitMapTrial]:
     """Every kind, level, gait and seed."""
     return [
-        GaitMapTrial(kind, float(level), gait, seed, profile)
+        GaitMapTrial(kind, float(level), gait, seed, profile, friction_faces, foothold_search)
         for kind in kinds
         for level in levels
         for gait in GAITS
@@ -255,13 +274,15 @@ def write_readme(
     seeds: int,
     wall_s: float,
     profile: Profile = DEFAULT_PROFILE,
+    controller: str = GaitMapTrial("flat", 0.0, "trot", 0).describe_controller(),
 ) -> None:
     """``README.md``: what was run, the table and which cells the bound wins."""
     wins = ", ".join(f"{k}@{lv:g}" for k, lv in summary["bound_wins"]) or "none"
     text = (
         "# Per-gait map: fixed bound vs fixed trot\n\n"
         f"Bound at {GAIT_SPEEDS['bound']:g} m/s and trot at {GAIT_SPEEDS['trot']:g} m/s, "
-        f"{REFERENCE} reference, no gait switches, {seeds} seeds per cell, {profile.describe()}. "
+        f"{REFERENCE} reference, {controller}, no gait switches, {seeds} seeds per cell, "
+        f"{profile.describe()}. "
         "Success: the CoM "
         f"passes the segment's end + {GOAL_PAST_SEGMENT_M:g} m without a fall, within "
         f"{TIME_FACTOR:g} × distance / speed + {TIME_SLACK_S:g} s. Speed: distance along x / "
@@ -323,6 +344,19 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--workers", type=int, default=None, help="worker processes (default: one per core)"
     )
+    parser.add_argument(
+        "--friction-faces",
+        type=int,
+        choices=(4, 8),
+        default=4,
+        help="faces of the MPC's friction pyramid (default 4: the square)",
+    )
+    parser.add_argument(
+        "--foothold-search",
+        type=float,
+        default=0.0,
+        help="radius [m] of the controller's foothold search (default 0: off)",
+    )
     add_profile_arguments(parser)
     args = parser.parse_args(argv)
     args.rates = profile_from_args(parser, args)
@@ -343,7 +377,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     start = time.perf_counter()
     trials = run_trials(
         trial,
-        grid(args.kinds, args.levels, args.seeds, args.rates),
+        grid(
+            args.kinds,
+            args.levels,
+            args.seeds,
+            args.rates,
+            args.friction_faces,
+            args.foothold_search,
+        ),
         workers=workers,
         desc="gait map",
     )
@@ -356,6 +397,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "gait_speeds_mps": {g: GAIT_SPEEDS[g] for g in GAITS},
             "reference": REFERENCE,
             "profile": asdict(args.rates),
+            "friction_faces": args.friction_faces,
+            "foothold_search_m": args.foothold_search,
             "seeds": args.seeds,
             "workers": workers,
             "wall_s": wall_s,
@@ -363,7 +406,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "trials": trials,
         },
     )
-    write_readme(out / "README.md", summary, args.seeds, wall_s, args.rates)
+    controller = GaitMapTrial(
+        "flat", 0.0, "trot", 0, args.rates, args.friction_faces, args.foothold_search
+    ).describe_controller()
+    write_readme(out / "README.md", summary, args.seeds, wall_s, args.rates, controller)
     plot(summary, out)
     print(table(summary), end="")
     return summary
