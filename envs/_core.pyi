@@ -59,6 +59,8 @@ class Controller:
         mpc_tolerance: float = 1e-5,
         trot_duty: float = 0.6,
         foothold_search: float = 0.0,
+        swing_feedforward: bool = True,
+        reach_for_ground: bool = True,
     ) -> Controller: ...
     def step(
         self,
@@ -98,6 +100,8 @@ class BatchController:
         mpc_tolerance: float = 1e-5,
         trot_duty: float = 0.6,
         foothold_search: float = 0.0,
+        swing_feedforward: bool = True,
+        reach_for_ground: bool = True,
         fall_sensors: list[int] | None = None,
         fall_tilt_deg: float = 60.0,
     ) -> BatchController: ...

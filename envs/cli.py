@@ -14,6 +14,7 @@ from pathlib import Path
 
 from envs.errors import GL_HELP, QuadgaitError
 from envs.scenarios import SCENARIO_NAMES
+from envs.scenarios.common import add_ablation_arguments
 
 
 def _add_terrain_args(parser: argparse.ArgumentParser) -> None:
@@ -82,6 +83,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         horizon=args.horizon,
         video=args.video,
         mass_model=args.mass_model,
+        swing_feedforward=not args.no_swing_feedforward,
+        reach_for_ground=not args.no_reach,
     )
     metrics = run(spec, args.out)
     summary = {k: v for k, v in metrics.items() if k != "spec"}
@@ -200,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=10.0, help="simulated time [s]")
     run.add_argument("--mpc-hz", type=float, default=30.0, help="MPC rate [Hz] (paper: 20)")
     run.add_argument("--horizon", type=int, default=10, help="MPC horizon [steps]")
+    add_ablation_arguments(run)
     run.add_argument("--out", type=Path, default=Path("out/run"), help="output folder")
     run.add_argument("--video", action="store_true", help="also write an MP4 (offscreen)")
     run.set_defaults(func=_cmd_run)

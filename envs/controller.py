@@ -81,6 +81,8 @@ def make_controller(
     mpc_tolerance: float = 1e-5,
     trot_duty: float = 0.6,
     foothold_search: float = 0.0,
+    swing_feedforward: bool = True,
+    reach_for_ground: bool = True,
 ) -> _core.Controller:
     """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).
 
@@ -94,7 +96,9 @@ def make_controller(
     ``mpc_tolerance`` is the MPC solver's (1e-4 is about 10 % faster, with plans within 1.4 N of
     a tight solve against 0.5 N at the default); ``trot_duty`` is the trot's duty factor;
     ``foothold_search`` [m] is the radius of the terrain-aware foothold search around the
-    heuristic's foothold (0: off; see ``foothold_search.rs``).
+    heuristic's foothold (0: off; see ``foothold_search.rs``); ``swing_feedforward`` and
+    ``reach_for_ground`` switch off the swing feed-forward and the late-touchdown reach (both on
+    by default; ``ControllerConfig`` in ``control.rs`` says why).
 
     Raises:
         ConfigError: an invalid gait name or setting (the message names the field and range).
@@ -134,4 +138,6 @@ def make_controller(
         mpc_tolerance=mpc_tolerance,
         trot_duty=trot_duty,
         foothold_search=foothold_search,
+        swing_feedforward=swing_feedforward,
+        reach_for_ground=reach_for_ground,
     )

@@ -56,6 +56,10 @@ class RunSpec:
     """Also write an MP4 rendered offscreen."""
     mass_model: MassModel = "published"
     """Robot mass model: published (32.5 kg) or urdf (50.34 kg)."""
+    swing_feedforward: bool = True
+    """The swing feed-forward (``make_controller``)."""
+    reach_for_ground: bool = True
+    """The late-touchdown reach (``make_controller``)."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.duration <= 600.0):
@@ -76,7 +80,13 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     data = mujoco.MjData(model)
     place_robot(model, data, ground)
     controller = make_controller(
-        model, ground, gait=spec.gait, mpc_hz=spec.mpc_hz, horizon=spec.horizon
+        model,
+        ground,
+        gait=spec.gait,
+        mpc_hz=spec.mpc_hz,
+        horizon=spec.horizon,
+        swing_feedforward=spec.swing_feedforward,
+        reach_for_ground=spec.reach_for_ground,
     )
     sensors = sensor_slices(model)
     fall_geoms = {model.geom(name).id for name in FALL_GEOM_NAMES}

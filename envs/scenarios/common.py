@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import multiprocessing as mp
@@ -142,3 +143,19 @@ def save_figure(fig: Any, path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--no-swing-feedforward`` and ``--no-reach``: run without the swing feed-forward or the
+    late-touchdown reach (``make_controller``'s ``swing_feedforward`` / ``reach_for_ground``),
+    to measure what each gives."""
+    parser.add_argument(
+        "--no-swing-feedforward",
+        action="store_true",
+        help="swing PD without the trajectory-acceleration feed-forward",
+    )
+    parser.add_argument(
+        "--no-reach",
+        action="store_true",
+        help="stance legs apply the plan's force even before their foot is down",
+    )

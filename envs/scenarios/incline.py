@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from envs.robot_model import SimOptions
-from envs.scenarios.common import pyplot, rate, run_sweep, save_figure
+from envs.scenarios.common import add_ablation_arguments, pyplot, rate, run_sweep, save_figure
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
@@ -56,6 +56,8 @@ class InclineTrial:
     foot_friction: float = FOOT_FRICTION
     foothold_search: float = FOOTHOLD_SEARCH
     """Radius of the foothold search [m]; it applies to the ``terrain_aware`` reference only."""
+    swing_feedforward: bool = True
+    reach_for_ground: bool = True
 
 
 def course(slope_deg: float, seed: int) -> Terrain:
@@ -84,6 +86,8 @@ def trial(p: InclineTrial) -> dict[str, Any]:
         friction_faces=p.friction_faces,
         trot_duty=p.trot_duty,
         foothold_search=p.foothold_search if p.reference == "terrain_aware" else 0.0,
+        swing_feedforward=p.swing_feedforward,
+        reach_for_ground=p.reach_for_ground,
         options=options,
     )
     goal_x = 6.5
@@ -131,6 +135,8 @@ def grid(args: argparse.Namespace) -> list[InclineTrial]:
             args.mu,
             args.foot_friction,
             args.foothold_search,
+            not args.no_swing_feedforward,
+            not args.no_reach,
         )
         for s in slopes
         for ref in args.references
@@ -176,6 +182,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"radius [m] of the terrain_aware reference's foothold search (default "
         f"{FOOTHOLD_SEARCH}; 0: off)",
     )
+    add_ablation_arguments(parser)
 
 
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:

@@ -51,7 +51,7 @@ enum Health {
 ///     link_masses, link_coms, link_inertias: the 13 link inertials (see ``Controller``).
 ///     num_envs: N ≥ 1.
 ///     mpc_hz, horizon, sim_dt, mu, swing_height, reference, track_position, friction_faces,
-///     mpc_tolerance, trot_duty, foothold_search: as
+///     mpc_tolerance, trot_duty, foothold_search, swing_feedforward, reach_for_ground: as
 ///     ``Controller``.
 ///     fall_sensors: columns of ``sensordata`` (given to ``step``) whose reading > 0 means a
 ///         fall (the torso and knee touch sensors); None: no sensor test.
@@ -208,7 +208,8 @@ impl PyBatchController {
         link_masses, link_coms, link_inertias, num_envs, *, mpc_hz=30.0, horizon=10,
         sim_dt=0.002, mu=0.6, swing_height=0.10, reference="terrain_height",
         track_position=false, stagger=false, friction_faces=4, mpc_tolerance=1e-5,
-        trot_duty=0.6, foothold_search=0.0, fall_sensors=None,
+        trot_duty=0.6, foothold_search=0.0, swing_feedforward=true, reach_for_ground=true,
+        fall_sensors=None,
         fall_tilt_deg=60.0
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
@@ -230,6 +231,8 @@ impl PyBatchController {
         mpc_tolerance: f64,
         trot_duty: f64,
         foothold_search: f64,
+        swing_feedforward: bool,
+        reach_for_ground: bool,
         fall_sensors: Option<Vec<usize>>,
         fall_tilt_deg: f64,
     ) -> PyResult<Self> {
@@ -270,6 +273,8 @@ impl PyBatchController {
             mpc_tolerance,
             trot_duty,
             foothold_search,
+            swing_feedforward,
+            reach_for_ground,
         })
         .map_err(fail)?;
         Ok(Self {

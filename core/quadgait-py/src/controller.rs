@@ -31,6 +31,10 @@ use crate::{check_shape, to_vec, PyFailure};
 ///     trot_duty: the trot's duty factor, in [0.5, 0.85] (default 0.6).
 ///     foothold_search: radius [m] of the terrain-aware foothold search around the heuristic's
 ///         foothold, in [0, 0.2]; 0 (the default) keeps the heuristic's foothold.
+///     swing_feedforward: add the swing trajectory's acceleration times the foot's apparent mass
+///         to the swing PD (default True).
+///     reach_for_ground: a stance leg whose foot is not down yet reaches for the ground instead
+///         of applying the plan's force (default True).
 ///     mpc_tolerance: the MPC solver's tolerance (gap and feasibility), in [1e-12, 1e-2]: 1e-5 keeps
 ///         plans within 0.5 N of a tight solve; 1e-4 saves about an iteration in six.
 #[pyclass(name = "Controller", module = "envs._core", unsendable)]
@@ -143,6 +147,8 @@ pub(crate) struct ConfigArgs<'a> {
     pub(crate) mpc_tolerance: f64,
     pub(crate) trot_duty: f64,
     pub(crate) foothold_search: f64,
+    pub(crate) swing_feedforward: bool,
+    pub(crate) reach_for_ground: bool,
 }
 
 /// The defaults with the caller's settings, validated.
@@ -180,6 +186,8 @@ pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfi
             radius: args.foothold_search,
             ..FootholdSearch::default()
         },
+        swing_feedforward: args.swing_feedforward,
+        reach_for_ground: args.reach_for_ground,
         ..defaults
     };
     config.validate()?;
@@ -195,7 +203,8 @@ impl PyController {
         mpc_hz=30.0, horizon=10, sim_dt=0.002, mu=0.6, swing_height=0.10, q_weights=None,
         r_weight=None, reference="terrain_height", reference_sine=(0.0, 1.0, 0.0),
         track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0,
-        friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0
+        friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0,
+        swing_feedforward=true, reach_for_ground=true
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -225,6 +234,8 @@ impl PyController {
         mpc_tolerance: f64,
         trot_duty: f64,
         foothold_search: f64,
+        swing_feedforward: bool,
+        reach_for_ground: bool,
     ) -> PyResult<Self> {
         let context = "Controller";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -255,6 +266,8 @@ impl PyController {
             mpc_tolerance,
             trot_duty,
             foothold_search,
+            swing_feedforward,
+            reach_for_ground,
         })
         .map_err(fail)?;
         let inner = Controller::new(config, mass, terrain, gait).map_err(|e| fail(e.into()))?;
