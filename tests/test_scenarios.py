@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from pathlib import Path
@@ -199,3 +200,17 @@ def test_the_quick_report_writes_its_table_and_pictures(tmp_path: Path) -> None:
     # Rerunning one scenario reuses the others' results.
     write_report(tmp_path, quick=True, workers=1, only=("reference",))
     assert "## push" in path.read_text()
+
+
+def test_the_incline_ablation_switches_reach_the_trials() -> None:
+    parser = argparse.ArgumentParser()
+    incline.add_arguments(parser)
+    args = parser.parse_args(["--slopes", "30", "--up-only", "--seeds", "1"])
+    (on,) = [t for t in incline.grid(args) if t.reference == "terrain_aware"]
+    assert on.swing_feedforward and on.reach_for_ground
+    assert on.friction_faces == 8 and on.foothold_search == incline.FOOTHOLD_SEARCH
+    args = parser.parse_args(
+        ["--slopes", "30", "--up-only", "--seeds", "1", "--no-reach", "--no-swing-feedforward"]
+    )
+    (off,) = [t for t in incline.grid(args) if t.reference == "terrain_aware"]
+    assert not off.swing_feedforward and not off.reach_for_ground

@@ -2,7 +2,9 @@
 the bound stalls, the stall timer switches to trot, the trot climbs.
 
 Protocol (one trial): a course of 4 m flat, 4 m of incline at the given slope with 2 cm seeded
-roughness, 3 m flat plateau; the terrain-aware torso reference. Bound at 1.0 m/s (the paper's
+roughness, 3 m flat plateau; the terrain-aware controller of the ``incline`` scenario (torso
+reference along the terrain, octagonal friction pyramid, foothold search within 0.08 m:
+``--friction-faces 4 --foothold-search 0`` gives the plain one). Bound at 1.0 m/s (the paper's
 high pace); every 10 ms the selector decides and, when it picks trot, the controller is asked for
 a trot, which runs at 0.5 m/s (medium pace). Selectors: ``stall`` is the paper's stall timer
 (T, ε) on the CoM's progress along x; ``slope`` is ours, perception-based: trot while the terrain
@@ -27,6 +29,7 @@ import numpy as np
 from envs import _core
 from envs.controller import GAIT_SPEEDS
 from envs.scenarios.common import centered_mean, pyplot, rate, run_sweep, save_figure
+from envs.scenarios.incline import FOOTHOLD_SEARCH
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
@@ -49,6 +52,8 @@ class TransitionTrial:
     window_s: float = 0.5
     epsilon_m: float = 0.02
     selector: str = "stall"
+    friction_faces: int = 8
+    foothold_search: float = FOOTHOLD_SEARCH
 
 
 def course(slope_deg: float, seed: int) -> Terrain:
@@ -68,7 +73,13 @@ def course(slope_deg: float, seed: int) -> Terrain:
 def trial(p: TransitionTrial) -> dict[str, Any]:
     """Runs one trial; returns its metrics (and a coarse trace for plots)."""
     ground = course(p.slope_deg, p.seed)
-    sim = Sim(ground, gait="bound", reference=REFERENCE)
+    sim = Sim(
+        ground,
+        gait="bound",
+        reference=REFERENCE,
+        friction_faces=p.friction_faces,
+        foothold_search=p.foothold_search,
+    )
     timer = _core.StallTimer(p.window_s, p.epsilon_m)
     slope_selector = _core.SlopeSelector()
     goal_x = FLAT_M + INCLINE_M + 0.5
@@ -137,14 +148,22 @@ def grid(args: argparse.Namespace) -> list[TransitionTrial]:
     """The slope sweep at (T, ε) = (window, epsilon), then with ``--timer-sweep`` the (T, ε)
     sweep on the 20° course."""
     trials = [
-        TransitionTrial(float(s), seed, args.window, args.epsilon, selector)
+        TransitionTrial(
+            float(s),
+            seed,
+            args.window,
+            args.epsilon,
+            selector,
+            args.friction_faces,
+            args.foothold_search,
+        )
         for selector in args.selectors
         for s in args.slopes
         for seed in range(args.seeds)
     ]
     if args.timer_sweep:
         trials += [
-            TransitionTrial(20.0, seed, w, e, "stall")
+            TransitionTrial(20.0, seed, w, e, "stall", args.friction_faces, args.foothold_search)
             for w in (0.25, 0.5, 1.0, 2.0)
             for e in (0.01, 0.02, 0.05)
             if (w, e) != (args.window, args.epsilon)
@@ -176,6 +195,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timer-sweep",
         action="store_true",
         help="also sweep T ∈ {0.25, 0.5, 1, 2} s × ε ∈ {1, 2, 5} cm on the 20° course",
+    )
+    parser.add_argument(
+        "--friction-faces",
+        type=int,
+        choices=(4, 8),
+        default=8,
+        help="faces of the MPC's friction pyramid (default 8: the octagon inscribed in the cone)",
+    )
+    parser.add_argument(
+        "--foothold-search",
+        type=float,
+        default=FOOTHOLD_SEARCH,
+        help=f"radius [m] of the foothold search (default {FOOTHOLD_SEARCH}; 0: off)",
     )
 
 
