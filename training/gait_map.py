@@ -46,7 +46,14 @@ import numpy as np
 
 from envs.controller import GAIT_SPEEDS
 from envs.profiles import DEFAULT_PROFILE, Profile, add_profile_arguments, profile_from_args
-from envs.scenarios.common import default_workers, pyplot, rate, run_trials, write_json
+from envs.scenarios.common import (
+    add_terrain_controller_arguments,
+    default_workers,
+    pyplot,
+    rate,
+    run_trials,
+    write_json,
+)
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import SEGMENT_KINDS, Terrain, course_from_difficulty
 
@@ -344,19 +351,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--workers", type=int, default=None, help="worker processes (default: one per core)"
     )
-    parser.add_argument(
-        "--friction-faces",
-        type=int,
-        choices=(4, 8),
-        default=4,
-        help="faces of the MPC's friction pyramid (default 4: the square)",
-    )
-    parser.add_argument(
-        "--foothold-search",
-        type=float,
-        default=0.0,
-        help="radius [m] of the controller's foothold search (default 0: off)",
-    )
+    add_terrain_controller_arguments(parser, friction_faces=4, foothold_search=0.0)
     add_profile_arguments(parser)
     args = parser.parse_args(argv)
     args.rates = profile_from_args(parser, args)

@@ -159,3 +159,26 @@ def add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="stance legs apply the plan's force even before their foot is down",
     )
+
+
+def add_terrain_controller_arguments(
+    parser: argparse.ArgumentParser, *, friction_faces: int, foothold_search: float
+) -> None:
+    """``--friction-faces`` (the MPC's friction pyramid: 4, the square, or 8, the octagon
+    inscribed in the cone) and ``--foothold-search`` (the radius of the controller's foothold
+    search [m], 0: off), with the caller's defaults."""
+    shape = {4: "the square", 8: "the octagon inscribed in the cone"}[friction_faces]
+    parser.add_argument(
+        "--friction-faces",
+        type=int,
+        choices=(4, 8),
+        default=friction_faces,
+        help=f"faces of the MPC's friction pyramid (default {friction_faces}: {shape})",
+    )
+    parser.add_argument(
+        "--foothold-search",
+        type=float,
+        default=foothold_search,
+        help=f"radius [m] of the controller's foothold search (default {foothold_search:g}; 0: "
+        "off)",
+    )

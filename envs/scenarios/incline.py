@@ -26,7 +26,14 @@ from typing import Any
 import numpy as np
 
 from envs.robot_model import SimOptions
-from envs.scenarios.common import add_ablation_arguments, pyplot, rate, run_sweep, save_figure
+from envs.scenarios.common import (
+    add_ablation_arguments,
+    add_terrain_controller_arguments,
+    pyplot,
+    rate,
+    run_sweep,
+    save_figure,
+)
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
@@ -156,13 +163,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--up-only", dest="both_ways", action="store_false")
     parser.add_argument("--references", nargs="+", choices=REFERENCES, default=list(REFERENCES))
     parser.add_argument("--seeds", type=int, default=5, help="seeds per cell (default 5)")
-    parser.add_argument(
-        "--friction-faces",
-        type=int,
-        choices=(4, 8),
-        default=8,
-        help="faces of the MPC's friction pyramid (default 8: the octagon inscribed in the cone)",
-    )
+    add_terrain_controller_arguments(parser, friction_faces=8, foothold_search=FOOTHOLD_SEARCH)
     parser.add_argument(
         "--trot-duty", type=float, default=TROT_DUTY, help=f"trot duty factor (default {TROT_DUTY})"
     )
@@ -174,13 +175,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=FOOT_FRICTION,
         help=f"the simulated feet's sliding friction (default {FOOT_FRICTION})",
-    )
-    parser.add_argument(
-        "--foothold-search",
-        type=float,
-        default=FOOTHOLD_SEARCH,
-        help=f"radius [m] of the terrain_aware reference's foothold search (default "
-        f"{FOOTHOLD_SEARCH}; 0: off)",
     )
     add_ablation_arguments(parser)
 

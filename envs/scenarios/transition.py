@@ -28,7 +28,14 @@ import numpy as np
 
 from envs import _core
 from envs.controller import GAIT_SPEEDS
-from envs.scenarios.common import centered_mean, pyplot, rate, run_sweep, save_figure
+from envs.scenarios.common import (
+    add_terrain_controller_arguments,
+    centered_mean,
+    pyplot,
+    rate,
+    run_sweep,
+    save_figure,
+)
 from envs.scenarios.incline import FOOTHOLD_SEARCH
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
@@ -196,19 +203,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also sweep T ∈ {0.25, 0.5, 1, 2} s × ε ∈ {1, 2, 5} cm on the 20° course",
     )
-    parser.add_argument(
-        "--friction-faces",
-        type=int,
-        choices=(4, 8),
-        default=8,
-        help="faces of the MPC's friction pyramid (default 8: the octagon inscribed in the cone)",
-    )
-    parser.add_argument(
-        "--foothold-search",
-        type=float,
-        default=FOOTHOLD_SEARCH,
-        help=f"radius [m] of the foothold search (default {FOOTHOLD_SEARCH}; 0: off)",
-    )
+    add_terrain_controller_arguments(parser, friction_faces=8, foothold_search=FOOTHOLD_SEARCH)
 
 
 def _cell(ts: list[dict[str, Any]]) -> dict[str, Any]:
