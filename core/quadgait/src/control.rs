@@ -137,7 +137,7 @@ pub struct ControllerConfig {
     /// on the rough 30° incline, stance feet flew at 4–8 m/s and struck with 600–700 N. The
     /// controller sees no contact forces; the map (it plans on the same one the simulation
     /// uses) and the foot's kinematics tell it the foot's clearance. Measured: 30° climbed in
-    /// 38 of 40 seeds with it, 28 of 40 without.
+    /// 40 of 40 seeds with it, 33 of 40 without (`quadgait scenario incline --no-reach`).
     pub reach_for_ground: bool,
 }
 
@@ -150,7 +150,8 @@ const LEG_ARMATURE: f64 = 0.02;
 const FOOT_INERTIA_FLOOR: f64 = 0.1;
 
 /// A stance foot this far above the terrain map [m] is not down yet. Measured on the rough 30°
-/// incline (40 seeds): 0.025 m climbs in 31, 0.015 m in 34, 0.008 m and 0.005 m in 38.
+/// incline (40 seeds, before the foothold freeze of [`SEARCH_UNTIL`]): 0.025 m climbs in 31,
+/// 0.015 m in 34, 0.008 m and 0.005 m in 38.
 const TOUCH_CLEARANCE: f64 = 0.008;
 /// How far into the ground a stance foot that is not down reaches [m] (0.01 m: 36 of the 40
 /// climbs above, against 38 at 0.02 m).
@@ -757,16 +758,20 @@ impl Controller {
             } else {
                 None
             };
+            // The swing PD's foot force (body frame) towards a world point moving at `v_des`.
+            let kp = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kp));
+            let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
+            let foot_pd = |p_des: Vector3<f64>, v_des: Vector3<f64>| {
+                let p_rel = p_des - p_base;
+                let p_des_body = r_body_world * p_rel;
+                let v_des_body = r_body_world * (v_des - v_base - w_world.cross(&p_rel));
+                let p_body = r_body_world * (p_foot_world[i] - p_base);
+                kp * (p_des_body - p_body) + kd * (v_des_body - jac * qd)
+            };
             let leg_tau = if let Some(ground) = reach {
                 // Scheduled in stance but not yet down (or already up): the planned force would
                 // fling the unloaded leg; reach for the ground under the foot instead.
-                let p_rel = ground - p_base;
-                let p_des_body = r_body_world * p_rel;
-                let v_des_body = r_body_world * (-v_base - w_world.cross(&p_rel));
-                let p_body = r_body_world * (p_foot_world[i] - p_base);
-                let kp = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kp));
-                let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
-                jac.transpose() * (kp * (p_des_body - p_body) + kd * (v_des_body - jac * qd))
+                jac.transpose() * foot_pd(ground, Vector3::zeros())
             } else if contact[i] {
                 let f = Vector3::from(forces[i]);
                 jac.transpose() * (r_body_world * (-f)) - damping * qd
@@ -774,20 +779,10 @@ impl Controller {
                 // Ready, at rest relative to the body.
                 let p_ready = r_body_world * ready[i];
                 let p_body = r_body_world * (p_foot_world[i] - p_base);
-                let kp = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kp));
-                let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
                 jac.transpose() * (kp * (p_ready - p_body) - kd * (jac * qd))
             } else if let Some(traj) = &self.swing[i] {
                 let (p_des, v_des, a_des) = traj.sample(self.swing_elapsed(leg));
-                let p_rel = p_des - p_base;
-                let p_des_body = r_body_world * p_rel;
-                let v_des_body = r_body_world * (v_des - v_base - w_world.cross(&p_rel));
-                let p_body = r_body_world * (p_foot_world[i] - p_base);
-                let v_body = jac * qd;
-                let kp = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kp));
-                let kd = Matrix3::from_diagonal(&Vector3::from(self.config.swing_kd));
-                let f_body = kp * (p_des_body - p_body) + kd * (v_des_body - v_body);
-                let tau_pd = jac.transpose() * f_body;
+                let tau_pd = jac.transpose() * foot_pd(p_des, v_des);
                 if self.config.swing_feedforward {
                     let f_ff = self.foot_inertia(leg, &state.q, &jac) * (r_body_world * a_des);
                     let tau_ff = jac.transpose() * f_ff;
@@ -1345,9 +1340,8 @@ impl Controller {
 
 /// `extra` cut, joint by joint, to the room `base` leaves under `limits` (none on a joint
 /// already past its limit): the share of the swing feed-forward the motors can still give.
-/// Per joint, not scaled as a whole: one saturated joint (the hip pitch in the trot's lift)
-/// would otherwise take the feed-forward away from the other two (measured on the rough 30°
-/// incline: 13 of 20 climbs scaled, 18 of 20 per joint).
+/// Per joint, not scaled as a whole: one saturated joint (the hip roll at a trot's lift-off)
+/// would otherwise take the feed-forward away from the other two.
 fn within_limits(base: Vector3<f64>, extra: Vector3<f64>, limits: [f64; 3]) -> Vector3<f64> {
     Vector3::from_fn(|j, _| {
         let (b, l) = (base[j], limits[j]);
