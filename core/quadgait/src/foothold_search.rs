@@ -3,10 +3,12 @@
 //!
 //! The heuristic ([`crate::foothold`]) knows where the foot should go for balance; it does not
 //! look at what is there. On rough ground the spot it picks may be a steep facet or an edge. A
-//! foot on a facet tilted by α holds a vertical load only with friction ≥ tan α: on a 30° incline
-//! with 2 cm roughness the facets under the feet tilt by 10–50°, so a third of the footholds ask
-//! for more than the feet's μ = 0.8. The search scores candidates on a world-fixed lattice within
-//! `radius` of the heuristic's foothold:
+//! foot on a facet tilted by α holds a vertical load only with friction ≥ tan α. On the incline
+//! scenario's 30° course (2 cm roughness on a 10 cm lattice) a foot's 3 cm footprint tilts by
+//! 20.5–38° (5th–95th percentile, up to 45°): a third of the spots (32 %) are steeper than the
+//! 32.9° that the MPC's friction pyramid (μ 0.7, octagon: 0.647) allows a vertical load, and 4 %
+//! steeper than the feet's μ 0.8 holds. The search scores candidates on a world-fixed lattice
+//! within `radius` of the heuristic's foothold:
 //!
 //! ```text
 //! cost = tan(tilt of the footprint's plane)          friction a vertical load needs there
