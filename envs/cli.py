@@ -14,7 +14,7 @@ from pathlib import Path
 
 from envs.errors import GL_HELP, QuadgaitError
 from envs.scenarios import SCENARIO_NAMES
-from envs.scenarios.common import add_ablation_arguments
+from envs.scenarios.common import add_ablation_arguments, add_terrain_controller_arguments
 
 
 def _add_terrain_args(parser: argparse.ArgumentParser) -> None:
@@ -83,6 +83,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         horizon=args.horizon,
         video=args.video,
         mass_model=args.mass_model,
+        reference=args.reference,
+        friction_faces=args.friction_faces,
+        foothold_search=args.foothold_search,
         swing_feedforward=not args.no_swing_feedforward,
         reach_for_ground=not args.no_reach,
     )
@@ -203,6 +206,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=10.0, help="simulated time [s]")
     run.add_argument("--mpc-hz", type=float, default=30.0, help="MPC rate [Hz] (paper: 20)")
     run.add_argument("--horizon", type=int, default=10, help="MPC horizon [steps]")
+    from envs.controller import REFERENCE_MODELS
+
+    run.add_argument(
+        "--reference",
+        default="terrain_height",
+        choices=REFERENCE_MODELS,
+        help="torso reference model (default: %(default)s; terrain_aware leans into slopes)",
+    )
+    add_terrain_controller_arguments(run, friction_faces=4, foothold_search=0.0)
     add_ablation_arguments(run)
     run.add_argument("--out", type=Path, default=Path("out/run"), help="output folder")
     run.add_argument("--video", action="store_true", help="also write an MP4 (offscreen)")

@@ -56,6 +56,12 @@ class RunSpec:
     """Also write an MP4 rendered offscreen."""
     mass_model: MassModel = "published"
     """Robot mass model: published (32.5 kg) or urdf (50.34 kg)."""
+    reference: str = "terrain_height"
+    """Torso reference model (``envs.controller.REFERENCE_MODELS``)."""
+    friction_faces: int = 4
+    """Faces of the MPC's friction pyramid (4: square, 8: octagon)."""
+    foothold_search: float = 0.0
+    """Radius of the foothold search [m] (0: off)."""
     swing_feedforward: bool = True
     """The swing feed-forward (``make_controller``)."""
     reach_for_ground: bool = True
@@ -85,6 +91,9 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
         gait=spec.gait,
         mpc_hz=spec.mpc_hz,
         horizon=spec.horizon,
+        reference=spec.reference,
+        friction_faces=spec.friction_faces,
+        foothold_search=spec.foothold_search,
         swing_feedforward=spec.swing_feedforward,
         reach_for_ground=spec.reach_for_ground,
     )

@@ -111,6 +111,10 @@ def test_invalid_configuration_names_the_field(flat_model: mujoco.MjModel) -> No
         make_controller(flat_model, trot_duty=0.4)
     with pytest.raises(ConfigError, match="tolerance"):
         make_controller(flat_model, mpc_tolerance=0.5)
+    with pytest.raises(ConfigError, match=r"foothold_search\.radius"):
+        make_controller(flat_model, foothold_search=0.5)
+    with pytest.raises(ConfigError, match=r"foothold_search\.radius"):
+        make_controller(flat_model, foothold_search=float("nan"))
     controller = make_controller(flat_model)
     data = mujoco.MjData(flat_model)
     place_robot(flat_model, data, None)
@@ -178,3 +182,36 @@ def test_acceptance_runs(
         assert metrics["mean_speed_mps"] == pytest.approx(speed, rel=0.1)
     if yaw_rate:
         assert metrics["mean_yaw_rate_radps"] == pytest.approx(yaw_rate, rel=0.15)
+
+
+def test_the_terrain_aware_options_run_from_the_command_line(tmp_path: Path) -> None:
+    """``quadgait run --reference terrain_aware --friction-faces 8 --foothold-search R``, and
+    the ablation switches, reach the controller. On flat ground the search moves no foothold by
+    more than its 1 cm re-search step, so the run stays within a few centimetres of the plain
+    one."""
+    from envs.cli import main as cli_main
+
+    common = ["run", "--gait", "trot", "--speed", "0.5", "--duration", "1.0"]
+    aware = [
+        *common,
+        "--reference",
+        "terrain_aware",
+        "--friction-faces",
+        "8",
+        "--foothold-search",
+        "0.08",
+        "--out",
+        str(tmp_path / "aware"),
+    ]
+    assert cli_main(aware) == 0
+    searched = json.loads((tmp_path / "aware" / "metrics.json").read_text())
+    assert not searched["fell"] and searched["spec"]["foothold_search"] == 0.08
+    plain = [*aware[:-4], "--foothold-search", "0", "--out", str(tmp_path / "plain")]
+    assert cli_main(plain) == 0
+    unsearched = json.loads((tmp_path / "plain" / "metrics.json").read_text())
+    assert searched["distance_m"] != unsearched["distance_m"]  # the search did run
+    assert abs(searched["distance_m"] - unsearched["distance_m"]) < 0.03
+    off = [*common, "--no-swing-feedforward", "--no-reach", "--out", str(tmp_path / "off")]
+    assert cli_main(off) == 0
+    spec = json.loads((tmp_path / "off" / "metrics.json").read_text())["spec"]
+    assert not spec["swing_feedforward"] and not spec["reach_for_ground"]

@@ -21,7 +21,10 @@
 //! four points `footprint` away (the foot sphere rests on a patch, not a point, and on a
 //! heightfield a point's normal is one triangle's). A candidate more than `max_drop` below the
 //! nominal foothold (a hole, a gap) is not taken. On flat ground every candidate costs only its
-//! distance, so the nominal foothold is kept exactly.
+//! distance (and its distance from the previous choice), so a first search keeps the nominal
+//! foothold exactly. The controller searches again only when the heuristic's foothold has moved
+//! 1 cm, and not after 70 % of the swing, so there its footholds lag the heuristic's by up to
+//! that much.
 //!
 //! The lattice is fixed in the world so that, as the heuristic's foothold drifts during a swing,
 //! the chosen spot stays put instead of sliding with it.
