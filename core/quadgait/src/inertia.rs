@@ -203,23 +203,13 @@ impl MassProperties {
         q: [f64; 3],
         g_body: Vector3<f64>,
     ) -> Vector3<f64> {
-        let poses = link_poses(geometry, leg, q);
-        // Joint axes (body frame) and anchor points: hx about x at the hip, hy and kn about the
-        // rolled y axis at the upper- and lower-leg origins.
-        let axes = [
-            Vector3::x(),
-            poses[1].0 * Vector3::y(),
-            poses[1].0 * Vector3::y(),
-        ];
-        let anchors = [poses[0].1, poses[1].1, poses[2].1];
         let mut tau = Vector3::zeros();
-        for (j, (link, (r, p))) in self.legs[leg.index()].iter().zip(poses).enumerate() {
-            let com = p + r * Vector3::from(link.com);
-            let weight = link.mass * g_body;
-            // Joints 0..=j move link j.
-            for k in 0..=j {
-                tau[k] -= axes[k].cross(&(com - anchors[k])).dot(&weight);
-            }
+        for (link, frame) in self.legs[leg.index()]
+            .iter()
+            .zip(link_jacobians(geometry, leg, q))
+        {
+            let (_, jv, _) = frame.at(link);
+            tau -= jv.transpose() * (link.mass * g_body);
         }
         tau
     }
@@ -235,27 +225,67 @@ impl MassProperties {
         q: [f64; 3],
         armature: f64,
     ) -> Matrix3<f64> {
-        let poses = link_poses(geometry, leg, q);
-        let axes = [
-            Vector3::x(),
-            poses[1].0 * Vector3::y(),
-            poses[1].0 * Vector3::y(),
-        ];
-        let anchors = [poses[0].1, poses[1].1, poses[2].1];
         let mut m = Matrix3::from_diagonal_element(armature);
-        for (j, (link, (r, p))) in self.legs[leg.index()].iter().zip(poses).enumerate() {
-            let com = p + r * Vector3::from(link.com);
-            let inertia = r * link.inertia_matrix() * r.transpose();
-            let mut jv = Matrix3::zeros();
-            let mut jw = Matrix3::zeros();
-            for k in 0..=j {
-                jv.set_column(k, &axes[k].cross(&(com - anchors[k])));
-                jw.set_column(k, &axes[k]);
-            }
+        for (link, frame) in self.legs[leg.index()]
+            .iter()
+            .zip(link_jacobians(geometry, leg, q))
+        {
+            let (inertia, jv, jw) = frame.at(link);
             m += link.mass * jv.transpose() * jv + jw.transpose() * inertia * jw;
         }
         m
     }
+}
+
+/// One leg link's pose and the joints that move it, body frame.
+struct LinkFrame {
+    rotation: Matrix3<f64>,
+    origin: Vector3<f64>,
+    /// Joint axes and anchor points; columns past the link's own joint are zero.
+    axes: [Vector3<f64>; 3],
+    anchors: [Vector3<f64>; 3],
+    /// Index of the link's own joint: joints 0..=joint move it.
+    joint: usize,
+}
+
+impl LinkFrame {
+    /// The link's inertia about its centre of mass (body axes) and the linear and angular
+    /// Jacobians of that centre of mass.
+    fn at(&self, link: &LinkInertial) -> (Matrix3<f64>, Matrix3<f64>, Matrix3<f64>) {
+        let com = self.origin + self.rotation * Vector3::from(link.com);
+        let inertia = self.rotation * link.inertia_matrix() * self.rotation.transpose();
+        let mut jv = Matrix3::zeros();
+        let mut jw = Matrix3::zeros();
+        for k in 0..=self.joint {
+            jv.set_column(k, &self.axes[k].cross(&(com - self.anchors[k])));
+            jw.set_column(k, &self.axes[k]);
+        }
+        (inertia, jv, jw)
+    }
+}
+
+/// The three links of `leg` at joint angles `q`. Joint axes (body frame) and anchor points: hx
+/// about x at the hip, hy and kn about the rolled y axis at the upper- and lower-leg origins.
+fn link_jacobians(geometry: &SpotGeometry, leg: Leg, q: [f64; 3]) -> [LinkFrame; 3] {
+    let poses = link_poses(geometry, leg, q);
+    let axes = [
+        Vector3::x(),
+        poses[1].0 * Vector3::y(),
+        poses[1].0 * Vector3::y(),
+    ];
+    let anchors = [poses[0].1, poses[1].1, poses[2].1];
+    let mut joint = 0;
+    poses.map(|(rotation, origin)| {
+        let frame = LinkFrame {
+            rotation,
+            origin,
+            axes,
+            anchors,
+            joint,
+        };
+        joint += 1;
+        frame
+    })
 }
 
 #[cfg(test)]
