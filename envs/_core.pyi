@@ -1,5 +1,6 @@
 """Type stubs of the native module ``envs._core`` (Rust, pyo3). Checked by mypy.stubtest."""
 
+from collections.abc import Sequence
 from typing import Any, final
 
 import numpy as np
@@ -139,6 +140,7 @@ class BatchController:
         time: NDArray[np.float64],
     ) -> NDArray[np.bool_]: ...
     def ground_heights(self, points: NDArray[np.float64]) -> NDArray[np.float64]: ...
+    def slope_ahead(self, distance: float = 0.6) -> NDArray[np.float64]: ...
     def failure(self, i: int) -> str | None: ...
     def request_gait(self, i: int, gait: str) -> None: ...
     def can_switch(self, i: int, gait: str) -> bool: ...
@@ -158,6 +160,41 @@ class SlopeSelector:
     def update(self, t: float, slope_rad: float) -> str: ...
     @property
     def gait(self) -> str: ...
+
+@final
+class Selector:
+    @staticmethod
+    def fixed(gait: str) -> Selector: ...
+    @staticmethod
+    def stall_timer(
+        window_s: float = 0.5,
+        epsilon_m: float = 0.02,
+        *,
+        grace_s: float = 1.0,
+        from_gait: str = "bound",
+        to_gait: str = "trot",
+    ) -> Selector: ...
+    @staticmethod
+    def slope_rule(
+        threshold_deg: float = 10.0,
+        hysteresis_deg: float = 5.0,
+        hold_s: float = 1.0,
+        *,
+        fast_gait: str = "bound",
+        slow_gait: str = "trot",
+    ) -> Selector: ...
+    @staticmethod
+    def oracle(start_gait: str, plan: list[tuple[float, str]]) -> Selector: ...
+    def decide(
+        self,
+        t: float,
+        x: float,
+        slope_ahead_rad: float = 0.0,
+        observation: Sequence[float] | None = None,
+    ) -> str: ...
+    def reset(self) -> None: ...
+    @property
+    def kind(self) -> str: ...
 
 @final
 class StallTimer:
@@ -184,6 +221,7 @@ class StallTimer:
 __all__ = [
     "BatchController",
     "Controller",
+    "Selector",
     "SlopeSelector",
     "StallTimer",
     "__version__",

@@ -62,10 +62,16 @@ class NativeError(QuadgaitError, RuntimeError):
     """The native core failed in a way no more specific class describes (a bug: please report)."""
 
 
+class PolicyError(QuadgaitError, ValueError):
+    """A policy file is missing, corrupt, of another format, or does not match the environment
+    it is used in (observation layout, gait list); the message names the problem."""
+
+
 __all__ = [
     "GL_HELP",
     "ConfigError",
     "NativeError",
+    "PolicyError",
     "NonFiniteError",
     "QuadgaitError",
     "RenderError",

@@ -59,6 +59,7 @@ from envs.profiles import Profile
 from envs.profiles import profile as named_profile
 from envs.robot_model import SimOptions
 from envs.sim import NOMINAL_HEIGHT
+from envs.terrain import Terrain
 
 JOULE_COEFFICIENT = 0.01
 """c_J of the power model [W/(N·m)²]."""
@@ -84,10 +85,22 @@ class GaitEnvConfig:
     """Course seeds: 'train' or 'eval' (disjoint ranges)."""
     strip: tuple[float, ...] = tuple(0.2 * k for k in range(1, 11))
     """Distances ahead of the torso at which terrain heights are observed [m]."""
+    family: str | None = None
+    """A benchmark course family (:mod:`envs.families`): its courses replace ``level`` and
+    ``kinds``, and the course ends at its length. ``make_config(family=F)`` also sets the
+    family's reward weights, time limit and controller."""
     w_progress: float = 1.0
+    w_time: float = 0.0
+    """Per second of episode time."""
     w_fall: float = 10.0
     w_energy: float = 0.05
     w_switch: float = 0.05
+    friction_faces: int = 4
+    """Faces of the MPC's friction pyramid (4: square, 8: the octagon, for steep ground)."""
+    foothold_search: float = 0.0
+    """Radius of the controller's terrain-aware foothold search [m] (0: off)."""
+    swing_feedforward: bool = True
+    reach_for_ground: bool = True
     start_gait: str = "trot"
     mpc_hz: float = 30.0
     """MPC rate [Hz]."""
@@ -113,6 +126,17 @@ class GaitEnvConfig:
             )
         if not (1.0 <= self.episode_s <= 3600.0):
             raise ConfigError(f"episode_s must be in [1, 3600] s, got {self.episode_s}")
+        if self.family is not None:
+            from envs.families import family
+
+            family(self.family)  # a ConfigError for an unknown family
+        if self.friction_faces not in (4, 8):
+            raise ConfigError(f"friction_faces must be 4 or 8, got {self.friction_faces}")
+        if not (0.0 <= self.foothold_search <= 0.3):
+            raise ConfigError(f"foothold_search must be in [0, 0.3] m, got {self.foothold_search}")
+        weights = (self.w_progress, self.w_time, self.w_fall, self.w_energy, self.w_switch)
+        if not all(math.isfinite(w) and w >= 0.0 for w in weights):
+            raise ConfigError(f"reward weights must be finite and ≥ 0, got {weights}")
         if not (0.0 <= self.level <= 1.0):
             raise ConfigError(f"level must be in [0, 1], got {self.level}")
         if self.split not in ("train", "eval"):
@@ -136,6 +160,34 @@ class GaitEnvConfig:
     def sim_options(self) -> SimOptions:
         """The physics options: the defaults with this configuration's step and impratio."""
         return self.profile.sim_options()
+
+    def controller_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``envs._core.BatchController``: the rates and the options."""
+        return {
+            **self.profile.controller_kwargs(),
+            "reference": self.reference,
+            "friction_faces": self.friction_faces,
+            "foothold_search": self.foothold_search,
+            "swing_feedforward": self.swing_feedforward,
+            "reach_for_ground": self.reach_for_ground,
+        }
+
+    @property
+    def goal_x(self) -> float:
+        """x of the CoM that ends an episode at the end of the course [m]."""
+        if self.family is not None:
+            from envs.families import family
+
+            return family(self.family).goal_x
+        return COURSE_X_MAX - 1.5
+
+    def course(self, seed: int) -> Terrain:
+        """The course of ``seed``."""
+        if self.family is not None:
+            from envs.families import family
+
+            return family(self.family).course(seed)[0].build()
+        return batch_course(self.level, seed, self.kinds)
 
     @property
     def obs_size(self) -> int:
@@ -195,8 +247,7 @@ class GaitVecEnv(VecEnv):
             num_envs,
             nthread=nthread,
             options=cfg.sim_options(),
-            reference=cfg.reference,
-            **cfg.profile.controller_kwargs(),
+            **cfg.controller_kwargs(),
         )
         self.substeps = round(cfg.decision_s / self.sim.dt)  # whole: the config checked it
         observation_space = gym.spaces.Box(-np.inf, np.inf, (cfg.obs_size,), np.float32)
@@ -277,6 +328,7 @@ class GaitVecEnv(VecEnv):
             terms = {
                 "progress": cfg.w_progress * progress,
                 "fall": -cfg.w_fall if fallen[i] else 0.0,
+                "time": -cfg.w_time * cfg.decision_s,
                 "energy": -cfg.w_energy * float(energy[i]) / weight,
                 "switch": -cfg.w_switch * switched,
             }
@@ -286,7 +338,7 @@ class GaitVecEnv(VecEnv):
             ep.length += 1
             rewards[i] = reward
             t = float(sim.time[i]) - ep.t0
-            end_of_course = x_after[i] >= COURSE_X_MAX - 1.5
+            end_of_course = x_after[i] >= cfg.goal_x
             terminated = bool(fallen[i] or end_of_course)
             truncated = (not terminated) and t >= cfg.episode_s - 1e-9
             info: dict[str, Any] = {
@@ -301,6 +353,9 @@ class GaitVecEnv(VecEnv):
                 info["TimeLimit.truncated"] = truncated
                 info["episode"] = {"r": ep.ret, "l": ep.length, "t": t}
                 info["course_seed"] = ep.seed
+                info["course_index"] = ep.index
+                info["reached_goal"] = bool(end_of_course and not fallen[i])
+                info["switches"] = int(switches)
                 info["distance_m"] = distance
                 info["cost_of_transport"] = (
                     ep.energy_j / (weight * distance) if distance > 0.1 else math.nan
@@ -383,7 +438,7 @@ class GaitVecEnv(VecEnv):
     def _reset_env(self, i: int) -> None:
         ep = self._episodes[i]
         cfg = self.config
-        terrain = batch_course(cfg.level, ep.seed, cfg.kinds)
+        terrain = cfg.course(ep.seed)
         self.sim.reset(i, terrain, gait=cfg.start_gait)
         self.sim.commands[i] = (GAIT_SPEEDS[cfg.start_gait], 0.0, 0.0, NOMINAL_HEIGHT)
         ep.t0 = float(self.sim.time[i])
@@ -537,9 +592,15 @@ class GaitEnv(gym.Env[NDArray[np.float32], np.int64]):
 
 
 def make_config(profile: str = "default", **overrides: Any) -> GaitEnvConfig:
-    """A :class:`GaitEnvConfig` with the rates of the named ``profile`` (:mod:`envs.profiles`)
-    and then ``overrides`` (checked)."""
-    rates = dataclasses.asdict(named_profile(profile))
+    """A :class:`GaitEnvConfig` with the rates of the named ``profile`` (:mod:`envs.profiles`),
+    then, with ``family=F``, that family's reward, time limit and controller
+    (:meth:`envs.families.Family.env_fields`), then ``overrides`` (checked)."""
+    rates: dict[str, Any] = dataclasses.asdict(named_profile(profile))
+    name = overrides.get("family")
+    if name is not None:
+        from envs.families import family
+
+        rates.update(family(name).env_fields())
     return dataclasses.replace(GaitEnvConfig(), **{**rates, **overrides})
 
 

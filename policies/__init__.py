@@ -1,0 +1,2 @@
+"""Trained gait-selection policies: the folder format (:mod:`policies.loader`) and the shipped
+policies."""

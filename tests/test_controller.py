@@ -189,7 +189,7 @@ def test_the_terrain_aware_options_run_from_the_command_line(tmp_path: Path) -> 
     the ablation switches, reach the controller. On flat ground the search moves no foothold by
     more than its 1 cm re-search step, so the run stays within a few centimetres of the plain
     one."""
-    from envs.cli import main as cli_main
+    from app.cli import main as cli_main
 
     common = ["run", "--gait", "trot", "--speed", "0.5", "--duration", "1.0"]
     aware = [

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from envs import _core
-from envs.cli import main as cli_main
+from app.cli import main as cli_main
 from envs.errors import ConfigError, NonFiniteError
 from envs.report import write_report
 from envs.scenarios import drop, incline, push, reference, scenario, transition

@@ -602,6 +602,22 @@ impl PyBatchController {
         heights.into_pyarray(py).reshape([n, k])
     }
 
+    /// (N,) slope of each environment's terrain map over ``distance`` [m] ahead of its torso
+    /// [rad] (``Controller.slope_ahead``); NaN for an environment not reset or not yet stepped.
+    #[pyo3(signature = (distance=0.6))]
+    fn slope_ahead<'py>(&self, py: Python<'py>, distance: f64) -> Bound<'py, PyArray1<f64>> {
+        let slopes: Vec<f64> = self
+            .envs
+            .iter()
+            .map(|c| {
+                c.as_ref()
+                    .and_then(|c| c.slope_ahead(distance))
+                    .unwrap_or(f64::NAN)
+            })
+            .collect();
+        slopes.into_pyarray(py)
+    }
+
     /// Per environment, since its reset: ``fallen`` (bool, latched: a fall sensor > 0, the
     /// torso tipped past ``fall_tilt_deg``, or a bad state), ``positive_work_j`` (Σ max(τ·q̇,
     /// 0)·dt [J]) and ``torque_sq_s`` (∫ Σ τ² dt [N²·m²·s]); work stops counting at a fall.

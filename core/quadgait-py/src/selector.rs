@@ -3,7 +3,10 @@
 use pyo3::prelude::*;
 
 use quadgait::gait::Gait;
-use quadgait::selector::{SlopeSelector, SlopeSelectorConfig, StallTimer, StallTimerConfig};
+use quadgait::selector::{
+    FixedGait, GaitSelector, SegmentOracle, SelectorInput, SlopeSelector, SlopeSelectorConfig,
+    StallTimer, StallTimerConfig,
+};
 
 use crate::PyFailure;
 
@@ -126,5 +129,132 @@ impl PySlopeSelector {
     #[getter]
     fn gait(&self) -> &'static str {
         self.inner.gait().name()
+    }
+}
+
+/// One arm of the gait-selection benchmark, any rule behind one interface
+/// (``quadgait::selector::GaitSelector``): build it with ``Selector.fixed``,
+/// ``Selector.stall_timer``, ``Selector.slope_rule`` or ``Selector.oracle``; call ``decide`` at
+/// every decision period and ``reset`` at every episode start.
+#[pyclass(name = "Selector", module = "envs._core")]
+pub(crate) struct PySelector {
+    inner: Box<dyn GaitSelector>,
+}
+
+fn selector_error<'py>(
+    py: Python<'py>,
+    context: &'static str,
+) -> impl Fn(quadgait::Error) -> PyErr + 'py {
+    move |e| PyFailure::Core(e).into_pyerr(py, context)
+}
+
+#[pymethods]
+impl PySelector {
+    /// Always ``gait``.
+    #[staticmethod]
+    fn fixed(py: Python<'_>, gait: &str) -> PyResult<Self> {
+        let gait: Gait = gait.parse().map_err(selector_error(py, "Selector.fixed"))?;
+        Ok(Self {
+            inner: Box::new(FixedGait(gait)),
+        })
+    }
+
+    /// The paper's stall timer (``StallTimer``'s arguments).
+    #[staticmethod]
+    #[pyo3(signature = (window_s=0.5, epsilon_m=0.02, *, grace_s=1.0, from_gait="bound", to_gait="trot"))]
+    fn stall_timer(
+        py: Python<'_>,
+        window_s: f64,
+        epsilon_m: f64,
+        grace_s: f64,
+        from_gait: &str,
+        to_gait: &str,
+    ) -> PyResult<Self> {
+        let fail = selector_error(py, "Selector.stall_timer");
+        let config = StallTimerConfig {
+            window_s,
+            epsilon_m,
+            grace_s,
+            from: from_gait.parse().map_err(&fail)?,
+            to: to_gait.parse().map_err(&fail)?,
+        };
+        Ok(Self {
+            inner: Box::new(StallTimer::new(config).map_err(&fail)?),
+        })
+    }
+
+    /// The slope-ahead rule (``SlopeSelector``'s arguments).
+    #[staticmethod]
+    #[pyo3(signature = (threshold_deg=10.0, hysteresis_deg=5.0, hold_s=1.0, *, fast_gait="bound", slow_gait="trot"))]
+    fn slope_rule(
+        py: Python<'_>,
+        threshold_deg: f64,
+        hysteresis_deg: f64,
+        hold_s: f64,
+        fast_gait: &str,
+        slow_gait: &str,
+    ) -> PyResult<Self> {
+        let fail = selector_error(py, "Selector.slope_rule");
+        let config = SlopeSelectorConfig {
+            threshold_rad: threshold_deg.to_radians(),
+            hysteresis_rad: hysteresis_deg.to_radians(),
+            hold_s,
+            fast: fast_gait.parse().map_err(&fail)?,
+            slow: slow_gait.parse().map_err(&fail)?,
+        };
+        Ok(Self {
+            inner: Box::new(SlopeSelector::new(config).map_err(&fail)?),
+        })
+    }
+
+    /// The oracle: ``start_gait`` until the first ``(x_from, gait)`` of ``plan`` is reached.
+    #[staticmethod]
+    fn oracle(py: Python<'_>, start_gait: &str, plan: Vec<(f64, String)>) -> PyResult<Self> {
+        let fail = selector_error(py, "Selector.oracle");
+        let start: Gait = start_gait.parse().map_err(&fail)?;
+        let plan = plan
+            .into_iter()
+            .map(|(x, g)| g.parse().map(|g: Gait| (x, g)))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(&fail)?;
+        Ok(Self {
+            inner: Box::new(SegmentOracle::new(start, plan).map_err(&fail)?),
+        })
+    }
+
+    /// The gait to run now, from the time since the episode started ``t`` [s], the CoM's
+    /// position along the course ``x`` [m], the slope of the map ahead [rad] and the
+    /// environment's ``observation``.
+    #[pyo3(signature = (t, x, slope_ahead_rad=0.0, observation=None))]
+    fn decide(
+        &mut self,
+        py: Python<'_>,
+        t: f64,
+        x: f64,
+        slope_ahead_rad: f64,
+        observation: Option<Vec<f64>>,
+    ) -> PyResult<&'static str> {
+        let observation = observation.unwrap_or_default();
+        let input = SelectorInput {
+            t,
+            x,
+            slope_ahead_rad,
+            observation: &observation,
+        };
+        self.inner
+            .decide(&input)
+            .map(Gait::name)
+            .map_err(selector_error(py, "Selector.decide"))
+    }
+
+    /// Back to the start of an episode.
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    /// ``fixed``, ``stall_timer``, ``slope_rule`` or ``oracle``.
+    #[getter]
+    fn kind(&self) -> &'static str {
+        self.inner.kind()
     }
 }

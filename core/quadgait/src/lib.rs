@@ -49,6 +49,9 @@ pub use gait::{Gait, GaitParams, GaitScheduler, LegPhase, PendingSwitch};
 pub use mpc::{ConvexMpc, MpcConfig, MpcProblem, MpcSolution, MpcStatus};
 pub use reference::ReferenceModel;
 pub use robot::{Leg, SpotGeometry};
-pub use selector::{DisplacementHistory, StallTimer, StallTimerConfig};
+pub use selector::{
+    DisplacementHistory, FixedGait, GaitSelector, SegmentOracle, SelectorInput, StallTimer,
+    StallTimerConfig,
+};
 pub use support::support_margin;
 pub use swing::SwingTrajectory;

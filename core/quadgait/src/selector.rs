@@ -6,6 +6,11 @@
 //! slower, more stable gait (trot), for good.
 //!
 //! The same displacement signal ([`DisplacementHistory`]) is what a learned selector observes.
+//!
+//! Every arm of the gait-selection benchmark is a [`GaitSelector`]: at each decision period it
+//! gets a [`SelectorInput`] (the environment's observation, and what the rules need) and returns
+//! the gait to run. [`FixedGait`], [`StallTimer`], [`SlopeSelector`] and [`SegmentOracle`]
+//! implement it here; a learned policy implements it too.
 
 use std::collections::VecDeque;
 
@@ -302,6 +307,114 @@ impl SlopeSelector {
     }
 }
 
+/// What a selector sees at a decision.
+#[derive(Debug, Clone, Copy)]
+pub struct SelectorInput<'a> {
+    /// Time since the episode started [s].
+    pub t: f64,
+    /// The torso's (CoM's) position along the course [m].
+    pub x: f64,
+    /// Slope of the terrain map ahead of the robot [rad] (positive uphill).
+    pub slope_ahead_rad: f64,
+    /// The environment's observation (its layout is the environment's).
+    pub observation: &'a [f64],
+}
+
+/// A gait selector: one decision per call, its own state reset per episode.
+pub trait GaitSelector: Send + Sync {
+    /// The gait to run now.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a NaN/inf input the selector reads; its state is then unchanged.
+    fn decide(&mut self, input: &SelectorInput<'_>) -> Result<Gait>;
+    /// Back to the start of an episode.
+    fn reset(&mut self);
+    /// A short name (`"fixed"`, `"stall_timer"`, …).
+    fn kind(&self) -> &'static str;
+}
+
+/// Always the same gait.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FixedGait(pub Gait);
+
+impl GaitSelector for FixedGait {
+    fn decide(&mut self, _input: &SelectorInput<'_>) -> Result<Gait> {
+        Ok(self.0)
+    }
+    fn reset(&mut self) {}
+    fn kind(&self) -> &'static str {
+        "fixed"
+    }
+}
+
+impl GaitSelector for StallTimer {
+    fn decide(&mut self, input: &SelectorInput<'_>) -> Result<Gait> {
+        self.update(input.t, input.x)
+    }
+    fn reset(&mut self) {
+        StallTimer::reset(self);
+    }
+    fn kind(&self) -> &'static str {
+        "stall_timer"
+    }
+}
+
+impl GaitSelector for SlopeSelector {
+    fn decide(&mut self, input: &SelectorInput<'_>) -> Result<Gait> {
+        self.update(input.t, input.slope_ahead_rad)
+    }
+    fn reset(&mut self) {
+        self.gait = self.config.fast;
+        self.gentle_since = None;
+    }
+    fn kind(&self) -> &'static str {
+        "slope_rule"
+    }
+}
+
+/// The oracle: a gait per stretch of the course, chosen in advance with knowledge of the
+/// course (which segment lies where) and of the per-gait map (which gait fares best on it).
+/// `plan` lists `(x_from, gait)`: from the first `x_from` at or below the robot's position the
+/// gait holds until the next entry's `x_from`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentOracle {
+    plan: Vec<(f64, Gait)>,
+    start: Gait,
+}
+
+impl SegmentOracle {
+    /// An oracle running `start` before the first entry of `plan`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for a non-finite or decreasing `x_from`.
+    pub fn new(start: Gait, plan: Vec<(f64, Gait)>) -> Result<Self> {
+        let ordered = plan.windows(2).all(|w| w[0].0 <= w[1].0);
+        if !ordered || plan.iter().any(|(x, _)| !x.is_finite()) {
+            return Err(Error::InvalidConfig {
+                field: "plan",
+                reason: "x_from must be finite and non-decreasing".into(),
+            });
+        }
+        Ok(Self { plan, start })
+    }
+}
+
+impl GaitSelector for SegmentOracle {
+    fn decide(&mut self, input: &SelectorInput<'_>) -> Result<Gait> {
+        crate::error::check_finite("x", &[input.x])?;
+        Ok(self
+            .plan
+            .iter()
+            .rev()
+            .find(|(x_from, _)| *x_from <= input.x)
+            .map_or(self.start, |&(_, g)| g))
+    }
+    fn reset(&mut self) {}
+    fn kind(&self) -> &'static str {
+        "oracle"
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -400,5 +513,63 @@ mod tests {
             ..SlopeSelectorConfig::default()
         };
         assert!(SlopeSelector::new(bad).is_err());
+    }
+
+    fn input(t: f64, x: f64, slope: f64) -> SelectorInput<'static> {
+        SelectorInput {
+            t,
+            x,
+            slope_ahead_rad: slope,
+            observation: &[],
+        }
+    }
+
+    #[test]
+    fn every_rule_decides_through_the_one_trait() {
+        let mut arms: Vec<Box<dyn GaitSelector>> = vec![
+            Box::new(FixedGait(Gait::Trot)),
+            Box::new(timer(0.5, 0.1)),
+            Box::new(
+                SlopeSelector::new(SlopeSelectorConfig::default())
+                    .unwrap_or_else(|e| panic!("{e}")),
+            ),
+            Box::new(
+                SegmentOracle::new(Gait::Bound, vec![(4.0, Gait::Trot), (8.0, Gait::Bound)])
+                    .unwrap_or_else(|e| panic!("{e}")),
+            ),
+        ];
+        // Crafted: stalled at x = 5 on a 20° slope from t = 2 s.
+        let mut last = Vec::new();
+        for arm in &mut arms {
+            let mut g = Gait::Stand;
+            for k in 0..=40 {
+                let t = 0.1 * f64::from(k);
+                let x = t.min(2.0) + 3.0;
+                let slope = if t >= 2.0 { 20f64.to_radians() } else { 0.0 };
+                g = arm
+                    .decide(&input(t, x, slope))
+                    .unwrap_or_else(|e| panic!("{e}"));
+            }
+            last.push(g);
+        }
+        assert_eq!(last, vec![Gait::Trot, Gait::Trot, Gait::Trot, Gait::Trot]);
+        // The oracle by position: bound before 4 m and after 8 m.
+        let oracle = &mut arms[3];
+        assert_eq!(oracle.decide(&input(0.0, 1.0, 0.0)).ok(), Some(Gait::Bound));
+        assert_eq!(oracle.decide(&input(0.0, 9.0, 0.0)).ok(), Some(Gait::Bound));
+        assert!(oracle.decide(&input(0.0, f64::NAN, 0.0)).is_err());
+        // Reset brings the rules back to their start gait.
+        for arm in &mut arms[1..3] {
+            arm.reset();
+            assert_eq!(
+                arm.decide(&input(0.0, 0.0, 0.0)).ok(),
+                Some(Gait::Bound),
+                "{}",
+                arm.kind()
+            );
+        }
+        assert!(
+            SegmentOracle::new(Gait::Bound, vec![(4.0, Gait::Trot), (1.0, Gait::Bound)]).is_err()
+        );
     }
 }

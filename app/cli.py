@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from envs.errors import GL_HELP, QuadgaitError
+from envs.errors import GL_HELP, ConfigError, QuadgaitError
 from envs.scenarios import SCENARIO_NAMES
 from envs.scenarios.common import add_ablation_arguments, add_terrain_controller_arguments
 
@@ -126,11 +126,60 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from training.evaluate import run
+    from training.selectors import resolve
+
+    # Everything is resolved and checked before anything is written: a bad selector, family or
+    # policy file leaves --out untouched.
+    arms = {f: resolve(args.selector, f) for f in args.family}
+    policy = None
+    first = arms[args.family[0]]
+    if first.kind == "policy":
+        from envs.gait_env import make_config
+        from policies.loader import load_policy
+        from training.evaluate import GAITS
+
+        loaded = load_policy(Path(first.params["path"]))
+        for f in args.family:
+            loaded.check(make_config(args.profile, family=f, gaits=GAITS))
+        policy = loaded.act
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be ≥ 1, got {args.episodes}")
+    if args.seed_offset < 0:
+        raise ConfigError(f"--seed-offset must be ≥ 0, got {args.seed_offset}")
+    out = Path(args.out)
+    summary = run(
+        arms,
+        args.episodes,
+        out,
+        seed_offset=args.seed_offset,
+        profile=args.profile,
+        num_envs=args.num_envs,
+        policy=policy,
+    )
+    for f, fs in summary["families"].items():
+        print(
+            f"{arms[f].describe()} on {f}: success {fs['success_rate']:.2f}, return "
+            f"{fs['return_mean']:.2f} {fs['return_mean_ci']}, falls {fs['fall_rate']:.2f}"
+        )
+    print(f"wrote {out}/summary.json and episodes.jsonl")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
+    if args.what == "selector":
+        from training.selector_report import write_report as write_selector_report
+
+        path = write_selector_report(Path(args.out or "reports/selector"))
+        print(f"wrote {path}")
+        return 0
     from envs.report import write_report
 
     only = tuple(args.only) if args.only else None
-    path = write_report(Path(args.out), quick=args.quick, workers=args.workers, only=only)
+    path = write_report(
+        Path(args.out or "reports/paper"), quick=args.quick, workers=args.workers, only=only
+    )
     print(f"wrote {path}")
     return 0
 
@@ -239,7 +288,17 @@ def build_parser() -> argparse.ArgumentParser:
         "OUT/<scenario>/ and writes OUT/README.md: each paper claim, the paper's number, ours, "
         "and the command that reproduces ours.",
     )
-    report.add_argument("--out", default="reports/paper", help="default: %(default)s")
+    report.add_argument(
+        "what",
+        nargs="?",
+        choices=("paper", "selector"),
+        default="paper",
+        help="paper: the paper's scenarios (default); selector: the gait-selection benchmark "
+        "from the evaluations under reports/selector/ (`make report-selector` reruns them)",
+    )
+    report.add_argument(
+        "--out", default=None, help="default: reports/paper or reports/selector"
+    )
     report.add_argument(
         "--quick", action="store_true", help="tiny grids (a smoke test of the pipeline)"
     )
@@ -253,6 +312,33 @@ def build_parser() -> argparse.ArgumentParser:
         help="rerun only these scenarios; the others' results are read from OUT/<name>/",
     )
     report.set_defaults(func=_cmd_report)
+
+    from envs.families import FAMILIES
+    from envs.profiles import PROFILES
+
+    evaluate = sub.add_parser(
+        "evaluate",
+        help="run a gait selector on a benchmark family's evaluation courses (summary.json)",
+        description="Runs one selector (a baseline by name, or a trained policy's folder) on "
+        "the evaluation courses of each --family, the same courses for every selector, and "
+        "writes OUT/summary.json (rates and means with 95 %% bootstrap intervals) and "
+        "OUT/episodes.jsonl. Selectors: trot, bound, stall_timer, slope_rule, footholds, "
+        "oracle (NAME:key=value,… sets a rule's parameters), or a policy folder.",
+    )
+    evaluate.add_argument("--selector", required=True, help="NAME or PATH")
+    evaluate.add_argument(
+        "--family", nargs="+", required=True, help=f"one or more of {', '.join(FAMILIES)}"
+    )
+    evaluate.add_argument("--episodes", type=int, default=100, help="per family (default 100)")
+    evaluate.add_argument(
+        "--seed-offset", type=int, default=0, help="first evaluation course index (default 0)"
+    )
+    evaluate.add_argument("--profile", choices=tuple(PROFILES), default="default")
+    evaluate.add_argument(
+        "--num-envs", type=int, default=None, help="robots per batch (default: 8 per core)"
+    )
+    evaluate.add_argument("--out", required=True, help="output folder")
+    evaluate.set_defaults(func=_cmd_evaluate)
 
     bench = sub.add_parser("bench", help="benchmarks (see `quadgait bench physics --help`)")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")

@@ -1,0 +1,178 @@
+"""A trained gait-selection policy as a folder, and how it is loaded and checked.
+
+The folder holds:
+
+- ``policy.json``: ``format`` (:data:`FORMAT`), ``algorithm`` (``MaskablePPO``), ``obs_names``
+  (the observation layout, in order), ``gaits`` (the action set, in order), ``decision_s``,
+  ``profile``, ``family`` and ``start_gait``;
+- ``model.zip``: the SB3 model;
+- ``vecnormalize.json`` (optional): the observation normaliser's ``mean``, ``var``,
+  ``epsilon`` and ``clip_obs``.
+
+:func:`load_policy` checks every file and raises :class:`~envs.errors.PolicyError` naming what is
+wrong; :meth:`Policy.check` refuses an environment whose observation layout or gaits differ from
+the policy's.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from envs.errors import PolicyError
+from envs.gait_env import GaitEnvConfig, observation_doc
+
+FORMAT = "quadgait-policy/1"
+REQUIRED = ("format", "algorithm", "obs_names", "gaits", "decision_s", "profile", "start_gait")
+
+
+@dataclass
+class Policy:
+    """A loaded policy: its metadata, model and normaliser."""
+
+    path: Path
+    meta: dict[str, Any]
+    model: Any
+    obs_mean: NDArray[np.float64] | None = None
+    obs_var: NDArray[np.float64] | None = None
+    epsilon: float = 1e-8
+    clip_obs: float = 10.0
+
+    @property
+    def gaits(self) -> tuple[str, ...]:
+        return tuple(self.meta["gaits"])
+
+    @property
+    def start_gait(self) -> str:
+        return str(self.meta["start_gait"])
+
+    def check(self, config: GaitEnvConfig) -> None:
+        """PolicyError unless ``config``'s observation layout, gaits and decision period are
+        the policy's."""
+        names = observation_doc(config)
+        if list(self.meta["obs_names"]) != names:
+            raise PolicyError(
+                f"policy {self.path} observes {len(self.meta['obs_names'])} values, the "
+                f"environment {len(names)} (layouts differ: policy {self.meta['obs_names'][:3]}…, "
+                f"environment {names[:3]}…)"
+            )
+        if self.gaits != tuple(config.gaits):
+            raise PolicyError(
+                f"policy {self.path} selects among {list(self.gaits)}, the environment among "
+                f"{list(config.gaits)}"
+            )
+        if not math.isclose(float(self.meta["decision_s"]), config.decision_s, rel_tol=1e-9):
+            raise PolicyError(
+                f"policy {self.path} decides every {self.meta['decision_s']} s, the environment "
+                f"every {config.decision_s} s"
+            )
+
+    def normalize(self, obs: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The observation as the policy was trained on it."""
+        if self.obs_mean is None or self.obs_var is None:
+            return obs
+        z = (obs - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def act(self, obs: NDArray[np.float32], masks: NDArray[np.bool_]) -> NDArray[np.int64]:
+        """Deterministic actions for a batch of observations under the action masks."""
+        if not np.all(np.isfinite(obs)):
+            raise PolicyError("observation holds NaN or infinity")
+        action, _ = self.model.predict(self.normalize(obs), action_masks=masks, deterministic=True)
+        return np.asarray(action, dtype=np.int64).reshape(len(obs))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise PolicyError(f"policy file missing: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise PolicyError(f"policy file {path} is not valid JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise PolicyError(f"policy file {path} must hold a JSON object")
+    return data
+
+
+def load_policy(path: Path) -> Policy:
+    """The policy in folder ``path`` (or the folder of ``path/policy.json``), checked."""
+    folder = path.parent if path.name == "policy.json" else path
+    if not folder.is_dir():
+        raise PolicyError(f"no policy folder at {folder}")
+    meta = _read_json(folder / "policy.json")
+    missing = [k for k in REQUIRED if k not in meta]
+    if missing:
+        raise PolicyError(f"policy {folder}/policy.json lacks {', '.join(missing)}")
+    if meta["format"] != FORMAT:
+        raise PolicyError(f"policy {folder} has format {meta['format']!r}, expected {FORMAT!r}")
+    if meta["algorithm"] != "MaskablePPO":
+        raise PolicyError(f"policy {folder}: unknown algorithm {meta['algorithm']!r}")
+    model_path = folder / "model.zip"
+    if not model_path.is_file():
+        raise PolicyError(f"policy file missing: {model_path}")
+    from sb3_contrib import MaskablePPO
+
+    try:
+        model = MaskablePPO.load(model_path, device="cpu")
+    except Exception as e:  # SB3 raises anything from zipfile, pickle or torch on a bad file
+        raise PolicyError(f"policy model {model_path} cannot be loaded: {type(e).__name__}: {e}") from None
+    n_obs = int(np.prod(model.observation_space.shape))
+    if n_obs != len(meta["obs_names"]):
+        raise PolicyError(
+            f"policy {folder}: the model observes {n_obs} values, policy.json names "
+            f"{len(meta['obs_names'])}"
+        )
+    if int(model.action_space.n) != len(meta["gaits"]):
+        raise PolicyError(
+            f"policy {folder}: the model has {model.action_space.n} actions, policy.json names "
+            f"{len(meta['gaits'])} gaits"
+        )
+    policy = Policy(folder, meta, model)
+    norm = folder / "vecnormalize.json"
+    if norm.exists():
+        stats = _read_json(norm)
+        try:
+            policy.obs_mean = np.asarray(stats["mean"], dtype=np.float64)
+            policy.obs_var = np.asarray(stats["var"], dtype=np.float64)
+            policy.epsilon = float(stats["epsilon"])
+            policy.clip_obs = float(stats["clip_obs"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise PolicyError(f"normaliser {norm} is malformed: {e}") from None
+        if policy.obs_mean.shape != (n_obs,) or policy.obs_var.shape != (n_obs,):
+            raise PolicyError(f"normaliser {norm} has the wrong size for {n_obs} observations")
+    return policy
+
+
+def save_policy(
+    model: Any,
+    config: GaitEnvConfig,
+    folder: Path,
+    *,
+    profile: str,
+    normalizer: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Writes ``model`` (an SB3 ``MaskablePPO``) and its metadata for ``config`` into ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save(folder / "model.zip")
+    meta = {
+        "format": FORMAT,
+        "algorithm": "MaskablePPO",
+        "obs_names": observation_doc(config),
+        "gaits": list(config.gaits),
+        "decision_s": config.decision_s,
+        "profile": profile,
+        "family": config.family,
+        "start_gait": config.start_gait,
+        **(extra or {}),
+    }
+    (folder / "policy.json").write_text(json.dumps(meta, indent=2) + "\n")
+    if normalizer is not None:
+        (folder / "vecnormalize.json").write_text(json.dumps(normalizer) + "\n")
+    return folder

@@ -1,0 +1,218 @@
+"""The gait-selection benchmark: families, selectors, the paired evaluator, its intervals and the
+``quadgait evaluate`` command (a short seeded run, and bad input)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from envs import _core
+from envs.batch import course_seed
+from envs.errors import ConfigError, PolicyError
+from envs.families import FAMILIES, LEVEL_GRID, cell_family, family
+from envs.gait_env import GaitVecEnv, make_config
+from training.evaluate import GAITS, bootstrap_ci, evaluate, summarize
+from training.selectors import Arm, oracle_plan, resolve
+
+ROOT = Path(__file__).resolve().parent.parent
+SHORT = "cell:flat@0:paper"
+"""A one-segment family of flat ground: an episode of a few simulated seconds."""
+
+
+def test_families_draw_the_same_course_from_the_same_seed_and_stay_in_their_grid() -> None:
+    for name, fam in FAMILIES.items():
+        a, draws = fam.course(7)
+        b, _ = fam.course(7)
+        assert a == b
+        ta, tb = a.build(), b.build()
+        assert np.array_equal(ta.heights, tb.heights)
+        assert a.length == pytest.approx(fam.length_m), name
+        assert len(draws) == fam.num_segments
+        assert all(d.level in fam.levels and d.kind in fam.kinds for d in draws)
+    assert set(FAMILIES["paper"].levels) <= set(LEVEL_GRID)
+    # Different seeds, different courses (somewhere among a few).
+    assert len({FAMILIES["mixed"].draws(s)[0] for s in range(10)}) > 5
+    assert course_seed("train", 3) != course_seed("eval", 3)
+
+
+def test_unknown_families_and_bad_cells_are_refused() -> None:
+    with pytest.raises(ConfigError, match="family must be one of"):
+        family("moon")
+    with pytest.raises(ConfigError):
+        cell_family("cell:nonsense")
+    cell = family("cell:stairs@1:down:mixed")
+    assert cell.fixed_segments is not None and cell.fixed_segments[0].descending
+    with pytest.raises(ConfigError):
+        make_config(family="moon")
+
+
+def test_the_family_config_carries_its_reward_limit_and_controller() -> None:
+    fam = FAMILIES["mixed"]
+    cfg = make_config(family="mixed")
+    assert cfg.w_time == fam.reward.time
+    assert cfg.episode_s == fam.time_limit_s
+    assert cfg.friction_faces == fam.controller.friction_faces
+    assert cfg.foothold_search == fam.controller.foothold_search
+    assert cfg.goal_x == fam.goal_x
+    # The slowest gait gets about twice its nominal time to the goal.
+    assert fam.time_limit_s >= 2 * fam.goal_x / 0.5
+
+
+def test_each_rule_decides_on_crafted_inputs() -> None:
+    timer = _core.Selector.stall_timer(0.5, 0.1, grace_s=1.0)
+    slope = _core.Selector.slope_rule(15.0)
+    for k in range(30):
+        t = 0.1 * k
+        x = min(t, 2.0)  # stalls at x = 2 m from t = 2 s
+        g_timer = timer.decide(t, x, 0.0, [])
+        g_slope = slope.decide(t, x, math.radians(20.0) if t > 2.5 else 0.0)
+        if t < 2.0:
+            assert g_timer == "bound" and g_slope == "bound"
+    assert g_timer == "trot" and g_slope == "trot"
+    timer.reset()
+    assert timer.decide(0.0, 0.0) == "bound"
+    assert _core.Selector.fixed("trot").decide(0.0, 0.0) == "trot"
+    with pytest.raises(ConfigError):
+        _core.Selector.fixed("moonwalk")
+    with pytest.raises(ConfigError):
+        _core.Selector.stall_timer(-1.0, 0.1)
+    oracle = _core.Selector.oracle("bound", [(3.0, "trot"), (7.0, "bound")])
+    assert [oracle.decide(0.0, x) for x in (1.0, 3.5, 8.0)] == ["bound", "trot", "bound"]
+    assert oracle.kind == "oracle"
+
+
+def test_the_oracle_plans_each_segment_ahead_of_it() -> None:
+    fam = FAMILIES["mixed"]
+    course, draws = fam.course(3)
+    spans = course.build().spans
+    table = {d.key: "trot" for d in draws}
+    plan = oracle_plan(table, draws, spans, "bound")
+    segments = [s for s in spans if s.kind != "flat"]
+    assert len(plan) == 2 * len(draws)
+    xs = [x for x, _ in plan]
+    assert xs == sorted(xs)
+    assert plan[0] == (segments[0].x_start - 1.0, "trot")
+    assert plan[1] == (segments[0].x_end, "bound")
+
+
+def test_selector_names_resolve_and_bad_ones_are_refused() -> None:
+    assert resolve("trot", "paper").kind == "fixed"
+    arm = resolve("stall_timer:window_s=1,epsilon_m=0.3", "paper")
+    assert arm.params["window_s"] == 1.0 and arm.params["epsilon_m"] == 0.3
+    assert resolve("footholds", "mixed").env_overrides["foothold_search"] > 0
+    with pytest.raises(ConfigError, match="selector must be one of"):
+        resolve("magic", "paper")
+    with pytest.raises(ConfigError, match="parameters"):
+        resolve("slope_rule:speed=3", "paper")
+    with pytest.raises(PolicyError):
+        resolve("no/such/policy", "paper")
+
+
+def test_bootstrap_intervals_cover_a_known_mean() -> None:
+    rng = np.random.default_rng(0)
+    sample = rng.normal(2.0, 1.0, 400)
+    lo, hi = bootstrap_ci(sample)  # type: ignore[misc]
+    assert lo < 2.0 < hi
+    # About ±1.96 σ/√n.
+    assert hi - lo == pytest.approx(2 * 1.96 / math.sqrt(400), rel=0.2)
+    assert bootstrap_ci([]) is None
+    assert bootstrap_ci([3.0, 3.0, 3.0]) == [3.0, 3.0]
+    assert bootstrap_ci(sample) == bootstrap_ci(sample)  # seeded
+
+
+def test_the_evaluator_pairs_every_selector_on_the_same_courses() -> None:
+    runs = {
+        gait: evaluate(
+            Arm(gait, "fixed", {"gait": gait}, start_gait=gait),
+            SHORT,
+            3,
+            seed_offset=5,
+            num_envs=2,
+            progress=False,
+        )
+        for gait in GAITS
+    }
+    for eps in runs.values():
+        assert [e.index for e in eps] == [5, 6, 7]
+        assert [e.course_seed for e in eps] == [course_seed("eval", k) for k in (5, 6, 7)]
+        assert all(e.success for e in eps)
+    # Flat ground: the bound gets there in about half the trot's time, and earns more.
+    t_bound = np.median([e.time_s for e in runs["bound"]])
+    t_trot = np.median([e.time_s for e in runs["trot"]])
+    assert t_bound < 0.7 * t_trot
+    s = summarize(runs["bound"])
+    assert s["episodes"] == 3 and s["success_rate"] == 1.0
+    assert s["return_mean"] > summarize(runs["trot"])["return_mean"]
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, cwd=ROOT
+    )
+
+
+def test_quadgait_evaluate_writes_strict_json(tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    r = _cli("evaluate", "--selector", "bound", "--family", SHORT, "--episodes", "2",
+             "--num-envs", "2", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    text = (out / "summary.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    s = json.loads(text)["families"][SHORT]
+    assert s["episodes"] == 2
+    for key in ("success_rate", "fall_rate", "time_to_goal_s_median",
+                "cost_of_transport_median", "return_mean", "switches_mean"):
+        assert key in s and f"{key}_ci" in s
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 2 and json.loads(lines[0])["trace"][0][1] == "bound"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--selector", "magic", "--family", "paper"), "selector must be one of"),
+        (("--selector", "trot", "--family", "moon"), "family must be one of"),
+        (("--selector", "missing/policy", "--family", "paper"), "no policy folder"),
+    ],
+)
+def test_quadgait_evaluate_refuses_bad_input_and_writes_nothing(
+    tmp_path: Path, args: tuple[str, ...], message: str
+) -> None:
+    out = tmp_path / "ev"
+    r = _cli("evaluate", *args, "--episodes", "1", "--out", str(out))
+    assert r.returncode == 2
+    assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_corrupt_and_mismatched_policies_are_refused(tmp_path: Path) -> None:
+    from sb3_contrib import MaskablePPO
+
+    from policies.loader import load_policy, save_policy
+
+    # A policy whose observation layout does not match the family (a shorter terrain strip).
+    config = make_config(family="paper", gaits=GAITS, strip=(0.2, 0.4))
+    env = GaitVecEnv(1, config)
+    model = MaskablePPO("MlpPolicy", env, n_steps=8, batch_size=8, seed=0, device="cpu")
+    folder = save_policy(model, config, tmp_path / "small", profile="default")
+    policy = load_policy(folder)
+    assert policy.gaits == GAITS
+    with pytest.raises(PolicyError, match="observes"):
+        policy.check(make_config(family="paper", gaits=GAITS))
+    r = _cli("evaluate", "--selector", str(folder), "--family", "paper", "--episodes", "1",
+             "--out", str(tmp_path / "ev"))
+    assert r.returncode == 2 and "observes" in r.stderr
+    assert not (tmp_path / "ev").exists()
+    # Corrupt files.
+    (folder / "model.zip").write_bytes(b"not a zip")
+    with pytest.raises(PolicyError, match="cannot be loaded"):
+        load_policy(folder)
+    (folder / "policy.json").write_text("{")
+    with pytest.raises(PolicyError, match="not valid JSON"):
+        load_policy(folder)

@@ -1,0 +1,311 @@
+"""The paired evaluator of the gait-selection benchmark: one selector (an arm of
+:mod:`training.selectors`) on a family's evaluation courses, episode by episode, in the
+batched environment the policies train in.
+
+Pairing: episode ``k`` runs on the course of evaluation index ``seed_offset + k`` of the family,
+whatever the selector, so two selectors' episodes with the same index ran the same course.
+Episodes are handed to the batch's environments in index order and the run stops when episodes
+``seed_offset … seed_offset + N − 1`` are all done; episodes started beyond them are dropped.
+
+Per episode (``episodes.jsonl``): index, course seed, success (reached the goal without a fall),
+fell, truncated, time [s], distance [m], return, cost of transport, switches, and the gait trace
+(x where each gait began). Per family (``summary.json``): ``episodes``, ``success_rate``,
+``fall_rate``, ``time_to_goal_s_median`` (successes), ``cost_of_transport_median`` (successes),
+``return_mean``, ``switches_mean``, each with a 95 % percentile-bootstrap interval over episodes
+(``*_ci``, 2000 resamples, seeded); strict JSON: a missing value is ``null``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from envs.families import family
+from envs.gait_env import GaitVecEnv, make_config
+from training.selectors import SLOPE_LOOKAHEAD_M, Arm, make_selector
+
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 12345
+GAITS: tuple[str, ...] = ("trot", "bound")
+"""The action set of every benchmark family."""
+
+
+def default_envs() -> int:
+    """Robots per batch: 8 per core (the batch steps them on every core)."""
+    return max(8, 8 * (os.cpu_count() or 1))
+
+
+@dataclass
+class Episode:
+    """One finished episode."""
+
+    index: int
+    course_seed: int
+    success: bool
+    fell: bool
+    truncated: bool
+    time_s: float
+    distance_m: float
+    ret: float
+    cost_of_transport: float | None
+    switches: int
+    trace: list[tuple[float, str]]
+
+    def record(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "course_seed": self.course_seed,
+            "success": self.success,
+            "fell": self.fell,
+            "truncated": self.truncated,
+            "time_s": self.time_s,
+            "distance_m": self.distance_m,
+            "return": self.ret,
+            "cost_of_transport": self.cost_of_transport,
+            "switches": self.switches,
+            "trace": [[round(x, 3), g] for x, g in self.trace],
+        }
+
+
+PolicyFn = Callable[[NDArray[np.float32], NDArray[np.bool_]], NDArray[np.int64]]
+
+
+def evaluate(
+    arm: Arm,
+    family_name: str,
+    episodes: int,
+    *,
+    seed_offset: int = 0,
+    profile: str = "default",
+    split: str = "eval",
+    num_envs: int | None = None,
+    progress: bool = True,
+    policy: PolicyFn | None = None,
+) -> list[Episode]:
+    """Runs ``arm`` on ``episodes`` courses of ``family_name``'s ``split``; returns them in
+    index order (module docstring)."""
+    fam = family(family_name)
+    config = make_config(
+        profile,
+        family=family_name,
+        split=split,
+        gaits=GAITS,
+        start_gait=arm.start_gait,
+        **arm.env_overrides,
+    )
+    n = min(num_envs or default_envs(), episodes)
+    env = GaitVecEnv(n, config, seed=seed_offset)
+    sim = env.sim
+    wanted = range(seed_offset, seed_offset + episodes)
+    done: dict[int, Episode] = {}
+    selectors: list[Any] = [None] * n
+    traces: list[list[tuple[float, str]]] = [[] for _ in range(n)]
+
+    def start(i: int) -> None:
+        ep = env._episodes[i]
+        if arm.kind != "policy":
+            selectors[i] = make_selector(arm, fam, ep.seed, sim.terrains[i].spans)
+        traces[i] = []
+
+    for i in range(n):
+        start(i)
+    obs = env._observe()
+    bar = tqdm(total=episodes, desc=f"{arm.name} on {family_name}", unit="ep", disable=not progress)
+    gait_index = {g: k for k, g in enumerate(config.gaits)}
+    while len(done) < episodes:
+        x = sim.com()[:, 0]
+        status = sim.controller.status()
+        if arm.kind == "policy":
+            assert policy is not None
+            masks = env.action_masks()
+            actions = policy(obs, masks)
+        else:
+            slopes = sim.controller.slope_ahead(SLOPE_LOOKAHEAD_M)
+            actions = np.zeros(n, dtype=np.int64)
+            for i in range(n):
+                t = float(sim.time[i]) - env._episodes[i].t0
+                slope = float(slopes[i]) if math.isfinite(slopes[i]) else 0.0
+                gait = selectors[i].decide(t, float(x[i]), slope, obs[i].tolist())
+                actions[i] = gait_index[gait]
+        for i in range(n):
+            gait = status["gait"][i]
+            if not traces[i] or traces[i][-1][1] != gait:
+                traces[i].append((float(x[i]), gait))
+        running = [env._episodes[i].index for i in range(n)]
+        obs, _, dones, infos = env.step(actions)
+        for i in np.flatnonzero(dones):
+            info = infos[i]
+            index = running[i]
+            if index in wanted and index not in done:
+                cot = info["cost_of_transport"]
+                done[index] = Episode(
+                    index=index,
+                    course_seed=int(info["course_seed"]),
+                    success=bool(info["reached_goal"]),
+                    fell=bool(info["fell"]),
+                    truncated=bool(info["TimeLimit.truncated"]),
+                    time_s=float(info["episode"]["t"]),
+                    distance_m=float(info["distance_m"]),
+                    ret=float(info["episode"]["r"]),
+                    cost_of_transport=float(cot) if math.isfinite(cot) else None,
+                    switches=int(info["switches"]),
+                    trace=traces[i],
+                )
+                bar.update(1)
+            start(int(i))
+    bar.close()
+    env.close()
+    return [done[k] for k in wanted]
+
+
+def bootstrap_ci(
+    values: Sequence[float],
+    statistic: Callable[[NDArray[np.float64]], float] = np.mean,  # type: ignore[assignment]
+    *,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+    level: float = 0.95,
+) -> list[float] | None:
+    """The percentile-bootstrap interval of ``statistic`` over ``values``; None when empty."""
+    data = np.asarray(values, dtype=np.float64)
+    if data.size == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, data.size, size=(resamples, data.size))
+    stats = np.array([statistic(data[p]) for p in picks])
+    alpha = (1.0 - level) / 2.0
+    return [float(np.quantile(stats, alpha)), float(np.quantile(stats, 1.0 - alpha))]
+
+
+def _stat(
+    values: Sequence[float], statistic: Callable[[NDArray[np.float64]], float]
+) -> tuple[float | None, list[float] | None]:
+    if not values:
+        return None, None
+    return float(statistic(np.asarray(values, dtype=np.float64))), bootstrap_ci(values, statistic)
+
+
+def summarize(episodes: Sequence[Episode]) -> dict[str, Any]:
+    """The family's summary (module docstring)."""
+    ok = [e for e in episodes if e.success]
+    out: dict[str, Any] = {"episodes": len(episodes)}
+    median: Callable[[NDArray[np.float64]], float] = np.median  # type: ignore[assignment]
+    mean: Callable[[NDArray[np.float64]], float] = np.mean  # type: ignore[assignment]
+    rows: list[tuple[str, Sequence[float], Callable[[NDArray[np.float64]], float]]] = [
+        ("success_rate", [float(e.success) for e in episodes], mean),
+        ("fall_rate", [float(e.fell) for e in episodes], mean),
+        ("time_to_goal_s_median", [e.time_s for e in ok], median),
+        (
+            "cost_of_transport_median",
+            [e.cost_of_transport for e in ok if e.cost_of_transport is not None],
+            median,
+        ),
+        ("return_mean", [e.ret for e in episodes], mean),
+        ("switches_mean", [float(e.switches) for e in episodes], mean),
+    ]
+    for name, values, statistic in rows:
+        value, ci = _stat(values, statistic)
+        out[name] = value
+        out[f"{name}_ci"] = ci
+    return out
+
+
+def strict(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (strict JSON)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict(v) for v in value]
+    if isinstance(value, np.generic):
+        return strict(value.item())
+    return value
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Writes ``text`` to ``path`` through a temporary file renamed over it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_results(
+    out: Path, arms: dict[str, Arm], results: dict[str, list[Episode]], meta: dict[str, Any]
+) -> dict[str, Any]:
+    """``out/summary.json`` (per family) and ``out/episodes.jsonl``; returns the summary."""
+    first = next(iter(arms.values()))
+    summary = {
+        "selector": first.name,
+        **meta,
+        "families": {
+            name: {
+                "selector": arms[name].describe(),
+                "params": {k: v for k, v in arms[name].params.items() if k != "table"},
+                **summarize(eps),
+            }
+            for name, eps in results.items()
+        },
+    }
+    summary = strict(summary)
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    lines = [
+        json.dumps(strict({"family": name, "selector": arms[name].name, **e.record()}),
+                   allow_nan=False)
+        for name, eps in results.items()
+        for e in eps
+    ]
+    write_text_atomic(out / "episodes.jsonl", "\n".join(lines) + "\n")
+    return summary
+
+
+def run(
+    arms: dict[str, Arm],
+    episodes: int,
+    out: Path,
+    *,
+    seed_offset: int = 0,
+    profile: str = "default",
+    num_envs: int | None = None,
+    policy: PolicyFn | None = None,
+) -> dict[str, Any]:
+    """Evaluates each family's arm (``arms``: family → arm) and writes the results into
+    ``out``."""
+    start = time.perf_counter()
+    results = {
+        name: evaluate(
+            arm,
+            name,
+            episodes,
+            seed_offset=seed_offset,
+            profile=profile,
+            num_envs=num_envs,
+            policy=policy,
+        )
+        for name, arm in arms.items()
+    }
+    meta = {
+        "profile": profile,
+        "seed_offset": seed_offset,
+        "split": "eval",
+        "episodes_per_family": episodes,
+        "wall_s": time.perf_counter() - start,
+    }
+    return write_results(out, arms, results, meta)

@@ -1,0 +1,267 @@
+"""``reports/selector/README.md``: the gait-selection benchmark's tables and plots, from the
+evaluations under ``reports/selector/results/`` (``python -m training.benchmark`` runs them;
+``quadgait report selector`` only rewrites the report).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from envs.controller import GAIT_SPEEDS
+from envs.families import FAMILIES, HEADLINE_FAMILIES, family
+from envs.scenarios.common import pyplot, save_figure
+from training.selectors import BASELINES, FOOTHOLD_GAIT, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
+
+MARGIN_TARGET = 0.15
+GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
+
+
+def _load(results: Path) -> dict[str, dict[str, Any]]:
+    out = {}
+    for name in BASELINES:
+        path = results / name / "summary.json"
+        if path.exists():
+            out[name] = json.loads(path.read_text())
+    for path in sorted(results.glob("*/summary.json")):
+        if path.parent.name not in out:
+            out[path.parent.name] = json.loads(path.read_text())
+    return out
+
+
+def _episodes(results: Path, name: str) -> list[dict[str, Any]]:
+    path = results / name / "episodes.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _ci(s: dict[str, Any], key: str, spec: str, scale: float = 1.0) -> str:
+    v, ci = s.get(key), s.get(f"{key}_ci")
+    if v is None:
+        return "–"
+    text = format(v * scale, spec)
+    if ci:
+        text += f" [{format(ci[0] * scale, spec)}, {format(ci[1] * scale, spec)}]"
+    return text
+
+
+def margin(oracle: float, best: float) -> float:
+    """The oracle's margin over the best fixed gait, relative to the best fixed gait's return
+    (its magnitude: a negative best return is a real baseline too)."""
+    return (oracle - best) / max(abs(best), 1e-9)
+
+
+def _results_table(summaries: dict[str, dict[str, Any]], fam: str) -> list[str]:
+    lines = [
+        "| selector | success % | time to goal [s] | CoT | return | switches | falls % |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, summ in summaries.items():
+        s = summ["families"].get(fam)
+        if s is None:
+            continue
+        lines.append(
+            f"| {s.get('selector', name)} | {_ci(s, 'success_rate', '.0f', 100)} "
+            f"| {_ci(s, 'time_to_goal_s_median', '.1f')} | {_ci(s, 'cost_of_transport_median', '.2f')} "
+            f"| {_ci(s, 'return_mean', '.2f')} | {_ci(s, 'switches_mean', '.2f')} "
+            f"| {_ci(s, 'fall_rate', '.0f', 100)} |"
+        )
+    return lines
+
+
+def plot_returns(summaries: dict[str, dict[str, Any]], families: list[str], out: Path) -> Path:
+    """``returns.png``: each selector's mean return with its interval, one panel per family."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(families), figsize=(4.2 * len(families), 3.6), squeeze=False)
+    names = list(summaries)
+    for ax, fam in zip(axes[0], families, strict=True):
+        for k, name in enumerate(names):
+            s = summaries[name]["families"].get(fam)
+            if s is None or s["return_mean"] is None:
+                continue
+            lo, hi = s["return_mean_ci"] or (s["return_mean"], s["return_mean"])
+            ax.errorbar(k, s["return_mean"], yerr=[[s["return_mean"] - lo], [hi - s["return_mean"]]],
+                        fmt="o", capsize=4)
+            ax.text(k, hi, f"{s['success_rate']:.0%}", ha="center", va="bottom", fontsize=7)
+        ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
+        ax.set_title(f"{fam}", fontsize=10)
+        ax.set_ylabel("mean return (95 % CI); labels: success")
+        ax.grid(alpha=0.3)
+    return save_figure(fig, out / "returns.png")
+
+
+def plot_traces(results: Path, names: list[str], families: list[str], out: Path) -> Path:
+    """``traces.png``: for the first evaluation course of each family, the terrain profile and
+    the gait each selector ran along x."""
+    plt = pyplot()
+    fig, axes = plt.subplots(len(families), 1, figsize=(11, 2.6 * len(families)), squeeze=False)
+    episodes = {n: _episodes(results, n) for n in names}
+    for ax, fam_name in zip(axes[:, 0], families, strict=True):
+        fam = family(fam_name)
+        from envs.batch import course_seed
+
+        seed = course_seed("eval", 0)
+        terrain = fam.course(seed)[0].build()
+        xs = np.linspace(-0.5, fam.length_m, 600)
+        zs = terrain.height(np.column_stack((xs, np.zeros_like(xs))), outside="clamp")
+        ax.fill_between(xs, zs.min() - 0.3, zs, color="0.85")
+        ax.plot(xs, zs, color="0.4", lw=1)
+        top = float(zs.max()) + 0.25
+        for k, name in enumerate(names):
+            ep = next((e for e in episodes[name] if e["family"] == fam_name and e["index"] == 0), None)
+            if ep is None:
+                continue
+            y = top + 0.18 * k
+            trace = ep["trace"]
+            end = ep["distance_m"] + (trace[0][0] if trace else 0.0)
+            for j, (x0, gait) in enumerate(trace):
+                x1 = trace[j + 1][0] if j + 1 < len(trace) else end
+                ax.plot([x0, x1], [y, y], color=GAIT_COLORS.get(gait, "k"), lw=5, solid_capstyle="butt")
+            mark = "✓" if ep["success"] else ("fell" if ep["fell"] else "timeout")
+            ax.text(-0.6, y, name, ha="right", va="center", fontsize=7)
+            ax.text(end + 0.1, y, mark, va="center", fontsize=7)
+        ax.set_xlim(-3.0, fam.length_m + 1.0)
+        ax.set_ylabel("z [m]")
+        ax.set_title(f"{fam_name}, evaluation course 0 (seed {seed}): orange bound, blue trot",
+                     fontsize=9)
+    axes[-1, 0].set_xlabel("x [m]")
+    return save_figure(fig, out / "traces.png")
+
+
+def _tuned_section(tuned: dict[str, Any]) -> list[str]:
+    lines = ["## The rules' tuning (training seeds)", ""]
+    for rule in ("stall_timer", "slope_rule"):
+        for fam, entry in tuned.get(rule, {}).items():
+            chosen = ", ".join(f"{k} = {v:g}" for k, v in entry["params"].items())
+            lines.append(f"**{rule} on {fam}** ({entry['episodes']} training seeds per point): "
+                         f"chosen {chosen}.")
+            lines.append("")
+            keys = [k for k in entry["sweep"][0]["params"] if k not in ("grace_s", "hysteresis_deg", "hold_s")]
+            lines.append("| " + " | ".join(keys) + " | success % | return |")
+            lines.append("|" + "---:|" * (len(keys) + 2))
+            for p in entry["sweep"]:
+                vals = " | ".join(f"{p['params'][k]:g}" for k in keys)
+                lines.append(f"| {vals} | {100 * p['success_rate']:.0f} | {p['return_mean']:.2f} |")
+            lines.append("")
+    return lines
+
+
+def write_report(out: Path) -> Path:
+    """Writes ``out/README.md`` and the plots from ``out/results/``; returns the README."""
+    results = out / "results"
+    summaries = _load(results)
+    if not summaries:
+        from envs.errors import ConfigError
+
+        raise ConfigError(f"no evaluations under {results}: run `python -m training.benchmark`")
+    families = [f for f in FAMILIES if any(f in s["families"] for s in summaries.values())]
+    tuned_path = out / "tuned.json"
+    tuned = json.loads(tuned_path.read_text()) if tuned_path.exists() else {}
+    wall_path = results / "wall.json"
+    wall = json.loads(wall_path.read_text()) if wall_path.exists() else {}
+    any_summary = next(iter(summaries.values()))
+    profile = any_summary.get("profile", "default")
+    episodes = any_summary.get("episodes_per_family")
+    lines = [
+        "# Gait-selection benchmark",
+        "",
+        f"Every selector on the same evaluation courses of each family ({episodes} per family, "
+        f"paired by course index), the {profile} profile, each gait at its nominal speed (bound "
+        f"{GAIT_SPEEDS['bound']:g} m/s, trot {GAIT_SPEEDS['trot']:g} m/s), decisions every 0.25 s. "
+        "Intervals: 95 % percentile bootstrap over episodes. Generated by "
+        "`python -m training.benchmark` (`make report-selector`); one arm alone: "
+        "`quadgait evaluate --selector NAME --family F --episodes 100 --out DIR`.",
+        "",
+        "## Families",
+        "",
+        "| family | courses | goal [m] | time limit [s] | reward | controller | headline |",
+        "|---|---|---:|---:|---|---|---|",
+    ]
+    for f in families:
+        fam = family(f)
+        r = fam.reward
+        lines.append(
+            f"| {f} | {fam.description} | {fam.goal_x:g} | {fam.time_limit_s:g} | progress "
+            f"{r.progress:g}/m, time −{r.time:g}/s, energy −{r.energy:g}·E/(mg), fall −{r.fall:g}, "
+            f"switch −{r.switch:g} | {fam.controller.friction_faces}-face pyramid, foothold search "
+            f"{fam.controller.foothold_search:g} m | {'yes' if fam.headline else 'no (reported)'} |"
+        )
+    lines += [
+        "",
+        "Nothing was trained or tuned on `heldout`: the rules use the parameters tuned on "
+        "`mixed`, and the oracle reads `mixed`'s per-gait map (every segment `heldout` draws is "
+        "one of `mixed`'s). The map and the tuning use training seeds only.",
+        "",
+        "## Selectors",
+        "",
+        "- `trot`, `bound`: a fixed gait.",
+        "- `stall_timer`: the paper's rule: bound; when the torso's progress over T falls below "
+        "ε, trot for good. (T, ε) tuned per family (below).",
+        f"- `slope_rule`: trot while the map's slope over the next {SLOPE_LOOKAHEAD_M:g} m is "
+        "steeper than a threshold (tuned), bound again 5° below it after 1 s.",
+        f"- `footholds`: the paper's future work: no switching, safe footholds chosen on the map "
+        f"(foothold search); gait {FOOTHOLD_GAIT}. Every arm runs the same controller, search "
+        "included (without it both gaits fall on 7 of 16 paper courses), so this arm is the "
+        f"fixed {FOOTHOLD_GAIT} until the foothold selection grows (gaps, stepping stones, "
+        "step adaptation).",
+        f"- `oracle`: per segment, the gait with the higher mean return in the family's per-gait "
+        f"map ([map/](map/)), asked for {ORACLE_LEAD_M:g} m before the segment.",
+        "",
+    ]
+    headline_margins = []
+    for f in families:
+        fam = family(f)
+        lines += [f"## {f}" + ("" if fam.headline else " (reported, not in any headline)"), ""]
+        lines += _results_table(summaries, f)
+        fixed = {n: summaries[n]["families"][f]["return_mean"] for n in ("trot", "bound")
+                 if n in summaries and f in summaries[n]["families"]}
+        if "oracle" in summaries and f in summaries["oracle"]["families"] and fixed:
+            best_name = max(fixed, key=lambda n: fixed[n])
+            o = summaries["oracle"]["families"][f]["return_mean"]
+            m = margin(o, fixed[best_name])
+            if fam.headline:
+                headline_margins.append((f, m))
+            lines += ["", f"Oracle margin over the best fixed gait ({best_name}, return "
+                      f"{fixed[best_name]:.2f}): return {o:.2f}, **{100 * m:+.0f} %** (target "
+                      f"≥ {100 * MARGIN_TARGET:.0f} % on at least two families)."]
+            beats = [
+                r for r in ("stall_timer", "slope_rule")
+                if r in summaries and f in summaries[r]["families"]
+                and all(summaries[r]["families"][f]["return_mean"] > v for v in fixed.values())
+            ]
+            lines += ["", "Rules that beat both fixed gaits here: " + (", ".join(beats) or "none") + "."]
+        lines.append("")
+    met = sum(m >= MARGIN_TARGET for _, m in headline_margins)
+    lines += [
+        "## Acceptance",
+        "",
+        "| target | measured | met |",
+        "|---|---|---|",
+        "| oracle ≥ 15 % over the best fixed gait on ≥ 2 families | "
+        + ", ".join(f"{f} {100 * m:+.0f} %" for f, m in headline_margins)
+        + f" | {'yes' if met >= 2 else 'no'} |",
+    ]
+    if wall:
+        total = sum(wall.values())
+        lines.append(
+            f"| all baselines on all families ≤ 30 min on 2 cores | {total / 60:.1f} min ("
+            + ", ".join(f"{k} {v / 60:.1f}" for k, v in wall.items())
+            + f") | {'yes' if total <= 1800 else 'no'} |"
+        )
+    lines += ["", "![returns](returns.png)", "", "![traces](traces.png)", ""]
+    lines += _tuned_section(tuned)
+    lines += ["## Per-gait maps", ""]
+    for f in ("paper", "mixed", "gaps"):
+        if (out / "map" / f / "README.md").exists():
+            lines.append(f"- [{f}](map/{f}/README.md)")
+    lines.append("")
+    plot_returns(summaries, families, out)
+    headline = [f for f in families if f in HEADLINE_FAMILIES]
+    plot_traces(results, list(summaries), headline, out)
+    path = out / "README.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,197 @@
+"""The arms of the gait-selection benchmark, by name, each one ``envs._core.Selector`` (Rust)
+per environment, or a learned policy (:mod:`policies.loader`).
+
+Names (``quadgait evaluate --selector NAME``):
+
+- ``trot``, ``bound``: a fixed gait;
+- ``stall_timer``: the paper's rule (bound until the progress over T falls below ε, then trot
+  for good), at the (T, ε) tuned on the family's training seeds
+  (``reports/selector/tuned.json``, written by ``python -m training.tune_rules``);
+- ``slope_rule``: trot while the map's slope over the next metre exceeds a threshold (tuned the
+  same way), bound again below it minus 5° for 1 s;
+- ``footholds``: the paper's future work: no switching, the controller picks safe footholds on
+  its map (foothold search); run with the gait in :data:`FOOTHOLD_GAIT`;
+- ``oracle``: per segment, the gait the family's per-gait map says is best there, switched
+  :data:`ORACLE_LEAD_M` before the segment, knowing the course;
+- a path: a trained policy (a folder with ``policy.json``).
+
+``NAME:key=value,…`` sets a rule's parameters (``stall_timer:window_s=1,epsilon_m=0.3``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from envs import _core
+from envs.errors import ConfigError
+from envs.families import FOOTHOLD_SEARCH_M, TUNING_FAMILIES, Family, family
+
+REPORT_DIR = Path(__file__).resolve().parent.parent / "reports" / "selector"
+TUNED_PATH = REPORT_DIR / "tuned.json"
+"""The rules' tuned parameters per family (``python -m training.tune_rules``)."""
+MAP_DIR = REPORT_DIR / "map"
+"""The per-gait maps the oracle reads (``python -m training.gait_map --family F``)."""
+BASELINES: tuple[str, ...] = ("trot", "bound", "stall_timer", "slope_rule", "footholds", "oracle")
+ORACLE_LEAD_M = 1.0
+"""The oracle asks for a segment's gait this far before it [m]: a switch waits for a phase-safe
+instant (up to 1 s), and the bound covers about 1 m in that time."""
+SLOPE_LOOKAHEAD_M = 1.0
+"""How far ahead the slope rule reads the map [m]."""
+FOOTHOLD_GAIT = "bound"
+"""The foothold arm's gait: the faster one, which the search helps most (its falls on rough
+ground are what the search removes; measured in the per-gait map)."""
+RULE_DEFAULTS: dict[str, dict[str, float]] = {
+    "stall_timer": {"window_s": 0.5, "epsilon_m": 0.02, "grace_s": 1.0},
+    "slope_rule": {"threshold_deg": 10.0, "hysteresis_deg": 5.0, "hold_s": 1.0},
+}
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One selector of the benchmark, resolved for a family."""
+
+    name: str
+    """The name as reported (``stall_timer``, ``oracle``, a policy's folder name…)."""
+    kind: str
+    """``fixed``, ``stall_timer``, ``slope_rule``, ``footholds``, ``oracle`` or ``policy``."""
+    params: dict[str, Any] = field(default_factory=dict)
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    """``GaitEnvConfig`` fields this arm changes (the foothold arm's search)."""
+    start_gait: str = "bound"
+
+    def describe(self) -> str:
+        """One line: the name and its parameters."""
+        if not self.params or self.kind in ("fixed", "oracle"):
+            return self.name
+        inner = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in
+                          self.params.items() if k != "table")
+        return f"{self.name} ({inner})" if inner else self.name
+
+
+def _parse(spec: str) -> tuple[str, dict[str, float]]:
+    name, _, rest = spec.partition(":")
+    params: dict[str, float] = {}
+    if rest:
+        for item in rest.split(","):
+            key, eq, value = item.partition("=")
+            if not eq:
+                raise ConfigError(f"selector parameters are key=value, got {item!r} in {spec!r}")
+            try:
+                params[key.strip()] = float(value)
+            except ValueError:
+                raise ConfigError(f"selector parameter {key!r} must be a number, got {value!r}") from None
+    return name, params
+
+
+def tuned(rule: str, family_name: str) -> dict[str, float] | None:
+    """The rule's parameters tuned for ``family_name`` (families never tuned on use the
+    ``mixed`` family's), or None when no tuning has been written."""
+    if not TUNED_PATH.exists():
+        return None
+    data = json.loads(TUNED_PATH.read_text())
+    source = family_name if family_name in TUNING_FAMILIES else "mixed"
+    entry = data.get(rule, {}).get(source)
+    return None if entry is None else dict(entry["params"])
+
+
+MAP_SOURCE: dict[str, str] = {"heldout": "mixed"}
+"""Families whose oracle reads another family's map: every segment ``heldout`` draws is one of
+``mixed``'s, under the same reward and controller, so its cells would be the same
+measurements."""
+
+
+def oracle_table(fam: Family) -> dict[str, str]:
+    """Segment key → best gait, from the family's per-gait map."""
+    parent = fam.name.split(":")[-1]
+    parent = MAP_SOURCE.get(parent, parent)
+    path = MAP_DIR / parent / "metrics.json"
+    if not path.exists():
+        raise ConfigError(
+            f"the oracle needs the per-gait map of {parent!r}: run "
+            f"`python -m training.gait_map --family {parent}` (missing {path})"
+        )
+    data = json.loads(path.read_text())
+    return {c["key"]: c["best_gait"] for c in data["summary"]["comparisons"]}
+
+
+def resolve(spec: str, family_name: str) -> Arm:
+    """The arm ``spec`` names, for ``family_name`` (ConfigError for an unknown name or bad
+    parameters; a path is a policy)."""
+    fam = family(family_name)
+    if "/" in spec or spec.endswith(".json") or Path(spec).is_dir():
+        from policies.loader import load_policy
+
+        policy = load_policy(Path(spec))
+        return Arm(Path(spec).name, "policy", {"path": str(Path(spec))}, start_gait=policy.start_gait)
+    name, params = _parse(spec)
+    if name in ("trot", "bound"):
+        if params:
+            raise ConfigError(f"selector {name!r} takes no parameters")
+        return Arm(name, "fixed", {"gait": name}, start_gait=name)
+    if name in RULE_DEFAULTS:
+        base = dict(RULE_DEFAULTS[name])
+        base.update(tuned(name, fam.name) or {})
+        unknown = set(params) - set(base)
+        if unknown:
+            raise ConfigError(
+                f"selector {name!r} has parameters {', '.join(base)}; got {', '.join(sorted(unknown))}"
+            )
+        base.update(params)
+        return Arm(name, name, base)
+    if name == "footholds":
+        return Arm(
+            name,
+            "footholds",
+            {"gait": FOOTHOLD_GAIT, "foothold_search_m": FOOTHOLD_SEARCH_M},
+            {"foothold_search": FOOTHOLD_SEARCH_M},
+            start_gait=FOOTHOLD_GAIT,
+        )
+    if name == "oracle":
+        return Arm(name, "oracle", {"table": oracle_table(fam)}, start_gait="bound")
+    raise ConfigError(
+        f"selector must be one of {', '.join(BASELINES)} or a policy folder, got {spec!r}"
+    )
+
+
+def with_overrides(arm: Arm, **params: float) -> Arm:
+    """``arm`` with some parameters replaced (for sweeps)."""
+    return dataclasses.replace(arm, params={**arm.params, **params})
+
+
+def oracle_plan(
+    table: dict[str, str], draws: Any, spans: Any, flat_gait: str
+) -> list[tuple[float, str]]:
+    """``(x_from, gait)`` for a course: each segment's gait from :data:`ORACLE_LEAD_M` before
+    it, the flat gait after it."""
+    # The course's spans include the flat connectors; its draws only the segments.
+    segment_spans = spans if len(spans) == len(draws) else [s for s in spans if s.kind != "flat"]
+    plan: list[tuple[float, str]] = []
+    last = -1e9
+    for draw, span in zip(draws, segment_spans, strict=True):
+        gait = table.get(draw.key, flat_gait)
+        start = max(span.x_start - ORACLE_LEAD_M, last)
+        plan.append((start, gait))
+        plan.append((span.x_end, flat_gait))
+        last = span.x_end
+    return plan
+
+
+def make_selector(arm: Arm, fam: Family, seed: int, spans: Any) -> _core.Selector:
+    """A fresh Rust selector of ``arm`` for the course of ``seed`` (the oracle reads it)."""
+    p = arm.params
+    if arm.kind in ("fixed", "footholds"):
+        return _core.Selector.fixed(p["gait"])
+    if arm.kind == "stall_timer":
+        return _core.Selector.stall_timer(p["window_s"], p["epsilon_m"], grace_s=p["grace_s"])
+    if arm.kind == "slope_rule":
+        return _core.Selector.slope_rule(p["threshold_deg"], p["hysteresis_deg"], p["hold_s"])
+    if arm.kind == "oracle":
+        table = p["table"]
+        flat_gait = table.get("flat", "bound")
+        draws = fam.draws(seed)[0]
+        return _core.Selector.oracle(flat_gait, oracle_plan(table, draws, spans, flat_gait))
+    raise ConfigError(f"no Rust selector for arm kind {arm.kind!r}")

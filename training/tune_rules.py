@@ -1,0 +1,86 @@
+"""Tunes the rule baselines on each tuning family's TRAINING seeds: the stall timer's (T, ε)
+and the slope rule's threshold, each over a grid, the best mean return kept. The held-out family
+is never tuned on: it uses the ``mixed`` family's values (``training.selectors.tuned``).
+
+``python -m training.tune_rules [--episodes 16] [--families paper mixed]`` writes
+``reports/selector/tuned.json``: per rule and family the chosen parameters and the whole sweep
+(each grid point's success rate and mean return, on training seeds 0 … episodes − 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from training.evaluate import evaluate, summarize, write_text_atomic
+from training.selectors import TUNED_PATH, resolve, with_overrides
+
+STALL_WINDOWS_S: tuple[float, ...] = (0.5, 1.0)
+STALL_SPEEDS_MPS: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7)
+"""ε = speed × T: the timer fires when the torso's mean speed over T falls below this (the
+bound runs at 1 m/s, the trot at 0.5)."""
+SLOPE_THRESHOLDS_DEG: tuple[float, ...] = (10.0, 15.0, 20.0, 24.0)
+
+
+def grid(rule: str) -> list[dict[str, float]]:
+    """The parameters swept for ``rule``."""
+    if rule == "stall_timer":
+        return [
+            {"window_s": w, "epsilon_m": round(v * w, 4)}
+            for w in STALL_WINDOWS_S
+            for v in STALL_SPEEDS_MPS
+        ]
+    if rule == "slope_rule":
+        return [{"threshold_deg": t} for t in SLOPE_THRESHOLDS_DEG]
+    raise ValueError(rule)
+
+
+def sweep(rule: str, family_name: str, episodes: int, profile: str) -> dict[str, Any]:
+    """Every grid point of ``rule`` on ``family_name``'s training seeds; the best one."""
+    base = resolve(f"{rule}", family_name)
+    points: list[dict[str, Any]] = []
+    for params in grid(rule):
+        arm = with_overrides(base, **params)
+        eps = evaluate(arm, family_name, episodes, profile=profile, split="train", progress=False)
+        s = summarize(eps)
+        points.append(
+            {
+                "params": {k: v for k, v in arm.params.items()},
+                "success_rate": s["success_rate"],
+                "return_mean": s["return_mean"],
+                "switches_mean": s["switches_mean"],
+            }
+        )
+        print(f"  {rule} {family_name} {params}: success {s['success_rate']:.2f}, "
+              f"return {s['return_mean']:.2f}", flush=True)
+    best = max(points, key=lambda p: p["return_mean"])
+    return {"params": best["params"], "episodes": episodes, "split": "train", "sweep": points}
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(prog="python -m training.tune_rules", description=__doc__)
+    parser.add_argument("--episodes", type=int, default=16, help="training seeds per point")
+    parser.add_argument("--families", nargs="+", default=["paper", "mixed"])
+    parser.add_argument("--rules", nargs="+", default=["stall_timer", "slope_rule"])
+    parser.add_argument("--profile", default="default")
+    parser.add_argument("--out", type=Path, default=TUNED_PATH)
+    args = parser.parse_args(argv)
+    if "heldout" in args.families:
+        parser.error("the held-out family is never tuned on")
+    result: dict[str, Any] = json.loads(args.out.read_text()) if args.out.exists() else {}
+    start = time.perf_counter()
+    for rule in args.rules:
+        for fam in args.families:
+            result.setdefault(rule, {})[fam] = sweep(rule, fam, args.episodes, args.profile)
+            result["profile"] = args.profile
+            result["wall_s"] = time.perf_counter() - start
+            write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
