@@ -16,8 +16,8 @@ Families (``FAMILIES``):
 
 - ``paper``: the paper's course, a 5 m flat run-up, one 4 m inclined uneven segment at 15–30°
   (roughness growing with the slope), 5 m of flat ground.
-- ``mixed``: three segments of sine, incline (up or down), stairs (up or down) and rocks at
-  levels 0.5–1.0, with 1.5–3.5 m flat stretches between them.
+- ``mixed``: three segments of sine, incline (up or down), stairs (up) and rocks at levels
+  0.5–1.0, with 1.5–3.5 m flat stretches between them.
 - ``heldout``: four segments at levels 0.75–1.0 with short (0.5–1.5 m) connectors, rocks and
   steep inclines twice as likely as the others: never used for training or tuning.
 - ``gaps``: gaps and stepping stones at levels 0.25–0.75. No controller arm passes them yet, so
@@ -44,8 +44,10 @@ from envs.terrain import (
 LEVEL_GRID: tuple[float, ...] = (0.25, 0.5, 0.625, 0.75, 0.875, 1.0)
 """The difficulty levels a family may draw (incline slopes 7.5°, 15°, 18.75°, 22.5°, 26.25°,
 30°; stairs rises 9–25 cm)."""
-DIRECTIONAL_KINDS: tuple[str, ...] = ("incline", "stairs")
-"""Kinds that go up or down."""
+DIRECTIONAL_KINDS: tuple[str, ...] = ("incline",)
+"""Kinds a family draws going up or down. Stairs only go up: going down, both gaits fall at
+every level from 0.5 (``reports/selector/map/mixed``), so until the controller descends stairs
+they are, like gaps, a segment no selector can choose around."""
 GOAL_BEFORE_END_M = 1.5
 """The goal lies this far before the course's end [m] (the end pad the robot stops on)."""
 _FAMILY_STREAM = 2  # spawn_key of a family's layout stream (terrain uses 0 and 1)
@@ -235,7 +237,7 @@ FAMILIES: dict[str, Family] = {
         ),
         Family(
             name="mixed",
-            description="3 segments of sine, incline ±, stairs ±, rocks at levels 0.5–1.0, "
+            description="3 segments of sine, incline ±, stairs up, rocks at levels 0.5–1.0, "
             "1.5–3.5 m flat between",
             kinds=("sine", "incline", "stairs", "rocks"),
             levels=_UPPER,

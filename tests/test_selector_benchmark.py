@@ -105,7 +105,11 @@ def test_selector_names_resolve_and_bad_ones_are_refused() -> None:
     assert resolve("trot", "paper").kind == "fixed"
     arm = resolve("stall_timer:window_s=1,epsilon_m=0.3", "paper")
     assert arm.params["window_s"] == 1.0 and arm.params["epsilon_m"] == 0.3
-    assert resolve("footholds", "mixed").env_overrides["foothold_search"] > 0
+    assert resolve("footholds:foothold_search_m=0.12", "mixed").overrides() == {
+        "foothold_search": 0.12
+    }
+    with pytest.raises(ConfigError, match="bound or trot"):
+        resolve("footholds:gait=pace", "mixed")
     with pytest.raises(ConfigError, match="selector must be one of"):
         resolve("magic", "paper")
     with pytest.raises(ConfigError, match="parameters"):

@@ -101,8 +101,8 @@ def evaluate(
         family=family_name,
         split=split,
         gaits=GAITS,
-        start_gait=arm.start_gait,
-        **arm.env_overrides,
+        start_gait=arm.first_gait,
+        **arm.overrides(),
     )
     n = min(num_envs or default_envs(), episodes)
     env = GaitVecEnv(n, config, seed=seed_offset)

@@ -14,7 +14,7 @@ import numpy as np
 from envs.controller import GAIT_SPEEDS
 from envs.families import FAMILIES, HEADLINE_FAMILIES, family
 from envs.scenarios.common import pyplot, save_figure
-from training.selectors import BASELINES, FOOTHOLD_GAIT, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
+from training.selectors import BASELINES, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
 
 MARGIN_TARGET = 0.15
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
@@ -134,17 +134,24 @@ def plot_traces(results: Path, names: list[str], families: list[str], out: Path)
 
 def _tuned_section(tuned: dict[str, Any]) -> list[str]:
     lines = ["## The rules' tuning (training seeds)", ""]
-    for rule in ("stall_timer", "slope_rule"):
+    for rule in ("stall_timer", "slope_rule", "footholds"):
         for fam, entry in tuned.get(rule, {}).items():
-            chosen = ", ".join(f"{k} = {v:g}" for k, v in entry["params"].items())
+            chosen = ", ".join(
+                f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
+                for k, v in entry["params"].items()
+            )
             lines.append(f"**{rule} on {fam}** ({entry['episodes']} training seeds per point): "
                          f"chosen {chosen}.")
             lines.append("")
-            keys = [k for k in entry["sweep"][0]["params"] if k not in ("grace_s", "hysteresis_deg", "hold_s")]
+            keys = [k for k in entry["sweep"][0]["params"]
+                    if k not in ("grace_s", "hysteresis_deg", "hold_s")]
             lines.append("| " + " | ".join(keys) + " | success % | return |")
             lines.append("|" + "---:|" * (len(keys) + 2))
             for p in entry["sweep"]:
-                vals = " | ".join(f"{p['params'][k]:g}" for k in keys)
+                vals = " | ".join(
+                    f"{p['params'][k]:g}" if isinstance(p["params"][k], float)
+                    else str(p["params"][k]) for k in keys
+                )
                 lines.append(f"| {vals} | {100 * p['success_rate']:.0f} | {p['return_mean']:.2f} |")
             lines.append("")
     return lines
@@ -203,11 +210,10 @@ def write_report(out: Path) -> Path:
         "ε, trot for good. (T, ε) tuned per family (below).",
         f"- `slope_rule`: trot while the map's slope over the next {SLOPE_LOOKAHEAD_M:g} m is "
         "steeper than a threshold (tuned), bound again 5° below it after 1 s.",
-        f"- `footholds`: the paper's future work: no switching, safe footholds chosen on the map "
-        f"(foothold search); gait {FOOTHOLD_GAIT}. Every arm runs the same controller, search "
-        "included (without it both gaits fall on 7 of 16 paper courses), so this arm is the "
-        f"fixed {FOOTHOLD_GAIT} until the foothold selection grows (gaps, stepping stones, "
-        "step adaptation).",
+        "- `footholds`: the paper's future work: no switching; the controller chooses safe "
+        "footholds on its map, with the search radius and the gait tuned on training seeds "
+        "(below). The other arms run the family's default search (0.08 m): without any search "
+        "both gaits fall on 7 of 16 paper courses, and no selector could choose around that.",
         f"- `oracle`: per segment, the gait with the higher mean return in the family's per-gait "
         f"map ([map/](map/)), asked for {ORACLE_LEAD_M:g} m before the segment.",
         "",

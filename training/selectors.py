@@ -10,7 +10,8 @@ Names (``quadgait evaluate --selector NAME``):
 - ``slope_rule``: trot while the map's slope over the next metre exceeds a threshold (tuned the
   same way), bound again below it minus 5° for 1 s;
 - ``footholds``: the paper's future work: no switching, the controller picks safe footholds on
-  its map (foothold search); run with the gait in :data:`FOOTHOLD_GAIT`;
+  its map, its search radius and the gait tuned on the family's training seeds (the other arms
+  run the family's default search, 0.08 m);
 - ``oracle``: per segment, the gait the family's per-gait map says is best there, switched
   :data:`ORACLE_LEAD_M` before the segment, knowing the course;
 - a path: a trained policy (a folder with ``policy.json``).
@@ -41,12 +42,10 @@ ORACLE_LEAD_M = 1.0
 instant (up to 1 s), and the bound covers about 1 m in that time."""
 SLOPE_LOOKAHEAD_M = 1.0
 """How far ahead the slope rule reads the map [m]."""
-FOOTHOLD_GAIT = "bound"
-"""The foothold arm's gait: the faster one, which the search helps most (its falls on rough
-ground are what the search removes; measured in the per-gait map)."""
-RULE_DEFAULTS: dict[str, dict[str, float]] = {
+RULE_DEFAULTS: dict[str, dict[str, Any]] = {
     "stall_timer": {"window_s": 0.5, "epsilon_m": 0.02, "grace_s": 1.0},
     "slope_rule": {"threshold_deg": 10.0, "hysteresis_deg": 5.0, "hold_s": 1.0},
+    "footholds": {"gait": "bound", "foothold_search_m": FOOTHOLD_SEARCH_M},
 }
 
 
@@ -67,14 +66,30 @@ class Arm:
         """One line: the name and its parameters."""
         if not self.params or self.kind in ("fixed", "oracle"):
             return self.name
-        inner = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in
-                          self.params.items() if k != "table")
+        inner = ", ".join(
+            f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+            for k, v in self.params.items()
+            if k != "table"
+        )
         return f"{self.name} ({inner})" if inner else self.name
 
+    def overrides(self) -> dict[str, Any]:
+        """The ``GaitEnvConfig`` fields this arm sets."""
+        if self.kind == "footholds":
+            return {**self.env_overrides, "foothold_search": float(self.params["foothold_search_m"])}
+        return dict(self.env_overrides)
 
-def _parse(spec: str) -> tuple[str, dict[str, float]]:
+    @property
+    def first_gait(self) -> str:
+        """The gait an episode starts in."""
+        if self.kind in ("fixed", "footholds"):
+            return str(self.params["gait"])
+        return self.start_gait
+
+
+def _parse(spec: str) -> tuple[str, dict[str, Any]]:
     name, _, rest = spec.partition(":")
-    params: dict[str, float] = {}
+    params: dict[str, Any] = {}
     if rest:
         for item in rest.split(","):
             key, eq, value = item.partition("=")
@@ -83,11 +98,11 @@ def _parse(spec: str) -> tuple[str, dict[str, float]]:
             try:
                 params[key.strip()] = float(value)
             except ValueError:
-                raise ConfigError(f"selector parameter {key!r} must be a number, got {value!r}") from None
+                params[key.strip()] = value.strip()  # a gait name
     return name, params
 
 
-def tuned(rule: str, family_name: str) -> dict[str, float] | None:
+def tuned(rule: str, family_name: str) -> dict[str, Any] | None:
     """The rule's parameters tuned for ``family_name`` (families never tuned on use the
     ``mixed`` family's), or None when no tuning has been written."""
     if not TUNED_PATH.exists():
@@ -132,6 +147,8 @@ def resolve(spec: str, family_name: str) -> Arm:
         if params:
             raise ConfigError(f"selector {name!r} takes no parameters")
         return Arm(name, "fixed", {"gait": name}, start_gait=name)
+    if name == "footholds" and params.get("gait", "bound") not in ("bound", "trot"):
+        raise ConfigError(f"footholds gait must be bound or trot, got {params['gait']!r}")
     if name in RULE_DEFAULTS:
         base = dict(RULE_DEFAULTS[name])
         base.update(tuned(name, fam.name) or {})
@@ -142,14 +159,6 @@ def resolve(spec: str, family_name: str) -> Arm:
             )
         base.update(params)
         return Arm(name, name, base)
-    if name == "footholds":
-        return Arm(
-            name,
-            "footholds",
-            {"gait": FOOTHOLD_GAIT, "foothold_search_m": FOOTHOLD_SEARCH_M},
-            {"foothold_search": FOOTHOLD_SEARCH_M},
-            start_gait=FOOTHOLD_GAIT,
-        )
     if name == "oracle":
         return Arm(name, "oracle", {"table": oracle_table(fam)}, start_gait="bound")
     raise ConfigError(

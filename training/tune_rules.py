@@ -1,5 +1,6 @@
-"""Tunes the rule baselines on each tuning family's TRAINING seeds: the stall timer's (T, ε)
-and the slope rule's threshold, each over a grid, the best mean return kept. The held-out family
+"""Tunes the rule baselines on each tuning family's TRAINING seeds: the stall timer's (T, ε),
+the slope rule's threshold and the foothold arm's search radius and gait, each over a grid, the
+best mean return kept. The held-out family
 is never tuned on: it uses the ``mixed`` family's values (``training.selectors.tuned``).
 
 ``python -m training.tune_rules [--episodes 16] [--families paper mixed]`` writes
@@ -20,10 +21,12 @@ from training.evaluate import evaluate, summarize, write_text_atomic
 from training.selectors import TUNED_PATH, resolve, with_overrides
 
 STALL_WINDOWS_S: tuple[float, ...] = (0.5, 1.0)
-STALL_SPEEDS_MPS: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7)
+STALL_SPEEDS_MPS: tuple[float, ...] = (0.2, 0.4, 0.6)
 """ε = speed × T: the timer fires when the torso's mean speed over T falls below this (the
 bound runs at 1 m/s, the trot at 0.5)."""
 SLOPE_THRESHOLDS_DEG: tuple[float, ...] = (10.0, 15.0, 20.0, 24.0)
+FOOTHOLD_RADII_M: tuple[float, ...] = (0.08, 0.12, 0.16, 0.2)
+"""The foothold arm's search radii (0.2 m is the controller's largest)."""
 
 
 def grid(rule: str) -> list[dict[str, float]]:
@@ -36,6 +39,9 @@ def grid(rule: str) -> list[dict[str, float]]:
         ]
     if rule == "slope_rule":
         return [{"threshold_deg": t} for t in SLOPE_THRESHOLDS_DEG]
+    if rule == "footholds":
+        bound = [{"gait": "bound", "foothold_search_m": r} for r in FOOTHOLD_RADII_M]
+        return [*bound, {"gait": "trot", "foothold_search_m": 0.16}]
     raise ValueError(rule)
 
 
@@ -65,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="python -m training.tune_rules", description=__doc__)
     parser.add_argument("--episodes", type=int, default=16, help="training seeds per point")
     parser.add_argument("--families", nargs="+", default=["paper", "mixed"])
-    parser.add_argument("--rules", nargs="+", default=["stall_timer", "slope_rule"])
+    parser.add_argument("--rules", nargs="+", default=["stall_timer", "slope_rule", "footholds"])
     parser.add_argument("--profile", default="default")
     parser.add_argument("--out", type=Path, default=TUNED_PATH)
     args = parser.parse_args(argv)
