@@ -167,6 +167,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from training.train_selector import train
+
+    path = train(args)
+    print(f"wrote {path} (policy), {args.out}/learning_curve.csv and checkpoints")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     if args.what == "selector":
         from training.selector_report import write_report as write_selector_report
@@ -296,9 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="paper: the paper's scenarios (default); selector: the gait-selection benchmark "
         "from the evaluations under reports/selector/ (`make report-selector` reruns them)",
     )
-    report.add_argument(
-        "--out", default=None, help="default: reports/paper or reports/selector"
-    )
+    report.add_argument("--out", default=None, help="default: reports/paper or reports/selector")
     report.add_argument(
         "--quick", action="store_true", help="tiny grids (a smoke test of the pipeline)"
     )
@@ -339,6 +345,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--out", required=True, help="output folder")
     evaluate.set_defaults(func=_cmd_evaluate)
+
+    train = sub.add_parser(
+        "train",
+        help="train the learned gait selector (MaskablePPO) on a benchmark family",
+        description="Trains MaskablePPO on one family's training courses; see "
+        "training/train_selector.py for the run folder's contents.",
+    )
+    from training.train_selector import add_arguments as add_train_arguments
+
+    add_train_arguments(train)
+    train.set_defaults(func=_cmd_train)
 
     bench = sub.add_parser("bench", help="benchmarks (see `quadgait bench physics --help`)")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")

@@ -67,7 +67,9 @@ class Policy:
                 f"policy {self.path} selects among {list(self.gaits)}, the environment among "
                 f"{list(config.gaits)}"
             )
-        if not math.isclose(float(self.meta["decision_s"]), config.decision_s, rel_tol=1e-9):
+        # Within 5 %: the fast profile decides every 0.24 s (a whole number of 4 ms steps), the
+        # default one every 0.25 s, and a policy trained on one is evaluated on the other.
+        if not math.isclose(float(self.meta["decision_s"]), config.decision_s, rel_tol=0.05):
             raise PolicyError(
                 f"policy {self.path} decides every {self.meta['decision_s']} s, the environment "
                 f"every {config.decision_s} s"
@@ -121,16 +123,19 @@ def load_policy(path: Path) -> Policy:
     try:
         model = MaskablePPO.load(model_path, device="cpu")
     except Exception as e:  # SB3 raises anything from zipfile, pickle or torch on a bad file
-        raise PolicyError(f"policy model {model_path} cannot be loaded: {type(e).__name__}: {e}") from None
-    n_obs = int(np.prod(model.observation_space.shape))
+        raise PolicyError(
+            f"policy model {model_path} cannot be loaded: {type(e).__name__}: {e}"
+        ) from None
+    n_obs = int(np.prod(model.observation_space.shape or (0,)))
+    n_actions = int(getattr(model.action_space, "n", 0))
     if n_obs != len(meta["obs_names"]):
         raise PolicyError(
             f"policy {folder}: the model observes {n_obs} values, policy.json names "
             f"{len(meta['obs_names'])}"
         )
-    if int(model.action_space.n) != len(meta["gaits"]):
+    if n_actions != len(meta["gaits"]):
         raise PolicyError(
-            f"policy {folder}: the model has {model.action_space.n} actions, policy.json names "
+            f"policy {folder}: the model has {n_actions} actions, policy.json names "
             f"{len(meta['gaits'])} gaits"
         )
     policy = Policy(folder, meta, model)

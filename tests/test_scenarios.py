@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from envs import _core
 from app.cli import main as cli_main
+from envs import _core
 from envs.errors import ConfigError, NonFiniteError
 from envs.report import write_report
 from envs.scenarios import drop, incline, push, reference, scenario, transition

@@ -163,15 +163,32 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_quadgait_evaluate_writes_strict_json(tmp_path: Path) -> None:
     out = tmp_path / "ev"
-    r = _cli("evaluate", "--selector", "bound", "--family", SHORT, "--episodes", "2",
-             "--num-envs", "2", "--out", str(out))
+    r = _cli(
+        "evaluate",
+        "--selector",
+        "bound",
+        "--family",
+        SHORT,
+        "--episodes",
+        "2",
+        "--num-envs",
+        "2",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stderr
     text = (out / "summary.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
     s = json.loads(text)["families"][SHORT]
     assert s["episodes"] == 2
-    for key in ("success_rate", "fall_rate", "time_to_goal_s_median",
-                "cost_of_transport_median", "return_mean", "switches_mean"):
+    for key in (
+        "success_rate",
+        "fall_rate",
+        "time_to_goal_s_median",
+        "cost_of_transport_median",
+        "return_mean",
+        "switches_mean",
+    ):
         assert key in s and f"{key}_ci" in s
     lines = (out / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 2 and json.loads(lines[0])["trace"][0][1] == "bound"
@@ -209,8 +226,17 @@ def test_corrupt_and_mismatched_policies_are_refused(tmp_path: Path) -> None:
     assert policy.gaits == GAITS
     with pytest.raises(PolicyError, match="observes"):
         policy.check(make_config(family="paper", gaits=GAITS))
-    r = _cli("evaluate", "--selector", str(folder), "--family", "paper", "--episodes", "1",
-             "--out", str(tmp_path / "ev"))
+    r = _cli(
+        "evaluate",
+        "--selector",
+        str(folder),
+        "--family",
+        "paper",
+        "--episodes",
+        "1",
+        "--out",
+        str(tmp_path / "ev"),
+    )
     assert r.returncode == 2 and "observes" in r.stderr
     assert not (tmp_path / "ev").exists()
     # Corrupt files.

@@ -143,8 +143,9 @@ def evaluate(
             if not traces[i] or traces[i][-1][1] != gait:
                 traces[i].append((float(x[i]), gait))
         running = [env._episodes[i].index for i in range(n)]
-        obs, _, dones, infos = env.step(actions)
-        for i in np.flatnonzero(dones):
+        step_obs, _, dones, infos = env.step(actions)
+        obs = np.asarray(step_obs, dtype=np.float32)
+        for i in (int(k) for k in np.flatnonzero(dones)):
             info = infos[i]
             index = running[i]
             if index in wanted and index not in done:
@@ -163,7 +164,7 @@ def evaluate(
                     trace=traces[i],
                 )
                 bar.update(1)
-            start(int(i))
+            start(i)
     bar.close()
     env.close()
     return [done[k] for k in wanted]
@@ -171,7 +172,7 @@ def evaluate(
 
 def bootstrap_ci(
     values: Sequence[float],
-    statistic: Callable[[NDArray[np.float64]], float] = np.mean,  # type: ignore[assignment]
+    statistic: Callable[[NDArray[np.float64]], float] = np.mean,
     *,
     resamples: int = BOOTSTRAP_RESAMPLES,
     seed: int = BOOTSTRAP_SEED,
@@ -200,8 +201,8 @@ def summarize(episodes: Sequence[Episode]) -> dict[str, Any]:
     """The family's summary (module docstring)."""
     ok = [e for e in episodes if e.success]
     out: dict[str, Any] = {"episodes": len(episodes)}
-    median: Callable[[NDArray[np.float64]], float] = np.median  # type: ignore[assignment]
-    mean: Callable[[NDArray[np.float64]], float] = np.mean  # type: ignore[assignment]
+    median: Callable[[NDArray[np.float64]], float] = np.median
+    mean: Callable[[NDArray[np.float64]], float] = np.mean
     rows: list[tuple[str, Sequence[float], Callable[[NDArray[np.float64]], float]]] = [
         ("success_rate", [float(e.success) for e in episodes], mean),
         ("fall_rate", [float(e.fell) for e in episodes], mean),
@@ -264,11 +265,12 @@ def write_results(
             for name, eps in results.items()
         },
     }
-    summary = strict(summary)
+    summary = dict(strict(summary))
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
     lines = [
-        json.dumps(strict({"family": name, "selector": arms[name].name, **e.record()}),
-                   allow_nan=False)
+        json.dumps(
+            strict({"family": name, "selector": arms[name].name, **e.record()}), allow_nan=False
+        )
         for name, eps in results.items()
         for e in eps
     ]

@@ -64,8 +64,14 @@ def run_map(
                 progress=False,
             )
             s = summarize(eps)
-            cell = {"key": draw.key, "kind": draw.kind, "level": draw.level,
-                    "descending": draw.descending, "gait": gait, **s}
+            cell = {
+                "key": draw.key,
+                "kind": draw.kind,
+                "level": draw.level,
+                "descending": draw.descending,
+                "gait": gait,
+                **s,
+            }
             rows.append(cell)
             by_gait[gait] = cell
             bar.update(1)
@@ -96,14 +102,16 @@ def table(summary: dict[str, Any]) -> str:
     ]
     by = {(c["key"], c["gait"]): c for c in summary["cells"]}
     for comp in summary["comparisons"]:
-        b, t = by[(comp["key"], "bound")], by[(comp["key"], "trot")]
-        lines.append(
-            f"| {comp['key']} | {_fmt(b['success_rate'], '.0%')} | {_fmt(b['return_mean'], '.2f')}"
-            f" | {_fmt(b['time_to_goal_s_median'], '.1f')} | {_fmt(b['cost_of_transport_median'], '.2f')}"
-            f" | {_fmt(t['success_rate'], '.0%')} | {_fmt(t['return_mean'], '.2f')}"
-            f" | {_fmt(t['time_to_goal_s_median'], '.1f')} | {_fmt(t['cost_of_transport_median'], '.2f')}"
-            f" | {comp['best_gait']} | {'yes' if comp['matters'] else ''} |"
-        )
+        cols = [comp["key"]]
+        for c in (by[(comp["key"], "bound")], by[(comp["key"], "trot")]):
+            cols += [
+                _fmt(c["success_rate"], ".0%"),
+                _fmt(c["return_mean"], ".2f"),
+                _fmt(c["time_to_goal_s_median"], ".1f"),
+                _fmt(c["cost_of_transport_median"], ".2f"),
+            ]
+        cols += [comp["best_gait"], "yes" if comp["matters"] else ""]
+        lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -118,8 +126,13 @@ def plot(summary: dict[str, Any], out: Path, title: str) -> Path:
     for k, (gait, color) in enumerate((("bound", "tab:orange"), ("trot", "tab:blue"))):
         values = [by[(key, gait)]["return_mean"] for key in keys]
         success = [by[(key, gait)]["success_rate"] for key in keys]
-        ax.barh(y + (k - 0.5) * 0.4, values, height=0.4, color=color,
-                label=f"{gait} at {GAIT_SPEEDS[gait]:g} m/s")
+        ax.barh(
+            y + (k - 0.5) * 0.4,
+            values,
+            height=0.4,
+            color=color,
+            label=f"{gait} at {GAIT_SPEEDS[gait]:g} m/s",
+        )
         for yi, v, s in zip(y, values, success, strict=True):
             ax.text(v, yi + (k - 0.5) * 0.4, f" {s:.0%}", va="center", fontsize=6)
     ax.set_yticks(y, keys, fontsize=7)
@@ -144,8 +157,14 @@ def main(family_name: str, out: Path, episodes: int, profile: str) -> dict[str, 
     out.mkdir(parents=True, exist_ok=True)
     write_json(
         out / "metrics.json",
-        {"scenario": "family_map", "family": family_name, "profile": profile,
-         "episodes_per_cell": episodes, "wall_s": wall, "summary": summary},
+        {
+            "scenario": "family_map",
+            "family": family_name,
+            "profile": profile,
+            "episodes_per_cell": episodes,
+            "wall_s": wall,
+            "summary": summary,
+        },
     )
     r = fam.reward
     title = f"per-gait map of family {family_name!r} ({profile} profile, {episodes} training seeds)"

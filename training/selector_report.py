@@ -66,7 +66,8 @@ def _results_table(summaries: dict[str, dict[str, Any]], fam: str) -> list[str]:
             continue
         lines.append(
             f"| {s.get('selector', name)} | {_ci(s, 'success_rate', '.0f', 100)} "
-            f"| {_ci(s, 'time_to_goal_s_median', '.1f')} | {_ci(s, 'cost_of_transport_median', '.2f')} "
+            f"| {_ci(s, 'time_to_goal_s_median', '.1f')} "
+            f"| {_ci(s, 'cost_of_transport_median', '.2f')} "
             f"| {_ci(s, 'return_mean', '.2f')} | {_ci(s, 'switches_mean', '.2f')} "
             f"| {_ci(s, 'fall_rate', '.0f', 100)} |"
         )
@@ -84,8 +85,13 @@ def plot_returns(summaries: dict[str, dict[str, Any]], families: list[str], out:
             if s is None or s["return_mean"] is None:
                 continue
             lo, hi = s["return_mean_ci"] or (s["return_mean"], s["return_mean"])
-            ax.errorbar(k, s["return_mean"], yerr=[[s["return_mean"] - lo], [hi - s["return_mean"]]],
-                        fmt="o", capsize=4)
+            ax.errorbar(
+                k,
+                s["return_mean"],
+                yerr=[[s["return_mean"] - lo], [hi - s["return_mean"]]],
+                fmt="o",
+                capsize=4,
+            )
             ax.text(k, hi, f"{s['success_rate']:.0%}", ha="center", va="bottom", fontsize=7)
         ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
         ax.set_title(f"{fam}", fontsize=10)
@@ -112,7 +118,9 @@ def plot_traces(results: Path, names: list[str], families: list[str], out: Path)
         ax.plot(xs, zs, color="0.4", lw=1)
         top = float(zs.max()) + 0.25
         for k, name in enumerate(names):
-            ep = next((e for e in episodes[name] if e["family"] == fam_name and e["index"] == 0), None)
+            ep = next(
+                (e for e in episodes[name] if e["family"] == fam_name and e["index"] == 0), None
+            )
             if ep is None:
                 continue
             y = top + 0.18 * k
@@ -120,14 +128,17 @@ def plot_traces(results: Path, names: list[str], families: list[str], out: Path)
             end = ep["distance_m"] + (trace[0][0] if trace else 0.0)
             for j, (x0, gait) in enumerate(trace):
                 x1 = trace[j + 1][0] if j + 1 < len(trace) else end
-                ax.plot([x0, x1], [y, y], color=GAIT_COLORS.get(gait, "k"), lw=5, solid_capstyle="butt")
+                ax.plot(
+                    [x0, x1], [y, y], color=GAIT_COLORS.get(gait, "k"), lw=5, solid_capstyle="butt"
+                )
             mark = "✓" if ep["success"] else ("fell" if ep["fell"] else "timeout")
             ax.text(-0.6, y, name, ha="right", va="center", fontsize=7)
             ax.text(end + 0.1, y, mark, va="center", fontsize=7)
         ax.set_xlim(-3.0, fam.length_m + 1.0)
         ax.set_ylabel("z [m]")
-        ax.set_title(f"{fam_name}, evaluation course 0 (seed {seed}): orange bound, blue trot",
-                     fontsize=9)
+        ax.set_title(
+            f"{fam_name}, evaluation course 0 (seed {seed}): orange bound, blue trot", fontsize=9
+        )
     axes[-1, 0].set_xlabel("x [m]")
     return save_figure(fig, out / "traces.png")
 
@@ -140,17 +151,24 @@ def _tuned_section(tuned: dict[str, Any]) -> list[str]:
                 f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
                 for k, v in entry["params"].items()
             )
-            lines.append(f"**{rule} on {fam}** ({entry['episodes']} training seeds per point): "
-                         f"chosen {chosen}.")
+            lines.append(
+                f"**{rule} on {fam}** ({entry['episodes']} training seeds per point): "
+                f"chosen {chosen}."
+            )
             lines.append("")
-            keys = [k for k in entry["sweep"][0]["params"]
-                    if k not in ("grace_s", "hysteresis_deg", "hold_s")]
+            keys = [
+                k
+                for k in entry["sweep"][0]["params"]
+                if k not in ("grace_s", "hysteresis_deg", "hold_s")
+            ]
             lines.append("| " + " | ".join(keys) + " | success % | return |")
             lines.append("|" + "---:|" * (len(keys) + 2))
             for p in entry["sweep"]:
                 vals = " | ".join(
-                    f"{p['params'][k]:g}" if isinstance(p["params"][k], float)
-                    else str(p["params"][k]) for k in keys
+                    f"{p['params'][k]:g}"
+                    if isinstance(p["params"][k], float)
+                    else str(p["params"][k])
+                    for k in keys
                 )
                 lines.append(f"| {vals} | {100 * p['success_rate']:.0f} | {p['return_mean']:.2f} |")
             lines.append("")
@@ -223,23 +241,34 @@ def write_report(out: Path) -> Path:
         fam = family(f)
         lines += [f"## {f}" + ("" if fam.headline else " (reported, not in any headline)"), ""]
         lines += _results_table(summaries, f)
-        fixed = {n: summaries[n]["families"][f]["return_mean"] for n in ("trot", "bound")
-                 if n in summaries and f in summaries[n]["families"]}
+        fixed = {
+            n: summaries[n]["families"][f]["return_mean"]
+            for n in ("trot", "bound")
+            if n in summaries and f in summaries[n]["families"]
+        }
         if "oracle" in summaries and f in summaries["oracle"]["families"] and fixed:
             best_name = max(fixed, key=lambda n: fixed[n])
             o = summaries["oracle"]["families"][f]["return_mean"]
             m = margin(o, fixed[best_name])
             if fam.headline:
                 headline_margins.append((f, m))
-            lines += ["", f"Oracle margin over the best fixed gait ({best_name}, return "
-                      f"{fixed[best_name]:.2f}): return {o:.2f}, **{100 * m:+.0f} %** (target "
-                      f"≥ {100 * MARGIN_TARGET:.0f} % on at least two families)."]
+            lines += [
+                "",
+                f"Oracle margin over the best fixed gait ({best_name}, return "
+                f"{fixed[best_name]:.2f}): return {o:.2f}, **{100 * m:+.0f} %** (target "
+                f"≥ {100 * MARGIN_TARGET:.0f} % on at least two families).",
+            ]
             beats = [
-                r for r in ("stall_timer", "slope_rule")
-                if r in summaries and f in summaries[r]["families"]
+                r
+                for r in ("stall_timer", "slope_rule")
+                if r in summaries
+                and f in summaries[r]["families"]
                 and all(summaries[r]["families"][f]["return_mean"] > v for v in fixed.values())
             ]
-            lines += ["", "Rules that beat both fixed gaits here: " + (", ".join(beats) or "none") + "."]
+            lines += [
+                "",
+                "Rules that beat both fixed gaits here: " + (", ".join(beats) or "none") + ".",
+            ]
         lines.append("")
     met = sum(m >= MARGIN_TARGET for _, m in headline_margins)
     lines += [

@@ -76,7 +76,10 @@ class Arm:
     def overrides(self) -> dict[str, Any]:
         """The ``GaitEnvConfig`` fields this arm sets."""
         if self.kind == "footholds":
-            return {**self.env_overrides, "foothold_search": float(self.params["foothold_search_m"])}
+            return {
+                **self.env_overrides,
+                "foothold_search": float(self.params["foothold_search_m"]),
+            }
         return dict(self.env_overrides)
 
     @property
@@ -141,7 +144,9 @@ def resolve(spec: str, family_name: str) -> Arm:
         from policies.loader import load_policy
 
         policy = load_policy(Path(spec))
-        return Arm(Path(spec).name, "policy", {"path": str(Path(spec))}, start_gait=policy.start_gait)
+        return Arm(
+            Path(spec).name, "policy", {"path": str(Path(spec))}, start_gait=policy.start_gait
+        )
     name, params = _parse(spec)
     if name in ("trot", "bound"):
         if params:
@@ -155,7 +160,8 @@ def resolve(spec: str, family_name: str) -> Arm:
         unknown = set(params) - set(base)
         if unknown:
             raise ConfigError(
-                f"selector {name!r} has parameters {', '.join(base)}; got {', '.join(sorted(unknown))}"
+                f"selector {name!r} has parameters {', '.join(base)}; "
+                f"got {', '.join(sorted(unknown))}"
             )
         base.update(params)
         return Arm(name, name, base)

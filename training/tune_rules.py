@@ -29,7 +29,7 @@ FOOTHOLD_RADII_M: tuple[float, ...] = (0.08, 0.12, 0.16, 0.2)
 """The foothold arm's search radii (0.2 m is the controller's largest)."""
 
 
-def grid(rule: str) -> list[dict[str, float]]:
+def grid(rule: str) -> list[dict[str, Any]]:
     """The parameters swept for ``rule``."""
     if rule == "stall_timer":
         return [
@@ -61,8 +61,11 @@ def sweep(rule: str, family_name: str, episodes: int, profile: str) -> dict[str,
                 "switches_mean": s["switches_mean"],
             }
         )
-        print(f"  {rule} {family_name} {params}: success {s['success_rate']:.2f}, "
-              f"return {s['return_mean']:.2f}", flush=True)
+        print(
+            f"  {rule} {family_name} {params}: success {s['success_rate']:.2f}, "
+            f"return {s['return_mean']:.2f}",
+            flush=True,
+        )
     best = max(points, key=lambda p: p["return_mean"])
     return {"params": best["params"], "episodes": episodes, "split": "train", "sweep": points}
 

@@ -1,0 +1,116 @@
+"""``quadgait train``: a short run writes what it must and reloads; a killed run resumes; bad
+configs, mismatched resumes and corrupt checkpoints are refused with a clear error."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from envs.errors import ConfigError
+from policies.loader import load_policy
+from training.train_selector import load_config
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "selector" / "mixed.toml"
+TINY = [
+    "--set", 'family="cell:flat@0:paper"',
+    "--set", "num_envs=2",
+    "--set", "checkpoint_every=16",
+    "--set", "validate_every=32",
+    "--set", "validate_episodes=2",
+    "--set", "ppo.n_steps=8",
+    "--set", "ppo.batch_size=16",
+]  # fmt: skip
+
+
+def _train(out: Path, *extra: str, budget: int = 64) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli", "train", "--config", str(CONFIG), *TINY,
+         "--set", f"budget_decisions={budget}", "--out", str(out), *extra],
+        capture_output=True, text=True, cwd=ROOT,
+    )  # fmt: skip
+
+
+def _curve(out: Path) -> list[dict[str, str]]:
+    with (out / "learning_curve.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_a_short_run_writes_checkpoint_normalizer_and_metadata_that_reload(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    r = _train(out)
+    assert r.returncode == 0, r.stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["gaits"] == ["trot", "bound"] and run["profile"] == "fast"
+    assert len(run["obs_names"]) > 20 and run["git_commit"]
+    assert json.loads((out / "checkpoint" / "state.json").read_text())["decisions"] == 64
+    assert (out / "checkpoint" / "vecnormalize.pkl").stat().st_size > 0
+    policy = load_policy(out / "policy")
+    assert policy.obs_mean is not None and policy.obs_mean.shape == (len(run["obs_names"]),)
+    assert (out / "best" / "policy.json").exists()
+    rows = _curve(out)
+    assert [int(r["decisions"]) for r in rows] == [16, 32, 48, 64]
+    assert any(r["validation_return_mean"] for r in rows)
+    # The run folder is a selector of the benchmark.
+    ev = subprocess.run(
+        [sys.executable, "-m", "app.cli", "evaluate", "--selector", str(out / "policy"),
+         "--family", "cell:flat@0:paper", "--episodes", "1", "--num-envs", "1",
+         "--out", str(tmp_path / "ev")],
+        capture_output=True, text=True, cwd=ROOT,
+    )  # fmt: skip
+    assert ev.returncode == 0, ev.stderr
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "app.cli", "train", "--config", str(CONFIG), *TINY,
+           "--set", "budget_decisions=160", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    state = out / "checkpoint" / "state.json"
+    deadline = time.monotonic() + 120
+    while not state.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = json.loads(state.read_text())["decisions"]
+    assert 16 <= killed_at < 160
+    r = _train(out, "--resume", budget=160)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(state.read_text())["decisions"] == 160
+    steps = [int(row["decisions"]) for row in _curve(out)]
+    assert steps[-1] == 160 and steps == sorted(steps)
+    load_policy(out / "policy")
+
+
+def test_bad_configs_name_the_field() -> None:
+    with pytest.raises(ConfigError, match=r"unknown config field ppo\.learning_rat"):
+        load_config(CONFIG, ["ppo.learning_rat=0.1"])
+    with pytest.raises(ConfigError, match="num_envs"):
+        load_config(CONFIG, ["num_envs=0"])
+    with pytest.raises(ConfigError, match=r"ppo\.gamma"):
+        load_config(CONFIG, ["ppo.gamma=1.5"])
+    with pytest.raises(ConfigError, match="family must be one of"):
+        load_config(CONFIG, ['family="moon"'])
+    assert load_config(CONFIG, seed=3).seed == 3
+
+
+def test_mismatched_resumes_and_corrupt_checkpoints_are_refused(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert _train(out, budget=32).returncode == 0
+    r = _train(out, "--resume", "--set", "ppo.learning_rate=0.1")
+    assert r.returncode == 2 and "another config" in r.stderr and "ppo" in r.stderr
+    r = _train(out)
+    assert r.returncode == 2 and "not empty" in r.stderr
+    (out / "checkpoint" / "model.zip").write_bytes(b"garbage")
+    before = sorted(p.name for p in out.rglob("*"))
+    r = _train(out, "--resume")
+    assert r.returncode == 2 and "cannot be loaded" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in out.rglob("*")) == before

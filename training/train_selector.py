@@ -1,0 +1,521 @@
+"""Trains the learned gait selector: ``sb3_contrib.MaskablePPO`` on the batched gait-selection
+environment of one benchmark family, with the scheduler's action masks and a running
+observation normaliser (``VecNormalize``).
+
+``quadgait train --config configs/selector/NAME.toml [--seed S] [--set KEY=VALUE …]
+[--resume] --out RUN_DIR`` (also ``python -m training.train_selector``).
+
+One TOML file holds every setting (:class:`TrainConfig`; an unknown field or a value out of
+range is a ``ConfigError`` naming it); ``--seed`` and ``--set section.key=value`` override
+fields. The run folder gets:
+
+- ``config.json``: the settings as run (file plus overrides), and ``run.json``: the git commit,
+  the observation layout (names, in order), the gaits, the decision period and the profile;
+- ``checkpoint/``: ``model.zip``, ``vecnormalize.pkl`` and ``state.json`` (decisions done), each
+  written to a temporary name and renamed, every ``checkpoint_every`` decisions; ``--resume``
+  continues from it (the config and commit must match the folder's);
+- ``learning_curve.csv``: per rollout, decisions, mean return of the episodes finished in it,
+  their success rate, and the validation mean return when one ran;
+- ``best/`` and ``policy/``: the policy (``policies.loader`` format, normaliser included) with
+  the best validation return and the final one; ``tb/``: TensorBoard logs when TensorBoard is
+  installed (``tensorboard --logdir RUN_DIR``).
+
+Validation runs on the family's TRAINING split from course index :data:`VALIDATION_OFFSET` on
+(courses training never reaches): evaluation seeds choose nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from envs.errors import ConfigError
+from envs.families import family
+from envs.gait_env import GaitVecEnv, make_config, observation_doc
+from envs.profiles import PROFILES
+
+VALIDATION_OFFSET = 500_000
+"""Training-split course indices from here on validate; training starts at 0 and never gets
+this far."""
+GAITS: tuple[str, ...] = ("trot", "bound")
+
+
+@dataclass(frozen=True)
+class PpoConfig:
+    """MaskablePPO's hyper-parameters (SB3's names)."""
+
+    learning_rate: float = 3e-4
+    n_steps: int = 64
+    """Decisions per environment per rollout."""
+    batch_size: int = 256
+    n_epochs: int = 5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    net_arch: tuple[int, ...] = (64, 64)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every setting of a training run (the TOML file's fields)."""
+
+    family: str = "mixed"
+    profile: str = "fast"
+    """Train on the fast profile; evaluation runs the default one."""
+    num_envs: int = 16
+    budget_decisions: int = 200_000
+    checkpoint_every: int = 20_000
+    validate_every: int = 20_000
+    validate_episodes: int = 16
+    seed: int = 0
+    normalize_reward: bool = False
+    ppo: PpoConfig = field(default_factory=PpoConfig)
+
+    def __post_init__(self) -> None:
+        family(self.family)
+        if self.profile not in PROFILES:
+            raise ConfigError(f"profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
+        checks = {
+            "num_envs": (self.num_envs, 1, 1024),
+            "budget_decisions": (self.budget_decisions, 1, 10**9),
+            "checkpoint_every": (self.checkpoint_every, 1, 10**9),
+            "validate_every": (self.validate_every, 1, 10**9),
+            "validate_episodes": (self.validate_episodes, 1, 10_000),
+            "seed": (self.seed, 0, 2**31 - 1),
+            "ppo.n_steps": (self.ppo.n_steps, 2, 100_000),
+            "ppo.batch_size": (self.ppo.batch_size, 2, 10**7),
+            "ppo.n_epochs": (self.ppo.n_epochs, 1, 1000),
+        }
+        for name, (count, lo, hi) in checks.items():
+            if not (isinstance(count, int) and lo <= count <= hi):
+                raise ConfigError(f"{name} must be an integer in [{lo}, {hi}], got {count!r}")
+        unit: dict[str, tuple[float, float, float]] = {
+            "ppo.learning_rate": (self.ppo.learning_rate, 0.0, 1.0),
+            "ppo.gamma": (self.ppo.gamma, 0.0, 1.0),
+            "ppo.gae_lambda": (self.ppo.gae_lambda, 0.0, 1.0),
+            "ppo.clip_range": (self.ppo.clip_range, 0.0, 1.0),
+            "ppo.ent_coef": (self.ppo.ent_coef, 0.0, 1.0),
+            "ppo.vf_coef": (self.ppo.vf_coef, 0.0, 10.0),
+        }
+        for name, (value, lo, hi) in unit.items():
+            if not (isinstance(value, (int, float)) and lo <= value <= hi and value == value):
+                raise ConfigError(f"{name} must be a number in [{lo}, {hi}], got {value!r}")
+        if not self.ppo.net_arch or any(not (1 <= w <= 4096) for w in self.ppo.net_arch):
+            raise ConfigError(
+                f"ppo.net_arch must be 1–4096 units per layer, got {self.ppo.net_arch}"
+            )
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(f"unknown config field {prefix}{unknown[0]} (fields: {', '.join(names)})")
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key == "ppo":
+            if not isinstance(value, dict):
+                raise ConfigError("ppo must be a table")
+            kwargs[key] = _build(PpoConfig, value, "ppo.")
+        elif key == "net_arch":
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise ConfigError(f"bad config: {e}") from None
+
+
+def load_config(
+    path: Path | None, overrides: Sequence[str] = (), seed: int | None = None
+) -> TrainConfig:
+    """The config of ``path`` (None: the defaults) with ``overrides`` (``key=value``,
+    ``ppo.key=value``; values parsed as TOML) and ``seed``."""
+    data: dict[str, Any] = {}
+    if path is not None and path.suffix == ".json":
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ConfigError(f"config {path} cannot be read: {e}") from None
+    elif path is not None:
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"no config file {path}") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"config {path} is not valid TOML: {e}") from None
+    for item in overrides:
+        key, eq, text = item.partition("=")
+        if not eq:
+            raise ConfigError(f"--set takes KEY=VALUE, got {item!r}")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text
+        section, _, leaf = key.strip().rpartition(".")
+        target = data.setdefault(section, {}) if section else data
+        target[leaf] = value
+    if seed is not None:
+        data["seed"] = seed
+    config: TrainConfig = _build(TrainConfig, data)
+    return config
+
+
+def config_dict(config: TrainConfig) -> dict[str, Any]:
+    """The config as JSON-ready data."""
+    d = dataclasses.asdict(config)
+    d["ppo"]["net_arch"] = list(config.ppo.net_arch)
+    return d
+
+
+def git_commit() -> str:
+    """The checkout's commit (``unknown`` outside git), with ``+dirty`` for local changes."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def _atomic_dir_write(target: Path, write: Any) -> None:
+    """Calls ``write(tmp_dir)`` then renames the folder over ``target``."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}."))
+    try:
+        write(tmp)
+        old = target.with_name(f".{target.name}.old")
+        if target.exists():
+            os.replace(target, old)
+        os.replace(tmp, target)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def normalizer_stats(venv: Any) -> dict[str, Any]:
+    """The VecNormalize observation statistics in the policy folder's format."""
+    return {
+        "mean": venv.obs_rms.mean.tolist(),
+        "var": venv.obs_rms.var.tolist(),
+        "epsilon": float(venv.epsilon),
+        "clip_obs": float(venv.clip_obs),
+    }
+
+
+class Trainer:
+    """One training run in ``out`` (module docstring)."""
+
+    def __init__(self, config: TrainConfig, out: Path, *, resume: bool = False) -> None:
+        self.config = config
+        self.out = out
+        self.env_config = make_config(
+            config.profile, family=config.family, gaits=GAITS, split="train"
+        )
+        self.meta = {
+            "git_commit": git_commit(),
+            "obs_names": observation_doc(self.env_config),
+            "gaits": list(GAITS),
+            "decision_s": self.env_config.decision_s,
+            "profile": config.profile,
+            "family": config.family,
+        }
+        self._check_folder(resume)
+
+    def _check_folder(self, resume: bool) -> None:
+        cfg_path = self.out / "config.json"
+        if resume:
+            if not cfg_path.exists():
+                raise ConfigError(f"--resume: {self.out} holds no run (no config.json)")
+            old = json.loads(cfg_path.read_text())
+            new = config_dict(self.config)
+            # The budget may grow: a resumed run can be extended.
+            old.pop("budget_decisions", None)
+            new.pop("budget_decisions", None)
+            if old != new:
+                diff = sorted(k for k in old if old.get(k) != new.get(k))
+                raise ConfigError(
+                    f"--resume: {self.out} was run with another config (differs in "
+                    f"{', '.join(diff) or 'fields'})"
+                )
+            run = json.loads((self.out / "run.json").read_text())
+            if run["obs_names"] != self.meta["obs_names"] or run["gaits"] != self.meta["gaits"]:
+                raise ConfigError(f"--resume: {self.out} has another observation layout or gaits")
+            commit = str(self.meta["git_commit"])
+            if str(run["git_commit"]).split("+")[0] != commit.split("+")[0]:
+                raise ConfigError(
+                    f"--resume: {self.out} was run at commit {run['git_commit']}, this checkout "
+                    f"is {commit}"
+                )
+            state = self.out / "checkpoint" / "state.json"
+            if not state.exists():
+                raise ConfigError(f"--resume: {self.out} has no checkpoint yet")
+            try:
+                json.loads(state.read_text())
+            except json.JSONDecodeError as e:
+                raise ConfigError(f"--resume: checkpoint state {state} is corrupt: {e}") from None
+        elif self.out.exists() and any(self.out.iterdir()):
+            raise ConfigError(f"{self.out} is not empty: use --resume or another --out")
+
+    def _make_env(self, seed_index: int, split_offset: int = 0) -> Any:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        env = GaitVecEnv(self.config.num_envs, self.env_config, seed=split_offset + seed_index)
+        return VecNormalize(
+            env,
+            norm_obs=True,
+            norm_reward=self.config.normalize_reward,
+            gamma=self.config.ppo.gamma,
+        )
+
+    def run(self) -> Path:
+        """Trains to the budget; returns the final policy folder."""
+        from sb3_contrib import MaskablePPO
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        cfg = self.config
+        self.out.mkdir(parents=True, exist_ok=True)
+        ckpt = self.out / "checkpoint"
+        done = 0
+        if (ckpt / "state.json").exists():
+            state = json.loads((ckpt / "state.json").read_text())
+            done = int(state["decisions"])
+            base = GaitVecEnv(cfg.num_envs, self.env_config, seed=int(state["next_course"]))
+            try:
+                venv = VecNormalize.load(str(ckpt / "vecnormalize.pkl"), base)
+                model = MaskablePPO.load(ckpt / "model.zip", env=venv, device="cpu")
+            except Exception as e:  # zipfile, pickle, torch: anything on a corrupt file
+                raise ConfigError(
+                    f"checkpoint in {ckpt} cannot be loaded: {type(e).__name__}: {e}"
+                ) from None
+            best = state.get("best_validation")
+            self.best = -np.inf if best is None else float(best)
+        else:
+            (self.out / "config.json").write_text(json.dumps(config_dict(cfg), indent=2) + "\n")
+            (self.out / "run.json").write_text(json.dumps(self.meta, indent=2) + "\n")
+            venv = self._make_env(0)
+            tb = None
+            try:
+                import tensorboard  # noqa: F401
+
+                tb = str(self.out / "tb")
+            except ImportError:
+                pass
+            ppo = dataclasses.asdict(cfg.ppo)
+            arch = list(ppo.pop("net_arch"))
+            model = MaskablePPO(
+                "MlpPolicy",
+                venv,
+                seed=cfg.seed,
+                device="cpu",
+                tensorboard_log=tb,
+                policy_kwargs={"net_arch": arch},
+                verbose=0,
+                **ppo,
+            )
+            self.best = -np.inf
+        self.curve = self.out / "learning_curve.csv"
+        callback = _Callback(self, done)
+        remaining = cfg.budget_decisions - done
+        if remaining > 0:
+            model.learn(
+                remaining,
+                callback=callback,
+                reset_num_timesteps=done == 0,
+                progress_bar=_has_progress_bar(),
+                tb_log_name="ppo",
+            )
+        self.checkpoint(model, venv, model.num_timesteps)
+        final = self.out / "policy"
+        self.save_policy(model, venv, final)
+        return final
+
+    def save_policy(self, model: Any, venv: Any, folder: Path) -> None:
+        from policies.loader import save_policy
+
+        def write(tmp: Path) -> None:
+            save_policy(
+                model,
+                self.env_config,
+                tmp,
+                profile=self.config.profile,
+                normalizer=normalizer_stats(venv),
+                extra={"git_commit": self.meta["git_commit"], "config": config_dict(self.config)},
+            )
+
+        _atomic_dir_write(folder, write)
+
+    def checkpoint(self, model: Any, venv: Any, decisions: int) -> None:
+        base = venv.venv
+
+        def write(tmp: Path) -> None:
+            model.save(tmp / "model.zip")
+            venv.save(str(tmp / "vecnormalize.pkl"))
+            state = {
+                "decisions": int(decisions),
+                "next_course": int(base._next_index),
+                "best_validation": self.best if np.isfinite(self.best) else None,
+                "time": time.time(),
+            }
+            (tmp / "state.json").write_text(json.dumps(state) + "\n")
+
+        _atomic_dir_write(self.out / "checkpoint", write)
+
+    def validate(self, model: Any, venv: Any) -> float:
+        """Mean return over the validation courses (deterministic policy)."""
+        from training.evaluate import evaluate
+        from training.selectors import Arm
+
+        policy_obs = venv.normalize_obs
+
+        def act(obs: Any, masks: Any) -> Any:
+            action, _ = model.predict(policy_obs(obs), action_masks=masks, deterministic=True)
+            return np.asarray(action, dtype=np.int64)
+
+        eps = evaluate(
+            Arm("validation", "policy", start_gait=self.env_config.start_gait),
+            self.config.family,
+            self.config.validate_episodes,
+            seed_offset=VALIDATION_OFFSET,
+            profile=self.config.profile,
+            split="train",
+            num_envs=min(self.config.num_envs, self.config.validate_episodes),
+            progress=False,
+            policy=act,
+        )
+        return float(np.mean([e.ret for e in eps]))
+
+
+def _has_progress_bar() -> bool:
+    try:
+        import rich  # noqa: F401
+        import tqdm  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _callback_base() -> type:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    return BaseCallback
+
+
+class _Callback(_callback_base()):  # type: ignore[misc]
+    """Learning curve, checkpoints and validation at rollout ends."""
+
+    def __init__(self, trainer: Trainer, start: int) -> None:
+        super().__init__()
+        self.trainer = trainer
+        self.last_ckpt = start
+        self.last_val = start
+        self.returns: list[float] = []
+        self.successes: list[bool] = []
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", []):
+            if "episode" in info:
+                self.returns.append(float(info["episode"]["r"]))
+                self.successes.append(bool(info.get("reached_goal", False)))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        t = self.trainer
+        n = int(self.model.num_timesteps)
+        val = None
+        if n - self.last_val >= t.config.validate_every:
+            self.last_val = n
+            val = t.validate(self.model, self.model.get_env())
+            if val > t.best:
+                t.best = val
+                t.save_policy(self.model, self.model.get_env(), t.out / "best")
+            self.logger.record("validation/return_mean", val)
+        new = not t.curve.exists()
+        with t.curve.open("a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(
+                    [
+                        "decisions",
+                        "episodes",
+                        "return_mean",
+                        "success_rate",
+                        "validation_return_mean",
+                    ]
+                )
+            w.writerow(
+                [
+                    n,
+                    len(self.returns),
+                    f"{np.mean(self.returns):.4f}" if self.returns else "",
+                    f"{np.mean(self.successes):.4f}" if self.successes else "",
+                    "" if val is None else f"{val:.4f}",
+                ]
+            )
+        self.returns, self.successes = [], []
+        if n - self.last_ckpt >= t.config.checkpoint_every:
+            self.last_ckpt = n
+            t.checkpoint(self.model, self.model.get_env(), n)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=None, help="TOML file of settings")
+    parser.add_argument("--seed", type=int, default=None, help="overrides the config's seed")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a field (ppo.learning_rate=1e-4); repeatable",
+    )
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out")
+    parser.add_argument("--out", type=Path, required=True, help="run folder")
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(
+        prog="python -m training.train_selector", description=__doc__.split("\n\n")[0]
+    )
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    return train(args)
+
+
+def train(args: argparse.Namespace) -> Path:
+    path = args.config
+    if args.resume and path is None:
+        path = args.out / "config.json"  # the run's own settings
+    config = load_config(path, args.set, args.seed)
+    trainer = Trainer(config, args.out, resume=args.resume)
+    return trainer.run()
+
+
+if __name__ == "__main__":
+    main()
