@@ -113,9 +113,9 @@ class TrainConfig:
             "ppo.ent_coef": (self.ppo.ent_coef, 0.0, 1.0),
             "ppo.vf_coef": (self.ppo.vf_coef, 0.0, 10.0),
         }
-        for name, (value, lo, hi) in unit.items():
-            if not (isinstance(value, (int, float)) and lo <= value <= hi and value == value):
-                raise ConfigError(f"{name} must be a number in [{lo}, {hi}], got {value!r}")
+        for name, (value, low, high) in unit.items():
+            if not (isinstance(value, (int, float)) and low <= value <= high and value == value):
+                raise ConfigError(f"{name} must be a number in [{low}, {high}], got {value!r}")
         if not self.ppo.net_arch or any(not (1 <= w <= 4096) for w in self.ppo.net_arch):
             raise ConfigError(
                 f"ppo.net_arch must be 1–4096 units per layer, got {self.ppo.net_arch}"
