@@ -10,7 +10,7 @@ OUT ?= out/demo
 
 .DEFAULT_GOAL := help
 .PHONY: help setup build gl-deps demo report test test-rust test-python lint lint-rust lint-python \
-        test-slow bench clean
+        test-slow bench clean report-selector train-selector
 
 help: ## List the targets with what they do
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
@@ -66,6 +66,18 @@ test-slow: setup ## The slow tests (long simulations), run on purpose
 
 report: setup ## Run the paper's experiments (about 15 min on 2 cores) and write reports/paper/README.md
 	$(VENV)/bin/quadgait report --out reports/paper
+
+report-selector: setup ## The gait-selection benchmark: maps, rule tuning, every baseline × family (reports/selector/)
+	$(PY) -m training.benchmark
+
+SEEDS ?= 0 1 2 3 4
+FAMILY ?= mixed
+train-selector: setup ## Train the PPO gait selector, one run per seed (runs/selector/$(FAMILY)/seed-S; resumes)
+	for s in $(SEEDS); do \
+		d=runs/selector/$(FAMILY)/seed-$$s; \
+		if [ -f $$d/checkpoint/state.json ]; then r=--resume; else r=; fi; \
+		$(VENV)/bin/quadgait train --config configs/selector/$(FAMILY).toml --seed $$s $$r --out $$d || exit 1; \
+	done
 
 bench: setup ## Physics cost and fidelity of the simulation options (JSON in out/bench/)
 	$(VENV)/bin/quadgait bench physics --out out/bench/physics.json

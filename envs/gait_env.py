@@ -27,7 +27,8 @@ Observation (float32, :data:`OBSERVATION_DOC` names each entry):
 | 20+K … | terrain height ahead minus ground under the torso, per `strip` distance | m | z |
 
 Reward per decision, as named terms (each logged in ``info["reward_terms"]``):
-``progress`` = w_p · Δx of the CoM along the course [m]; ``fall`` = −w_f on a fall;
+``progress`` = w_p · Δx of the CoM along the course [m]; ``time`` = −w_t · the decision period
+[s] (speed pays: 0 by default, set by the benchmark families); ``fall`` = −w_f on a fall;
 ``energy`` = −w_e · E / (m g) with E the actuator energy over the period [J] from the power model
 P = Σ_joints (max(τ q̇, 0) + c_J τ²) (positive mechanical work — the motors do not recover
 negative work — plus Joule heating with the lumped coefficient c_J = 0.01 W/(N·m)²), so that
@@ -36,6 +37,12 @@ negative work — plus Joule heating with the lumped coefficient c_J = 0.01 W/(N
 Termination: a fall (torso or knee contact, tilt past 60°, or a non-finite state: a diverged
 simulation ends its own episode, never the batch), or the end of the course. Truncation: the
 episode time limit.
+
+Courses: ``level`` and ``kinds`` draw random mixed courses (:func:`envs.batch.batch_course`);
+``family`` draws them from a benchmark family instead (:mod:`envs.families`), and
+``make_config(family=F)`` also sets that family's reward weights, time limit and controller
+options (friction pyramid, foothold search), so training, evaluation and the baselines run the
+same controller on the same task.
 """
 
 from __future__ import annotations

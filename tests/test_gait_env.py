@@ -176,7 +176,7 @@ def test_the_vec_env_steps_logs_reward_terms_and_autoresets() -> None:
         obs, rewards, dones, infos = env.step(np.array([0, 0]))
         travelled += [info["reward_terms"]["progress"] for info in infos]
         assert np.isfinite(obs).all() and np.isfinite(rewards).all()
-        assert set(infos[0]["reward_terms"]) == {"progress", "fall", "energy", "switch"}
+        assert set(infos[0]["reward_terms"]) == {"progress", "time", "fall", "energy", "switch"}
         assert infos[0]["reward_terms"]["progress"] > 0.0  # trotting forward
         if dones.any():
             done_seen = True

@@ -344,7 +344,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m training.gait_map", description=__doc__.split("\n\n")[0]
     )
-    parser.add_argument("--out", default="reports/gait_map", help="output folder")
+    parser.add_argument(
+        "--family",
+        default=None,
+        help="map a benchmark family's segments under its reward instead "
+        "(training/family_map.py; default --out reports/selector/map/FAMILY)",
+    )
+    parser.add_argument("--episodes", type=int, default=8, help="with --family: seeds per cell")
+    parser.add_argument("--out", default=None, help="output folder (default reports/gait_map)")
     parser.add_argument("--seeds", type=int, default=3, help="seeds per cell (default 3)")
     parser.add_argument("--levels", nargs="+", type=float, default=list(LEVELS))
     parser.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS))
@@ -366,7 +373,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Runs the map; writes ``metrics.json``, ``README.md`` and ``gait_map.png`` into ``--out``
     and returns the summary."""
     args = parse_args(argv)
-    out = Path(args.out)
+    if args.family is not None:
+        from training import family_map
+
+        fam_out = Path(args.out or f"reports/selector/map/{args.family}")
+        return family_map.main(args.family, fam_out, args.episodes, args.profile)
+    out = Path(args.out or "reports/gait_map")
     out.mkdir(parents=True, exist_ok=True)
     workers = default_workers() if args.workers is None else args.workers
     start = time.perf_counter()
