@@ -246,3 +246,16 @@ def test_corrupt_and_mismatched_policies_are_refused(tmp_path: Path) -> None:
     (folder / "policy.json").write_text("{")
     with pytest.raises(PolicyError, match="not valid JSON"):
         load_policy(folder)
+
+
+def test_the_report_tables_every_arm_with_its_margin(tmp_path: Path) -> None:
+    from training.evaluate import run
+    from training.selector_report import write_report
+
+    for name in ("trot", "bound", "oracle"):
+        run({SHORT: resolve(name, SHORT)}, 2, tmp_path / "results" / name, num_envs=2)
+    path = write_report(tmp_path)
+    text = path.read_text()
+    assert "| oracle |" in text and "Oracle margin over the best fixed gait (bound" in text
+    assert (tmp_path / "returns.png").stat().st_size > 1000
+    assert (tmp_path / "traces.png").stat().st_size > 1000

@@ -183,7 +183,8 @@ def write_report(out: Path) -> Path:
         from envs.errors import ConfigError
 
         raise ConfigError(f"no evaluations under {results}: run `python -m training.benchmark`")
-    families = [f for f in FAMILIES if any(f in s["families"] for s in summaries.values())]
+    found = {f for s in summaries.values() for f in s["families"]}
+    families = [f for f in FAMILIES if f in found] + sorted(found - set(FAMILIES))
     tuned_path = out / "tuned.json"
     tuned = json.loads(tuned_path.read_text()) if tuned_path.exists() else {}
     wall_path = results / "wall.json"
@@ -295,7 +296,7 @@ def write_report(out: Path) -> Path:
             lines.append(f"- [{f}](map/{f}/README.md)")
     lines.append("")
     plot_returns(summaries, families, out)
-    headline = [f for f in families if f in HEADLINE_FAMILIES]
+    headline = [f for f in families if f in HEADLINE_FAMILIES] or families
     plot_traces(results, list(summaries), headline, out)
     path = out / "README.md"
     path.write_text("\n".join(lines) + "\n")
