@@ -64,6 +64,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     for path in demo(Path(args.out), seed=args.seed, video=not args.no_video):
         print(f"wrote {path}")
+    from training.selector_demo import demo as selector_demo
+
+    for path in selector_demo(Path(args.out) / "selectors_paper_course", video=not args.no_video):
+        print(f"wrote {path}")
     return 0
 
 

@@ -50,7 +50,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -264,6 +264,8 @@ class GaitVecEnv(VecEnv):
         self._next_index = seed
         self._episodes: list[_Episode] = [self._new_episode() for _ in range(num_envs)]
         self._actions: NDArray[np.int64] = np.zeros(num_envs, dtype=np.int64)
+        self.substep_hook: tuple[int, Callable[[], None]] | None = None
+        """``(k, f)``: call ``f()`` after every ``k`` physics steps of a decision (videos)."""
         for i in range(num_envs):
             self._reset_env(i)
 
@@ -311,7 +313,16 @@ class GaitVecEnv(VecEnv):
         # The controller tallies work and falls at every physics step (in Rust, in parallel):
         # per-step numpy here cost about 10 % of a decision.
         before = sim.tallies()
-        sim.step(self.substeps)
+        if self.substep_hook is None:
+            sim.step(self.substeps)
+        else:  # a demo renders frames within the decision period
+            every, hook = self.substep_hook
+            stepped = 0
+            while stepped < self.substeps:
+                k = min(every, self.substeps - stepped)
+                sim.step(k)
+                stepped += k
+                hook()
         after = sim.tallies()
         fallen = after["fallen"]
         energy = (after["positive_work_j"] - before["positive_work_j"]) + JOULE_COEFFICIENT * (

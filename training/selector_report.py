@@ -55,6 +55,89 @@ def margin(oracle: float, best: float) -> float:
     return (oracle - best) / max(abs(best), 1e-9)
 
 
+SEED_SEPARATOR = "-seed"
+"""A learned arm's results folder is ``NAME-seedS``; its seeds are pooled into one row."""
+POOLED_KEYS = (
+    "success_rate",
+    "fall_rate",
+    "time_to_goal_s_median",
+    "cost_of_transport_median",
+    "return_mean",
+    "switches_mean",
+)
+
+
+def pool_seeds(summaries: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``summaries`` with every ``NAME-seedS`` group replaced by one ``NAME (k seeds)`` entry:
+    per family the mean over seeds of each metric, its interval a bootstrap over the seeds'
+    values (over episodes, as for the baselines, when there is one seed)."""
+    from training.evaluate import bootstrap_ci
+
+    groups: dict[str, list[str]] = {}
+    out: dict[str, dict[str, Any]] = {}
+    for name in summaries:
+        if SEED_SEPARATOR in name:
+            groups.setdefault(name.split(SEED_SEPARATOR)[0], []).append(name)
+        else:
+            out[name] = summaries[name]
+    for group, names in groups.items():
+        fams: dict[str, Any] = {}
+        for fam in summaries[names[0]]["families"]:
+            rows = [summaries[n]["families"][fam] for n in names if fam in summaries[n]["families"]]
+            entry: dict[str, Any] = {
+                "selector": f"{group} ({len(rows)} seeds)",
+                "episodes": sum(r["episodes"] for r in rows),
+            }
+            for key in POOLED_KEYS:
+                values = [r[key] for r in rows if r[key] is not None]
+                entry[key] = float(np.mean(values)) if values else None
+                if len(values) >= 2:
+                    entry[f"{key}_ci"] = bootstrap_ci(values)
+                elif len(rows) == 1:
+                    entry[f"{key}_ci"] = rows[0].get(f"{key}_ci")
+            fams[fam] = entry
+        out[f"{group} ({len(names)} seeds)"] = {**summaries[names[0]], "families": fams}
+    return out
+
+
+def plot_learning_curves(training: Path, out: Path) -> Path | None:
+    """``learning_curves.png``: per learned arm, the training return (mean over seeds, band from
+    the lowest to the highest seed) against decisions, from ``training/NAME/seed-S.csv``."""
+    import csv
+
+    groups = sorted(p for p in training.glob("*") if p.is_dir() and list(p.glob("seed-*.csv")))
+    if not groups:
+        return None
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for group in groups:
+        curves = []
+        for path in sorted(group.glob("seed-*.csv")):
+            with path.open() as f:
+                rows = [r for r in csv.DictReader(f) if r["return_mean"]]
+            curves.append(
+                (
+                    np.array([float(r["decisions"]) for r in rows]),
+                    np.array([float(r["return_mean"]) for r in rows]),
+                )
+            )
+        grid = np.linspace(0, min(c[0][-1] for c in curves if len(c[0])), 50)
+        ys = np.array(
+            [
+                np.interp(grid, x, np.convolve(y, np.ones(5) / 5, mode="same"))
+                for x, y in curves
+                if len(x)
+            ]
+        )
+        ax.plot(grid, ys.mean(axis=0), label=f"{group.name} ({len(ys)} seeds)")
+        ax.fill_between(grid, ys.min(axis=0), ys.max(axis=0), alpha=0.25)
+    ax.set_xlabel("decisions")
+    ax.set_ylabel("training episode return")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return save_figure(fig, out / "learning_curves.png")
+
+
 def _results_table(summaries: dict[str, dict[str, Any]], fam: str) -> list[str]:
     lines = [
         "| selector | success % | time to goal [s] | CoT | return | switches | falls % |",
@@ -178,7 +261,8 @@ def _tuned_section(tuned: dict[str, Any]) -> list[str]:
 def write_report(out: Path) -> Path:
     """Writes ``out/README.md`` and the plots from ``out/results/``; returns the README."""
     results = out / "results"
-    summaries = _load(results)
+    raw = _load(results)
+    summaries = pool_seeds(raw)
     if not summaries:
         from envs.errors import ConfigError
 
@@ -297,7 +381,11 @@ def write_report(out: Path) -> Path:
     lines.append("")
     plot_returns(summaries, families, out)
     headline = [f for f in families if f in HEADLINE_FAMILIES] or families
-    plot_traces(results, list(summaries), headline, out)
+    plot_traces(
+        results, [n for n in raw if SEED_SEPARATOR not in n or n.endswith("-seed0")], headline, out
+    )
+    if plot_learning_curves(out / "training", out) is not None:
+        lines += ["## Learning curves", "", "![learning curves](learning_curves.png)", ""]
     path = out / "README.md"
     path.write_text("\n".join(lines) + "\n")
     return path
