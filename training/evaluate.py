@@ -1,5 +1,5 @@
 """The paired evaluator of the gait-selection benchmark: one selector (an arm of
-:mod:`training.selectors`) on a family's evaluation courses, episode by episode, in the
+:mod:`training.arms`) on a family's evaluation courses, episode by episode, in the
 batched environment the policies train in.
 
 Pairing: episode ``k`` runs on the course of evaluation index ``seed_offset + k`` of the family,
@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -32,8 +31,9 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from envs.families import family
+from envs.scenarios.common import write_text_atomic
 from envs.gait_env import GaitVecEnv, make_config
-from training.selectors import SLOPE_LOOKAHEAD_M, Arm, make_selector
+from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector
 
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 12345
@@ -233,19 +233,6 @@ def strict(value: Any) -> Any:
     if isinstance(value, np.generic):
         return strict(value.item())
     return value
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Writes ``text`` to ``path`` through a temporary file renamed over it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_results(

@@ -1,7 +1,7 @@
 """The per-gait map of a benchmark family: every segment the family can draw (each kind, level
 and direction, and flat ground), run alone by a fixed bound and a fixed trot, scored under the
 family's own reward, controller and time limit. It says where the choice of gait matters and
-which gait is best on each segment: the oracle's table (``training.selectors``).
+which gait is best on each segment: the oracle's table (``training.arms``).
 
 One cell is the one-segment family ``cell:KIND@LEVEL[:down]:FAMILY`` (2 m run-up, the segment,
 flat ground past it; :func:`envs.families.cell_family`) evaluated with
@@ -28,7 +28,7 @@ from envs.controller import GAIT_SPEEDS
 from envs.families import SegmentDraw, cell_name, family
 from envs.scenarios.common import pyplot, write_json
 from training.evaluate import evaluate, summarize
-from training.selectors import Arm
+from training.arms import Arm
 
 GAITS: tuple[str, ...] = ("bound", "trot")
 MATTERS_RETURN = 1.0

@@ -20,7 +20,7 @@ from envs.families import family
 from envs.gait_env import GaitVecEnv, make_config
 from envs.scenarios.common import pyplot, save_figure
 from training.evaluate import GAITS
-from training.selectors import SLOPE_LOOKAHEAD_M, Arm, make_selector, resolve
+from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector, resolve
 
 FPS = 25
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
@@ -63,13 +63,21 @@ def run_episode(
     """``arm`` on evaluation course ``index`` of ``family_name``; with ``video`` an MP4 at
     :data:`FPS` frames per second."""
     fam = family(family_name)
-    config = make_config(profile, family=family_name, split="eval", gaits=GAITS,
-                         start_gait=arm.first_gait, **arm.overrides())
+    config = make_config(
+        profile,
+        family=family_name,
+        split="eval",
+        gaits=GAITS,
+        start_gait=arm.first_gait,
+        **arm.overrides(),
+    )
     env = GaitVecEnv(1, config, seed=index)
     sim = env.sim
     result = DemoRun(arm.name)
-    selector = None if arm.kind == "policy" else make_selector(
-        arm, fam, env._episodes[0].seed, sim.terrains[0].spans
+    selector = (
+        None
+        if arm.kind == "policy"
+        else make_selector(arm, fam, env._episodes[0].seed, sim.terrains[0].spans)
     )
     frames: list[NDArray[np.uint8]] = []
     renderer: Any = None
@@ -101,8 +109,9 @@ def run_episode(
                 assert selector is not None
                 t = float(sim.time[0]) - env._episodes[0].t0
                 slope = float(sim.controller.slope_ahead(SLOPE_LOOKAHEAD_M)[0])
-                gait = selector.decide(t, float(sim.com()[0, 0]), slope if np.isfinite(slope)
-                                       else 0.0, obs[0].tolist())
+                gait = selector.decide(
+                    t, float(sim.com()[0, 0]), slope if np.isfinite(slope) else 0.0, obs[0].tolist()
+                )
                 action = np.array([gait_index[gait]])
             obs, _, dones, infos = env.step(action)
             if dones[0]:
@@ -128,16 +137,22 @@ def plot(runs: list[DemoRun], family_name: str, index: int, path: Path) -> Path:
     plt = pyplot()
     fam = family(family_name)
     terrain = fam.course(course_seed("eval", index))[0].build()
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True,
-                                      gridspec_kw={"height_ratios": [2, 1]})
+    fig, (top, bottom) = plt.subplots(
+        2, 1, figsize=(10, 5.5), sharex=True, gridspec_kw={"height_ratios": [2, 1]}
+    )
     for k, run in enumerate(runs):
         x, v = np.array(run.x), np.array(run.speed)
         for gait, color in GAIT_COLORS.items():
             mask = np.array([g == gait for g in run.gait])
             top.scatter(x[mask], v[mask], s=3, color=color)
         outcome = "reached the goal" if run.success else ("fell" if run.fell else "timed out")
-        top.plot(x, v, lw=0.6, color=f"C{k + 2}",
-                 label=f"{run.name}: {outcome} in {run.time_s:.1f} s, return {run.ret:.2f}")
+        top.plot(
+            x,
+            v,
+            lw=0.6,
+            color=f"C{k + 2}",
+            label=f"{run.name}: {outcome} in {run.time_s:.1f} s, return {run.ret:.2f}",
+        )
     top.set_ylabel("forward speed [m/s]\n(dots: orange bound, blue trot)")
     top.legend(fontsize=8, loc="lower right")
     top.grid(alpha=0.3)
@@ -149,8 +164,9 @@ def plot(runs: list[DemoRun], family_name: str, index: int, path: Path) -> Path:
         y = float(zs.max()) + 0.15 + 0.15 * k
         colors = [GAIT_COLORS.get(g, "k") for g in run.gait]
         bottom.scatter(run.x, [y] * len(run.x), c=colors, s=6, marker="s")
-        bottom.text(run.x[0] - 0.3 if run.x else 0.0, y, run.name, ha="right", va="center",
-                    fontsize=7)
+        bottom.text(
+            run.x[0] - 0.3 if run.x else 0.0, y, run.name, ha="right", va="center", fontsize=7
+        )
     bottom.set_xlabel("x [m]")
     bottom.set_ylabel("terrain z [m]")
     fig.suptitle(f"{family_name}, evaluation course {index}", fontsize=10)
@@ -163,7 +179,9 @@ def shipped_policy() -> Path | None:
     return found[0] if found else None
 
 
-def demo(out: Path, *, family_name: str = "paper", index: int = 0, video: bool = True) -> list[Path]:
+def demo(
+    out: Path, *, family_name: str = "paper", index: int = 0, video: bool = True
+) -> list[Path]:
     """Writes ``out/<arm>.mp4`` for each arm and ``out/gait_speed.png``; returns the paths."""
     out.mkdir(parents=True, exist_ok=True)
     arms: list[tuple[Arm, Any]] = [(resolve("stall_timer", family_name), None)]

@@ -14,7 +14,7 @@ import numpy as np
 from envs.controller import GAIT_SPEEDS
 from envs.families import FAMILIES, HEADLINE_FAMILIES, family
 from envs.scenarios.common import pyplot, save_figure
-from training.selectors import BASELINES, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
+from training.arms import BASELINES, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
 
 MARGIN_TARGET = 0.15
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}

@@ -391,7 +391,7 @@ class Trainer:
     def validate(self, model: Any, venv: Any) -> float:
         """Mean return over the validation courses (deterministic policy)."""
         from training.evaluate import evaluate
-        from training.selectors import Arm
+        from training.arms import Arm
 
         policy_obs = venv.normalize_obs
 

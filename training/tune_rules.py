@@ -1,7 +1,7 @@
 """Tunes the rule baselines on each tuning family's TRAINING seeds: the stall timer's (T, ε),
 the slope rule's threshold and the foothold arm's search radius and gait, each over a grid, the
 best mean return kept. The held-out family
-is never tuned on: it uses the ``mixed`` family's values (``training.selectors.tuned``).
+is never tuned on: it uses the ``mixed`` family's values (``training.arms.tuned``).
 
 ``python -m training.tune_rules [--episodes 16] [--families paper mixed]`` writes
 ``reports/selector/tuned.json``: per rule and family the chosen parameters and the whole sweep
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from training.evaluate import evaluate, summarize, write_text_atomic
-from training.selectors import TUNED_PATH, resolve, with_overrides
+from training.arms import TUNED_PATH, resolve, with_overrides
 
 STALL_WINDOWS_S: tuple[float, ...] = (0.5, 1.0)
 STALL_SPEEDS_MPS: tuple[float, ...] = (0.2, 0.4, 0.6)

@@ -70,10 +70,14 @@ def run_sweep(
 
 
 def write_json(path: Path, payload: dict[str, Any]) -> None:
-    """Writes ``payload`` as JSON atomically (a temporary file renamed over ``path``): a sweep
-    killed mid-write never leaves a truncated file behind."""
+    """Writes ``payload`` as JSON atomically (:func:`write_text_atomic`)."""
+    write_text_atomic(path, json.dumps(payload, indent=2, default=_jsonable) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Writes ``text`` to ``path`` through a temporary file renamed over it: a sweep killed
+    mid-write never leaves a truncated file behind."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(payload, indent=2, default=_jsonable) + "\n"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as f:

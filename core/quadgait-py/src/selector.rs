@@ -10,6 +10,40 @@ use quadgait::selector::{
 
 use crate::PyFailure;
 
+/// The stall timer's settings from the Python arguments.
+fn stall_timer_config(
+    window_s: f64,
+    epsilon_m: f64,
+    grace_s: f64,
+    from_gait: &str,
+    to_gait: &str,
+) -> quadgait::Result<StallTimerConfig> {
+    Ok(StallTimerConfig {
+        window_s,
+        epsilon_m,
+        grace_s,
+        from: from_gait.parse()?,
+        to: to_gait.parse()?,
+    })
+}
+
+/// The slope rule's settings from the Python arguments (degrees).
+fn slope_config(
+    threshold_deg: f64,
+    hysteresis_deg: f64,
+    hold_s: f64,
+    fast_gait: &str,
+    slow_gait: &str,
+) -> quadgait::Result<SlopeSelectorConfig> {
+    Ok(SlopeSelectorConfig {
+        threshold_rad: threshold_deg.to_radians(),
+        hysteresis_rad: hysteresis_deg.to_radians(),
+        hold_s,
+        fast: fast_gait.parse()?,
+        slow: slow_gait.parse()?,
+    })
+}
+
 /// The paper's stall-timer rule: run ``from_gait`` (bound); when the torso's progress along the
 /// course over the last ``window_s`` seconds is below ``epsilon_m``, switch to ``to_gait``
 /// (trot) for good. The rule waits ``grace_s`` after the start (from rest the first window's
@@ -32,15 +66,8 @@ impl PyStallTimer {
         to_gait: &str,
     ) -> PyResult<Self> {
         let fail = |e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, "StallTimer");
-        let from: Gait = from_gait.parse().map_err(fail)?;
-        let to: Gait = to_gait.parse().map_err(fail)?;
-        let config = StallTimerConfig {
-            window_s,
-            epsilon_m,
-            grace_s,
-            from,
-            to,
-        };
+        let config =
+            stall_timer_config(window_s, epsilon_m, grace_s, from_gait, to_gait).map_err(fail)?;
         Ok(Self {
             inner: StallTimer::new(config).map_err(fail)?,
         })
@@ -105,13 +132,8 @@ impl PySlopeSelector {
         slow_gait: &str,
     ) -> PyResult<Self> {
         let fail = |e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, "SlopeSelector");
-        let config = SlopeSelectorConfig {
-            threshold_rad: threshold_deg.to_radians(),
-            hysteresis_rad: hysteresis_deg.to_radians(),
-            hold_s,
-            fast: fast_gait.parse().map_err(fail)?,
-            slow: slow_gait.parse().map_err(fail)?,
-        };
+        let config = slope_config(threshold_deg, hysteresis_deg, hold_s, fast_gait, slow_gait)
+            .map_err(fail)?;
         Ok(Self {
             inner: SlopeSelector::new(config).map_err(fail)?,
         })
@@ -171,13 +193,8 @@ impl PySelector {
         to_gait: &str,
     ) -> PyResult<Self> {
         let fail = selector_error(py, "Selector.stall_timer");
-        let config = StallTimerConfig {
-            window_s,
-            epsilon_m,
-            grace_s,
-            from: from_gait.parse().map_err(&fail)?,
-            to: to_gait.parse().map_err(&fail)?,
-        };
+        let config =
+            stall_timer_config(window_s, epsilon_m, grace_s, from_gait, to_gait).map_err(&fail)?;
         Ok(Self {
             inner: Box::new(StallTimer::new(config).map_err(&fail)?),
         })
@@ -195,13 +212,8 @@ impl PySelector {
         slow_gait: &str,
     ) -> PyResult<Self> {
         let fail = selector_error(py, "Selector.slope_rule");
-        let config = SlopeSelectorConfig {
-            threshold_rad: threshold_deg.to_radians(),
-            hysteresis_rad: hysteresis_deg.to_radians(),
-            hold_s,
-            fast: fast_gait.parse().map_err(&fail)?,
-            slow: slow_gait.parse().map_err(&fail)?,
-        };
+        let config = slope_config(threshold_deg, hysteresis_deg, hold_s, fast_gait, slow_gait)
+            .map_err(&fail)?;
         Ok(Self {
             inner: Box::new(SlopeSelector::new(config).map_err(&fail)?),
         })
