@@ -131,8 +131,8 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from training.evaluate import run
     from training.arms import resolve
+    from training.evaluate import run
 
     # Everything is resolved and checked before anything is written: a bad selector, family or
     # policy file leaves --out untouched.

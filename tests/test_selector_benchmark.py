@@ -17,8 +17,8 @@ from envs.batch import course_seed
 from envs.errors import ConfigError, PolicyError
 from envs.families import FAMILIES, LEVEL_GRID, cell_family, family
 from envs.gait_env import GaitVecEnv, make_config
-from training.evaluate import GAITS, bootstrap_ci, evaluate, summarize
 from training.arms import Arm, oracle_plan, resolve
+from training.evaluate import GAITS, bootstrap_ci, evaluate, summarize
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = "cell:flat@0:paper"

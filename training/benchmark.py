@@ -17,9 +17,9 @@ from pathlib import Path
 
 from envs.families import FAMILIES
 from training import family_map, tune_rules
+from training.arms import BASELINES, MAP_DIR, REPORT_DIR, TUNED_PATH, resolve
 from training.evaluate import run
 from training.selector_report import write_report
-from training.arms import BASELINES, MAP_DIR, REPORT_DIR, TUNED_PATH, resolve
 
 MAPPED_FAMILIES: tuple[str, ...] = ("paper", "mixed", "gaps")
 """Families with a per-gait map of their own (``heldout`` reads ``mixed``'s)."""

@@ -31,8 +31,8 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from envs.families import family
-from envs.scenarios.common import write_text_atomic
 from envs.gait_env import GaitVecEnv, make_config
+from envs.scenarios.common import write_text_atomic
 from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector
 
 BOOTSTRAP_RESAMPLES = 2000

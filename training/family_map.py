@@ -27,8 +27,8 @@ import numpy as np
 from envs.controller import GAIT_SPEEDS
 from envs.families import SegmentDraw, cell_name, family
 from envs.scenarios.common import pyplot, write_json
-from training.evaluate import evaluate, summarize
 from training.arms import Arm
+from training.evaluate import evaluate, summarize
 
 GAITS: tuple[str, ...] = ("bound", "trot")
 MATTERS_RETURN = 1.0

@@ -19,8 +19,8 @@ from envs.batch import course_seed
 from envs.families import family
 from envs.gait_env import GaitVecEnv, make_config
 from envs.scenarios.common import pyplot, save_figure
-from training.evaluate import GAITS
 from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector, resolve
+from training.evaluate import GAITS
 
 FPS = 25
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}

@@ -390,8 +390,8 @@ class Trainer:
 
     def validate(self, model: Any, venv: Any) -> float:
         """Mean return over the validation courses (deterministic policy)."""
-        from training.evaluate import evaluate
         from training.arms import Arm
+        from training.evaluate import evaluate
 
         policy_obs = venv.normalize_obs
 
