@@ -149,16 +149,19 @@
 //! # Ok::<(), quadgait::Error>(())
 //! ```
 
+mod condensed;
 mod qp;
 pub mod srb;
 
 use std::fmt;
+use std::str::FromStr;
 use std::time::Instant;
 
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use crate::error::{check_finite, Error, Result};
+use condensed::CondensedMpc;
 use qp::{SparseQp, MAX_ROWS_PER_SLOT, NX};
 use srb::{
     input_matrix, state_matrix, world_inertia, ZeroOrderHold, IDX_GRAVITY, IDX_OMEGA, IDX_THETA,
@@ -187,6 +190,62 @@ pub struct MpcConfig {
     force_scale: f64,
     equilibrate: bool,
     friction_faces: usize,
+    backend: MpcBackend,
+    condensed_max_iter: u32,
+    condensed_tolerance: f64,
+}
+
+/// The QP solver of [`ConvexMpc`] (module docs, "Backends").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum MpcBackend {
+    /// clarabel on the sparse QP: the reference, and the fallback of the others.
+    #[default]
+    Clarabel,
+    /// A dense Mehrotra interior point on the condensed QP (forces only), falling back to
+    /// clarabel when it does not converge.
+    Condensed,
+}
+
+impl MpcBackend {
+    /// Every backend, the reference first.
+    pub const ALL: [MpcBackend; 2] = [MpcBackend::Clarabel, MpcBackend::Condensed];
+
+    /// The name [`MpcBackend::from_str`] parses: `"clarabel"` or `"condensed"`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            MpcBackend::Clarabel => "clarabel",
+            MpcBackend::Condensed => "condensed",
+        }
+    }
+}
+
+impl fmt::Display for MpcBackend {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for MpcBackend {
+    type Err = Error;
+
+    /// Parses a backend name (case-insensitive).
+    ///
+    /// ```
+    /// use quadgait::mpc::MpcBackend;
+    /// assert_eq!("condensed".parse::<MpcBackend>()?, MpcBackend::Condensed);
+    /// assert!("osqp".parse::<MpcBackend>().is_err());
+    /// # Ok::<(), quadgait::Error>(())
+    /// ```
+    fn from_str(name: &str) -> Result<Self> {
+        MpcBackend::ALL
+            .into_iter()
+            .find(|b| b.name().eq_ignore_ascii_case(name.trim()))
+            .ok_or_else(|| Error::InvalidConfig {
+                field: "mpc_backend",
+                reason: format!("must be \"clarabel\" or \"condensed\", got {name:?}"),
+            })
+    }
 }
 
 impl Default for MpcConfig {
@@ -209,6 +268,9 @@ impl Default for MpcConfig {
             force_scale: 400.0,
             equilibrate: true,
             friction_faces: 4,
+            backend: MpcBackend::Clarabel,
+            condensed_max_iter: 30,
+            condensed_tolerance: 1e-9,
         }
     }
 }
@@ -295,6 +357,24 @@ impl MpcConfig {
         self.equilibrate
     }
 
+    /// The QP solver.
+    #[must_use]
+    pub fn backend(&self) -> MpcBackend {
+        self.backend
+    }
+
+    /// Iteration limit of the condensed backend's interior point.
+    #[must_use]
+    pub fn condensed_max_iter(&self) -> u32 {
+        self.condensed_max_iter
+    }
+
+    /// Duality-gap and residual tolerance of the condensed backend (scaled QP).
+    #[must_use]
+    pub fn condensed_tolerance(&self) -> f64 {
+        self.condensed_tolerance
+    }
+
     /// Checks every field against its allowed range.
     fn validate(&self) -> Result<()> {
         if !matches!(self.friction_faces, 4 | 8) {
@@ -327,6 +407,19 @@ impl MpcConfig {
         }
         in_range("tolerance", self.tolerance, Some(1e-12), 1e-2, "")?;
         in_range("force_scale", self.force_scale, Some(1e-3), 1e5, "N")?;
+        if !(1..=1000).contains(&self.condensed_max_iter) {
+            return invalid(
+                "condensed_max_iter",
+                format!("must be in [1, 1000], got {}", self.condensed_max_iter),
+            );
+        }
+        in_range(
+            "condensed_tolerance",
+            self.condensed_tolerance,
+            Some(1e-14),
+            1e-3,
+            "",
+        )?;
         Ok(())
     }
 }
@@ -467,6 +560,30 @@ impl MpcConfigBuilder {
         self
     }
 
+    /// The QP solver (module docs, "Backends"); default [`MpcBackend::Clarabel`].
+    #[must_use]
+    pub fn backend(mut self, backend: MpcBackend) -> Self {
+        self.config.backend = backend;
+        self
+    }
+
+    /// Iteration limit of the condensed backend's interior point, in `[1, 1000]`; default 30
+    /// (the benchmarks need 8–14). A solve that reaches it falls back to clarabel.
+    #[must_use]
+    pub fn condensed_max_iter(mut self, max_iter: u32) -> Self {
+        self.config.condensed_max_iter = max_iter;
+        self
+    }
+
+    /// Tolerance of the condensed backend, in `[1e-14, 1e-3]`; default 1e-9: the duality gap
+    /// `sᵀz` (absolute) and the dual residual (relative to `1 + ‖g‖∞`) in the scaled QP. Its
+    /// plans are primal feasible at every iterate, so this sets only how close to optimal.
+    #[must_use]
+    pub fn condensed_tolerance(mut self, tolerance: f64) -> Self {
+        self.config.condensed_tolerance = tolerance;
+        self
+    }
+
     /// Validates and returns the configuration.
     ///
     /// # Errors
@@ -541,6 +658,8 @@ pub struct MpcSolution {
     /// Number of stance-leg inequality rows (pyramid faces and normal-force bounds) that are
     /// active at the solution (dual larger than slack).
     pub active_constraints: u32,
+    /// The backend whose plan this is: [`MpcBackend::Clarabel`] after a fallback.
+    pub backend: MpcBackend,
 }
 
 impl MpcSolution {
@@ -553,6 +672,7 @@ impl MpcSolution {
             solve_time_s: 0.0,
             cost: 0.0,
             active_constraints: 0,
+            backend: MpcBackend::Clarabel,
         }
     }
 }
@@ -664,6 +784,12 @@ pub struct ConvexMpc {
     updates: u64,
     solves: u64,
     solution: MpcSolution,
+    /// The condensed backend's QP and workspace.
+    condensed: CondensedMpc,
+    /// Solves the configured backend did not converge on, served by clarabel instead.
+    backend_fallbacks: u64,
+    /// Scratch for the condensed backend's predicted states.
+    states: Vec<[f64; NX]>,
 }
 
 impl fmt::Debug for ConvexMpc {
@@ -693,6 +819,9 @@ impl ConvexMpc {
             updates: 0,
             solves: 0,
             solution: MpcSolution::empty(),
+            condensed: CondensedMpc::default(),
+            backend_fallbacks: 0,
+            states: Vec::new(),
         })
     }
 
@@ -756,13 +885,82 @@ impl ConvexMpc {
         let zoh = self.zoh_yaw_zero.rotated(problem.yaw);
 
         self.solves += 1;
+        match self.config.backend {
+            MpcBackend::Clarabel => self.solve_clarabel(problem, &zoh, &derived)?,
+            MpcBackend::Condensed => match self.solve_condensed(problem, &zoh, &derived) {
+                Ok(()) => {}
+                Err(Error::MpcNotSolved { .. }) => {
+                    self.backend_fallbacks += 1;
+                    self.solve_clarabel(problem, &zoh, &derived)?;
+                }
+                Err(other) => return Err(other),
+            },
+        }
+        self.solution.solve_time_s = start.elapsed().as_secs_f64();
+        Ok(&self.solution)
+    }
+
+    /// How many solves the configured backend did not converge on and clarabel served instead
+    /// (always 0 with [`MpcBackend::Clarabel`]).
+    #[must_use]
+    pub fn backend_fallbacks(&self) -> u64 {
+        self.backend_fallbacks
+    }
+
+    /// The condensed backend's cycle (module `condensed`): condense, solve, read the plan out.
+    fn solve_condensed(
+        &mut self,
+        problem: &MpcProblem<'_>,
+        zoh: &ZeroOrderHold,
+        derived: &Derived,
+    ) -> Result<()> {
+        self.condensed.fill(&self.config, zoh, problem, derived);
+        let info = self.condensed.solve(&self.config)?;
+        let config = &self.config;
+        let s = config.force_scale;
+        let solution = &mut self.solution;
+        solution.forces.clear();
+        solution.forces.resize(config.horizon, [[0.0; 3]; 4]);
+        for (b, &(k, leg)) in self.condensed.blocks.iter().enumerate() {
+            solution.forces[k][leg] = self.condensed.block_force(b).map(|u| s * u);
+        }
+        let ipm = &self.condensed.ipm;
+        solution.active_constraints =
+            ipm.z.iter().zip(&ipm.s).filter(|(z, s)| z > s).count() as u32;
+        self.condensed
+            .rollout(zoh, derived.gravity, &mut self.states);
+        let offset = pose_offset(&problem.x0);
+        solution.states.clear();
+        for z in &self.states {
+            let mut state = [0.0; NUM_STATES];
+            for j in 0..NX {
+                state[j] = z[j] + offset[j];
+            }
+            state[IDX_GRAVITY] = derived.gravity;
+            solution.states.push(state);
+        }
+        solution.cost = plan_cost(config, problem, derived, &self.states, &solution.forces);
+        solution.status = MpcStatus::Solved;
+        solution.iterations = info.iterations;
+        solution.backend = MpcBackend::Condensed;
+        Ok(())
+    }
+
+    /// The clarabel cycle: one solve without the force-bound rows, and one with them if that
+    /// plan exceeds the bound (module docs, "Force limit"); writes `self.solution` but its time.
+    fn solve_clarabel(
+        &mut self,
+        problem: &MpcProblem<'_>,
+        zoh: &ZeroOrderHold,
+        derived: &Derived,
+    ) -> Result<()> {
         // First without the normal-force bound rows (module docs, "Force limit"); again with
         // them only if the plan exceeds the bound.
-        let mut index = self.layout_for(problem, &zoh, &derived, false)?;
-        let (mut status, mut iterations) = self.run_solver(index, problem, &zoh, &derived)?;
-        if self.exceeds_force_limit(index, problem, &derived) {
-            index = self.layout_for(problem, &zoh, &derived, true)?;
-            let (bounded, more) = self.run_solver(index, problem, &zoh, &derived)?;
+        let mut index = self.layout_for(problem, zoh, derived, false)?;
+        let (mut status, mut iterations) = self.run_solver(index, problem, zoh, derived)?;
+        if self.exceeds_force_limit(index, problem, derived) {
+            index = self.layout_for(problem, zoh, derived, true)?;
+            let (bounded, more) = self.run_solver(index, problem, zoh, derived)?;
             status = bounded;
             iterations += more;
         }
@@ -773,15 +971,15 @@ impl ConvexMpc {
             &entry.qp,
             &self.config,
             problem,
-            &derived,
+            derived,
             &result.x,
             &result.z,
             &result.s,
         );
         self.solution.status = status;
         self.solution.iterations = iterations;
-        self.solution.solve_time_s = start.elapsed().as_secs_f64();
-        Ok(&self.solution)
+        self.solution.backend = MpcBackend::Clarabel;
+        Ok(())
     }
 
     /// Writes `problem` into solver `index`'s QP, updates clarabel in place and solves; returns
@@ -1282,6 +1480,40 @@ fn slot_legs(stance: [bool; 4], slots: usize) -> [Option<usize>; 4] {
         }
     }
     legs
+}
+
+/// The MPC cost (module docs) of the plan `forces` [N] with predicted states `z` (offsets from
+/// `problem.x0`'s pose, steps 1..=N).
+fn plan_cost(
+    config: &MpcConfig,
+    problem: &MpcProblem<'_>,
+    derived: &Derived,
+    z: &[[f64; NX]],
+    forces: &[[[f64; 3]; 4]],
+) -> f64 {
+    let offset = pose_offset(&problem.x0);
+    let mut cost = 0.0;
+    for k in 0..config.horizon {
+        let d = reference_offset(&problem.x_ref[k], &offset);
+        for j in 0..NX {
+            let e = z[k][j] - d[j];
+            cost += config.q_weights[j] * e * e;
+        }
+        let stance = problem.contact[k];
+        let f_bar = static_distribution(-derived.gravity * problem.mass, stance, &problem.normal);
+        for (f, fb) in forces[k].as_flattened().iter().zip(f_bar.as_flattened()) {
+            cost += config.r_weight * (f - fb) * (f - fb);
+        }
+        if k > 0 {
+            for leg in 0..4 {
+                if stance[leg] && problem.contact[k - 1][leg] {
+                    let d = Vector3::from(forces[k][leg]) - Vector3::from(forces[k - 1][leg]);
+                    cost += config.du_weight * d.norm_squared();
+                }
+            }
+        }
+    }
+    cost
 }
 
 /// Reads the plan out of clarabel's primal `x`, duals `z` and slacks `slack`.

@@ -1,0 +1,779 @@
+//! The condensed QP of the convex MPC and a dense primal-dual interior-point method for it (the
+//! [`super::MpcBackend::Condensed`] backend).
+//!
+//! # Condensing
+//!
+//! In the QP's scaled units (module `mpc` docs, "Conditioning") the states are an affine
+//! function of the forces: with `Ā` the physical 12 × 12 block of `A_d`, `B̂_k = s (Γ B_k)`
+//! restricted to the stance legs' columns (a swing leg's force is zero and not a variable) and
+//! `c = A_d[:, g] g` the gravity drift,
+//!
+//! ```text
+//! z_k = z_k^free + Σ_{j<k} Ā^{k−1−j} B̂_j u_j,        z_{k+1}^free = Ā z_k^free + c,  z_0 given.
+//! ```
+//!
+//! Substituting into half the MPC cost leaves `min ½ uᵀ H u + gᵀ u` over the stance forces
+//! only, with `e_k = z_k^free − d_k` the free response's error against the reference:
+//!
+//! ```text
+//! H_ij = B̂_iᵀ (Āᵀ)^{j−i} P_j B̂_j  (i ≤ j),   P_{N−1} = W,  P_j = W + Āᵀ P_{j+1} Ā,
+//! g_i  = B̂_iᵀ λ_i − ρ ū_i,                  λ_{N−1} = W e_N,  λ_i = W e_{i+1} + Āᵀ λ_{i+1},
+//! ```
+//!
+//! plus `ρ I` (`ρ = r s²`) and the Δu Laplacian on `H`. The two backward recursions are the
+//! standard way to condense an LQ problem without forming the prediction matrix (e.g.
+//! Jerez, Kerrigan & Constantinides 2011, "A condensed and sparse QP formulation for predictive
+//! control", §II); `Ā = I + A dt` has 8 off-diagonal entries, so every product with `Āᵀ` is a
+//! handful of multiply-adds per column. The constraints stay per leg and step: each stance
+//! leg's pyramid faces `a·u ≤ 0` and its normal-force bound `n·u ≤ f_max/s` (always included:
+//! a row costs almost nothing here, and the optimum is the one the two-stage clarabel solve
+//! finds). So `G` is block diagonal with 3-column blocks, and `Gᵀ D G` only adds 3 × 3 blocks to
+//! the diagonal of `H`.
+//!
+//! # Interior point
+//!
+//! Mehrotra's predictor-corrector (Mehrotra 1992, "On the implementation of a primal-dual
+//! interior point method", SIAM J. Optim. 2(4); in the QP form of Wright 1997, *Primal-Dual
+//! Interior-Point Methods*, ch. 10 and 16) on `min ½uᵀHu + gᵀu  s.t.  Gu + s = h, s ≥ 0` with
+//! duals `z ≥ 0`. Each iteration eliminates `Δs` and `Δz` from the Newton system,
+//!
+//! ```text
+//! (H + Gᵀ S⁻¹Z G) Δu = −r_d + Gᵀ S⁻¹ (r_c − Z r_p),  Δs = −r_p − G Δu,  Δz = −S⁻¹ (r_c + Z Δs),
+//! ```
+//!
+//! (`r_d = Hu + g + Gᵀz`, `r_p = Gu + s − h`, `r_c` the complementarity target) and factors
+//! the dense matrix once (Cholesky) for both the affine predictor (`r_c = s∘z`) and the
+//! centred corrector (`r_c = s∘z + Δs_aff∘Δz_aff − σμ`, `σ = (μ_aff/μ)³`).
+//!
+//! The MPC's QP has a strictly feasible point that needs no phase I: each stance leg pushing
+//! along its terrain normal lies strictly inside every pyramid face. Started there, `r_p`
+//! stays zero (to rounding) at every iteration, so every iterate, and the returned plan,
+//! satisfies the friction and force bounds exactly, not only to a tolerance. A general QP
+//! (the tests') starts infeasible from `s = z = 1` and is declared infeasible on a Farkas
+//! certificate `z ≥ 0, Gᵀz ≈ 0, hᵀz < 0`.
+//!
+//! The Newton matrix is factored with nalgebra's `Cholesky`, its storage moved in and out of
+//! the factor so that an iteration allocates nothing (a hand-written row-oriented factorisation
+//! with 2 × 2 register blocking was measured 10–40 % slower at 60–120 variables).
+
+use nalgebra::{Cholesky, DMatrix, DVectorViewMut, Dyn, Matrix3, SMatrix, SVector, Vector3};
+
+use super::srb::{discrete_state_structure, ZeroOrderHold, IDX_GRAVITY, IDX_OMEGA};
+use super::{pose_offset, pyramid_faces, reference_offset, static_distribution, Derived};
+use super::{MpcConfig, MpcProblem};
+use crate::error::{check_finite, Error, Result};
+
+/// Physical states per step.
+const NX: usize = 12;
+/// One column of a 12-row matrix.
+type Col = [f64; NX];
+
+/// A convex QP `min ½ uᵀ H u + gᵀ u  s.t.  G u ≤ h` whose constraint matrix is block diagonal
+/// with 3-column blocks, each with the same number of rows: block `b` constrains
+/// `u[3b..3b+3]` by `rows[r]·u_b ≤ rhs[r]` for `r` in `b R .. (b + 1) R`.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct BlockQp {
+    /// Number of variables (a multiple of 3).
+    pub(crate) n: usize,
+    /// Rows per block.
+    pub(crate) rows_per_block: usize,
+    /// `H`, `n × n`, row-major, both triangles.
+    pub(crate) hessian: Vec<f64>,
+    /// `g`, `n`.
+    pub(crate) gradient: Vec<f64>,
+    /// The constraint rows, `n / 3 · rows_per_block`.
+    pub(crate) rows: Vec<[f64; 3]>,
+    /// The right-hand sides, one per row.
+    pub(crate) rhs: Vec<f64>,
+}
+
+impl BlockQp {
+    /// Resizes for `n` variables and `rows_per_block` rows per block, zeroing `H` and `g`.
+    fn reset(&mut self, n: usize, rows_per_block: usize) {
+        self.n = n;
+        self.rows_per_block = rows_per_block;
+        self.hessian.clear();
+        self.hessian.resize(n * n, 0.0);
+        self.gradient.clear();
+        self.gradient.resize(n, 0.0);
+        let m = n / 3 * rows_per_block;
+        self.rows.clear();
+        self.rows.resize(m, [0.0; 3]);
+        self.rhs.clear();
+        self.rhs.resize(m, 0.0);
+    }
+
+    /// Number of inequality rows.
+    fn m(&self) -> usize {
+        self.rhs.len()
+    }
+
+    /// `out = G u`.
+    fn g_times(&self, u: &[f64], out: &mut [f64]) {
+        let r = self.rows_per_block;
+        for (b, ub) in u.chunks_exact(3).enumerate() {
+            for (row, o) in self.rows[b * r..(b + 1) * r]
+                .iter()
+                .zip(&mut out[b * r..(b + 1) * r])
+            {
+                *o = row[0] * ub[0] + row[1] * ub[1] + row[2] * ub[2];
+            }
+        }
+    }
+
+    /// `out += Gᵀ v`.
+    fn add_gt_times(&self, v: &[f64], out: &mut [f64]) {
+        let r = self.rows_per_block;
+        for (b, ob) in out.chunks_exact_mut(3).enumerate() {
+            for (row, &vi) in self.rows[b * r..(b + 1) * r]
+                .iter()
+                .zip(&v[b * r..(b + 1) * r])
+            {
+                ob[0] += row[0] * vi;
+                ob[1] += row[1] * vi;
+                ob[2] += row[2] * vi;
+            }
+        }
+    }
+}
+
+/// Settings of [`InteriorPoint::solve`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct IpmSettings {
+    /// Iteration limit.
+    pub(crate) max_iter: u32,
+    /// Absolute tolerance on the duality gap `sᵀz` and, relative to `1 + ‖g‖∞` and
+    /// `1 + ‖h‖∞`, on the dual and primal residuals.
+    pub(crate) tolerance: f64,
+}
+
+/// How a converged solve ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct IpmInfo {
+    /// Iterations (each one factorisation).
+    pub(crate) iterations: u32,
+    /// `sᵀz` at the returned point.
+    pub(crate) gap: f64,
+}
+
+/// Workspace of the dense interior-point method: sized on first use, reused afterwards.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct InteriorPoint {
+    /// The primal solution of the last successful solve.
+    pub(crate) u: Vec<f64>,
+    /// Its slacks `h − G u`.
+    pub(crate) s: Vec<f64>,
+    /// Its duals.
+    pub(crate) z: Vec<f64>,
+    /// The Newton matrix's storage between iterations (moved into `factor` and back).
+    kkt: DMatrix<f64>,
+    /// The Newton matrix's Cholesky factor of the current iteration.
+    factor: Option<Cholesky<f64, Dyn>>,
+    du: Vec<f64>,
+    ds: Vec<f64>,
+    dz: Vec<f64>,
+    rd: Vec<f64>,
+    rp: Vec<f64>,
+    rc: Vec<f64>,
+    rhs: Vec<f64>,
+    work: Vec<f64>,
+}
+
+/// The error for a solve that ended without a plan.
+fn not_solved(status: &str, iterations: u32) -> Error {
+    Error::MpcNotSolved {
+        status: status.to_owned(),
+        iterations,
+    }
+}
+
+impl InteriorPoint {
+    /// Solves `qp` (Mehrotra predictor-corrector, module docs). With `start` (a point strictly
+    /// inside every row, `G u < h`) every iterate stays primal feasible; without it the method
+    /// starts from `u = 0, s = z = 1`.
+    ///
+    /// # Errors
+    /// - [`Error::NonFinite`] if `qp` holds a NaN or infinite number;
+    /// - [`Error::MpcNotSolved`] with status `PrimalInfeasible` (a Farkas certificate was
+    ///   found), `NumericalError` (the Newton matrix lost positive definiteness, or an iterate
+    ///   became non-finite), `InvalidStart` (a `start` not strictly feasible) or
+    ///   `MaxIterations`, and the iterations run.
+    pub(crate) fn solve(
+        &mut self,
+        qp: &BlockQp,
+        start: Option<&[f64]>,
+        settings: IpmSettings,
+    ) -> Result<IpmInfo> {
+        check_finite("qp.hessian", &qp.hessian)?;
+        check_finite("qp.gradient", &qp.gradient)?;
+        check_finite("qp.rows", qp.rows.as_flattened())?;
+        check_finite("qp.rhs", &qp.rhs)?;
+        let (n, m) = (qp.n, qp.m());
+        for v in [&mut self.u, &mut self.du, &mut self.rd, &mut self.rhs] {
+            v.clear();
+            v.resize(n, 0.0);
+        }
+        for v in [
+            &mut self.s,
+            &mut self.z,
+            &mut self.ds,
+            &mut self.dz,
+            &mut self.rp,
+            &mut self.rc,
+            &mut self.work,
+        ] {
+            v.clear();
+            v.resize(m, 0.0);
+        }
+
+        match start {
+            Some(u0) => {
+                self.u.copy_from_slice(u0);
+                qp.g_times(&self.u, &mut self.s);
+                for (s, &h) in self.s.iter_mut().zip(&qp.rhs) {
+                    *s = h - *s;
+                }
+                if self.s.iter().any(|&s| s <= 0.0) {
+                    return Err(not_solved("InvalidStart", 0));
+                }
+                // Centred: s∘z = 1 at every row.
+                for (z, &s) in self.z.iter_mut().zip(&self.s) {
+                    *z = 1.0 / s;
+                }
+            }
+            None => {
+                self.s.fill(1.0);
+                self.z.fill(1.0);
+            }
+        }
+
+        let g_norm = inf_norm(&qp.gradient);
+        let h_norm = inf_norm(&qp.rhs);
+        let tol = settings.tolerance;
+        let mf = m.max(1) as f64;
+        for iteration in 0..=settings.max_iter {
+            // Residuals: r_d = H u + g + Gᵀ z, r_p = G u + s − h.
+            sym_matvec(&qp.hessian, n, &self.u, &mut self.rd);
+            for (r, &g) in self.rd.iter_mut().zip(&qp.gradient) {
+                *r += g;
+            }
+            qp.add_gt_times(&self.z, &mut self.rd);
+            qp.g_times(&self.u, &mut self.rp);
+            for ((r, &s), &h) in self.rp.iter_mut().zip(&self.s).zip(&qp.rhs) {
+                *r += s - h;
+            }
+            let gap = dot(&self.s, &self.z);
+            if !(gap.is_finite() && self.u.iter().all(|v| v.is_finite())) {
+                return Err(not_solved("NumericalError", iteration));
+            }
+            let primal_ok = inf_norm(&self.rp) <= tol * (1.0 + h_norm);
+            if gap <= tol && primal_ok && inf_norm(&self.rd) <= tol * (1.0 + g_norm) {
+                return Ok(IpmInfo {
+                    iterations: iteration,
+                    gap,
+                });
+            }
+            // Farkas: z ≥ 0 with Gᵀ z ≈ 0 and hᵀ z < 0 proves G u ≤ h empty.
+            let hz = dot(&qp.rhs, &self.z);
+            if hz < 0.0 && !primal_ok {
+                self.work_gtz(qp);
+                if inf_norm(&self.rhs) <= 1e-8 * -hz {
+                    return Err(not_solved("PrimalInfeasible", iteration));
+                }
+            }
+            if iteration == settings.max_iter {
+                return Err(not_solved("MaxIterations", iteration));
+            }
+
+            // Newton matrix H + Gᵀ diag(z/s) G: H plus one 3 × 3 block per constraint block.
+            let mut kkt = match self.factor.take() {
+                Some(factor) => factor.unpack_dirty(),
+                None => std::mem::replace(&mut self.kkt, DMatrix::zeros(0, 0)),
+            };
+            if kkt.nrows() != n {
+                kkt = DMatrix::zeros(n, n);
+            }
+            // H is symmetric, so its row-major storage is also its column-major one.
+            kkt.copy_from_slice(&qp.hessian);
+            let r = qp.rows_per_block;
+            for b in 0..n / 3 {
+                let mut block = [[0.0; 3]; 3];
+                for i in b * r..(b + 1) * r {
+                    let d = self.z[i] / self.s[i];
+                    let a = qp.rows[i];
+                    for (p, row) in block.iter_mut().enumerate() {
+                        for (q, e) in row.iter_mut().enumerate() {
+                            *e += d * a[p] * a[q];
+                        }
+                    }
+                }
+                for (p, row) in block.iter().enumerate() {
+                    for (q, v) in row.iter().enumerate() {
+                        kkt[(3 * b + p, 3 * b + q)] += v;
+                    }
+                }
+            }
+            match Cholesky::new(kkt) {
+                Some(factor) => self.factor = Some(factor),
+                None => return Err(not_solved("NumericalError", iteration)),
+            }
+
+            // Predictor (affine scaling): r_c = s∘z.
+            for ((rc, &s), &z) in self.rc.iter_mut().zip(&self.s).zip(&self.z) {
+                *rc = s * z;
+            }
+            self.direction(qp);
+            let alpha_aff = self.max_step();
+            let mu = gap / mf;
+            let mut mu_aff = 0.0;
+            for i in 0..m {
+                mu_aff +=
+                    (self.s[i] + alpha_aff * self.ds[i]) * (self.z[i] + alpha_aff * self.dz[i]);
+            }
+            mu_aff /= mf;
+            let sigma = (mu_aff / mu).clamp(0.0, 1.0).powi(3);
+
+            // Corrector: r_c = s∘z + Δs_aff∘Δz_aff − σμ.
+            for i in 0..m {
+                self.rc[i] = self.s[i] * self.z[i] + self.ds[i] * self.dz[i] - sigma * mu;
+            }
+            self.direction(qp);
+            let alpha = (STEP_FRACTION * self.max_step()).min(1.0);
+            for (u, &d) in self.u.iter_mut().zip(&self.du) {
+                *u += alpha * d;
+            }
+            for (s, &d) in self.s.iter_mut().zip(&self.ds) {
+                *s += alpha * d;
+            }
+            for (z, &d) in self.z.iter_mut().zip(&self.dz) {
+                *z += alpha * d;
+            }
+        }
+        Err(not_solved("MaxIterations", settings.max_iter))
+    }
+
+    /// `self.rhs = Gᵀ z` (for the infeasibility test).
+    fn work_gtz(&mut self, qp: &BlockQp) {
+        self.rhs.fill(0.0);
+        qp.add_gt_times(&self.z, &mut self.rhs);
+    }
+
+    /// The Newton direction for the current `r_d`, `r_p` and `r_c` with the factorised matrix.
+    fn direction(&mut self, qp: &BlockQp) {
+        let n = qp.n;
+        // rhs = −r_d + Gᵀ ((r_c − z∘r_p) / s)
+        for i in 0..self.work.len() {
+            self.work[i] = (self.rc[i] - self.z[i] * self.rp[i]) / self.s[i];
+        }
+        for (r, &d) in self.rhs.iter_mut().zip(&self.rd) {
+            *r = -d;
+        }
+        qp.add_gt_times(&self.work, &mut self.rhs);
+        self.du.copy_from_slice(&self.rhs);
+        if let Some(factor) = &self.factor {
+            factor.solve_mut(&mut DVectorViewMut::from_slice(&mut self.du, n));
+        }
+        // Δs = −r_p − G Δu, Δz = −(r_c + z∘Δs) / s.
+        qp.g_times(&self.du, &mut self.ds);
+        for i in 0..self.ds.len() {
+            self.ds[i] = -self.rp[i] - self.ds[i];
+            self.dz[i] = -(self.rc[i] + self.z[i] * self.ds[i]) / self.s[i];
+        }
+    }
+
+    /// The largest step `α` keeping `s + α Δs ≥ 0` and `z + α Δz ≥ 0` (∞ if none binds).
+    fn max_step(&self) -> f64 {
+        let mut alpha = f64::INFINITY;
+        for (v, d) in [(&self.s, &self.ds), (&self.z, &self.dz)] {
+            for (&x, &dx) in v.iter().zip(d.iter()) {
+                if dx < 0.0 {
+                    alpha = alpha.min(-x / dx);
+                }
+            }
+        }
+        alpha
+    }
+}
+
+/// Fraction of the step to the boundary taken (Wright 1997, ch. 11: close to one near the
+/// solution keeps the superlinear convergence).
+const STEP_FRACTION: f64 = 0.99;
+
+/// `max |v_i|` (0 for an empty slice).
+fn inf_norm(v: &[f64]) -> f64 {
+    v.iter().fold(0.0, |acc, x| acc.max(x.abs()))
+}
+
+/// `a · b` over the shorter length, with eight partial sums (so the loop vectorises without
+/// reassociation flags).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let len = a.len().min(b.len());
+    let (a, b) = (&a[..len], &b[..len]);
+    let mut acc = [0.0; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for t in 0..8 {
+            acc[t] += x[t] * y[t];
+        }
+    }
+    let mut sum = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for (x, y) in ra.iter().zip(rb) {
+        sum += x * y;
+    }
+    sum
+}
+
+/// `out = A x` for the `n × n` row-major `a`.
+fn sym_matvec(a: &[f64], n: usize, x: &[f64], out: &mut [f64]) {
+    for (o, row) in out.iter_mut().zip(a.chunks_exact(n)) {
+        *o = dot(row, x);
+    }
+}
+
+/// `Āᵀ v` for `Ā` given by its nonzero entries `(i, j, value)`.
+fn a_transpose_times(entries: &[(usize, usize, f64)], v: &Col) -> Col {
+    let mut out = [0.0; NX];
+    for &(i, j, a) in entries {
+        out[j] += a * v[i];
+    }
+    out
+}
+
+/// The condensed form of one MPC cycle's QP and its solver workspace.
+#[derive(Debug, Clone, Default)]
+pub(super) struct CondensedMpc {
+    /// The QP over the stance forces (scaled units).
+    pub(super) qp: BlockQp,
+    /// The interior point's workspace and last solution.
+    pub(super) ipm: InteriorPoint,
+    /// `(step, leg)` of each 3-variable block, steps in order, legs in order within a step.
+    pub(super) blocks: Vec<(usize, usize)>,
+    /// First block of each step (`N + 1` entries).
+    step_start: Vec<usize>,
+    /// `B̂` columns, one per variable.
+    b_cols: Vec<Col>,
+    /// The strictly feasible start (every stance leg along its normal).
+    start: Vec<f64>,
+    /// `P_j B̂_j (Āᵀ)^…` columns of the step being condensed.
+    m_cols: Vec<Col>,
+    /// `Ā`'s nonzero entries at the current yaw.
+    a_entries: Vec<(usize, usize, f64)>,
+    /// The free response `z_k^free`, `k = 0..=N`.
+    free: Vec<Col>,
+}
+
+impl CondensedMpc {
+    /// Condenses `problem` (already checked) into `self.qp`.
+    pub(super) fn fill(
+        &mut self,
+        config: &MpcConfig,
+        zoh: &ZeroOrderHold,
+        problem: &MpcProblem<'_>,
+        derived: &Derived,
+    ) {
+        let horizon = config.horizon();
+        let s = config.force_scale();
+        let faces = config.friction_faces();
+        let rows_per_block = faces + 1;
+        let contact = problem.contact;
+
+        self.blocks.clear();
+        self.step_start.clear();
+        for (k, stance) in contact.iter().enumerate() {
+            self.step_start.push(self.blocks.len());
+            self.blocks
+                .extend((0..4).filter(|&leg| stance[leg]).map(|leg| (k, leg)));
+        }
+        self.step_start.push(self.blocks.len());
+        let n = 3 * self.blocks.len();
+        self.qp.reset(n, rows_per_block);
+
+        // Ā and its nonzero entries (the structure of A_d; the values follow the yaw).
+        let structure = discrete_state_structure();
+        self.a_entries.clear();
+        for (i, row) in structure.iter().enumerate().take(NX) {
+            for (j, _) in row.iter().enumerate().take(NX).filter(|(_, &nz)| nz) {
+                let v = zoh.a_d[(i, j)];
+                if v != 0.0 {
+                    self.a_entries.push((i, j, v));
+                }
+            }
+        }
+        let a_bar = zoh.a_d.fixed_view::<NX, NX>(0, 0).into_owned();
+
+        // B̂ columns: s Γ[:, ω and ṗ rows] (B's only nonzero rows) times B's leg columns.
+        let gamma_f = zoh
+            .gamma
+            .fixed_view::<NX, { NX - IDX_OMEGA }>(0, IDX_OMEGA)
+            .into_owned();
+        let inv_mass = 1.0 / problem.mass;
+        self.b_cols.clear();
+        for &(k, leg) in &self.blocks {
+            let r = Vector3::from(problem.r_foot[k][leg]);
+            let b_omega: Matrix3<f64> = derived.inertia_world_inv * super::srb::skew(&r);
+            for c in 0..3 {
+                let mut v = SVector::<f64, { NX - IDX_OMEGA }>::zeros();
+                v.fixed_rows_mut::<3>(0).copy_from(&b_omega.column(c));
+                v[3 + c] = inv_mass;
+                let col = gamma_f * v * s;
+                self.b_cols.push(col.into());
+            }
+        }
+
+        // Free response and its error against the reference.
+        let weights = config.q_weights();
+        let drift: SVector<f64, NX> =
+            zoh.a_d.fixed_view::<NX, 1>(0, IDX_GRAVITY) * derived.gravity;
+        let mut z = SVector::<f64, NX>::zeros();
+        z.rows_mut(IDX_OMEGA, NX - IDX_OMEGA)
+            .copy_from_slice(&problem.x0[IDX_OMEGA..NX]);
+        self.free.clear();
+        self.free.push(z.into());
+        for _ in 0..horizon {
+            z = a_bar * z + drift;
+            self.free.push(z.into());
+        }
+        let offset = pose_offset(&problem.x0);
+
+        // g: λ_{N−1} = W e_N, λ_i = W e_{i+1} + Āᵀ λ_{i+1}; g_i = B̂_iᵀ λ_i − ρ ū_i.
+        let rho = config.r_weight() * s * s;
+        let mut lambda = [0.0; NX];
+        for k in (0..horizon).rev() {
+            let d = reference_offset(&problem.x_ref[k], &offset);
+            let next = a_transpose_times(&self.a_entries, &lambda);
+            for j in 0..NX {
+                let e = self.free[k + 1][j] - d[j];
+                lambda[j] = weights[j] * e + if k + 1 < horizon { next[j] } else { 0.0 };
+            }
+            let f_bar = static_distribution(-derived.gravity * problem.mass, contact[k], &problem.normal);
+            for b in self.step_start[k]..self.step_start[k + 1] {
+                let leg = self.blocks[b].1;
+                for c in 0..3 {
+                    let v = 3 * b + c;
+                    self.qp.gradient[v] = dot(&self.b_cols[v], &lambda) - rho * f_bar[leg][c] / s;
+                }
+            }
+        }
+
+        // H: P_{N−1} = W, P_j = W + Āᵀ P_{j+1} Ā; H_ij = B̂_iᵀ (Āᵀ)^{j−i} P_j B̂_j.
+        let w = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(weights));
+        let mut p = w;
+        for j in (0..horizon).rev() {
+            if j + 1 < horizon {
+                p = w + a_bar.transpose() * p * a_bar;
+            }
+            let cols_j = 3 * self.step_start[j]..3 * self.step_start[j + 1];
+            self.m_cols.clear();
+            for v in cols_j.clone() {
+                let col = p * SVector::from(self.b_cols[v]);
+                self.m_cols.push(col.into());
+            }
+            for i in (0..=j).rev() {
+                for a in 3 * self.step_start[i]..3 * self.step_start[i + 1] {
+                    let b_a = &self.b_cols[a];
+                    for (c, m) in cols_j.clone().zip(&self.m_cols) {
+                        let value = dot(b_a, m);
+                        self.qp.hessian[a * n + c] = value;
+                        self.qp.hessian[c * n + a] = value;
+                    }
+                }
+                if i > 0 {
+                    for m in &mut self.m_cols {
+                        *m = a_transpose_times(&self.a_entries, m);
+                    }
+                }
+            }
+        }
+        for v in 0..n {
+            self.qp.hessian[v * n + v] += rho;
+        }
+        let rate = config.du_weight() * s * s;
+        if rate > 0.0 {
+            for k in 0..horizon.saturating_sub(1) {
+                for a_block in self.step_start[k]..self.step_start[k + 1] {
+                    let leg = self.blocks[a_block].1;
+                    let next = (self.step_start[k + 1]..self.step_start[k + 2])
+                        .find(|&b| self.blocks[b].1 == leg);
+                    let Some(b_block) = next else { continue };
+                    for c in 0..3 {
+                        let (a, b) = (3 * a_block + c, 3 * b_block + c);
+                        self.qp.hessian[a * n + a] += rate;
+                        self.qp.hessian[b * n + b] += rate;
+                        self.qp.hessian[a * n + b] -= rate;
+                        self.qp.hessian[b * n + a] -= rate;
+                    }
+                }
+            }
+        }
+
+        // Rows: the pyramid's faces (`a·u ≤ 0`) and the normal-force bound, per stance leg; the
+        // start pushes each leg along its normal with its share of the weight (capped well
+        // inside the bound), strictly inside every row.
+        let bound = config.f_max() / s;
+        self.start.clear();
+        for (b, &(k, leg)) in self.blocks.iter().enumerate() {
+            let nrm = derived.normal[leg];
+            let [t1, t2] = derived.tangents[leg];
+            let base = b * rows_per_block;
+            for (r, face) in pyramid_faces(faces, config.mu(), &nrm, &t1, &t2)
+                .into_iter()
+                .enumerate()
+            {
+                self.qp.rows[base + r] = face.into();
+                self.qp.rhs[base + r] = 0.0;
+            }
+            self.qp.rows[base + faces] = nrm.into();
+            self.qp.rhs[base + faces] = bound;
+            let legs = (self.step_start[k + 1] - self.step_start[k]) as f64;
+            let share = (problem.mass * derived.gravity.abs() / legs / s).clamp(0.05 * bound, 0.5 * bound);
+            self.start.extend((nrm * share).iter());
+        }
+    }
+
+    /// Solves the condensed QP from the strictly feasible start.
+    ///
+    /// # Errors
+    /// [`Error::MpcNotSolved`] if the interior point did not converge (see
+    /// [`InteriorPoint::solve`]).
+    pub(super) fn solve(&mut self, config: &MpcConfig) -> Result<IpmInfo> {
+        let settings = IpmSettings {
+            max_iter: config.condensed_max_iter(),
+            tolerance: config.condensed_tolerance(),
+        };
+        self.ipm.solve(&self.qp, Some(&self.start), settings)
+    }
+
+    /// The force of block `b` in scaled units.
+    pub(super) fn block_force(&self, b: usize) -> [f64; 3] {
+        let u = &self.ipm.u[3 * b..3 * b + 3];
+        [u[0], u[1], u[2]]
+    }
+
+    /// The states `z_1..=z_N` (offsets from the pose) for the solution `u`.
+    pub(super) fn rollout(&self, zoh: &ZeroOrderHold, gravity: f64, out: &mut Vec<Col>) {
+        let a_bar = zoh.a_d.fixed_view::<NX, NX>(0, 0);
+        let drift: SVector<f64, NX> = zoh.a_d.fixed_view::<NX, 1>(0, IDX_GRAVITY) * gravity;
+        let mut z = SVector::<f64, NX>::from(self.free[0]);
+        out.clear();
+        for k in 0..self.step_start.len() - 1 {
+            let mut next = a_bar * z + drift;
+            for v in 3 * self.step_start[k]..3 * self.step_start[k + 1] {
+                next += SVector::from(self.b_cols[v]) * self.ipm.u[v];
+            }
+            z = next;
+            out.push(z.into());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A QP with the given blocks' rows; `H = diag(h_diag) + coupling`, `g`.
+    fn qp(h: &[f64], n: usize, g: &[f64], rows: &[[f64; 3]], rhs: &[f64]) -> BlockQp {
+        BlockQp {
+            n,
+            rows_per_block: rows.len() / (n / 3),
+            hessian: h.to_vec(),
+            gradient: g.to_vec(),
+            rows: rows.to_vec(),
+            rhs: rhs.to_vec(),
+        }
+    }
+
+    fn settings() -> IpmSettings {
+        IpmSettings {
+            max_iter: 50,
+            tolerance: 1e-10,
+        }
+    }
+
+    #[test]
+    fn box_constrained_qp_hits_the_bounds() {
+        // min ½‖u − (2, −3, 0.5)‖² with −1 ≤ u ≤ 1: u* = (1, −1, 0.5).
+        let h = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let g = [-2.0, 3.0, -0.5];
+        let rows = [
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.0, 0.0, -1.0],
+        ];
+        let problem = qp(&h, 3, &g, &rows, &[1.0; 6]);
+        for start in [None, Some(&[0.0, 0.0, 0.0][..])] {
+            let mut ipm = InteriorPoint::default();
+            let info = ipm.solve(&problem, start, settings()).expect("solves");
+            assert!(info.iterations < 20);
+            for (got, want) in ipm.u.iter().zip([1.0, -1.0, 0.5]) {
+                assert!((got - want).abs() < 1e-8, "{got} vs {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn an_infeasible_qp_is_reported_not_solved() {
+        // u_0 ≤ −1 and −u_0 ≤ −1 (u_0 ≥ 1): empty.
+        let h = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let rows = [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]];
+        let problem = qp(&h, 3, &[0.0; 3], &rows, &[-1.0, -1.0]);
+        let mut ipm = InteriorPoint::default();
+        match ipm.solve(&problem, None, settings()) {
+            Err(Error::MpcNotSolved { status, .. }) => {
+                assert!(
+                    status == "PrimalInfeasible" || status == "MaxIterations",
+                    "{status}"
+                );
+            }
+            other => panic!("expected MpcNotSolved, got {other:?}"),
+        }
+        // A start outside the rows is refused before iterating.
+        match ipm.solve(&problem, Some(&[0.0; 3]), settings()) {
+            Err(Error::MpcNotSolved { status, iterations }) => {
+                assert_eq!((status.as_str(), iterations), ("InvalidStart", 0));
+            }
+            other => panic!("expected MpcNotSolved, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn nan_data_is_a_typed_error() {
+        let h = [1.0, 0.0, 0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 1.0];
+        let problem = qp(&h, 3, &[0.0; 3], &[[0.0, 0.0, 1.0]], &[1.0]);
+        let mut ipm = InteriorPoint::default();
+        assert!(matches!(
+            ipm.solve(&problem, None, settings()),
+            Err(Error::NonFinite {
+                name: "qp.hessian",
+                index: 4,
+                ..
+            })
+        ));
+        let mut bad_rhs = qp(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], 3, &[0.0; 3], &[[0.0, 0.0, 1.0]], &[f64::INFINITY]);
+        assert!(matches!(
+            ipm.solve(&bad_rhs, None, settings()),
+            Err(Error::NonFinite { name: "qp.rhs", .. })
+        ));
+        bad_rhs.rhs[0] = 1.0;
+        bad_rhs.gradient[1] = f64::NAN;
+        assert!(matches!(
+            ipm.solve(&bad_rhs, None, settings()),
+            Err(Error::NonFinite { name: "qp.gradient", .. })
+        ));
+    }
+
+    #[test]
+    fn an_indefinite_hessian_is_a_numerical_error() {
+        let h = [-1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let problem = qp(&h, 3, &[0.0; 3], &[[0.0, 0.0, 1.0]], &[1.0]);
+        let mut ipm = InteriorPoint::default();
+        assert!(matches!(
+            ipm.solve(&problem, None, settings()),
+            Err(Error::MpcNotSolved { .. })
+        ));
+    }
+}
+
