@@ -12,6 +12,10 @@ In one run, on one batch of ``--num-envs`` robots on the same kind of course:
 ``--profile`` (``envs/profiles.py``, each field overridable by its own flag) sets the physics
 step, impratio and MPC settings of all three.
 
+``--mpc-backend`` picks the MPC's QP solver of the closed loop (and of the environment once
+``GaitEnvConfig`` has the field); the closed loop reports the per-solve wall time measured inside
+the batch (median and p95).
+
 Prints JSON: steps/s of each (robot-steps: one robot advanced one physics step), their ratio,
 decisions/s, and simulated seconds per wall-clock second; with ``--stagger both`` the closed loop
 is run with the MPC solves of the robots synchronized and staggered.
@@ -52,6 +56,7 @@ class Setting:
     level: float = 0.0
     nthread: int = 0
     profile: Profile = DEFAULT_PROFILE
+    mpc_backend: str = "clarabel"
 
 
 def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
@@ -63,6 +68,7 @@ def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
         options=setting.profile.sim_options(),
         stagger=stagger,
         reference="terrain_aware",
+        mpc_backend=setting.mpc_backend,
         **setting.profile.controller_kwargs(),
     )
     reset_s = []
@@ -75,8 +81,13 @@ def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
     # Warm-up: the first MPC solves build the solvers.
     for _ in range(20):
         sim.step()
+    solved_before = [len(sim.controller.solve_times(i)) for i in range(num_envs)]
     wall, steps = _closed_loop(sim, seconds)
     closed = steps * num_envs / wall
+    solve_s = np.concatenate(
+        [sim.controller.solve_times(i)[solved_before[i] :] for i in range(num_envs)]
+    )
+    status = sim.controller.status()
 
     # Physics only: the same robots back at the start of their courses, held standing by a
     # vectorised joint PD (a few µs per batch step, no controller).
@@ -100,15 +111,24 @@ def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
         "ratio": closed / physics,
         "closed_loop_sim_s_per_wall_s": closed * sim.dt,
         "reset_ms_median": 1e3 * float(np.median(reset_s)),
+        "mpc_backend": setting.mpc_backend,
+        "mpc_solve_us_median": 1e6 * float(np.median(solve_s)) if len(solve_s) else None,
+        "mpc_solve_us_p95": 1e6 * float(np.percentile(solve_s, 95)) if len(solve_s) else None,
+        "mpc_solves_timed": len(solve_s),
+        "mpc_fallbacks": int(np.nansum(status["mpc_fallbacks"])),
+        "mpc_backend_fallbacks": int(np.nansum(status["mpc_backend_fallbacks"])),
     }
 
 
 def measure_env(setting: Setting) -> dict[str, Any]:
     """The full environment's decisions/s with a fixed action (trot)."""
-    from envs.gait_env import GaitVecEnv, make_config
+    from envs.gait_env import GaitEnvConfig, GaitVecEnv, make_config
 
     num_envs, seconds = setting.num_envs, setting.seconds
-    config = make_config(level=setting.level, **dataclasses.asdict(setting.profile))
+    backend: dict[str, Any] = {}
+    if "mpc_backend" in {f.name for f in dataclasses.fields(GaitEnvConfig)}:
+        backend["mpc_backend"] = setting.mpc_backend
+    config = make_config(level=setting.level, **dataclasses.asdict(setting.profile), **backend)
     env = GaitVecEnv(num_envs, config, nthread=setting.nthread)
     env.reset()
     actions = np.zeros(num_envs, dtype=np.int64)
@@ -123,6 +143,9 @@ def measure_env(setting: Setting) -> dict[str, Any]:
     return {
         "decisions_per_s": decisions / wall,
         "env_sim_s_per_wall_s": decisions * env.config.decision_s / wall,
+        # The environment's controller settings come from GaitEnvConfig, which may not have
+        # the backend field: then it runs the default backend whatever --mpc-backend says.
+        "mpc_backend": backend.get("mpc_backend", "clarabel (GaitEnvConfig default)"),
     }
 
 
@@ -144,15 +167,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         default="both",
         help="MPC solves staggered across robots, synchronized, or both measured",
     )
+    parser.add_argument(
+        "--mpc-backend",
+        choices=("clarabel", "condensed"),
+        default="clarabel",
+        help="the MPC's QP solver (envs._core.MPC_BACKENDS): clarabel (sparse, the reference) or "
+        "condensed (dense interior point on the condensed QP, clarabel as its fallback)",
+    )
+    parser.add_argument(
+        "--skip-env",
+        action="store_true",
+        help="measure only physics and the closed loop, not GaitVecEnv",
+    )
     args = parser.parse_args(argv)
     profile = profile_from_args(parser, args)
-    setting = Setting(args.num_envs, args.seconds, args.level, args.nthread, profile)
+    setting = Setting(
+        args.num_envs, args.seconds, args.level, args.nthread, profile, args.mpc_backend
+    )
     out: dict[str, Any] = asdict(setting)
     modes = {"on": [True], "off": [False], "both": [False, True]}[args.stagger]
     for stagger in modes:
         key = "staggered" if stagger else "synchronized"
         out[key] = measure(setting, stagger)
-    out["env"] = measure_env(setting)
+    if not args.skip_env:
+        out["env"] = measure_env(setting)
     print(json.dumps(out, indent=2))
     return 0
 

@@ -51,8 +51,8 @@ enum Health {
 ///     link_masses, link_coms, link_inertias: the 13 link inertials (see ``Controller``).
 ///     num_envs: N ≥ 1.
 ///     mpc_hz, horizon, sim_dt, mu, swing_height, reference, track_position, friction_faces,
-///     mpc_tolerance, trot_duty, foothold_search, swing_feedforward, reach_for_ground: as
-///     ``Controller``.
+///     mpc_tolerance, trot_duty, foothold_search, swing_feedforward, reach_for_ground,
+///     mpc_backend: as ``Controller``.
 ///     fall_sensors: columns of ``sensordata`` (given to ``step``) whose reading > 0 means a
 ///         fall (the torso and knee touch sensors); None: no sensor test.
 ///     fall_tilt_deg: the torso's tilt from upright beyond which the robot has fallen [deg].
@@ -210,7 +210,7 @@ impl PyBatchController {
         track_position=false, stagger=false, friction_faces=4, mpc_tolerance=1e-5,
         trot_duty=0.6, foothold_search=0.0, swing_feedforward=true, reach_for_ground=true,
         fall_sensors=None,
-        fall_tilt_deg=60.0
+        fall_tilt_deg=60.0, mpc_backend="clarabel"
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -235,6 +235,7 @@ impl PyBatchController {
         reach_for_ground: bool,
         fall_sensors: Option<Vec<usize>>,
         fall_tilt_deg: f64,
+        mpc_backend: &str,
     ) -> PyResult<Self> {
         let fail = |f: PyFailure| f.into_pyerr(py, "BatchController");
         if num_envs == 0 || num_envs > 4096 {
@@ -271,6 +272,7 @@ impl PyBatchController {
             transition_max_delay_s: ControllerConfig::default().transition_max_delay_s,
             friction_faces,
             mpc_tolerance,
+            mpc_backend,
             trot_duty,
             foothold_search,
             swing_feedforward,
@@ -616,6 +618,17 @@ impl PyBatchController {
         Ok(d)
     }
 
+    /// Wall time of each of environment ``i``'s successful MPC solves since its reset, the
+    /// first 10 000 (n,) [s] (measured inside the batch, so with its cache and core sharing).
+    fn solve_times<'py>(
+        &self,
+        py: Python<'py>,
+        i: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let controller = self.controller(py, i, "BatchController.solve_times")?;
+        Ok(controller.stats().solve_times_s.clone().into_pyarray(py))
+    }
+
     /// Why environment ``i``'s controller stopped, or None while it runs.
     fn failure(&self, py: Python<'_>, i: usize) -> PyResult<Option<String>> {
         let i = self.index(py, i, "BatchController.failure")?;
@@ -648,7 +661,8 @@ impl PyBatchController {
     }
 
     /// Per environment: gait name, gait phase, whether a switch is pending, MPC solves and
-    /// fallbacks, the last MPC objective, gait switches made, peak torque ratio.
+    /// fallbacks, backend fallbacks (solves the configured MPC backend left to clarabel), the
+    /// last MPC objective, gait switches made, peak torque ratio.
     fn status<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
         let each = |f: &dyn Fn(&Controller) -> f64| -> Vec<f64> {
@@ -675,6 +689,10 @@ impl PyBatchController {
         d.set_item(
             "mpc_fallbacks",
             each(&|c| c.stats().mpc_fallbacks as f64).into_pyarray(py),
+        )?;
+        d.set_item(
+            "mpc_backend_fallbacks",
+            each(&|c| c.mpc_backend_fallbacks() as f64).into_pyarray(py),
         )?;
         d.set_item("mpc_cost", each(&|c| c.last_mpc_cost()).into_pyarray(py))?;
         d.set_item(

@@ -3,7 +3,7 @@
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use numpy::{PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 
 use quadgait::control::{Controller, ControllerConfig};
 use quadgait::foothold_search::FootholdSearch;
@@ -37,6 +37,9 @@ use crate::{check_shape, to_vec, PyFailure};
 ///         of applying the plan's force (default True).
 ///     mpc_tolerance: the MPC solver's tolerance (gap and feasibility), in [1e-12, 1e-2]: 1e-5 keeps
 ///         plans within 0.5 N of a tight solve; 1e-4 saves about an iteration in six.
+///     mpc_backend: the MPC's QP solver, "clarabel" (the default; sparse QP, the reference) or
+///         "condensed" (a dense interior point on the condensed QP, falling back to clarabel
+///         when it does not converge; ``mpc_tolerance`` is clarabel's only).
 #[pyclass(name = "Controller", module = "envs._core", unsendable)]
 pub(crate) struct PyController {
     inner: Controller,
@@ -145,6 +148,7 @@ pub(crate) struct ConfigArgs<'a> {
     pub(crate) transition_max_delay_s: f64,
     pub(crate) friction_faces: usize,
     pub(crate) mpc_tolerance: f64,
+    pub(crate) mpc_backend: &'a str,
     pub(crate) trot_duty: f64,
     pub(crate) foothold_search: f64,
     pub(crate) swing_feedforward: bool,
@@ -167,6 +171,7 @@ pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfi
         .mu(args.mu)
         .friction_faces(args.friction_faces)
         .tolerance(args.mpc_tolerance)
+        .backend(args.mpc_backend.parse()?)
         .q_weights(args.q_weights.unwrap_or(defaults.mpc.q_weights()))
         .r_weight(args.r_weight.unwrap_or(defaults.mpc.r_weight()))
         .f_max(defaults.mpc.f_max())
@@ -204,7 +209,7 @@ impl PyController {
         r_weight=None, reference="terrain_height", reference_sine=(0.0, 1.0, 0.0),
         track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0,
         friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0,
-        swing_feedforward=true, reach_for_ground=true
+        swing_feedforward=true, reach_for_ground=true, mpc_backend="clarabel"
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -236,6 +241,7 @@ impl PyController {
         foothold_search: f64,
         swing_feedforward: bool,
         reach_for_ground: bool,
+        mpc_backend: &str,
     ) -> PyResult<Self> {
         let context = "Controller";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -264,6 +270,7 @@ impl PyController {
             transition_max_delay_s,
             friction_faces,
             mpc_tolerance,
+            mpc_backend,
             trot_duty,
             foothold_search,
             swing_feedforward,
@@ -321,6 +328,28 @@ impl PyController {
             .map_err(|e| PyFailure::Core(e).into_pyerr(py, context))
     }
 
+    /// The MPC's QP solver ("clarabel" or "condensed").
+    #[getter]
+    fn mpc_backend(&self) -> &'static str {
+        self.inner.config().mpc.backend().name()
+    }
+
+    /// Starts (True) or stops and clears (False) recording the MPC problem of every solve.
+    fn record_mpc_problems(&mut self, on: bool) {
+        self.inner.record_mpc_problems(on);
+    }
+
+    /// The MPC problems recorded since the last call, as the records of the
+    /// ``quadgait::mpc::record`` format (little-endian f32, no header; ``MPC_RECORD_MAGIC``
+    /// followed by concatenated outputs of this is a file the Rust tests read).
+    fn take_mpc_records<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        let mut out = Vec::new();
+        for record in self.inner.take_mpc_records() {
+            record.encode(&mut out);
+        }
+        PyBytes::new(py, &out)
+    }
+
     /// The current gait's name.
     #[getter]
     fn gait(&self) -> &'static str {
@@ -353,14 +382,16 @@ impl PyController {
         self.inner.setpoint().map(|[x, y, yaw]| (x, y, yaw))
     }
 
-    /// Counters: mpc_solves, mpc_fallbacks, solve_times_s and solve_iterations (arrays),
-    /// max_torque_ratio.
+    /// Counters: mpc_solves, mpc_fallbacks, mpc_backend_fallbacks (solves the configured
+    /// backend did not converge on, answered by clarabel), solve_times_s and solve_iterations
+    /// (arrays), max_torque_ratio.
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
         let d = PyDict::new(py);
         d.set_item("mpc_solves", s.mpc_solves)?;
         d.set_item("mpc_fallbacks", s.mpc_fallbacks)?;
         d.set_item("mpc_solver_builds", self.inner.mpc_solver_builds())?;
+        d.set_item("mpc_backend_fallbacks", self.inner.mpc_backend_fallbacks())?;
         d.set_item("solve_times_s", s.solve_times_s.clone().into_pyarray(py))?;
         d.set_item(
             "solve_iterations",

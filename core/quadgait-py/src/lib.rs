@@ -466,6 +466,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<batch::PyBatchController>()?;
     m.add_class::<selector::PyStallTimer>()?;
     m.add_class::<selector::PySlopeSelector>()?;
+    m.add(
+        "MPC_RECORD_MAGIC",
+        pyo3::types::PyBytes::new(m.py(), quadgait::mpc::record::MAGIC),
+    )?;
+    m.add("MPC_BACKENDS", quadgait::mpc::MpcBackend::ALL.map(|b| b.name()).to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

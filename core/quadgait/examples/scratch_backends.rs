@@ -30,7 +30,7 @@ fn main() {
             for (a, b) in r.forces.iter().zip(&f.forces) { for l in 0..4 { for j in 0..3 { maxerr = maxerr.max((a[l][j]-b[l][j]).abs()); } } }
         }
         let time = |m: &mut ConvexMpc| { let mut t = vec![]; for i in 0..2000 { let s = Instant::now(); m.solve(&problem(&cases[i % 10])).unwrap(); t.push(s.elapsed().as_secs_f64()*1e6);} t.sort_by(f64::total_cmp); (t[1000], t[1900]) };
-        let tf = time(&mut fast); let tc = time(&mut clar);
+        let tf = time(&mut fast); let tc = if std::env::var("FAST").is_ok() { (0.0, 0.0) } else { time(&mut clar) };
         println!("N={horizon} push={push}: maxerr {maxerr:.2e} N, iters {iters:?}, fallbacks {}, fast p50/p95 {:.0}/{:.0} us, clarabel {:.0}/{:.0} us", fast.backend_fallbacks(), tf.0, tf.1, tc.0, tc.1);
     }}
 }

@@ -24,6 +24,7 @@ use crate::foothold_search::FootholdSearch;
 use crate::gait::{Gait, GaitParams, GaitScheduler};
 use crate::inertia::MassProperties;
 use crate::kinematics::{foot_jacobian, foot_position};
+use crate::mpc::record::MpcRecord;
 use crate::mpc::{static_force_distribution, ConvexMpc, MpcConfig, MpcProblem};
 use crate::reference::{fit_plane, ReferenceModel};
 use crate::robot::{leg_torque_limits, Leg, SpotGeometry};
@@ -456,6 +457,8 @@ pub struct Controller {
     last_mpc_cost: f64,
     /// Steps by which the periodic solves are moved earlier (see [`Controller::stagger_mpc`]).
     mpc_offset: usize,
+    /// The MPC problems solved since recording was switched on (None: off).
+    mpc_records: Option<Vec<MpcRecord>>,
 }
 
 impl Controller {
@@ -518,8 +521,15 @@ impl Controller {
             last_pose: None,
             last_mpc_cost: 0.0,
             mpc_offset: 0,
+            mpc_records: None,
             config,
         })
+    }
+
+    /// The configuration.
+    #[must_use]
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
     }
 
     /// Counters so far.
@@ -533,6 +543,24 @@ impl Controller {
     #[must_use]
     pub fn mpc_solver_builds(&self) -> u32 {
         self.mpc.solver_builds()
+    }
+
+    /// MPC solves the configured backend did not converge on, answered by clarabel instead
+    /// (see [`ConvexMpc::backend_fallbacks`]); not counted in [`ControllerStats::mpc_fallbacks`].
+    #[must_use]
+    pub fn mpc_backend_fallbacks(&self) -> u64 {
+        self.mpc.backend_fallbacks()
+    }
+
+    /// Starts (`true`) or stops and clears (`false`) recording every MPC problem this controller
+    /// solves, for replay through the MPC backends ([`crate::mpc::record`]).
+    pub fn record_mpc_problems(&mut self, on: bool) {
+        self.mpc_records = on.then(Vec::new);
+    }
+
+    /// The MPC problems recorded since the last call (empty when recording is off).
+    pub fn take_mpc_records(&mut self) -> Vec<MpcRecord> {
+        self.mpc_records.as_mut().map(std::mem::take).unwrap_or_default()
     }
 
     /// What the last step computed.
@@ -1248,6 +1276,9 @@ impl Controller {
             yaw,
         };
         self.stats.mpc_solves += 1;
+        if let Some(records) = &mut self.mpc_records {
+            records.push(MpcRecord::new(&problem));
+        }
         let t_start = self.time;
         match self.mpc.solve(&problem) {
             Ok(solution) => {

@@ -46,7 +46,7 @@ pub use error::{check_finite, Error, Result};
 pub use foothold::{plan_foothold, Foothold, FootholdConfig, FootholdQuery};
 pub use foothold_search::{FootholdSearch, SelectedFoothold};
 pub use gait::{Gait, GaitParams, GaitScheduler, LegPhase, PendingSwitch};
-pub use mpc::{ConvexMpc, MpcConfig, MpcProblem, MpcSolution, MpcStatus};
+pub use mpc::{ConvexMpc, MpcBackend, MpcConfig, MpcProblem, MpcSolution, MpcStatus};
 pub use reference::ReferenceModel;
 pub use robot::{Leg, SpotGeometry};
 pub use selector::{DisplacementHistory, StallTimer, StallTimerConfig};

@@ -397,7 +397,7 @@ impl InteriorPoint {
 
 /// Fraction of the step to the boundary taken (Wright 1997, ch. 11: close to one near the
 /// solution keeps the superlinear convergence).
-const STEP_FRACTION: f64 = 0.99;
+const STEP_FRACTION: f64 = 0.999;
 
 /// `max |v_i|` (0 for an empty slice).
 fn inf_norm(v: &[f64]) -> f64 {
@@ -457,6 +457,8 @@ pub(super) struct CondensedMpc {
     start: Vec<f64>,
     /// `P_j B̂_j (Āᵀ)^…` columns of the step being condensed.
     m_cols: Vec<Col>,
+    /// Where `Ā` can be nonzero.
+    a_pattern: Vec<(usize, usize)>,
     /// `Ā`'s nonzero entries at the current yaw.
     a_entries: Vec<(usize, usize, f64)>,
     /// The free response `z_k^free`, `k = 0..=N`.
@@ -489,17 +491,22 @@ impl CondensedMpc {
         let n = 3 * self.blocks.len();
         self.qp.reset(n, rows_per_block);
 
-        // Ā and its nonzero entries (the structure of A_d; the values follow the yaw).
-        let structure = discrete_state_structure();
-        self.a_entries.clear();
-        for (i, row) in structure.iter().enumerate().take(NX) {
-            for (j, _) in row.iter().enumerate().take(NX).filter(|(_, &nz)| nz) {
-                let v = zoh.a_d[(i, j)];
-                if v != 0.0 {
-                    self.a_entries.push((i, j, v));
-                }
-            }
+        // Ā and its nonzero entries (the structure of A_d, found once; the values follow the
+        // yaw).
+        if self.a_pattern.is_empty() {
+            let structure = discrete_state_structure();
+            self.a_pattern = (0..NX)
+                .flat_map(|i| (0..NX).map(move |j| (i, j)))
+                .filter(|&(i, j)| structure[i][j])
+                .collect();
         }
+        self.a_entries.clear();
+        self.a_entries.extend(
+            self.a_pattern
+                .iter()
+                .map(|&(i, j)| (i, j, zoh.a_d[(i, j)]))
+                .filter(|&(_, _, v)| v != 0.0),
+        );
         let a_bar = zoh.a_d.fixed_view::<NX, NX>(0, 0).into_owned();
 
         // B̂ columns: s Γ[:, ω and ṗ rows] (B's only nonzero rows) times B's leg columns.

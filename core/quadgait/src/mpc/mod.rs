@@ -151,6 +151,7 @@
 
 mod condensed;
 mod qp;
+pub mod record;
 pub mod srb;
 
 use std::fmt;
@@ -270,7 +271,7 @@ impl Default for MpcConfig {
             friction_faces: 4,
             backend: MpcBackend::Clarabel,
             condensed_max_iter: 30,
-            condensed_tolerance: 1e-9,
+            condensed_tolerance: 1e-7,
         }
     }
 }
