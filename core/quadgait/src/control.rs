@@ -1277,7 +1277,7 @@ impl Controller {
         };
         self.stats.mpc_solves += 1;
         if let Some(records) = &mut self.mpc_records {
-            records.push(MpcRecord::new(&problem));
+            records.push(MpcRecord::new(&problem, &self.config.mpc));
         }
         let t_start = self.time;
         match self.mpc.solve(&problem) {

@@ -9,21 +9,29 @@
 //! that matters and halves the file):
 //!
 //! ```text
-//! horizon N, x0 (13), yaw, mass, inertia_body (9, row-major), normal (4 × 3),
-//! then per step k = 0..N: x_ref (13), r_foot (4 × 3), contact (FL + 2 FR + 4 HL + 8 HR)
+//! horizon N, dt, mu, friction faces, x0 (13), yaw, mass, inertia_body (9, row-major),
+//! normal (4 × 3), then per step k = 0..N: x_ref (13), r_foot (4 × 3),
+//! contact (FL + 2 FR + 4 HL + 8 HR)
 //! ```
 //!
-//! that is `37 + 26 N` numbers (297 at N = 10, 1188 bytes).
+//! that is `40 + 26 N` numbers (300 at N = 10, 1200 bytes). The MPC settings a record keeps
+//! are the ones the controllers vary (horizon, step, friction); the weights are the defaults.
 
-use super::MpcProblem;
+use super::{MpcConfig, MpcConfigBuilder, MpcProblem};
 use crate::error::{Error, Result};
 
 /// The file's first bytes.
 pub const MAGIC: &[u8; 8] = b"QGMPC01\n";
 
-/// An owned [`MpcProblem`].
+/// An owned [`MpcProblem`] with the MPC settings it was solved with.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MpcRecord {
+    /// [`MpcConfig::dt`] [s].
+    pub dt: f64,
+    /// [`MpcConfig::mu`].
+    pub mu: f64,
+    /// [`MpcConfig::friction_faces`].
+    pub friction_faces: usize,
     /// See [`MpcProblem::x0`].
     pub x0: [f64; 13],
     /// See [`MpcProblem::x_ref`].
@@ -43,10 +51,13 @@ pub struct MpcRecord {
 }
 
 impl MpcRecord {
-    /// A copy of `problem`.
+    /// A copy of `problem`, solved with `config`.
     #[must_use]
-    pub fn new(problem: &MpcProblem<'_>) -> Self {
+    pub fn new(problem: &MpcProblem<'_>, config: &MpcConfig) -> Self {
         Self {
+            dt: config.dt(),
+            mu: config.mu(),
+            friction_faces: config.friction_faces(),
             x0: problem.x0,
             x_ref: problem.x_ref.to_vec(),
             contact: problem.contact.to_vec(),
@@ -73,6 +84,16 @@ impl MpcRecord {
         }
     }
 
+    /// A builder with the defaults and this record's horizon, step and friction.
+    #[must_use]
+    pub fn config(&self) -> MpcConfigBuilder {
+        MpcConfig::builder()
+            .horizon(self.horizon())
+            .dt(self.dt)
+            .mu(self.mu)
+            .friction_faces(self.friction_faces)
+    }
+
     /// Steps in the horizon.
     #[must_use]
     pub fn horizon(&self) -> usize {
@@ -83,6 +104,9 @@ impl MpcRecord {
     pub fn encode(&self, out: &mut Vec<u8>) {
         let mut put = |v: f64| out.extend_from_slice(&(v as f32).to_le_bytes());
         put(self.horizon() as f64);
+        put(self.dt);
+        put(self.mu);
+        put(self.friction_faces as f64);
         self.x0.iter().for_each(|&v| put(v));
         put(self.yaw);
         put(self.mass);
@@ -140,18 +164,24 @@ pub fn decode_file(bytes: &[u8]) -> Result<Vec<MpcRecord>> {
             return Err(bad(format!("record {}: horizon {horizon}", records.len())));
         }
         let horizon = horizon as usize;
-        let len = 37 + 26 * horizon;
+        let len = 40 + 26 * horizon;
         let Some(v) = values.get(at..at + len) else {
             return Err(bad(format!("record {} is truncated", records.len())));
         };
         let mut it = v[1..].iter().copied();
         let mut take = || it.next().unwrap_or(f64::NAN);
+        let dt = take();
+        let mu = take();
+        let friction_faces = take() as usize;
         let x0 = std::array::from_fn(|_| take());
         let yaw = take();
         let mass = take();
         let inertia_body = std::array::from_fn(|_| std::array::from_fn(|_| take()));
         let normal = std::array::from_fn(|_| std::array::from_fn(|_| take()));
         let mut record = MpcRecord {
+            dt,
+            mu,
+            friction_faces,
             x0,
             x_ref: Vec::with_capacity(horizon),
             contact: Vec::with_capacity(horizon),
@@ -187,6 +217,9 @@ mod tests {
         x0[5] = 0.5;
         x0[12] = -9.75;
         let record = MpcRecord {
+            dt: 0.03125,
+            mu: 0.5,
+            friction_faces: 8,
             x0,
             x_ref: vec![x0; 3],
             contact: vec![[true, false, false, true], [false; 4], [true; 4]],
@@ -197,7 +230,7 @@ mod tests {
             yaw: 0.25,
         };
         let bytes = encode_file(&[record.clone(), record.clone()]);
-        assert_eq!(bytes.len(), 8 + 2 * 4 * (37 + 26 * 3));
+        assert_eq!(bytes.len(), 8 + 2 * 4 * (40 + 26 * 3));
         let back = decode_file(&bytes).expect("decodes");
         assert_eq!(back.len(), 2);
         // Every value above is exact in f32.
