@@ -620,11 +620,7 @@ impl PyBatchController {
 
     /// Wall time of each of environment ``i``'s successful MPC solves since its reset, the
     /// first 10 000 (n,) [s] (measured inside the batch, so with its cache and core sharing).
-    fn solve_times<'py>(
-        &self,
-        py: Python<'py>,
-        i: usize,
-    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    fn solve_times<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let controller = self.controller(py, i, "BatchController.solve_times")?;
         Ok(controller.stats().solve_times_s.clone().into_pyarray(py))
     }

@@ -470,7 +470,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         "MPC_RECORD_MAGIC",
         pyo3::types::PyBytes::new(m.py(), quadgait::mpc::record::MAGIC),
     )?;
-    m.add("MPC_BACKENDS", quadgait::mpc::MpcBackend::ALL.map(|b| b.name()).to_vec())?;
+    m.add(
+        "MPC_BACKENDS",
+        quadgait::mpc::MpcBackend::ALL.map(|b| b.name()).to_vec(),
+    )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,15 +1,18 @@
-//! One convex-MPC cycle (checks, discretisation, QP assembly, in-place update and clarabel
-//! solve) on Spot-sized problems: a nominal trot and a push recovery, at N = 10 and N = 16.
+//! One convex-MPC cycle (checks, discretisation, QP assembly, in-place update and solve) on
+//! Spot-sized problems: a nominal trot and a push recovery, at N = 10 and N = 16, with each
+//! backend (clarabel, the reference, and the condensed interior point) on the same QPs in the
+//! same run.
 //!
 //! Run: `cargo bench -p quadgait --bench mpc -- --warm-up-time 1 --measurement-time 3`.
 //! Besides criterion's estimates, each case prints (to stderr) the per-cycle wall-time
-//! percentiles over 2000 cycles, the clarabel iterations and the active constraints, and a
-//! settings sweep compares the choices the MPC's defaults were picked from.
+//! percentiles over 2000 cycles, the iterations and the active constraints (and, for the
+//! condensed backend, its fallbacks to clarabel), and a settings sweep compares the choices the
+//! MPC's defaults were picked from.
 
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use quadgait::mpc::{ConvexMpc, MpcConfig, MpcProblem};
+use quadgait::mpc::{ConvexMpc, MpcBackend, MpcConfig, MpcProblem};
 
 const MASS: f64 = 32.5;
 const INERTIA: [[f64; 3]; 3] = [[0.46, 0.0, 0.0], [0.0, 2.57, 0.0], [0.0, 0.0, 2.68]];
@@ -111,13 +114,14 @@ fn profile(config: &MpcConfig, cases: &[Case], cycles: usize) -> Option<String> 
     let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
     Some(format!(
         "p50 {:.0} µs, p95 {:.0} µs, max {:.0} µs; iterations mean {:.1} max {max_iter}; \
-         active constraints mean {:.1}; solver builds {}",
+         active constraints mean {:.1}; solver builds {}; backend fallbacks {}",
         pct(0.5),
         pct(0.95),
         pct(1.0),
         iterations as f64 / cycles as f64,
         active as f64 / cycles as f64,
         mpc.solver_builds(),
+        mpc.backend_fallbacks(),
     ))
 }
 
@@ -125,24 +129,30 @@ fn bench_cycle(c: &mut Criterion) {
     let mut group = c.benchmark_group("mpc_cycle");
     for horizon in [10, 16] {
         for (name, push) in [("nominal_trot", false), ("push_recovery", true)] {
-            let Ok(config) = MpcConfig::builder().horizon(horizon).build() else {
-                continue;
-            };
             let cases = cases(horizon, push);
-            if let Some(summary) = profile(&config, &cases, 2000) {
-                eprintln!("N={horizon} {name}: {summary}");
-            }
-            let Ok(mut mpc) = ConvexMpc::new(config) else {
-                continue;
-            };
-            let mut i = 0;
-            group.bench_function(format!("N{horizon}/{name}"), |b| {
-                b.iter(|| {
-                    i += 1;
-                    let problem = cases[i % cases.len()].problem();
-                    mpc.solve(black_box(&problem)).map(|s| s.iterations).ok()
+            for backend in MpcBackend::ALL {
+                let Ok(config) = MpcConfig::builder()
+                    .horizon(horizon)
+                    .backend(backend)
+                    .build()
+                else {
+                    continue;
+                };
+                if let Some(summary) = profile(&config, &cases, 2000) {
+                    eprintln!("N={horizon} {name} {backend}: {summary}");
+                }
+                let Ok(mut mpc) = ConvexMpc::new(config) else {
+                    continue;
+                };
+                let mut i = 0;
+                group.bench_function(format!("N{horizon}/{name}/{backend}"), |b| {
+                    b.iter(|| {
+                        i += 1;
+                        let problem = cases[i % cases.len()].problem();
+                        mpc.solve(black_box(&problem)).map(|s| s.iterations).ok()
+                    });
                 });
-            });
+            }
         }
     }
     group.finish();
@@ -160,6 +170,25 @@ fn bench_settings(c: &mut Criterion) {
         ("tolerance_1e-4", base.clone().tolerance(1e-4)),
         ("force_scale_1N", base.clone().force_scale(1.0)),
         ("friction_faces_8", base.clone().friction_faces(8)),
+        ("condensed", base.clone().backend(MpcBackend::Condensed)),
+        (
+            "condensed_cold_start",
+            base.clone()
+                .backend(MpcBackend::Condensed)
+                .condensed_warm_start(false),
+        ),
+        (
+            "condensed_tolerance_1e-9",
+            base.clone()
+                .backend(MpcBackend::Condensed)
+                .condensed_tolerance(1e-9),
+        ),
+        (
+            "condensed_friction_faces_8",
+            base.clone()
+                .backend(MpcBackend::Condensed)
+                .friction_faces(8),
+        ),
     ];
     let mut group = c.benchmark_group("mpc_settings");
     for (name, builder) in variants {

@@ -560,7 +560,10 @@ impl Controller {
 
     /// The MPC problems recorded since the last call (empty when recording is off).
     pub fn take_mpc_records(&mut self) -> Vec<MpcRecord> {
-        self.mpc_records.as_mut().map(std::mem::take).unwrap_or_default()
+        self.mpc_records
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
     }
 
     /// What the last step computed.

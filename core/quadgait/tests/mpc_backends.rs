@@ -141,8 +141,8 @@ fn bound_violation(record: &MpcRecord, config: &MpcConfig, solution: &MpcSolutio
     let faces = config.friction_faces();
     let mut worst = 0.0f64;
     for (k, forces) in solution.forces.iter().enumerate() {
-        for leg in 0..4 {
-            let f = Vector3::from(forces[leg]);
+        for (leg, force) in forces.iter().enumerate() {
+            let f = Vector3::from(*force);
             if !record.contact[k][leg] {
                 worst = worst.max(f.amax());
                 continue;
@@ -202,11 +202,19 @@ fn replay<'a>(
         let (reference, fast) = match (reference, fast) {
             (Ok(r), Ok(f)) => (r, f),
             (r, f) => {
-                failures.push(format!("{name}: reference {:?}, fast {:?}", r.err(), f.err()));
+                failures.push(format!(
+                    "{name}: reference {:?}, fast {:?}",
+                    r.err(),
+                    f.err()
+                ));
                 continue;
             }
         };
         fallbacks += fast_mpc.backend_fallbacks();
+        ITERATIONS.with(|c| {
+            let (sum, max) = c.get();
+            c.set((sum + u64::from(fast.iterations), max.max(fast.iterations)));
+        });
         let (err, ok) = force_error(&reference, &fast);
         max_err = max_err.max(err);
         let violation = bound_violation(record, &fast_config, &fast);
@@ -238,7 +246,11 @@ fn condensed_matches_clarabel_on_synthetic_qps() {
 fn condensed_plan_reports_its_backend_and_matches_the_predicted_states() {
     let mut r = record(10, |k| trot(k + 3));
     r.x0[10] = 0.7;
-    let config = r.config().backend(MpcBackend::Condensed).build().expect("valid");
+    let config = r
+        .config()
+        .backend(MpcBackend::Condensed)
+        .build()
+        .expect("valid");
     assert_eq!(MpcConfig::default().backend(), MpcBackend::Clarabel);
     let mut fast = ConvexMpc::new(config).expect("valid");
     let fast_plan = fast.solve(&r.problem()).expect("solves").clone();
@@ -265,13 +277,21 @@ fn condensed_plan_reports_its_backend_and_matches_the_predicted_states() {
 #[test]
 fn nan_data_is_a_typed_error_without_a_plan() {
     let r = record(10, trot);
-    let config = r.config().backend(MpcBackend::Condensed).build().expect("valid");
+    let config = r
+        .config()
+        .backend(MpcBackend::Condensed)
+        .build()
+        .expect("valid");
     let mut mpc = ConvexMpc::new(config).expect("valid");
     let mut bad = r.clone();
     bad.x0[9] = f64::NAN;
     assert!(matches!(
         mpc.solve(&bad.problem()),
-        Err(Error::NonFinite { name: "x0", index: 9, .. })
+        Err(Error::NonFinite {
+            name: "x0",
+            index: 9,
+            ..
+        })
     ));
     let mut bad = r.clone();
     bad.r_foot[4][1][2] = f64::INFINITY;
@@ -290,7 +310,10 @@ fn nan_data_is_a_typed_error_without_a_plan() {
     bad.normal[0] = [0.0; 3];
     assert!(matches!(
         mpc.solve(&bad.problem()),
-        Err(Error::InvalidConfig { field: "normal", .. })
+        Err(Error::InvalidConfig {
+            field: "normal",
+            ..
+        })
     ));
     let mut bad = r.clone();
     bad.inertia_body[1][1] = -1.0;
@@ -365,17 +388,26 @@ fn backend_names_parse_and_bad_settings_are_refused() {
 /// The checked-in sample of recorded closed-loop QPs (`training/record_mpc_qps.py --sample`).
 const SAMPLE: &[u8] = include_bytes!("data/recorded_qps_sample.bin");
 
+thread_local! {
+    /// Sum and largest count of the condensed backend's iterations in this thread's replays.
+    static ITERATIONS: std::cell::Cell<(u64, u32)> = const { std::cell::Cell::new((0, 0)) };
+}
+
 fn check_recorded(records: &[MpcRecord], what: &str) {
+    ITERATIONS.with(|c| c.set((0, 0)));
     let (max_err, max_violation, fallbacks, failures, count) = replay(
         records
             .iter()
             .enumerate()
             .map(|(i, r)| (format!("{what} #{i}"), r, r.config())),
     );
+    let (sum, max) = ITERATIONS.with(std::cell::Cell::get);
     eprintln!(
         "{what}: {count} QPs, max force error {max_err:.3e} N, max bound violation \
-         {max_violation:.3e} N, fallbacks {fallbacks}, outside tolerance {}",
-        failures.len()
+         {max_violation:.3e} N, fallbacks {fallbacks}, outside tolerance {}; condensed \
+         iterations mean {:.2}, max {max} (cold starts)",
+        failures.len(),
+        sum as f64 / count.max(1) as f64
     );
     assert!(failures.is_empty(), "{failures:#?}");
 }

@@ -236,9 +236,9 @@ impl InteriorPoint {
                 if self.s.iter().any(|&s| s <= 0.0) {
                     return Err(not_solved("InvalidStart", 0));
                 }
-                // Centred: s∘z = 1 at every row.
+                // Centred, at a small μ: s∘z = START_MU at every row.
                 for (z, &s) in self.z.iter_mut().zip(&self.s) {
-                    *z = 1.0 / s;
+                    *z = START_MU / s;
                 }
             }
             None => {
@@ -395,6 +395,17 @@ impl InteriorPoint {
     }
 }
 
+/// The complementarity `s∘z` of the start. Small, because the start is close to the solution
+/// for most legs (each pushing along its normal, or last cycle's plan): on the 11 464 recorded
+/// closed-loop QPs, cold-started, 1e-3 took 4.4 iterations on average (at most 15), 1e-2 took
+/// 5.0 and 1 took 6.8, with the same answers and no failure.
+const START_MU: f64 = 1e-3;
+
+/// The warm start's pull towards the centre start (each leg along its normal).
+const WARM_START_PULL: f64 = 0.1;
+/// The least slack of a warm start's rows (scaled units); else the leg starts at the centre.
+const WARM_START_MARGIN: f64 = 1e-6;
+
 /// Fraction of the step to the boundary taken (Wright 1997, ch. 11: close to one near the
 /// solution keeps the superlinear convergence).
 const STEP_FRACTION: f64 = 0.999;
@@ -463,6 +474,8 @@ pub(super) struct CondensedMpc {
     a_entries: Vec<(usize, usize, f64)>,
     /// The free response `z_k^free`, `k = 0..=N`.
     free: Vec<Col>,
+    /// The last solved plan's stance forces per step and leg (scaled), for the warm start.
+    previous: Vec<[Option<[f64; 3]>; 4]>,
 }
 
 impl CondensedMpc {
@@ -530,8 +543,7 @@ impl CondensedMpc {
 
         // Free response and its error against the reference.
         let weights = config.q_weights();
-        let drift: SVector<f64, NX> =
-            zoh.a_d.fixed_view::<NX, 1>(0, IDX_GRAVITY) * derived.gravity;
+        let drift: SVector<f64, NX> = zoh.a_d.fixed_view::<NX, 1>(0, IDX_GRAVITY) * derived.gravity;
         let mut z = SVector::<f64, NX>::zeros();
         z.rows_mut(IDX_OMEGA, NX - IDX_OMEGA)
             .copy_from_slice(&problem.x0[IDX_OMEGA..NX]);
@@ -553,12 +565,13 @@ impl CondensedMpc {
                 let e = self.free[k + 1][j] - d[j];
                 lambda[j] = weights[j] * e + if k + 1 < horizon { next[j] } else { 0.0 };
             }
-            let f_bar = static_distribution(-derived.gravity * problem.mass, contact[k], &problem.normal);
+            let f_bar =
+                static_distribution(-derived.gravity * problem.mass, contact[k], &problem.normal);
             for b in self.step_start[k]..self.step_start[k + 1] {
                 let leg = self.blocks[b].1;
-                for c in 0..3 {
+                for (c, &f) in f_bar[leg].iter().enumerate() {
                     let v = 3 * b + c;
-                    self.qp.gradient[v] = dot(&self.b_cols[v], &lambda) - rho * f_bar[leg][c] / s;
+                    self.qp.gradient[v] = dot(&self.b_cols[v], &lambda) - rho * f / s;
                 }
             }
         }
@@ -633,8 +646,30 @@ impl CondensedMpc {
             self.qp.rows[base + faces] = nrm.into();
             self.qp.rhs[base + faces] = bound;
             let legs = (self.step_start[k + 1] - self.step_start[k]) as f64;
-            let share = (problem.mass * derived.gravity.abs() / legs / s).clamp(0.05 * bound, 0.5 * bound);
-            self.start.extend((nrm * share).iter());
+            let share =
+                (problem.mass * derived.gravity.abs() / legs / s).clamp(0.05 * bound, 0.5 * bound);
+            let centre = nrm * share;
+            // Warm start: the previous plan one step on (the MPC runs once per step), pulled a
+            // little towards the centre so that it lies strictly inside the new rows.
+            let previous = self
+                .previous
+                .get(k + 1)
+                .or(self.previous.last())
+                .and_then(|p| p[leg]);
+            let mut start = centre;
+            if let (true, Some(u)) = (config.condensed_warm_start(), previous) {
+                let candidate =
+                    Vector3::from(u) * (1.0 - WARM_START_PULL) + centre * WARM_START_PULL;
+                let rows = &self.qp.rows[base..base + rows_per_block];
+                let inside = rows
+                    .iter()
+                    .zip(&self.qp.rhs[base..base + rows_per_block])
+                    .all(|(row, &h)| h - Vector3::from(*row).dot(&candidate) > WARM_START_MARGIN);
+                if inside {
+                    start = candidate;
+                }
+            }
+            self.start.extend(start.iter());
         }
     }
 
@@ -649,6 +684,21 @@ impl CondensedMpc {
             tolerance: config.condensed_tolerance(),
         };
         self.ipm.solve(&self.qp, Some(&self.start), settings)
+    }
+
+    /// Keeps the solved plan as the next solve's warm start.
+    pub(super) fn keep_plan(&mut self) {
+        let horizon = self.step_start.len() - 1;
+        self.previous.clear();
+        self.previous.resize(horizon, [None; 4]);
+        for (b, &(k, leg)) in self.blocks.iter().enumerate() {
+            self.previous[k][leg] = Some(self.block_force(b));
+        }
+    }
+
+    /// Forgets the warm start (after a solve this backend did not answer).
+    pub(super) fn forget_plan(&mut self) {
+        self.previous.clear();
     }
 
     /// The force of block `b` in scaled units.
@@ -759,7 +809,13 @@ mod tests {
                 ..
             })
         ));
-        let mut bad_rhs = qp(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], 3, &[0.0; 3], &[[0.0, 0.0, 1.0]], &[f64::INFINITY]);
+        let mut bad_rhs = qp(
+            &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            3,
+            &[0.0; 3],
+            &[[0.0, 0.0, 1.0]],
+            &[f64::INFINITY],
+        );
         assert!(matches!(
             ipm.solve(&bad_rhs, None, settings()),
             Err(Error::NonFinite { name: "qp.rhs", .. })
@@ -768,7 +824,10 @@ mod tests {
         bad_rhs.gradient[1] = f64::NAN;
         assert!(matches!(
             ipm.solve(&bad_rhs, None, settings()),
-            Err(Error::NonFinite { name: "qp.gradient", .. })
+            Err(Error::NonFinite {
+                name: "qp.gradient",
+                ..
+            })
         ));
     }
 
@@ -783,4 +842,3 @@ mod tests {
         ));
     }
 }
-

@@ -194,6 +194,7 @@ pub struct MpcConfig {
     backend: MpcBackend,
     condensed_max_iter: u32,
     condensed_tolerance: f64,
+    condensed_warm_start: bool,
 }
 
 /// The QP solver of [`ConvexMpc`] (module docs, "Backends").
@@ -272,6 +273,7 @@ impl Default for MpcConfig {
             backend: MpcBackend::Clarabel,
             condensed_max_iter: 30,
             condensed_tolerance: 1e-7,
+            condensed_warm_start: true,
         }
     }
 }
@@ -374,6 +376,12 @@ impl MpcConfig {
     #[must_use]
     pub fn condensed_tolerance(&self) -> f64 {
         self.condensed_tolerance
+    }
+
+    /// Whether the condensed backend starts from the previous plan.
+    #[must_use]
+    pub fn condensed_warm_start(&self) -> bool {
+        self.condensed_warm_start
     }
 
     /// Checks every field against its allowed range.
@@ -582,6 +590,16 @@ impl MpcConfigBuilder {
     #[must_use]
     pub fn condensed_tolerance(mut self, tolerance: f64) -> Self {
         self.config.condensed_tolerance = tolerance;
+        self
+    }
+
+    /// Whether the condensed backend starts each solve from the previous plan shifted by one
+    /// step (where it lies strictly inside the new rows; else each leg pushing along its
+    /// normal); default true. A plan then depends on the solves before it, within the
+    /// tolerance.
+    #[must_use]
+    pub fn condensed_warm_start(mut self, warm_start: bool) -> Self {
+        self.config.condensed_warm_start = warm_start;
         self
     }
 
@@ -892,6 +910,7 @@ impl ConvexMpc {
                 Ok(()) => {}
                 Err(Error::MpcNotSolved { .. }) => {
                     self.backend_fallbacks += 1;
+                    self.condensed.forget_plan();
                     self.solve_clarabel(problem, &zoh, &derived)?;
                 }
                 Err(other) => return Err(other),
@@ -944,6 +963,7 @@ impl ConvexMpc {
         solution.status = MpcStatus::Solved;
         solution.iterations = info.iterations;
         solution.backend = MpcBackend::Condensed;
+        self.condensed.keep_plan();
         Ok(())
     }
 

@@ -110,7 +110,10 @@ impl MpcRecord {
         self.x0.iter().for_each(|&v| put(v));
         put(self.yaw);
         put(self.mass);
-        self.inertia_body.as_flattened().iter().for_each(|&v| put(v));
+        self.inertia_body
+            .as_flattened()
+            .iter()
+            .for_each(|&v| put(v));
         self.normal.as_flattened().iter().for_each(|&v| put(v));
         for k in 0..self.horizon() {
             self.x_ref[k].iter().for_each(|&v| put(v));
@@ -160,7 +163,7 @@ pub fn decode_file(bytes: &[u8]) -> Result<Vec<MpcRecord>> {
     let mut at = 0;
     while at < values.len() {
         let horizon = values[at];
-        if !(horizon >= 1.0 && horizon <= 200.0 && horizon.fract() == 0.0) {
+        if !((1.0..=200.0).contains(&horizon) && horizon.fract() == 0.0) {
             return Err(bad(format!("record {}: horizon {horizon}", records.len())));
         }
         let horizon = horizon as usize;
