@@ -269,9 +269,21 @@ fn condensed_plan_reports_its_backend_and_matches_the_predicted_states() {
         }
     }
     assert!((reference.cost - fast_plan.cost).abs() <= 1e-4 * reference.cost.abs().max(1.0));
-    // Solved again in place: the same plan.
+    // Solved again in place: warm-started from the first plan, the same plan to tolerance;
+    // cold-started, bit for bit.
     let again = fast.solve(&r.problem()).expect("solves").clone();
-    assert_eq!(again.forces, fast_plan.forces);
+    let (err, ok) = force_error(&fast_plan, &again);
+    assert!(ok && err < 0.1, "{err}");
+    let cold = r
+        .config()
+        .backend(MpcBackend::Condensed)
+        .condensed_warm_start(false)
+        .build()
+        .expect("valid");
+    let mut cold = ConvexMpc::new(cold).expect("valid");
+    let first = cold.solve(&r.problem()).expect("solves").clone();
+    let second = cold.solve(&r.problem()).expect("solves").clone();
+    assert_eq!(first.forces, second.forces);
 }
 
 #[test]
@@ -412,11 +424,23 @@ fn check_recorded(records: &[MpcRecord], what: &str) {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+/// Every `SAMPLE_STRIDE`-th record of the sample runs in the default (unoptimised) test run;
+/// the ignored tests replay the whole sample and the whole set.
+const SAMPLE_STRIDE: usize = 5;
+
 #[test]
 fn recorded_qps_sample_matches_clarabel() {
     let records = decode_file(SAMPLE).expect("the sample decodes");
-    assert!(records.len() >= 200, "{} records", records.len());
-    check_recorded(&records, "recorded sample");
+    assert!(records.len() >= 500, "{} records", records.len());
+    let some: Vec<MpcRecord> = records.into_iter().step_by(SAMPLE_STRIDE).collect();
+    check_recorded(&some, "recorded sample");
+}
+
+#[test]
+#[ignore = "slow in a debug build; run with --release -- --ignored"]
+fn recorded_qps_whole_sample_matches_clarabel() {
+    let records = decode_file(SAMPLE).expect("the sample decodes");
+    check_recorded(&records, "whole recorded sample");
 }
 
 /// The whole recorded set (≥ 10 000 QPs): `python training/record_mpc_qps.py --out FILE`, then
