@@ -191,10 +191,10 @@ class StallTimer:
     def reset(self) -> None: ...
 
 __all__ = [
-    "BatchController",
-    "Controller",
     "MPC_BACKENDS",
     "MPC_RECORD_MAGIC",
+    "BatchController",
+    "Controller",
     "SlopeSelector",
     "StallTimer",
     "__version__",

@@ -124,6 +124,34 @@ def test_invalid_configuration_names_the_field(flat_model: mujoco.MjModel) -> No
         controller.request_gait("hop")
 
 
+def test_condensed_backend_trots_like_clarabel(flat_model: mujoco.MjModel) -> None:
+    """The same 2 s trot under each MPC backend: no fallbacks of either kind, and torso paths
+    within a few millimetres (the plans agree to a fraction of a newton)."""
+    with pytest.raises(ConfigError, match="mpc_backend"):
+        make_controller(flat_model, mpc_backend="qpoases")
+    paths = {}
+    for backend in _core.MPC_BACKENDS:
+        controller = make_controller(flat_model, gait="trot", mpc_backend=backend)
+        assert controller.mpc_backend == backend
+        data = mujoco.MjData(flat_model)
+        place_robot(flat_model, data, None)
+        controller.record_mpc_problems(True)
+        path = []
+        for _ in range(1000):
+            data.ctrl[:] = controller.step(data.qpos, data.qvel, (0.5, 0.0, 0.0, 0.46))
+            mujoco.mj_step(flat_model, data)
+            path.append(data.qpos[:3].copy())
+        stats = controller.stats()
+        assert stats["mpc_fallbacks"] == 0 and stats["mpc_backend_fallbacks"] == 0
+        records = controller.take_mpc_records()
+        # One record per solve: 40 + 26 N f32 numbers, N = 10.
+        assert len(records) == stats["mpc_solves"] * 4 * (40 + 26 * 10)
+        assert controller.take_mpc_records() == b""
+        paths[backend] = np.array(path)
+    drift = np.abs(paths["condensed"] - paths["clarabel"]).max()
+    assert drift < 0.01, drift
+
+
 def test_gait_request_switches_while_moving(flat_model: mujoco.MjModel) -> None:
     data = mujoco.MjData(flat_model)
     place_robot(flat_model, data, None)

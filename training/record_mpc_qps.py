@@ -21,6 +21,7 @@ import argparse
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import mujoco
@@ -112,44 +113,23 @@ def runs(scale: float) -> list[tuple[str, Callable[[], bytes]]]:
     s = scale
     out: list[tuple[str, Callable[[], bytes]]] = []
     for vx, vy, yaw in [(0.3, 0.0, 0.0), (0.5, 0.3, 0.0), (0.8, 0.1, 0.3), (1.2, 0.0, -0.3)]:
-        out.append(
-            (
-                f"trot {vx} m/s",
-                lambda vx=vx, vy=vy, yaw=yaw: _flat("trot", vx, vy, yaw, 25 * s),
-            )
-        )
+        out.append((f"trot {vx} m/s", partial(_flat, "trot", vx, vy, yaw, 25 * s)))
     for vx in [0.5, 1.0]:
-        out.append((f"bound {vx} m/s", lambda vx=vx: _flat("bound", vx, 0.0, 0.0, 25 * s)))
+        out.append((f"bound {vx} m/s", partial(_flat, "bound", vx, 0.0, 0.0, 25 * s)))
     for vx in [0.3, 0.6]:
-        out.append((f"pace {vx} m/s", lambda vx=vx: _flat("pace", vx, 0.0, 0.1, 25 * s)))
-    for name, direction in [
-        ("+y", (0.0, 1.0)),
-        ("-y", (0.0, -1.0)),
-        ("+x", (1.0, 0.0)),
-        ("-x", (-1.0, 0.0)),
-    ]:
+        out.append((f"pace {vx} m/s", partial(_flat, "pace", vx, 0.0, 0.1, 25 * s)))
+    directions = {"+y": (0.0, 1.0), "-y": (0.0, -1.0), "+x": (1.0, 0.0), "-x": (-1.0, 0.0)}
+    for name, direction in directions.items():
         for force in [150.0, 300.0]:
-            out.append(
-                (
-                    f"push {name} {force:g} N",
-                    lambda d=direction, f=force: _push(d, f, 8 * s),
-                )
-            )
+            out.append((f"push {name} {force:g} N", partial(_push, direction, force, 8 * s)))
     for slope in [30.0, -30.0]:
         for seed in [0, 1]:
             out.append(
-                (
-                    f"incline {slope:g} deg seed {seed}",
-                    lambda sl=slope, sd=seed: _incline(sl, sd, 20 * s),
-                )
+                (f"incline {slope:g} deg seed {seed}", partial(_incline, slope, seed, 20 * s))
             )
     for height, roll, pitch in [(0.3, 0.0, 0.0), (0.5, 10.0, 0.0), (0.4, 0.0, -10.0)]:
-        out.append(
-            (
-                f"drop {height} m roll {roll:g} pitch {pitch:g}",
-                lambda h=height, r=roll, p=pitch: _drop(h, r, p, 4 * s),
-            )
-        )
+        name = f"drop {height} m roll {roll:g} pitch {pitch:g}"
+        out.append((name, partial(_drop, height, roll, pitch, 4 * s)))
     return out
 
 
