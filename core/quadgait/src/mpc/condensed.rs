@@ -56,7 +56,7 @@
 //! the factor so that an iteration allocates nothing (a hand-written row-oriented factorisation
 //! with 2 × 2 register blocking was measured 10–40 % slower at 60–120 variables).
 
-use nalgebra::{Cholesky, DMatrix, DVectorViewMut, Dyn, Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{Cholesky, Const, DMatrix, DVectorViewMut, Dyn, Matrix3, SMatrix, SVector, Vector3};
 
 use super::srb::{discrete_state_structure, ZeroOrderHold, IDX_GRAVITY, IDX_OMEGA};
 use super::{pose_offset, pyramid_faces, reference_offset, static_distribution, Derived};
@@ -88,12 +88,15 @@ pub(crate) struct BlockQp {
 }
 
 impl BlockQp {
-    /// Resizes for `n` variables and `rows_per_block` rows per block, zeroing `H` and `g`.
-    fn reset(&mut self, n: usize, rows_per_block: usize) {
+    /// Resizes for `n` variables and `rows_per_block` rows per block, zeroing `g` and, if
+    /// `dense`, `H` (else `H` is left empty).
+    fn reset(&mut self, n: usize, rows_per_block: usize, dense: bool) {
         self.n = n;
         self.rows_per_block = rows_per_block;
         self.hessian.clear();
-        self.hessian.resize(n * n, 0.0);
+        if dense {
+            self.hessian.resize(n * n, 0.0);
+        }
         self.gradient.clear();
         self.gradient.resize(n, 0.0);
         let m = n / 3 * rows_per_block;
@@ -156,7 +159,64 @@ pub(crate) struct IpmInfo {
     pub(crate) gap: f64,
 }
 
-/// Workspace of the dense interior-point method: sized on first use, reused afterwards.
+/// The Newton matrix `H + Gᵀ D G` of an interior-point iteration: how to multiply by `H`,
+/// factor the matrix for the iteration's 3 × 3 blocks of `Gᵀ D G`, and solve with the factor.
+pub(crate) trait NewtonSystem {
+    /// `out = H u`.
+    fn hessian_times(&mut self, qp: &BlockQp, u: &[f64], out: &mut [f64]);
+    /// Factors `H + blockdiag(blocks)`; false if it is not positive definite.
+    fn factor(&mut self, qp: &BlockQp, blocks: &[[[f64; 3]; 3]]) -> bool;
+    /// Overwrites `rhs` with the solution of the factored system.
+    fn solve(&mut self, rhs: &mut [f64]);
+}
+
+/// The Newton system with `H` stored densely in the QP (`BlockQp::hessian`), factored by a
+/// dense Cholesky (nalgebra's; its storage moved in and out of the factor so that an
+/// iteration allocates nothing).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct DenseNewton {
+    /// The Newton matrix's storage between iterations.
+    kkt: DMatrix<f64>,
+    /// The Newton matrix's Cholesky factor of the current iteration.
+    factor: Option<Cholesky<f64, Dyn>>,
+}
+
+impl NewtonSystem for DenseNewton {
+    fn hessian_times(&mut self, qp: &BlockQp, u: &[f64], out: &mut [f64]) {
+        sym_matvec(&qp.hessian, qp.n, u, out);
+    }
+
+    fn factor(&mut self, qp: &BlockQp, blocks: &[[[f64; 3]; 3]]) -> bool {
+        let n = qp.n;
+        let mut kkt = match self.factor.take() {
+            Some(factor) => factor.unpack_dirty(),
+            None => std::mem::replace(&mut self.kkt, DMatrix::zeros(0, 0)),
+        };
+        if kkt.nrows() != n {
+            kkt = DMatrix::zeros(n, n);
+        }
+        // H is symmetric, so its row-major storage is also its column-major one.
+        kkt.copy_from_slice(&qp.hessian);
+        for (b, block) in blocks.iter().enumerate() {
+            for (p, row) in block.iter().enumerate() {
+                for (q, v) in row.iter().enumerate() {
+                    kkt[(3 * b + p, 3 * b + q)] += v;
+                }
+            }
+        }
+        self.factor = Cholesky::new(kkt);
+        self.factor.is_some()
+    }
+
+    fn solve(&mut self, rhs: &mut [f64]) {
+        if let Some(factor) = &self.factor {
+            let n = rhs.len();
+            factor.solve_mut(&mut DVectorViewMut::from_slice(rhs, n));
+        }
+    }
+}
+
+/// Workspace of the interior-point method: sized on first use, reused afterwards.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct InteriorPoint {
     /// The primal solution of the last successful solve.
@@ -165,10 +225,8 @@ pub(crate) struct InteriorPoint {
     pub(crate) s: Vec<f64>,
     /// Its duals.
     pub(crate) z: Vec<f64>,
-    /// The Newton matrix's storage between iterations (moved into `factor` and back).
-    kkt: DMatrix<f64>,
-    /// The Newton matrix's Cholesky factor of the current iteration.
-    factor: Option<Cholesky<f64, Dyn>>,
+    /// `Gᵀ diag(z/s) G`'s 3 × 3 diagonal blocks of the current iteration.
+    blocks: Vec<[[f64; 3]; 3]>,
     du: Vec<f64>,
     ds: Vec<f64>,
     dz: Vec<f64>,
@@ -203,6 +261,7 @@ impl InteriorPoint {
         qp: &BlockQp,
         start: Option<&[f64]>,
         settings: IpmSettings,
+        newton: &mut impl NewtonSystem,
     ) -> Result<IpmInfo> {
         check_finite("qp.hessian", &qp.hessian)?;
         check_finite("qp.gradient", &qp.gradient)?;
@@ -253,7 +312,7 @@ impl InteriorPoint {
         let mf = m.max(1) as f64;
         for iteration in 0..=settings.max_iter {
             // Residuals: r_d = H u + g + Gᵀ z, r_p = G u + s − h.
-            sym_matvec(&qp.hessian, n, &self.u, &mut self.rd);
+            newton.hessian_times(qp, &self.u, &mut self.rd);
             for (r, &g) in self.rd.iter_mut().zip(&qp.gradient) {
                 *r += g;
             }
@@ -286,16 +345,8 @@ impl InteriorPoint {
             }
 
             // Newton matrix H + Gᵀ diag(z/s) G: H plus one 3 × 3 block per constraint block.
-            let mut kkt = match self.factor.take() {
-                Some(factor) => factor.unpack_dirty(),
-                None => std::mem::replace(&mut self.kkt, DMatrix::zeros(0, 0)),
-            };
-            if kkt.nrows() != n {
-                kkt = DMatrix::zeros(n, n);
-            }
-            // H is symmetric, so its row-major storage is also its column-major one.
-            kkt.copy_from_slice(&qp.hessian);
             let r = qp.rows_per_block;
+            self.blocks.clear();
             for b in 0..n / 3 {
                 let mut block = [[0.0; 3]; 3];
                 for i in b * r..(b + 1) * r {
@@ -307,22 +358,17 @@ impl InteriorPoint {
                         }
                     }
                 }
-                for (p, row) in block.iter().enumerate() {
-                    for (q, v) in row.iter().enumerate() {
-                        kkt[(3 * b + p, 3 * b + q)] += v;
-                    }
-                }
+                self.blocks.push(block);
             }
-            match Cholesky::new(kkt) {
-                Some(factor) => self.factor = Some(factor),
-                None => return Err(not_solved("NumericalError", iteration)),
+            if !newton.factor(qp, &self.blocks) {
+                return Err(not_solved("NumericalError", iteration));
             }
 
             // Predictor (affine scaling): r_c = s∘z.
             for ((rc, &s), &z) in self.rc.iter_mut().zip(&self.s).zip(&self.z) {
                 *rc = s * z;
             }
-            self.direction(qp);
+            self.direction(qp, newton);
             let alpha_aff = self.max_step();
             let mu = gap / mf;
             let mut mu_aff = 0.0;
@@ -337,7 +383,7 @@ impl InteriorPoint {
             for i in 0..m {
                 self.rc[i] = self.s[i] * self.z[i] + self.ds[i] * self.dz[i] - sigma * mu;
             }
-            self.direction(qp);
+            self.direction(qp, newton);
             let alpha = (STEP_FRACTION * self.max_step()).min(1.0);
             for (u, &d) in self.u.iter_mut().zip(&self.du) {
                 *u += alpha * d;
@@ -359,8 +405,7 @@ impl InteriorPoint {
     }
 
     /// The Newton direction for the current `r_d`, `r_p` and `r_c` with the factorised matrix.
-    fn direction(&mut self, qp: &BlockQp) {
-        let n = qp.n;
+    fn direction(&mut self, qp: &BlockQp, newton: &mut impl NewtonSystem) {
         // rhs = −r_d + Gᵀ ((r_c − z∘r_p) / s)
         for i in 0..self.work.len() {
             self.work[i] = (self.rc[i] - self.z[i] * self.rp[i]) / self.s[i];
@@ -370,9 +415,7 @@ impl InteriorPoint {
         }
         qp.add_gt_times(&self.work, &mut self.rhs);
         self.du.copy_from_slice(&self.rhs);
-        if let Some(factor) = &self.factor {
-            factor.solve_mut(&mut DVectorViewMut::from_slice(&mut self.du, n));
-        }
+        newton.solve(&mut self.du);
         // Δs = −r_p − G Δu, Δz = −(r_c + z∘Δs) / s.
         qp.g_times(&self.du, &mut self.ds);
         for i in 0..self.ds.len() {
@@ -451,6 +494,280 @@ fn a_transpose_times(entries: &[(usize, usize, f64)], v: &Col) -> Col {
     out
 }
 
+/// `Ā`, by its nonzero entries `(i, j, value)`.
+type Sparse12 = [(usize, usize, f64)];
+
+/// `Ā x`.
+fn a_times(a: &Sparse12, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+    let mut out = SVector::<f64, NX>::zeros();
+    for &(i, j, v) in a {
+        out[i] += v * x[j];
+    }
+    out
+}
+
+/// `Āᵀ x`.
+fn a_transpose_vec(a: &Sparse12, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+    let mut out = SVector::<f64, NX>::zeros();
+    for &(i, j, v) in a {
+        out[j] += v * x[i];
+    }
+    out
+}
+
+/// `P Ā` (column operations on the column-major `P`).
+fn p_times_a(a: &Sparse12, p: &SMatrix<f64, NX, NX>) -> SMatrix<f64, NX, NX> {
+    let mut out = SMatrix::<f64, NX, NX>::zeros();
+    for &(i, j, v) in a {
+        out.column_mut(j).axpy(v, &p.column(i), 1.0);
+    }
+    out
+}
+
+/// `Āᵀ P Ā` for a symmetric `P`: `(P Ā)ᵀ Ā`, symmetric itself.
+fn a_transpose_p_a(a: &Sparse12, p: &SMatrix<f64, NX, NX>) -> SMatrix<f64, NX, NX> {
+    p_times_a(a, &p_times_a(a, p).transpose())
+}
+
+/// One step of the Riccati recursion with `NU` force variables (3 per stance leg).
+#[derive(Debug, Clone)]
+struct Stage<const NU: usize> {
+    /// `B̂_k`.
+    b: SMatrix<f64, NX, NU>,
+    /// Cholesky factor of `Q_uu = Φ_k + B̂ᵀ P_{k+1} B̂`.
+    factor: Option<Cholesky<f64, Const<NU>>>,
+    /// The feedback gain `K = Q_uu⁻¹ Q_uz`, `Q_uz = B̂ᵀ P_{k+1} Ā`.
+    gain: SMatrix<f64, NU, NX>,
+    /// `Q_uu⁻¹ q_u` of the current solve.
+    w: SVector<f64, NU>,
+}
+
+impl<const NU: usize> Stage<NU> {
+    fn new(cols: &[Col]) -> Self {
+        Self {
+            b: SMatrix::from_fn(|i, j| cols[j][i]),
+            factor: None,
+            gain: SMatrix::zeros(),
+            w: SVector::zeros(),
+        }
+    }
+
+    /// Factors this step given `P_{k+1}`, `ρ` and the step's `Gᵀ D G` blocks; returns the
+    /// Riccati term `Q_uzᵀ Q_uu⁻¹ Q_uz` (None if `Q_uu` is not positive definite).
+    fn factor(
+        &mut self,
+        a: &Sparse12,
+        p_next: &SMatrix<f64, NX, NX>,
+        rho: f64,
+        blocks: &[[[f64; 3]; 3]],
+    ) -> Option<SMatrix<f64, NX, NX>> {
+        let m = p_next * self.b;
+        let mut q_uu = self.b.transpose() * m;
+        for (l, block) in blocks.iter().enumerate() {
+            for (p, row) in block.iter().enumerate() {
+                for (q, v) in row.iter().enumerate() {
+                    q_uu[(3 * l + p, 3 * l + q)] += v;
+                }
+            }
+        }
+        for d in 0..NU {
+            q_uu[(d, d)] += rho;
+        }
+        // Q_uz = (P Ā)ᵀ B̂ = B̂ᵀ P Ā (P symmetric).
+        // With Q_uu = L Lᵀ: Y = L⁻¹ Q_uz, the Riccati term Yᵀ Y (symmetric by construction)
+        // and the gain K = L⁻ᵀ Y, by triangular solves rather than an explicit inverse (that
+        // lost accuracy on the recorded QPs late in a solve, where z/s spans many decades).
+        let mut y = (p_times_a(a, p_next).transpose() * self.b).transpose();
+        let factor = Cholesky::new(q_uu)?;
+        let l = factor.l_dirty();
+        if !l.solve_lower_triangular_mut(&mut y) {
+            return None;
+        }
+        self.gain = y;
+        if !l.tr_solve_lower_triangular_mut(&mut self.gain) {
+            return None;
+        }
+        self.factor = Some(factor);
+        Some(y.transpose() * y)
+    }
+
+    /// Backward pass of a solve: with `p = p_{k+1}` and the step's right-hand side `r_k`,
+    /// keeps `w = Q_uu⁻¹ q_u` (`q_u = B̂ᵀ p − r_k`) and returns `Q_uzᵀ w = Kᵀ q_u`.
+    fn backward(&mut self, p: &SVector<f64, NX>, r: &[f64]) -> SVector<f64, NX> {
+        let mut q_u = self.b.transpose() * p;
+        for (q, &rk) in q_u.iter_mut().zip(r) {
+            *q -= rk;
+        }
+        let correction = self.gain.transpose() * q_u;
+        if let Some(factor) = &self.factor {
+            factor.solve_mut(&mut q_u);
+        }
+        self.w = q_u;
+        correction
+    }
+
+    /// Forward pass: the step's `u = −(K z + w)` into `out`; returns `B̂ u`.
+    fn forward(&self, z: &SVector<f64, NX>, out: &mut [f64]) -> SVector<f64, NX> {
+        let u = -(self.gain * z + self.w);
+        out.copy_from_slice(u.as_slice());
+        self.b * u
+    }
+
+    /// `B̂ u` for this step's slice `u`.
+    fn b_times(&self, u: &[f64]) -> SVector<f64, NX> {
+        self.b * SVector::<f64, NU>::from_column_slice(u)
+    }
+
+    /// `B̂ᵀ μ`.
+    fn bt_times(&self, mu: &SVector<f64, NX>, out: &mut [f64]) {
+        out.copy_from_slice((self.b.transpose() * mu).as_slice());
+    }
+}
+
+/// A step's stage, by its number of stance legs.
+#[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)] // reason: kept in a Vec reused across solves; boxing would allocate every solve
+enum AnyStage {
+    Empty,
+    One(Stage<3>),
+    Two(Stage<6>),
+    Three(Stage<9>),
+    Four(Stage<12>),
+}
+
+/// Runs `$body` with `$stage` bound to the concrete stage, `$empty` for a step without forces.
+macro_rules! with_stage {
+    ($value:expr, $stage:ident => $body:expr, $empty:expr) => {
+        match $value {
+            AnyStage::Empty => $empty,
+            AnyStage::One($stage) => $body,
+            AnyStage::Two($stage) => $body,
+            AnyStage::Three($stage) => $body,
+            AnyStage::Four($stage) => $body,
+        }
+    };
+}
+
+/// The Newton system of the condensed MPC QP solved by a Riccati recursion over the horizon
+/// instead of a dense factorisation of `H + Gᵀ D G`: that system is the optimality condition of
+/// an LQ problem (the MPC's dynamics, state weight `W`, input weight `ρ I + Gᵀ D G` per step),
+/// so the backward recursion `P_k = W + ĀᵀP_{k+1}Ā − Q_uzᵀ Q_uu⁻¹ Q_uz` factors it in
+/// `O(N)` small dense operations rather than `O(N³)` (Rao, Wright & Rawlings 1998,
+/// "Application of interior-point methods to model predictive control", JOTA 99; the scheme
+/// of HPIPM, Frison & Diehl 2020). `H` itself is never formed: `H u` is a rollout of the
+/// dynamics and its adjoint.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct RiccatiNewton {
+    a: Vec<(usize, usize, f64)>,
+    weights: SVector<f64, NX>,
+    rho: f64,
+    stages: Vec<AnyStage>,
+    /// First variable of each step (`N + 1` entries).
+    offsets: Vec<usize>,
+    /// Scratch: predicted states of `H u`.
+    states: Vec<SVector<f64, NX>>,
+}
+
+impl RiccatiNewton {
+    /// Sets the dynamics: `Ā` entries, `B̂` columns per variable, variables per step
+    /// (`offsets`, `N + 1` entries, multiples of 3), state weights and `ρ`.
+    fn set(
+        &mut self,
+        a: &[(usize, usize, f64)],
+        cols: &[Col],
+        offsets: &[usize],
+        weights: [f64; NX],
+        rho: f64,
+    ) {
+        self.a.clear();
+        self.a.extend_from_slice(a);
+        self.weights = SVector::from(weights);
+        self.rho = rho;
+        self.offsets.clear();
+        self.offsets.extend_from_slice(offsets);
+        self.stages.clear();
+        for k in 0..offsets.len() - 1 {
+            let c = &cols[offsets[k]..offsets[k + 1]];
+            self.stages.push(match c.len() {
+                0 => AnyStage::Empty,
+                3 => AnyStage::One(Stage::new(c)),
+                6 => AnyStage::Two(Stage::new(c)),
+                9 => AnyStage::Three(Stage::new(c)),
+                _ => AnyStage::Four(Stage::new(c)),
+            });
+        }
+    }
+}
+
+impl NewtonSystem for RiccatiNewton {
+    fn hessian_times(&mut self, _qp: &BlockQp, u: &[f64], out: &mut [f64]) {
+        let horizon = self.stages.len();
+        let states = &mut self.states;
+        states.clear();
+        let mut z = SVector::<f64, NX>::zeros();
+        for (k, stage) in self.stages.iter().enumerate() {
+            let uk = &u[self.offsets[k]..self.offsets[k + 1]];
+            let bu = with_stage!(stage, st => st.b_times(uk), SVector::zeros());
+            z = a_times(&self.a, &z) + bu;
+            states.push(z);
+        }
+        let mut mu = SVector::<f64, NX>::zeros();
+        for k in (0..horizon).rev() {
+            mu = self.weights.component_mul(&states[k])
+                + if k + 1 < horizon {
+                    a_transpose_vec(&self.a, &mu)
+                } else {
+                    SVector::zeros()
+                };
+            let range = self.offsets[k]..self.offsets[k + 1];
+            with_stage!(&self.stages[k], st => st.bt_times(&mu, &mut out[range.clone()]), ());
+            for (o, &v) in out[range.clone()].iter_mut().zip(&u[range]) {
+                *o += self.rho * v;
+            }
+        }
+    }
+
+    fn factor(&mut self, _qp: &BlockQp, blocks: &[[[f64; 3]; 3]]) -> bool {
+        let w = SMatrix::<f64, NX, NX>::from_diagonal(&self.weights);
+        let mut p = w;
+        for k in (0..self.stages.len()).rev() {
+            let step_blocks = &blocks[self.offsets[k] / 3..self.offsets[k + 1] / 3];
+            let (a, rho) = (&self.a, self.rho);
+            let term = with_stage!(
+                &mut self.stages[k],
+                st => match st.factor(a, &p, rho, step_blocks) {
+                    Some(t) => t,
+                    None => return false,
+                },
+                SMatrix::zeros()
+            );
+            if k > 0 {
+                p = w + a_transpose_p_a(a, &p) - term;
+            }
+        }
+        true
+    }
+
+    fn solve(&mut self, rhs: &mut [f64]) {
+        // Backward: p_k = Āᵀ p_{k+1} − Q_uzᵀ Q_uu⁻¹ q_u, q_u = B̂ᵀ p_{k+1} − r_k (p_N = 0);
+        // forward: u_k = −Q_uu⁻¹ (Q_uz z_k + q_u), z_{k+1} = Ā z_k + B̂ u_k (z_0 = 0).
+        let stages = &mut self.stages;
+        let mut p = SVector::<f64, NX>::zeros();
+        for k in (0..stages.len()).rev() {
+            let r = &rhs[self.offsets[k]..self.offsets[k + 1]];
+            let correction =
+                with_stage!(&mut stages[k], st => st.backward(&p, r), SVector::zeros());
+            p = a_transpose_vec(&self.a, &p) - correction;
+        }
+        let mut z = SVector::<f64, NX>::zeros();
+        for (k, stage) in stages.iter().enumerate() {
+            let out = &mut rhs[self.offsets[k]..self.offsets[k + 1]];
+            let bu = with_stage!(stage, st => st.forward(&z, out), SVector::zeros());
+            z = a_times(&self.a, &z) + bu;
+        }
+    }
+}
+
 /// The condensed form of one MPC cycle's QP and its solver workspace.
 #[derive(Debug, Clone, Default)]
 pub(super) struct CondensedMpc {
@@ -458,6 +775,12 @@ pub(super) struct CondensedMpc {
     pub(super) qp: BlockQp,
     /// The interior point's workspace and last solution.
     pub(super) ipm: InteriorPoint,
+    /// Whether `qp.hessian` holds `H` (solved densely) or the Riccati recursion solves.
+    dense: bool,
+    /// The dense Newton system (with the Δu cost).
+    dense_newton: DenseNewton,
+    /// The Riccati Newton system (without it).
+    riccati: RiccatiNewton,
     /// `(step, leg)` of each 3-variable block, steps in order, legs in order within a step.
     pub(super) blocks: Vec<(usize, usize)>,
     /// First block of each step (`N + 1` entries).
@@ -502,7 +825,7 @@ impl CondensedMpc {
         }
         self.step_start.push(self.blocks.len());
         let n = 3 * self.blocks.len();
-        self.qp.reset(n, rows_per_block);
+        self.qp.reset(n, rows_per_block, config.du_weight() > 0.0);
 
         // Ā and its nonzero entries (the structure of A_d, found once; the values follow the
         // yaw).
@@ -576,52 +899,61 @@ impl CondensedMpc {
             }
         }
 
-        // H: P_{N−1} = W, P_j = W + Āᵀ P_{j+1} Ā; H_ij = B̂_iᵀ (Āᵀ)^{j−i} P_j B̂_j.
-        let w = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(weights));
-        let mut p = w;
-        for j in (0..horizon).rev() {
-            if j + 1 < horizon {
-                p = w + a_bar.transpose() * p * a_bar;
-            }
-            let cols_j = 3 * self.step_start[j]..3 * self.step_start[j + 1];
-            self.m_cols.clear();
-            for v in cols_j.clone() {
-                let col = p * SVector::from(self.b_cols[v]);
-                self.m_cols.push(col.into());
-            }
-            for i in (0..=j).rev() {
-                for a in 3 * self.step_start[i]..3 * self.step_start[i + 1] {
-                    let b_a = &self.b_cols[a];
-                    for (c, m) in cols_j.clone().zip(&self.m_cols) {
-                        let value = dot(b_a, m);
-                        self.qp.hessian[a * n + c] = value;
-                        self.qp.hessian[c * n + a] = value;
+        // Without the Δu cost the Newton systems are solved by a Riccati recursion, which needs
+        // only the dynamics; with it, H couples the steps' forces directly and is formed densely.
+        self.dense = config.du_weight() > 0.0;
+        if !self.dense {
+            let offsets: Vec<usize> = self.step_start.iter().map(|&b| 3 * b).collect();
+            self.riccati
+                .set(&self.a_entries, &self.b_cols, &offsets, weights, rho);
+        } else {
+            // H: P_{N−1} = W, P_j = W + Āᵀ P_{j+1} Ā; H_ij = B̂_iᵀ (Āᵀ)^{j−i} P_j B̂_j.
+            let w = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(weights));
+            let mut p = w;
+            for j in (0..horizon).rev() {
+                if j + 1 < horizon {
+                    p = w + a_bar.transpose() * p * a_bar;
+                }
+                let cols_j = 3 * self.step_start[j]..3 * self.step_start[j + 1];
+                self.m_cols.clear();
+                for v in cols_j.clone() {
+                    let col = p * SVector::from(self.b_cols[v]);
+                    self.m_cols.push(col.into());
+                }
+                for i in (0..=j).rev() {
+                    for a in 3 * self.step_start[i]..3 * self.step_start[i + 1] {
+                        let b_a = &self.b_cols[a];
+                        for (c, m) in cols_j.clone().zip(&self.m_cols) {
+                            let value = dot(b_a, m);
+                            self.qp.hessian[a * n + c] = value;
+                            self.qp.hessian[c * n + a] = value;
+                        }
+                    }
+                    if i > 0 {
+                        for m in &mut self.m_cols {
+                            *m = a_transpose_times(&self.a_entries, m);
+                        }
                     }
                 }
-                if i > 0 {
-                    for m in &mut self.m_cols {
-                        *m = a_transpose_times(&self.a_entries, m);
-                    }
-                }
             }
-        }
-        for v in 0..n {
-            self.qp.hessian[v * n + v] += rho;
-        }
-        let rate = config.du_weight() * s * s;
-        if rate > 0.0 {
-            for k in 0..horizon.saturating_sub(1) {
-                for a_block in self.step_start[k]..self.step_start[k + 1] {
-                    let leg = self.blocks[a_block].1;
-                    let next = (self.step_start[k + 1]..self.step_start[k + 2])
-                        .find(|&b| self.blocks[b].1 == leg);
-                    let Some(b_block) = next else { continue };
-                    for c in 0..3 {
-                        let (a, b) = (3 * a_block + c, 3 * b_block + c);
-                        self.qp.hessian[a * n + a] += rate;
-                        self.qp.hessian[b * n + b] += rate;
-                        self.qp.hessian[a * n + b] -= rate;
-                        self.qp.hessian[b * n + a] -= rate;
+            for v in 0..n {
+                self.qp.hessian[v * n + v] += rho;
+            }
+            let rate = config.du_weight() * s * s;
+            if rate > 0.0 {
+                for k in 0..horizon.saturating_sub(1) {
+                    for a_block in self.step_start[k]..self.step_start[k + 1] {
+                        let leg = self.blocks[a_block].1;
+                        let next = (self.step_start[k + 1]..self.step_start[k + 2])
+                            .find(|&b| self.blocks[b].1 == leg);
+                        let Some(b_block) = next else { continue };
+                        for c in 0..3 {
+                            let (a, b) = (3 * a_block + c, 3 * b_block + c);
+                            self.qp.hessian[a * n + a] += rate;
+                            self.qp.hessian[b * n + b] += rate;
+                            self.qp.hessian[a * n + b] -= rate;
+                            self.qp.hessian[b * n + a] -= rate;
+                        }
                     }
                 }
             }
@@ -683,7 +1015,17 @@ impl CondensedMpc {
             max_iter: config.condensed_max_iter(),
             tolerance: config.condensed_tolerance(),
         };
-        self.ipm.solve(&self.qp, Some(&self.start), settings)
+        if self.dense {
+            self.ipm.solve(
+                &self.qp,
+                Some(&self.start),
+                settings,
+                &mut self.dense_newton,
+            )
+        } else {
+            self.ipm
+                .solve(&self.qp, Some(&self.start), settings, &mut self.riccati)
+        }
     }
 
     /// Keeps the solved plan as the next solve's warm start.
@@ -763,7 +1105,9 @@ mod tests {
         let problem = qp(&h, 3, &g, &rows, &[1.0; 6]);
         for start in [None, Some(&[0.0, 0.0, 0.0][..])] {
             let mut ipm = InteriorPoint::default();
-            let info = ipm.solve(&problem, start, settings()).expect("solves");
+            let info = ipm
+                .solve(&problem, start, settings(), &mut DenseNewton::default())
+                .expect("solves");
             assert!(info.iterations < 20);
             for (got, want) in ipm.u.iter().zip([1.0, -1.0, 0.5]) {
                 assert!((got - want).abs() < 1e-8, "{got} vs {want}");
@@ -778,7 +1122,7 @@ mod tests {
         let rows = [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]];
         let problem = qp(&h, 3, &[0.0; 3], &rows, &[-1.0, -1.0]);
         let mut ipm = InteriorPoint::default();
-        match ipm.solve(&problem, None, settings()) {
+        match ipm.solve(&problem, None, settings(), &mut DenseNewton::default()) {
             Err(Error::MpcNotSolved { status, .. }) => {
                 assert!(
                     status == "PrimalInfeasible" || status == "MaxIterations",
@@ -788,7 +1132,12 @@ mod tests {
             other => panic!("expected MpcNotSolved, got {other:?}"),
         }
         // A start outside the rows is refused before iterating.
-        match ipm.solve(&problem, Some(&[0.0; 3]), settings()) {
+        match ipm.solve(
+            &problem,
+            Some(&[0.0; 3]),
+            settings(),
+            &mut DenseNewton::default(),
+        ) {
             Err(Error::MpcNotSolved { status, iterations }) => {
                 assert_eq!((status.as_str(), iterations), ("InvalidStart", 0));
             }
@@ -802,7 +1151,7 @@ mod tests {
         let problem = qp(&h, 3, &[0.0; 3], &[[0.0, 0.0, 1.0]], &[1.0]);
         let mut ipm = InteriorPoint::default();
         assert!(matches!(
-            ipm.solve(&problem, None, settings()),
+            ipm.solve(&problem, None, settings(), &mut DenseNewton::default()),
             Err(Error::NonFinite {
                 name: "qp.hessian",
                 index: 4,
@@ -817,13 +1166,13 @@ mod tests {
             &[f64::INFINITY],
         );
         assert!(matches!(
-            ipm.solve(&bad_rhs, None, settings()),
+            ipm.solve(&bad_rhs, None, settings(), &mut DenseNewton::default()),
             Err(Error::NonFinite { name: "qp.rhs", .. })
         ));
         bad_rhs.rhs[0] = 1.0;
         bad_rhs.gradient[1] = f64::NAN;
         assert!(matches!(
-            ipm.solve(&bad_rhs, None, settings()),
+            ipm.solve(&bad_rhs, None, settings(), &mut DenseNewton::default()),
             Err(Error::NonFinite {
                 name: "qp.gradient",
                 ..
@@ -837,7 +1186,7 @@ mod tests {
         let problem = qp(&h, 3, &[0.0; 3], &[[0.0, 0.0, 1.0]], &[1.0]);
         let mut ipm = InteriorPoint::default();
         assert!(matches!(
-            ipm.solve(&problem, None, settings()),
+            ipm.solve(&problem, None, settings(), &mut DenseNewton::default()),
             Err(Error::MpcNotSolved { .. })
         ));
     }
