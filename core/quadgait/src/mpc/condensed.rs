@@ -52,9 +52,20 @@
 //! (the tests') starts infeasible from `s = z = 1` and is declared infeasible on a Farkas
 //! certificate `z ≥ 0, Gᵀz ≈ 0, hᵀz < 0`.
 //!
-//! The Newton matrix is factored with nalgebra's `Cholesky`, its storage moved in and out of
-//! the factor so that an iteration allocates nothing (a hand-written row-oriented factorisation
-//! with 2 × 2 register blocking was measured 10–40 % slower at 60–120 variables).
+//! # Newton systems
+//!
+//! `H + Gᵀ D G` is the Hessian of an LQ problem over the horizon (the MPC's dynamics, state
+//! weight `W`, force weight `ρ I + Gᵀ D G` per step), so without the Δu cost [`RiccatiNewton`]
+//! factors it by the backward Riccati recursion and solves it by a backward and a forward pass,
+//! `O(N)` operations on 12 × 12 and `3c × 3c` blocks (`c` stance legs), never forming `H`.
+//! With the Δu cost (which couples consecutive steps' forces) `H` is formed densely from the two
+//! recursions above and [`DenseNewton`] factors `H + Gᵀ D G` with nalgebra's Cholesky. Measured
+//! on the N = 16 push benchmark, the Riccati recursion took about a third of the dense
+//! factorisation's time (the 96 × 96 Cholesky dominated the dense cycle), and a little less at
+//! N = 10; an explicit `Q_uu⁻¹` instead of triangular solves was no faster and lost accuracy late
+//! in a solve (six fallbacks on the recorded QPs), and a hand-written dense Cholesky with
+//! 2 × 2 register blocking was slower than nalgebra's. Gondzio's centrality correctors
+//! (Gondzio 1996) saved no iteration on the benchmarks and were not kept.
 
 use nalgebra::{Cholesky, Const, DMatrix, DVectorViewMut, Dyn, Matrix3, SMatrix, SVector, Vector3};
 

@@ -119,6 +119,24 @@
 //! solver tolerance (about 1e-3 of the weight at the default 1e-5), and exactly with
 //! equilibration off, which costs one iteration.
 //!
+//! # Backends
+//!
+//! [`MpcBackend`] picks the QP solver ([`MpcConfigBuilder::backend`]); both solve the same QP
+//! (same cost, same friction and force rows) and return the same plan to their tolerances.
+//!
+//! - [`MpcBackend::Clarabel`] (default, the reference): the sparse QP above, clarabel.
+//! - [`MpcBackend::Condensed`] (module `condensed`): the states eliminated, a Mehrotra
+//!   predictor-corrector interior point on the stance forces alone, whose Newton systems are
+//!   solved by a Riccati recursion over the horizon (dense Cholesky when the Δu cost couples
+//!   the steps). It starts strictly inside the friction pyramids (each leg along its normal,
+//!   or last cycle's plan shifted by one step), so every iterate and every plan it returns
+//!   satisfies the friction and force rows exactly. A solve that does not converge (iteration
+//!   limit, loss of positive definiteness) is answered by clarabel and counted
+//!   ([`ConvexMpc::backend_fallbacks`], [`MpcSolution::backend`]); bad data is an error before
+//!   either runs. On 11 464 QPs recorded in closed loop (trot, bound, pace, pushes, ±30°
+//!   incline, drops; `training/record_mpc_qps.py`) its forces are within 0.21 N of clarabel's
+//!   at tolerance 1e-8, with no fallback; the benchmark numbers are in the README.
+//!
 //! # Example
 //!
 //! ```
@@ -577,16 +595,21 @@ impl MpcConfigBuilder {
     }
 
     /// Iteration limit of the condensed backend's interior point, in `[1, 1000]`; default 30
-    /// (the benchmarks need 8–14). A solve that reaches it falls back to clarabel.
+    /// (the recorded closed-loop QPs need 4.4 on average, at most 15, cold-started). A solve
+    /// that reaches it falls back to clarabel.
     #[must_use]
     pub fn condensed_max_iter(mut self, max_iter: u32) -> Self {
         self.config.condensed_max_iter = max_iter;
         self
     }
 
-    /// Tolerance of the condensed backend, in `[1e-14, 1e-3]`; default 1e-9: the duality gap
+    /// Tolerance of the condensed backend, in `[1e-14, 1e-3]`; default 1e-7: the duality gap
     /// `sᵀz` (absolute) and the dual residual (relative to `1 + ‖g‖∞`) in the scaled QP. Its
-    /// plans are primal feasible at every iterate, so this sets only how close to optimal.
+    /// plans are primal feasible at every iterate, so this sets only how close to optimal: on
+    /// the recorded closed-loop QPs 1e-7 stays within 0.21 N of clarabel at 1e-8 (the force
+    /// regularisation is so light that a 0.4 N change moves the cost by about 1e-7, so the two
+    /// solvers' tolerances, not this one alone, set the agreement); 1e-10 reaches the limits of
+    /// double precision on a few of them and falls back.
     #[must_use]
     pub fn condensed_tolerance(mut self, tolerance: f64) -> Self {
         self.config.condensed_tolerance = tolerance;
