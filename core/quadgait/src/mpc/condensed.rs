@@ -535,11 +535,6 @@ fn p_times_a(a: &Sparse12, p: &SMatrix<f64, NX, NX>) -> SMatrix<f64, NX, NX> {
     out
 }
 
-/// `Āᵀ P Ā` for a symmetric `P`: `(P Ā)ᵀ Ā`, symmetric itself.
-fn a_transpose_p_a(a: &Sparse12, p: &SMatrix<f64, NX, NX>) -> SMatrix<f64, NX, NX> {
-    p_times_a(a, &p_times_a(a, p).transpose())
-}
-
 /// One step of the Riccati recursion with `NU` force variables (3 per stance leg).
 #[derive(Debug, Clone)]
 struct Stage<const NU: usize> {
@@ -563,12 +558,12 @@ impl<const NU: usize> Stage<NU> {
         }
     }
 
-    /// Factors this step given `P_{k+1}`, `ρ` and the step's `Gᵀ D G` blocks; returns the
-    /// Riccati term `Q_uzᵀ Q_uu⁻¹ Q_uz` (None if `Q_uu` is not positive definite).
+    /// Factors this step given `P_{k+1}`, `Āᵀ P_{k+1}`, `ρ` and the step's `Gᵀ D G` blocks;
+    /// returns the Riccati term `Q_uzᵀ Q_uu⁻¹ Q_uz` (None if `Q_uu` is not positive definite).
     fn factor(
         &mut self,
-        a: &Sparse12,
         p_next: &SMatrix<f64, NX, NX>,
+        at_p: &SMatrix<f64, NX, NX>,
         rho: f64,
         blocks: &[[[f64; 3]; 3]],
     ) -> Option<SMatrix<f64, NX, NX>> {
@@ -584,11 +579,11 @@ impl<const NU: usize> Stage<NU> {
         for d in 0..NU {
             q_uu[(d, d)] += rho;
         }
-        // Q_uz = (P Ā)ᵀ B̂ = B̂ᵀ P Ā (P symmetric).
+        // Q_uz = B̂ᵀ P Ā = (Āᵀ P B̂)ᵀ (P symmetric).
         // With Q_uu = L Lᵀ: Y = L⁻¹ Q_uz, the Riccati term Yᵀ Y (symmetric by construction)
         // and the gain K = L⁻ᵀ Y, by triangular solves rather than an explicit inverse (that
         // lost accuracy on the recorded QPs late in a solve, where z/s spans many decades).
-        let mut y = (p_times_a(a, p_next).transpose() * self.b).transpose();
+        let mut y = (at_p * self.b).transpose();
         let factor = Cholesky::new(q_uu)?;
         let l = factor.l_dirty();
         if !l.solve_lower_triangular_mut(&mut y) {
@@ -744,16 +739,18 @@ impl NewtonSystem for RiccatiNewton {
         for k in (0..self.stages.len()).rev() {
             let step_blocks = &blocks[self.offsets[k] / 3..self.offsets[k + 1] / 3];
             let (a, rho) = (&self.a, self.rho);
+            // Āᵀ P = (P Ā)ᵀ, shared by Q_uz and Āᵀ P Ā.
+            let at_p = p_times_a(a, &p).transpose();
             let term = with_stage!(
                 &mut self.stages[k],
-                st => match st.factor(a, &p, rho, step_blocks) {
+                st => match st.factor(&p, &at_p, rho, step_blocks) {
                     Some(t) => t,
                     None => return false,
                 },
                 SMatrix::zeros()
             );
             if k > 0 {
-                p = w + a_transpose_p_a(a, &p) - term;
+                p = w + p_times_a(a, &at_p) - term;
             }
         }
         true
