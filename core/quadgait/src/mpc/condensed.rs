@@ -558,12 +558,12 @@ impl<const NU: usize> Stage<NU> {
         }
     }
 
-    /// Factors this step given `P_{k+1}`, `Āᵀ P_{k+1}`, `ρ` and the step's `Gᵀ D G` blocks;
+    /// Factors this step given `Ā` (entries), `P_{k+1}`, `ρ` and the step's `Gᵀ D G` blocks;
     /// returns the Riccati term `Q_uzᵀ Q_uu⁻¹ Q_uz` (None if `Q_uu` is not positive definite).
     fn factor(
         &mut self,
+        a: &Sparse12,
         p_next: &SMatrix<f64, NX, NX>,
-        at_p: &SMatrix<f64, NX, NX>,
         rho: f64,
         blocks: &[[[f64; 3]; 3]],
     ) -> Option<SMatrix<f64, NX, NX>> {
@@ -579,11 +579,16 @@ impl<const NU: usize> Stage<NU> {
         for d in 0..NU {
             q_uu[(d, d)] += rho;
         }
-        // Q_uz = B̂ᵀ P Ā = (Āᵀ P B̂)ᵀ (P symmetric).
+        // Q_uz = B̂ᵀ P Ā = (Āᵀ M)ᵀ, M = P B̂ (P symmetric), with the sparse Ā.
         // With Q_uu = L Lᵀ: Y = L⁻¹ Q_uz, the Riccati term Yᵀ Y (symmetric by construction)
         // and the gain K = L⁻ᵀ Y, by triangular solves rather than an explicit inverse (that
         // lost accuracy on the recorded QPs late in a solve, where z/s spans many decades).
-        let mut y = (at_p * self.b).transpose();
+        let mut y = SMatrix::<f64, NU, NX>::zeros();
+        for &(i, j, v) in a {
+            for c in 0..NU {
+                y[(c, j)] += v * m[(i, c)];
+            }
+        }
         let factor = Cholesky::new(q_uu)?;
         let l = factor.l_dirty();
         if !l.solve_lower_triangular_mut(&mut y) {
@@ -739,18 +744,17 @@ impl NewtonSystem for RiccatiNewton {
         for k in (0..self.stages.len()).rev() {
             let step_blocks = &blocks[self.offsets[k] / 3..self.offsets[k + 1] / 3];
             let (a, rho) = (&self.a, self.rho);
-            // Āᵀ P = (P Ā)ᵀ, shared by Q_uz and Āᵀ P Ā.
-            let at_p = p_times_a(a, &p).transpose();
             let term = with_stage!(
                 &mut self.stages[k],
-                st => match st.factor(&p, &at_p, rho, step_blocks) {
+                st => match st.factor(a, &p, rho, step_blocks) {
                     Some(t) => t,
                     None => return false,
                 },
                 SMatrix::zeros()
             );
             if k > 0 {
-                p = w + p_times_a(a, &at_p) - term;
+                // Āᵀ P Ā = ((P Ā)ᵀ) Ā, P symmetric.
+                p = w + p_times_a(a, &p_times_a(a, &p).transpose()) - term;
             }
         }
         true
