@@ -608,8 +608,9 @@ impl MpcConfigBuilder {
     /// plans are primal feasible at every iterate, so this sets only how close to optimal: on
     /// the recorded closed-loop QPs 1e-7 stays within 0.21 N of clarabel at 1e-8 (the force
     /// regularisation is so light that a 0.4 N change moves the cost by about 1e-7, so the two
-    /// solvers' tolerances, not this one alone, set the agreement); 1e-10 reaches the limits of
-    /// double precision on a few of them and falls back.
+    /// solvers' tolerances, not this one alone, set the agreement); 1e-6 saves 0.4 iterations
+    /// on average there but puts 6 of the 11 464 plans 0.5–0.58 N from clarabel's; 1e-10
+    /// reaches the limits of double precision on a few of them and falls back.
     #[must_use]
     pub fn condensed_tolerance(mut self, tolerance: f64) -> Self {
         self.config.condensed_tolerance = tolerance;
