@@ -119,6 +119,24 @@
 //! solver tolerance (about 1e-3 of the weight at the default 1e-5), and exactly with
 //! equilibration off, which costs one iteration.
 //!
+//! # Backends
+//!
+//! [`MpcBackend`] picks the QP solver ([`MpcConfigBuilder::backend`]); both solve the same QP
+//! (same cost, same friction and force rows) and return the same plan to their tolerances.
+//!
+//! - [`MpcBackend::Clarabel`] (default, the reference): the sparse QP above, clarabel.
+//! - [`MpcBackend::Condensed`] (module `condensed`): the states eliminated, a Mehrotra
+//!   predictor-corrector interior point on the stance forces alone, whose Newton systems are
+//!   solved by a Riccati recursion over the horizon (dense Cholesky when the Δu cost couples
+//!   the steps). It starts strictly inside the friction pyramids (each leg along its normal,
+//!   or last cycle's plan shifted by one step), so every iterate and every plan it returns
+//!   satisfies the friction and force rows exactly. A solve that does not converge (iteration
+//!   limit, loss of positive definiteness) is answered by clarabel and counted
+//!   ([`ConvexMpc::backend_fallbacks`], [`MpcSolution::backend`]); bad data is an error before
+//!   either runs. On 11 464 QPs recorded in closed loop (trot, bound, pace, pushes, ±30°
+//!   incline, drops; `training/record_mpc_qps.py`) its forces are within 0.21 N of clarabel's
+//!   at tolerance 1e-8, with no fallback; the benchmark numbers are in the README.
+//!
 //! # Example
 //!
 //! ```
@@ -149,16 +167,20 @@
 //! # Ok::<(), quadgait::Error>(())
 //! ```
 
+mod condensed;
 mod qp;
+pub mod record;
 pub mod srb;
 
 use std::fmt;
+use std::str::FromStr;
 use std::time::Instant;
 
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use crate::error::{check_finite, Error, Result};
+use condensed::CondensedMpc;
 use qp::{SparseQp, MAX_ROWS_PER_SLOT, NX};
 use srb::{
     input_matrix, state_matrix, world_inertia, ZeroOrderHold, IDX_GRAVITY, IDX_OMEGA, IDX_THETA,
@@ -187,6 +209,63 @@ pub struct MpcConfig {
     force_scale: f64,
     equilibrate: bool,
     friction_faces: usize,
+    backend: MpcBackend,
+    condensed_max_iter: u32,
+    condensed_tolerance: f64,
+    condensed_warm_start: bool,
+}
+
+/// The QP solver of [`ConvexMpc`] (module docs, "Backends").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum MpcBackend {
+    /// clarabel on the sparse QP: the reference, and the fallback of the others.
+    #[default]
+    Clarabel,
+    /// A dense Mehrotra interior point on the condensed QP (forces only), falling back to
+    /// clarabel when it does not converge.
+    Condensed,
+}
+
+impl MpcBackend {
+    /// Every backend, the reference first.
+    pub const ALL: [MpcBackend; 2] = [MpcBackend::Clarabel, MpcBackend::Condensed];
+
+    /// The name [`MpcBackend::from_str`] parses: `"clarabel"` or `"condensed"`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            MpcBackend::Clarabel => "clarabel",
+            MpcBackend::Condensed => "condensed",
+        }
+    }
+}
+
+impl fmt::Display for MpcBackend {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for MpcBackend {
+    type Err = Error;
+
+    /// Parses a backend name (case-insensitive).
+    ///
+    /// ```
+    /// use quadgait::mpc::MpcBackend;
+    /// assert_eq!("condensed".parse::<MpcBackend>()?, MpcBackend::Condensed);
+    /// assert!("osqp".parse::<MpcBackend>().is_err());
+    /// # Ok::<(), quadgait::Error>(())
+    /// ```
+    fn from_str(name: &str) -> Result<Self> {
+        MpcBackend::ALL
+            .into_iter()
+            .find(|b| b.name().eq_ignore_ascii_case(name.trim()))
+            .ok_or_else(|| Error::InvalidConfig {
+                field: "mpc_backend",
+                reason: format!("must be \"clarabel\" or \"condensed\", got {name:?}"),
+            })
+    }
 }
 
 impl Default for MpcConfig {
@@ -209,6 +288,10 @@ impl Default for MpcConfig {
             force_scale: 400.0,
             equilibrate: true,
             friction_faces: 4,
+            backend: MpcBackend::Clarabel,
+            condensed_max_iter: 30,
+            condensed_tolerance: 1e-7,
+            condensed_warm_start: true,
         }
     }
 }
@@ -295,6 +378,30 @@ impl MpcConfig {
         self.equilibrate
     }
 
+    /// The QP solver.
+    #[must_use]
+    pub fn backend(&self) -> MpcBackend {
+        self.backend
+    }
+
+    /// Iteration limit of the condensed backend's interior point.
+    #[must_use]
+    pub fn condensed_max_iter(&self) -> u32 {
+        self.condensed_max_iter
+    }
+
+    /// Duality-gap and residual tolerance of the condensed backend (scaled QP).
+    #[must_use]
+    pub fn condensed_tolerance(&self) -> f64 {
+        self.condensed_tolerance
+    }
+
+    /// Whether the condensed backend starts from the previous plan.
+    #[must_use]
+    pub fn condensed_warm_start(&self) -> bool {
+        self.condensed_warm_start
+    }
+
     /// Checks every field against its allowed range.
     fn validate(&self) -> Result<()> {
         if !matches!(self.friction_faces, 4 | 8) {
@@ -327,6 +434,19 @@ impl MpcConfig {
         }
         in_range("tolerance", self.tolerance, Some(1e-12), 1e-2, "")?;
         in_range("force_scale", self.force_scale, Some(1e-3), 1e5, "N")?;
+        if !(1..=1000).contains(&self.condensed_max_iter) {
+            return invalid(
+                "condensed_max_iter",
+                format!("must be in [1, 1000], got {}", self.condensed_max_iter),
+            );
+        }
+        in_range(
+            "condensed_tolerance",
+            self.condensed_tolerance,
+            Some(1e-14),
+            1e-3,
+            "",
+        )?;
         Ok(())
     }
 }
@@ -467,6 +587,46 @@ impl MpcConfigBuilder {
         self
     }
 
+    /// The QP solver (module docs, "Backends"); default [`MpcBackend::Clarabel`].
+    #[must_use]
+    pub fn backend(mut self, backend: MpcBackend) -> Self {
+        self.config.backend = backend;
+        self
+    }
+
+    /// Iteration limit of the condensed backend's interior point, in `[1, 1000]`; default 30
+    /// (the recorded closed-loop QPs need 4.4 on average, at most 15, cold-started). A solve
+    /// that reaches it falls back to clarabel.
+    #[must_use]
+    pub fn condensed_max_iter(mut self, max_iter: u32) -> Self {
+        self.config.condensed_max_iter = max_iter;
+        self
+    }
+
+    /// Tolerance of the condensed backend, in `[1e-14, 1e-3]`; default 1e-7: the duality gap
+    /// `sᵀz` (absolute) and the dual residual (relative to `1 + ‖g‖∞`) in the scaled QP. Its
+    /// plans are primal feasible at every iterate, so this sets only how close to optimal: on
+    /// the recorded closed-loop QPs 1e-7 stays within 0.21 N of clarabel at 1e-8 (the force
+    /// regularisation is so light that a 0.4 N change moves the cost by about 1e-7, so the two
+    /// solvers' tolerances, not this one alone, set the agreement); 1e-6 saves 0.4 iterations
+    /// on average there but puts 6 of the 11 464 plans 0.5–0.58 N from clarabel's; 1e-10
+    /// reaches the limits of double precision on a few of them and falls back.
+    #[must_use]
+    pub fn condensed_tolerance(mut self, tolerance: f64) -> Self {
+        self.config.condensed_tolerance = tolerance;
+        self
+    }
+
+    /// Whether the condensed backend starts each solve from the previous plan shifted by one
+    /// step (where it lies strictly inside the new rows; else each leg pushing along its
+    /// normal); default true. A plan then depends on the solves before it, within the
+    /// tolerance.
+    #[must_use]
+    pub fn condensed_warm_start(mut self, warm_start: bool) -> Self {
+        self.config.condensed_warm_start = warm_start;
+        self
+    }
+
     /// Validates and returns the configuration.
     ///
     /// # Errors
@@ -541,6 +701,8 @@ pub struct MpcSolution {
     /// Number of stance-leg inequality rows (pyramid faces and normal-force bounds) that are
     /// active at the solution (dual larger than slack).
     pub active_constraints: u32,
+    /// The backend whose plan this is: [`MpcBackend::Clarabel`] after a fallback.
+    pub backend: MpcBackend,
 }
 
 impl MpcSolution {
@@ -553,6 +715,7 @@ impl MpcSolution {
             solve_time_s: 0.0,
             cost: 0.0,
             active_constraints: 0,
+            backend: MpcBackend::Clarabel,
         }
     }
 }
@@ -664,6 +827,12 @@ pub struct ConvexMpc {
     updates: u64,
     solves: u64,
     solution: MpcSolution,
+    /// The condensed backend's QP and workspace.
+    condensed: CondensedMpc,
+    /// Solves the configured backend did not converge on, served by clarabel instead.
+    backend_fallbacks: u64,
+    /// Scratch for the condensed backend's predicted states.
+    states: Vec<[f64; NX]>,
 }
 
 impl fmt::Debug for ConvexMpc {
@@ -693,6 +862,9 @@ impl ConvexMpc {
             updates: 0,
             solves: 0,
             solution: MpcSolution::empty(),
+            condensed: CondensedMpc::default(),
+            backend_fallbacks: 0,
+            states: Vec::new(),
         })
     }
 
@@ -756,13 +928,84 @@ impl ConvexMpc {
         let zoh = self.zoh_yaw_zero.rotated(problem.yaw);
 
         self.solves += 1;
+        match self.config.backend {
+            MpcBackend::Clarabel => self.solve_clarabel(problem, &zoh, &derived)?,
+            MpcBackend::Condensed => match self.solve_condensed(problem, &zoh, &derived) {
+                Ok(()) => {}
+                Err(Error::MpcNotSolved { .. }) => {
+                    self.backend_fallbacks += 1;
+                    self.condensed.forget_plan();
+                    self.solve_clarabel(problem, &zoh, &derived)?;
+                }
+                Err(other) => return Err(other),
+            },
+        }
+        self.solution.solve_time_s = start.elapsed().as_secs_f64();
+        Ok(&self.solution)
+    }
+
+    /// How many solves the configured backend did not converge on and clarabel served instead
+    /// (always 0 with [`MpcBackend::Clarabel`]).
+    #[must_use]
+    pub fn backend_fallbacks(&self) -> u64 {
+        self.backend_fallbacks
+    }
+
+    /// The condensed backend's cycle (module `condensed`): condense, solve, read the plan out.
+    fn solve_condensed(
+        &mut self,
+        problem: &MpcProblem<'_>,
+        zoh: &ZeroOrderHold,
+        derived: &Derived,
+    ) -> Result<()> {
+        self.condensed.fill(&self.config, zoh, problem, derived);
+        let info = self.condensed.solve(&self.config)?;
+        let config = &self.config;
+        let s = config.force_scale;
+        let solution = &mut self.solution;
+        solution.forces.clear();
+        solution.forces.resize(config.horizon, [[0.0; 3]; 4]);
+        for (b, &(k, leg)) in self.condensed.blocks.iter().enumerate() {
+            solution.forces[k][leg] = self.condensed.block_force(b).map(|u| s * u);
+        }
+        let ipm = &self.condensed.ipm;
+        solution.active_constraints =
+            ipm.z.iter().zip(&ipm.s).filter(|(z, s)| z > s).count() as u32;
+        self.condensed
+            .rollout(zoh, derived.gravity, &mut self.states);
+        let offset = pose_offset(&problem.x0);
+        solution.states.clear();
+        for z in &self.states {
+            let mut state = [0.0; NUM_STATES];
+            for j in 0..NX {
+                state[j] = z[j] + offset[j];
+            }
+            state[IDX_GRAVITY] = derived.gravity;
+            solution.states.push(state);
+        }
+        solution.cost = plan_cost(config, problem, derived, &self.states, &solution.forces);
+        solution.status = MpcStatus::Solved;
+        solution.iterations = info.iterations;
+        solution.backend = MpcBackend::Condensed;
+        self.condensed.keep_plan();
+        Ok(())
+    }
+
+    /// The clarabel cycle: one solve without the force-bound rows, and one with them if that
+    /// plan exceeds the bound (module docs, "Force limit"); writes `self.solution` but its time.
+    fn solve_clarabel(
+        &mut self,
+        problem: &MpcProblem<'_>,
+        zoh: &ZeroOrderHold,
+        derived: &Derived,
+    ) -> Result<()> {
         // First without the normal-force bound rows (module docs, "Force limit"); again with
         // them only if the plan exceeds the bound.
-        let mut index = self.layout_for(problem, &zoh, &derived, false)?;
-        let (mut status, mut iterations) = self.run_solver(index, problem, &zoh, &derived)?;
-        if self.exceeds_force_limit(index, problem, &derived) {
-            index = self.layout_for(problem, &zoh, &derived, true)?;
-            let (bounded, more) = self.run_solver(index, problem, &zoh, &derived)?;
+        let mut index = self.layout_for(problem, zoh, derived, false)?;
+        let (mut status, mut iterations) = self.run_solver(index, problem, zoh, derived)?;
+        if self.exceeds_force_limit(index, problem, derived) {
+            index = self.layout_for(problem, zoh, derived, true)?;
+            let (bounded, more) = self.run_solver(index, problem, zoh, derived)?;
             status = bounded;
             iterations += more;
         }
@@ -773,15 +1016,15 @@ impl ConvexMpc {
             &entry.qp,
             &self.config,
             problem,
-            &derived,
+            derived,
             &result.x,
             &result.z,
             &result.s,
         );
         self.solution.status = status;
         self.solution.iterations = iterations;
-        self.solution.solve_time_s = start.elapsed().as_secs_f64();
-        Ok(&self.solution)
+        self.solution.backend = MpcBackend::Clarabel;
+        Ok(())
     }
 
     /// Writes `problem` into solver `index`'s QP, updates clarabel in place and solves; returns
@@ -1282,6 +1525,40 @@ fn slot_legs(stance: [bool; 4], slots: usize) -> [Option<usize>; 4] {
         }
     }
     legs
+}
+
+/// The MPC cost (module docs) of the plan `forces` [N] with predicted states `z` (offsets from
+/// `problem.x0`'s pose, steps 1..=N).
+fn plan_cost(
+    config: &MpcConfig,
+    problem: &MpcProblem<'_>,
+    derived: &Derived,
+    z: &[[f64; NX]],
+    forces: &[[[f64; 3]; 4]],
+) -> f64 {
+    let offset = pose_offset(&problem.x0);
+    let mut cost = 0.0;
+    for k in 0..config.horizon {
+        let d = reference_offset(&problem.x_ref[k], &offset);
+        for j in 0..NX {
+            let e = z[k][j] - d[j];
+            cost += config.q_weights[j] * e * e;
+        }
+        let stance = problem.contact[k];
+        let f_bar = static_distribution(-derived.gravity * problem.mass, stance, &problem.normal);
+        for (f, fb) in forces[k].as_flattened().iter().zip(f_bar.as_flattened()) {
+            cost += config.r_weight * (f - fb) * (f - fb);
+        }
+        if k > 0 {
+            for leg in 0..4 {
+                if stance[leg] && problem.contact[k - 1][leg] {
+                    let d = Vector3::from(forces[k][leg]) - Vector3::from(forces[k - 1][leg]);
+                    cost += config.du_weight * d.norm_squared();
+                }
+            }
+        }
+    }
+    cost
 }
 
 /// Reads the plan out of clarabel's primal `x`, duals `z` and slacks `slack`.
