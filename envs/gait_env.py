@@ -108,6 +108,9 @@ class GaitEnvConfig:
     """Radius of the controller's terrain-aware foothold search [m] (0: off)."""
     swing_feedforward: bool = True
     reach_for_ground: bool = True
+    mpc_backend: str = "clarabel"
+    """The MPC's QP solver: ``clarabel`` (the reference) or ``condensed`` (the fast interior
+    point, with clarabel as its fallback; ``core/quadgait/src/mpc/condensed.rs``)."""
     start_gait: str = "trot"
     mpc_hz: float = 30.0
     """MPC rate [Hz]."""
@@ -137,6 +140,10 @@ class GaitEnvConfig:
             from envs.families import family
 
             family(self.family)  # a ConfigError for an unknown family
+        if self.mpc_backend not in ("clarabel", "condensed"):
+            raise ConfigError(
+                f"mpc_backend must be 'clarabel' or 'condensed', got {self.mpc_backend!r}"
+            )
         if self.friction_faces not in (4, 8):
             raise ConfigError(f"friction_faces must be 4 or 8, got {self.friction_faces}")
         if not (0.0 <= self.foothold_search <= 0.3):
@@ -177,6 +184,7 @@ class GaitEnvConfig:
             "foothold_search": self.foothold_search,
             "swing_feedforward": self.swing_feedforward,
             "reach_for_ground": self.reach_for_ground,
+            "mpc_backend": self.mpc_backend,
         }
 
     @property

@@ -122,13 +122,14 @@ def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
 
 def measure_env(setting: Setting) -> dict[str, Any]:
     """The full environment's decisions/s with a fixed action (trot)."""
-    from envs.gait_env import GaitEnvConfig, GaitVecEnv, make_config
+    from envs.gait_env import GaitVecEnv, make_config
 
     num_envs, seconds = setting.num_envs, setting.seconds
-    backend: dict[str, Any] = {}
-    if "mpc_backend" in {f.name for f in dataclasses.fields(GaitEnvConfig)}:
-        backend["mpc_backend"] = setting.mpc_backend
-    config = make_config(level=setting.level, **dataclasses.asdict(setting.profile), **backend)
+    config = make_config(
+        level=setting.level,
+        **dataclasses.asdict(setting.profile),
+        mpc_backend=setting.mpc_backend,
+    )
     env = GaitVecEnv(num_envs, config, nthread=setting.nthread)
     env.reset()
     actions = np.zeros(num_envs, dtype=np.int64)
