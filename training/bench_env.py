@@ -144,9 +144,7 @@ def measure_env(setting: Setting) -> dict[str, Any]:
     return {
         "decisions_per_s": decisions / wall,
         "env_sim_s_per_wall_s": decisions * env.config.decision_s / wall,
-        # The environment's controller settings come from GaitEnvConfig, which may not have
-        # the backend field: then it runs the default backend whatever --mpc-backend says.
-        "mpc_backend": backend.get("mpc_backend", "clarabel (GaitEnvConfig default)"),
+        "mpc_backend": config.mpc_backend,
     }
 
 
