@@ -113,7 +113,8 @@ def run_episode(
                     t, float(sim.com()[0, 0]), slope if np.isfinite(slope) else 0.0, obs[0].tolist()
                 )
                 action = np.array([gait_index[gait]])
-            obs, _, dones, infos = env.step(action)
+            step_obs, _, dones, infos = env.step(action)
+            obs = np.asarray(step_obs, dtype=np.float32)
             if dones[0]:
                 info = infos[0]
                 result.success = bool(info["reached_goal"])
@@ -128,7 +129,7 @@ def run_episode(
         import imageio.v2 as imageio
 
         video.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimwrite(video, frames, fps=FPS, macro_block_size=8)
+        imageio.mimwrite(video, np.stack(frames), fps=FPS, macro_block_size=8)
     return result
 
 

@@ -17,8 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from envs.scenarios.common import write_text_atomic
 from training.arms import TUNED_PATH, resolve, with_overrides
-from training.evaluate import evaluate, summarize, write_text_atomic
+from training.evaluate import evaluate, summarize
 
 STALL_WINDOWS_S: tuple[float, ...] = (0.5, 1.0)
 STALL_SPEEDS_MPS: tuple[float, ...] = (0.2, 0.4, 0.6)
