@@ -126,10 +126,9 @@ def run_episode(
         if renderer is not None:
             renderer.__exit__(None, None, None)
     if video is not None and frames:
-        import imageio.v2 as imageio
+        from envs.render import write_mp4
 
-        video.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimwrite(video, np.stack(frames), fps=FPS, macro_block_size=8)
+        write_mp4(video, frames, FPS)
     return result
 
 
