@@ -138,6 +138,22 @@ def plot_learning_curves(training: Path, out: Path) -> Path | None:
     return save_figure(fig, out / "learning_curves.png")
 
 
+def paired_delta(
+    results: Path, name: str, reference: str, fam: str
+) -> tuple[float, list[float] | None] | None:
+    """Mean and interval of the per-course return difference ``name − reference`` on ``fam``
+    (the evaluator's pairing: the same index, the same course); None without both."""
+    from training.evaluate import bootstrap_ci
+
+    mine = {e["index"]: e for e in _episodes(results, name) if e["family"] == fam}
+    ref = {e["index"]: e for e in _episodes(results, reference) if e["family"] == fam}
+    common = sorted(set(mine) & set(ref))
+    if not common:
+        return None
+    diffs = [mine[k]["return"] - ref[k]["return"] for k in common]
+    return float(np.mean(diffs)), bootstrap_ci(diffs)
+
+
 def _results_table(summaries: dict[str, dict[str, Any]], fam: str) -> list[str]:
     lines = [
         "| selector | success % | time to goal [s] | CoT | return | switches | falls % |",
@@ -343,6 +359,17 @@ def write_report(out: Path) -> Path:
                 f"{fixed[best_name]:.2f}): return {o:.2f}, **{100 * m:+.0f} %** (target "
                 f"≥ {100 * MARGIN_TARGET:.0f} % on at least two families).",
             ]
+            lines += [
+                "",
+                f"Paired return difference to `{best_name}` on the same courses "
+                "(mean over episodes, 95 % bootstrap interval):",
+                "",
+            ]
+            for name in summaries:
+                delta = paired_delta(results, name, best_name, f)
+                if delta is not None and name != best_name:
+                    lo, hi = delta[1] or (delta[0], delta[0])
+                    lines.append(f"- {name}: {delta[0]:+.2f} [{lo:+.2f}, {hi:+.2f}]")
             beats = [
                 r
                 for r in ("stall_timer", "slope_rule")
