@@ -108,6 +108,11 @@ class GaitEnvConfig:
     """Radius of the controller's terrain-aware foothold search [m] (0: off)."""
     swing_feedforward: bool = True
     reach_for_ground: bool = True
+    steer_to_centerline: bool = True
+    """Command a yaw rate that brings the robot back to the course's centre line y = 0
+    (:func:`centerline_yaw_rate`). Without it, a straight command drifts up to 2.6 m sideways
+    over a 25 m course (measured, bound on ``mixed``), off the 4 m-wide course: a third of the
+    bound's falls there."""
     mpc_backend: str = "clarabel"
     """The MPC's QP solver: ``clarabel`` (the reference) or ``condensed`` (the fast interior
     point, with clarabel as its fallback; ``core/quadgait/src/mpc/condensed.rs``)."""
@@ -208,6 +213,30 @@ class GaitEnvConfig:
     def obs_size(self) -> int:
         """Length of the observation."""
         return 20 + len(self.gaits) + len(self.strip)
+
+
+STEER_GAIN_PER_M = 0.5
+"""Heading wanted per metre of lateral offset: ψ_wanted = −atan(k · y), clipped to ±20°."""
+STEER_MAX_HEADING_RAD = math.radians(20.0)
+STEER_YAW_GAIN = 1.5
+"""Yaw rate per radian of heading error [1/s], clipped to ±:data:`STEER_MAX_YAW_RATE`."""
+STEER_MAX_YAW_RATE = 0.5
+
+
+def centerline_yaw_rate(qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N,) yaw-rate commands [rad/s] steering each robot of ``qpos`` (N, nq) towards y = 0: a
+    heading that points back to the line, proportional to the offset, and a yaw rate towards
+    that heading."""
+    w, x, y, z = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    wanted = np.clip(
+        -np.arctan(STEER_GAIN_PER_M * qpos[:, 1]), -STEER_MAX_HEADING_RAD, STEER_MAX_HEADING_RAD
+    )
+    error = np.angle(np.exp(1j * (wanted - yaw)))
+    rate: NDArray[np.float64] = np.clip(
+        STEER_YAW_GAIN * error, -STEER_MAX_YAW_RATE, STEER_MAX_YAW_RATE
+    )
+    return np.nan_to_num(rate, nan=0.0)
 
 
 def observation_doc(config: GaitEnvConfig) -> list[str]:
@@ -317,6 +346,8 @@ class GaitVecEnv(VecEnv):
                 sim.controller.request_gait(i, gait)
                 switch_requested[i] = True
             sim.commands[i, 0] = GAIT_SPEEDS[gait]
+        if cfg.steer_to_centerline:
+            sim.commands[:, 2] = centerline_yaw_rate(sim.qpos)
         x_before = sim.com()[:, 0].copy()
         # The controller tallies work and falls at every physics step (in Rust, in parallel):
         # per-step numpy here cost about 10 % of a decision.

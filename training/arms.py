@@ -36,7 +36,7 @@ TUNED_PATH = REPORT_DIR / "tuned.json"
 """The rules' tuned parameters per family (``python -m training.tune_rules``)."""
 MAP_DIR = REPORT_DIR / "map"
 """The per-gait maps the oracle reads (``python -m training.gait_map --family F``)."""
-BASELINES: tuple[str, ...] = ("trot", "bound", "stall_timer", "slope_rule", "footholds", "oracle")
+BASELINES: tuple[str, ...] = ("trot", "bound", "oracle", "slope_rule", "stall_timer", "footholds")
 ORACLE_LEAD_M = 1.0
 """The oracle asks for a segment's gait this far before it [m]: a switch waits for a phase-safe
 instant (up to 1 s), and the bound covers about 1 m in that time."""
