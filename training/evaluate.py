@@ -122,7 +122,6 @@ def evaluate(
         start(i)
     obs = env._observe()
     bar = tqdm(total=episodes, desc=f"{arm.name} on {family_name}", unit="ep", disable=not progress)
-    gait_index = {g: k for k, g in enumerate(config.gaits)}
     while len(done) < episodes:
         x = sim.com()[:, 0]
         status = sim.controller.status()
@@ -131,13 +130,7 @@ def evaluate(
             masks = env.action_masks()
             actions = policy(obs, masks)
         else:
-            slopes = sim.controller.slope_ahead(SLOPE_LOOKAHEAD_M)
-            actions = np.zeros(n, dtype=np.int64)
-            for i in range(n):
-                t = float(sim.time[i]) - env._episodes[i].t0
-                slope = float(slopes[i]) if math.isfinite(slopes[i]) else 0.0
-                gait = selectors[i].decide(t, float(x[i]), slope, obs[i].tolist())
-                actions[i] = gait_index[gait]
+            actions = rule_actions(env, selectors, obs)
         for i in range(n):
             gait = status["gait"][i]
             if not traces[i] or traces[i][-1][1] != gait:
@@ -168,6 +161,23 @@ def evaluate(
     bar.close()
     env.close()
     return [done[k] for k in wanted]
+
+
+def rule_actions(
+    env: GaitVecEnv, selectors: Sequence[Any], obs: NDArray[np.float32]
+) -> NDArray[np.int64]:
+    """(N,) the action each environment's Rust selector decides now, from the episode time,
+    the CoM's x, the map's slope ahead and the observation."""
+    sim = env.sim
+    x = sim.com()[:, 0]
+    slopes = sim.controller.slope_ahead(SLOPE_LOOKAHEAD_M)
+    gait_index = {g: k for k, g in enumerate(env.config.gaits)}
+    actions = np.zeros(env.num_envs, dtype=np.int64)
+    for i, selector in enumerate(selectors):
+        t = float(sim.time[i]) - env._episodes[i].t0
+        slope = float(slopes[i]) if math.isfinite(slopes[i]) else 0.0
+        actions[i] = gait_index[selector.decide(t, float(x[i]), slope, obs[i].tolist())]
+    return actions
 
 
 def bootstrap_ci(

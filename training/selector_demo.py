@@ -19,8 +19,8 @@ from envs.batch import course_seed
 from envs.families import family
 from envs.gait_env import GaitVecEnv, make_config
 from envs.scenarios.common import pyplot, save_figure
-from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector, resolve
-from training.evaluate import GAITS
+from training.arms import Arm, make_selector, resolve
+from training.evaluate import GAITS, rule_actions
 
 FPS = 25
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
@@ -100,19 +100,13 @@ def run_episode(
     every = max(1, round(1.0 / (FPS * sim.dt)))
     env.substep_hook = (every, sample)
     obs = env._observe()
-    gait_index = {g: k for k, g in enumerate(config.gaits)}
     try:
         while True:
             if arm.kind == "policy":
                 action = policy(obs, env.action_masks())
             else:
                 assert selector is not None
-                t = float(sim.time[0]) - env._episodes[0].t0
-                slope = float(sim.controller.slope_ahead(SLOPE_LOOKAHEAD_M)[0])
-                gait = selector.decide(
-                    t, float(sim.com()[0, 0]), slope if np.isfinite(slope) else 0.0, obs[0].tolist()
-                )
-                action = np.array([gait_index[gait]])
+                action = rule_actions(env, [selector], obs)
             step_obs, _, dones, infos = env.step(action)
             obs = np.asarray(step_obs, dtype=np.float32)
             if dones[0]:
