@@ -18,6 +18,9 @@ Families (``FAMILIES``):
   (roughness growing with the slope), 5 m of flat ground.
 - ``mixed``: three segments of sine, incline (up or down), stairs (up) and rocks at levels
   0.5–1.0, with 1.5–3.5 m flat stretches between them.
+
+Stairs clamp to level 0.75 in every family (:data:`STAIRS_MAX_LEVEL`: steeper stairs are beyond
+the robot's specification and no gait passes them).
 - ``heldout``: four segments at levels 0.75–1.0 with short (0.5–1.5 m) connectors, rocks and
   steep inclines twice as likely as the others: never used for training or tuning.
 - ``gaps``: gaps and stepping stones at levels 0.25–0.75. No controller arm passes them yet, so
@@ -48,6 +51,14 @@ DIRECTIONAL_KINDS: tuple[str, ...] = ("incline",)
 """Kinds a family draws going up or down. Stairs only go up: going down, both gaits fall at
 every level from 0.5 (``reports/selector/map/mixed``), so until the controller descends stairs
 they are, like gaps, a segment no selector can choose around."""
+STAIRS_MAX_LEVEL = 0.75
+"""Stairs are drawn at most at this level (rise 0.20 m, run 0.295 m): a family's higher levels
+clamp to it. Spot is specified for US code stairs (about 0.18 m rise, 0.25–0.28 m run:
+``shared/docs/spot_facts.md``); levels 0.875 and 1.0 (0.22 m and 0.25 m rises on 0.28 m and 0.26
+m runs) are steeper than any code stair, and in the courses both gaits fall there most of the
+time (mixed, 100 evaluation courses: trot passed 4 / 19 and 0 / 11, bound 9 / 17 and 3 / 11),
+so they are, like gaps, a segment no selector can choose around. At level 0.75 the gait
+matters: the trot passed 12 / 13, the bound 8 / 15."""
 GOAL_BEFORE_END_M = 1.5
 """The goal lies this far before the course's end [m] (the end pad the robot stops on)."""
 _FAMILY_STREAM = 2  # spawn_key of a family's layout stream (terrain uses 0 and 1)
@@ -169,7 +180,7 @@ class Family:
         z = 0.0
         for i in range(self.num_segments):
             kind = self.kinds[int(rng.integers(len(self.kinds)))]
-            level = self.levels[int(rng.integers(len(self.levels)))]
+            level = _clamp_level(kind, self.levels[int(rng.integers(len(self.levels)))])
             # Up from the ground, down from a plateau (keeps the course near height 0), and up or
             # down at random in between.
             descending = kind in DIRECTIONAL_KINDS and (z > 1e-9 and bool(rng.random() < 0.75))
@@ -213,11 +224,16 @@ class Family:
             return self.fixed_segments
         out: list[SegmentDraw] = []
         for kind in dict.fromkeys(self.kinds):
-            for level in self.levels:
+            for level in dict.fromkeys(_clamp_level(kind, lv) for lv in self.levels):
                 out.append(SegmentDraw(kind, level))
                 if kind in DIRECTIONAL_KINDS and self.num_segments > 1:
                     out.append(SegmentDraw(kind, level, descending=True))
         return tuple(out)
+
+
+def _clamp_level(kind: str, level: float) -> float:
+    """The level a family draws ``kind`` at (stairs clamp to :data:`STAIRS_MAX_LEVEL`)."""
+    return min(level, STAIRS_MAX_LEVEL) if kind == "stairs" else level
 
 
 _UPPER = tuple(lv for lv in LEVEL_GRID if lv >= 0.5)
@@ -237,8 +253,8 @@ FAMILIES: dict[str, Family] = {
         ),
         Family(
             name="mixed",
-            description="3 segments of sine, incline ±, stairs up, rocks at levels 0.5–1.0, "
-            "1.5–3.5 m flat between",
+            description="3 segments of sine, incline ±, stairs up, rocks at levels 0.5–1.0 "
+            "(stairs to 0.75), 1.5–3.5 m flat between",
             kinds=("sine", "incline", "stairs", "rocks"),
             levels=_UPPER,
             num_segments=3,
@@ -248,8 +264,8 @@ FAMILIES: dict[str, Family] = {
         ),
         Family(
             name="heldout",
-            description="4 segments at levels 0.75–1.0, rocks and inclines twice as likely, "
-            "0.5–1.5 m flat between (never trained or tuned on)",
+            description="4 segments at levels 0.75–1.0 (stairs at 0.75), rocks and inclines "
+            "twice as likely, 0.5–1.5 m flat between (never trained or tuned on)",
             kinds=("incline", "incline", "rocks", "rocks", "stairs", "sine"),
             levels=(0.75, 0.875, 1.0),
             num_segments=4,

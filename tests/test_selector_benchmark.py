@@ -15,7 +15,7 @@ import pytest
 from envs import _core
 from envs.batch import course_seed
 from envs.errors import ConfigError, PolicyError
-from envs.families import FAMILIES, LEVEL_GRID, cell_family, family
+from envs.families import STAIRS_MAX_LEVEL, FAMILIES, LEVEL_GRID, cell_family, family
 from envs.gait_env import GaitVecEnv, make_config
 from training.arms import Arm, oracle_plan, resolve
 from training.evaluate import GAITS, bootstrap_ci, evaluate, summarize
@@ -38,6 +38,11 @@ def test_families_draw_the_same_course_from_the_same_seed_and_stay_in_their_grid
     assert set(FAMILIES["paper"].levels) <= set(LEVEL_GRID)
     # Different seeds, different courses (somewhere among a few).
     assert len({FAMILIES["mixed"].draws(s)[0] for s in range(10)}) > 5
+    # Stairs never steeper than the robot's code-stair envelope, and the map measures what is drawn.
+    for fam in (FAMILIES["mixed"], FAMILIES["heldout"]):
+        stairs = [d for s in range(200) for d in fam.draws(s)[0] if d.kind == "stairs"]
+        assert stairs and max(d.level for d in stairs) == STAIRS_MAX_LEVEL
+        assert {d.key for d in stairs} <= {d.key for d in fam.segment_draws()}
     assert course_seed("train", 3) != course_seed("eval", 3)
 
 

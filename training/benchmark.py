@@ -1,5 +1,6 @@
 """The whole gait-selection benchmark, step by step, each step skipped when its output exists
-(``--force`` reruns): the per-gait map of each mapped family, the rules' tuning on training
+(``--force`` reruns; ``--families`` reruns those families and keeps the others' results): the
+per-gait map of each mapped family, the rules' tuning on training
 seeds, every baseline on every family's evaluation seeds, then the report.
 
 ``python -m training.benchmark`` (``make report-selector``) writes under ``reports/selector/``:
@@ -11,11 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from envs.families import FAMILIES
+from envs.families import FAMILIES, TUNING_FAMILIES
+from envs.scenarios.common import write_text_atomic
 from training import family_map, tune_rules
 from training.arms import BASELINES, MAP_DIR, REPORT_DIR, TUNED_PATH, resolve
 from training.evaluate import run
@@ -24,6 +26,8 @@ from training.selector_report import write_report
 MAPPED_FAMILIES: tuple[str, ...] = ("paper", "mixed", "gaps")
 """Families with a per-gait map of their own (``heldout`` reads ``mixed``'s)."""
 RESULTS_DIR = REPORT_DIR / "results"
+WALL_PATH = RESULTS_DIR / "wall.json"
+"""Per selector and family, the wall time of its last evaluation [s]."""
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
@@ -35,28 +39,52 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser.add_argument("--families", nargs="+", default=list(FAMILIES))
     parser.add_argument("--profile", default="default")
     parser.add_argument("--force", action="store_true", help="rerun steps whose output exists")
+    parser.add_argument(
+        "--keep-maps",
+        action="store_true",
+        help="with --force, keep the per-gait maps (their cells did not change)",
+    )
     args = parser.parse_args(argv)
+    force_maps = args.force and not args.keep_maps
     for fam in MAPPED_FAMILIES:
         out = MAP_DIR / fam
-        if args.force or not (out / "metrics.json").exists():
+        if fam in args.families and (force_maps or not (out / "metrics.json").exists()):
             family_map.main(fam, out, args.map_episodes, args.profile)
-    if args.force or not TUNED_PATH.exists():
-        tune_rules.main(["--episodes", str(args.tune_episodes), "--profile", args.profile])
-    timings = {}
+    tuned = [f for f in TUNING_FAMILIES if f in args.families]
+    if tuned and (args.force or not TUNED_PATH.exists()):
+        tune_rules.main(
+            ["--episodes", str(args.tune_episodes), "--profile", args.profile, "--families", *tuned]
+        )
     for name in args.selectors:
         out = RESULTS_DIR / name
         if not args.force and (out / "summary.json").exists():
             continue
         arms = {f: resolve(name, f) for f in args.families}
-        start = time.perf_counter()
-        run(arms, args.episodes, out, profile=args.profile)
-        timings[name] = time.perf_counter() - start
-    if timings:
-        path = RESULTS_DIR / "wall.json"
-        old = json.loads(path.read_text()) if path.exists() else {}
-        old.update(timings)
-        path.write_text(json.dumps(old, indent=2) + "\n")
+        with tempfile.TemporaryDirectory() as tmp:
+            fresh = run(arms, args.episodes, Path(tmp), profile=args.profile)
+            merge_results(out, Path(tmp))
+        wall = json.loads(WALL_PATH.read_text()) if WALL_PATH.exists() else {}
+        per_family = wall.get(name, {})
+        per_family.update({f: s["wall_s"] for f, s in fresh["families"].items()})
+        wall[name] = per_family
+        write_text_atomic(WALL_PATH, json.dumps(wall, indent=2) + "\n")
     return write_report(REPORT_DIR)
+
+
+def merge_results(out: Path, fresh: Path) -> None:
+    """Moves the evaluation in ``fresh`` into ``out``, keeping ``out``'s families that
+    ``fresh`` did not evaluate (``--families`` reruns a subset)."""
+    new = json.loads((fresh / "summary.json").read_text())
+    lines = (fresh / "episodes.jsonl").read_text().splitlines()
+    if (out / "summary.json").exists():
+        old = json.loads((out / "summary.json").read_text())
+        kept = {f: v for f, v in old["families"].items() if f not in new["families"]}
+        new["families"] = {**kept, **new["families"]}
+        old_lines = (out / "episodes.jsonl").read_text().splitlines()
+        lines = [ln for ln in old_lines if ln and json.loads(ln)["family"] in kept] + lines
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "summary.json", json.dumps(new, indent=2, allow_nan=False) + "\n")
+    write_text_atomic(out / "episodes.jsonl", "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

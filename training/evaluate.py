@@ -246,9 +246,15 @@ def strict(value: Any) -> Any:
 
 
 def write_results(
-    out: Path, arms: dict[str, Arm], results: dict[str, list[Episode]], meta: dict[str, Any]
+    out: Path,
+    arms: dict[str, Arm],
+    results: dict[str, list[Episode]],
+    meta: dict[str, Any],
+    walls: dict[str, float] | None = None,
 ) -> dict[str, Any]:
-    """``out/summary.json`` (per family) and ``out/episodes.jsonl``; returns the summary."""
+    """``out/summary.json`` (per family, with its evaluation's wall time ``wall_s`` where
+    ``walls`` has it) and ``out/episodes.jsonl``; returns the summary."""
+    walls = walls or {}
     first = next(iter(arms.values()))
     summary = {
         "selector": first.name,
@@ -258,6 +264,7 @@ def write_results(
                 "selector": arms[name].describe(),
                 "params": {k: v for k, v in arms[name].params.items() if k != "table"},
                 **summarize(eps),
+                **({"wall_s": walls[name]} if name in walls else {}),
             }
             for name, eps in results.items()
         },
@@ -288,8 +295,11 @@ def run(
     """Evaluates each family's arm (``arms``: family → arm) and writes the results into
     ``out``."""
     start = time.perf_counter()
-    results = {
-        name: evaluate(
+    results: dict[str, list[Episode]] = {}
+    walls: dict[str, float] = {}
+    for name, arm in arms.items():
+        began = time.perf_counter()
+        results[name] = evaluate(
             arm,
             name,
             episodes,
@@ -298,8 +308,7 @@ def run(
             num_envs=num_envs,
             policy=policy,
         )
-        for name, arm in arms.items()
-    }
+        walls[name] = time.perf_counter() - began
     meta = {
         "profile": profile,
         "seed_offset": seed_offset,
@@ -307,4 +316,4 @@ def run(
         "episodes_per_family": episodes,
         "wall_s": time.perf_counter() - start,
     }
-    return write_results(out, arms, results, meta)
+    return write_results(out, arms, results, meta, walls)
