@@ -4,7 +4,6 @@ plots (and optionally a video) of the run.
 
 from __future__ import annotations
 
-import json
 import math
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass
@@ -20,6 +19,7 @@ from envs import LEG_NAMES
 from envs.controller import make_controller
 from envs.errors import ConfigError
 from envs.robot_model import FALL_GEOM_NAMES, MassModel, build_model, sensor_slices
+from envs.scenarios.common import write_json
 from envs.scene import make_terrain, place_robot
 from envs.sim import NOMINAL_HEIGHT, fallen
 from envs.sim import euler as euler_angles
@@ -152,7 +152,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     qvel = np.array(qvel_log)
     metrics = _metrics(spec, controller.stats(), t, qpos, qvel, fell, data.time)
     metrics["reached_end"] = reached_end
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_json(out / "metrics.json", metrics)
     _plots(
         out,
         t,

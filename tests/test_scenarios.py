@@ -214,3 +214,13 @@ def test_the_incline_ablation_switches_reach_the_trials() -> None:
     )
     (off,) = [t for t in incline.grid(args) if t.reference == "terrain_aware"]
     assert not off.swing_feedforward and not off.reach_for_ground
+
+
+def test_metrics_are_written_as_strict_json_with_null_for_non_finite_values(tmp_path: Path) -> None:
+    from envs.scenarios.common import write_json
+
+    path = tmp_path / "m.json"
+    write_json(path, {"a": float("nan"), "b": np.array([1.0, np.inf]), "c": np.float64(2.5)})
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": 2.5}

@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from envs.families import family
 from envs.gait_env import GaitVecEnv, make_config
-from envs.scenarios.common import write_text_atomic
+from envs.scenarios.common import strict, write_text_atomic
 from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector
 
 BOOTSTRAP_RESAMPLES = 2000
@@ -230,19 +230,6 @@ def summarize(episodes: Sequence[Episode]) -> dict[str, Any]:
         out[name] = value
         out[f"{name}_ci"] = ci
     return out
-
-
-def strict(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (strict JSON)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: strict(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict(v) for v in value]
-    if isinstance(value, np.generic):
-        return strict(value.item())
-    return value
 
 
 def write_results(

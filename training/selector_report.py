@@ -20,6 +20,33 @@ MARGIN_TARGET = 0.15
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
 
 
+def _wall_rows(wall: dict[str, Any]) -> list[str]:
+    """The wall-time target's rows: the evaluations timed at this commit (``wall.json``: per
+    selector and family), and the last full run when only some families were rerun."""
+    timed = {k: v for k, v in wall.items() if not k.startswith("_") and k in BASELINES}
+    rows = []
+    families = sorted({f for v in timed.values() for f in v}, key=list(FAMILIES).index)
+    if timed:
+        total = sum(s for v in timed.values() for s in v.values())
+        complete = set(families) == set(FAMILIES) and len(timed) == len(BASELINES)
+        rows.append(
+            f"| all baselines on all families ≤ 30 min on 2 cores | {total / 60:.1f} min for "
+            f"{len(timed)} selectors on {', '.join(families)} ("
+            + ", ".join(f"{k} {sum(v.values()) / 60:.1f}" for k, v in timed.items())
+            + ") | "
+            + (("yes" if total <= 1800 else "no") if complete else "partial rerun, see below")
+            + " |"
+        )
+    full = wall.get("_full_run")
+    if full and not (timed and set(families) == set(FAMILIES)):
+        rows.append(
+            f"| the same, last full run (commit {full['commit']}, "
+            f"{', '.join(full['families'])}) | {full['total_s'] / 60:.1f} min | "
+            f"{'yes' if full['total_s'] <= 1800 else 'no'} |"
+        )
+    return rows
+
+
 def _load(results: Path) -> dict[str, dict[str, Any]]:
     out = {}
     for name in BASELINES:
@@ -392,13 +419,7 @@ def write_report(out: Path) -> Path:
         + ", ".join(f"{f} {100 * m:+.0f} %" for f, m in headline_margins)
         + f" | {'yes' if met >= 2 else 'no'} |",
     ]
-    if wall:
-        total = sum(wall.values())
-        lines.append(
-            f"| all baselines on all families ≤ 30 min on 2 cores | {total / 60:.1f} min ("
-            + ", ".join(f"{k} {v / 60:.1f}" for k, v in wall.items())
-            + f") | {'yes' if total <= 1800 else 'no'} |"
-        )
+    lines += _wall_rows(wall)
     lines += ["", "![returns](returns.png)", "", "![traces](traces.png)", ""]
     lines += _tuned_section(tuned)
     lines += ["## Per-gait maps", ""]

@@ -71,7 +71,23 @@ def run_sweep(
 
 def write_json(path: Path, payload: dict[str, Any]) -> None:
     """Writes ``payload`` as JSON atomically (:func:`write_text_atomic`)."""
-    write_text_atomic(path, json.dumps(payload, indent=2, default=_jsonable) + "\n")
+    # Through a round trip so that non-finite floats inside arrays (``_jsonable``) become null
+    # too: strict JSON, which every parser reads.
+    plain = json.loads(json.dumps(payload, default=_jsonable))
+    write_text_atomic(path, json.dumps(strict(plain), indent=2, allow_nan=False) + "\n")
+
+
+def strict(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (strict JSON)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict(v) for v in value]
+    if isinstance(value, np.generic):
+        return strict(value.item())
+    return value
 
 
 def write_text_atomic(path: Path, text: str) -> None:
