@@ -77,7 +77,10 @@ class TrainConfig:
 
     family: str = "mixed"
     profile: str = "fast"
-    """Train on the fast profile; evaluation runs the default one."""
+    """The simulation profile trained on; evaluation runs the default one."""
+    mpc_backend: str = "clarabel"
+    """The MPC's QP solver while training (``condensed``: the fast one, within 0.2 N of
+    clarabel's forces); validation and evaluation run clarabel."""
     num_envs: int = 16
     budget_decisions: int = 200_000
     checkpoint_every: int = 20_000
@@ -91,6 +94,10 @@ class TrainConfig:
         family(self.family)
         if self.profile not in PROFILES:
             raise ConfigError(f"profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
+        if self.mpc_backend not in ("clarabel", "condensed"):
+            raise ConfigError(
+                f"mpc_backend must be 'clarabel' or 'condensed', got {self.mpc_backend!r}"
+            )
         checks = {
             "num_envs": (self.num_envs, 1, 1024),
             "budget_decisions": (self.budget_decisions, 1, 10**9),
@@ -237,7 +244,11 @@ class Trainer:
         self.config = config
         self.out = out
         self.env_config = make_config(
-            config.profile, family=config.family, gaits=GAITS, split="train"
+            config.profile,
+            family=config.family,
+            gaits=GAITS,
+            split="train",
+            mpc_backend=config.mpc_backend,
         )
         self.meta = {
             "git_commit": git_commit(),
