@@ -10,7 +10,7 @@ OUT ?= out/demo
 
 .DEFAULT_GOAL := help
 .PHONY: help setup build gl-deps demo report test test-rust test-python lint lint-rust lint-python \
-        test-slow bench clean report-selector train-selector
+        test-slow bench clean report-selector train-selector evaluate-selector
 
 help: ## List the targets with what they do
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
@@ -78,6 +78,9 @@ train-selector: setup ## Train the PPO gait selector, one run per seed (runs/sel
 		if [ -f $$d/checkpoint/state.json ]; then r=--resume; else r=; fi; \
 		$(VENV)/bin/quadgait train --config configs/selector/$(FAMILY).toml --seed $$s $$r --out $$d || exit 1; \
 	done
+
+evaluate-selector: setup ## Every trained seed as an arm of the benchmark, its curve in the report; ships the first seed's policy
+	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(FAMILY)-ppo
 
 bench: setup ## Physics cost and fidelity of the simulation options (JSON in out/bench/)
 	$(VENV)/bin/quadgait bench physics --out out/bench/physics.json

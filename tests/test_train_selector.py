@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,6 +16,7 @@ import pytest
 
 from envs.errors import ConfigError
 from policies.loader import load_policy
+from training import publish_runs
 from training.train_selector import load_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,6 +62,22 @@ def test_a_short_run_writes_checkpoint_normalizer_and_metadata_that_reload(tmp_p
     rows = _curve(out)
     assert [int(r["decisions"]) for r in rows] == [16, 32, 48, 64]
     assert any(r["validation_return_mean"] for r in rows)
+    # Published: evaluated as a seed arm, its curve copied, the policy shipped and loadable.
+    (tmp_path / "runs" / "cell").mkdir(parents=True)
+    shutil.copytree(out, tmp_path / "runs" / "cell" / "seed-0")
+    report = tmp_path / "report"
+    publish_runs.main(
+        ["--family", "cell", "--seeds", "0", "--episodes", "2", "--profile", "fast",
+         "--families", "cell:flat@0:paper", "--runs", str(tmp_path / "runs"),
+         "--report", str(report), "--ship", "tiny", "--policies", str(tmp_path / "policies")]
+    )  # fmt: skip
+    summary = json.loads((report / "results" / "ppo-cell-seed0" / "summary.json").read_text())
+    assert summary["families"]["cell:flat@0:paper"]["episodes"] == 2
+    assert (report / "training" / "ppo-cell" / "seed-0.csv").exists()
+    shipped = tmp_path / "policies" / "tiny"
+    assert load_policy(shipped).gaits == ("trot", "bound")
+    assert json.loads((shipped / "evaluation.json").read_text()) == summary
+    assert "ppo-cell (1 seeds)" in (report / "README.md").read_text()
     # The run folder is a selector of the benchmark.
     ev = subprocess.run(
         [sys.executable, "-m", "app.cli", "evaluate", "--selector", str(out / "policy"),

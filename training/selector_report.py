@@ -127,6 +127,13 @@ def pool_seeds(summaries: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]
     return out
 
 
+def _moving_mean(y: np.ndarray, width: int) -> np.ndarray:
+    """Mean over a centred window of ``width`` points, shrunk at the ends (no zero padding,
+    which would drag a curve's first and last points towards 0)."""
+    half = width // 2
+    return np.array([y[max(0, i - half) : i + half + 1].mean() for i in range(len(y))])
+
+
 def plot_learning_curves(training: Path, out: Path) -> Path | None:
     """``learning_curves.png``: per learned arm, the training return (mean over seeds, band from
     the lowest to the highest seed) against decisions, from ``training/NAME/seed-S.csv``."""
@@ -151,7 +158,7 @@ def plot_learning_curves(training: Path, out: Path) -> Path | None:
         grid = np.linspace(0, min(c[0][-1] for c in curves if len(c[0])), 50)
         ys = np.array(
             [
-                np.interp(grid, x, np.convolve(y, np.ones(5) / 5, mode="same"))
+                np.interp(grid, x, _moving_mean(y, 5))
                 for x, y in curves
                 if len(x)
             ]

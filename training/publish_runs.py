@@ -1,0 +1,101 @@
+"""Puts trained selector runs into the benchmark: every seed's final policy evaluated as one
+arm (``reports/selector/results/ppo-FAMILY-seedS``, pooled over seeds by the report), its
+learning curve copied beside it (``reports/selector/training/ppo-FAMILY/seed-S.csv``), and, with
+``--ship NAME``, one seed's policy copied into ``policies/NAME`` with its run's config and its
+evaluation, so that ``quadgait evaluate --selector policies/NAME`` works on a fresh clone.
+
+``python -m training.publish_runs --family mixed [--seeds 0 1 2 3 4] [--ship mixed-ppo]``
+(``make evaluate-selector``). A seed whose evaluation exists is skipped unless ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+
+from envs.errors import ConfigError
+from envs.families import FAMILIES
+from envs.gait_env import make_config
+from policies.loader import load_policy
+from training.arms import REPORT_DIR, resolve
+from training.evaluate import GAITS, run
+from training.selector_report import SEED_SEPARATOR, write_report
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS_DIR = ROOT / "runs" / "selector"
+POLICIES_DIR = ROOT / "policies"
+SHIPPED_FILES = ("policy.json", "model.zip", "vecnormalize.json")
+
+
+def arm_name(family: str, seed: int) -> str:
+    """The results folder of ``family``'s seed ``seed``."""
+    return f"ppo-{family}{SEED_SEPARATOR}{seed}"
+
+
+def evaluate_seed(
+    run_dir: Path, out: Path, families: Sequence[str], episodes: int, profile: str
+) -> None:
+    """The run's final policy on ``families``, written to ``out``."""
+    folder = run_dir / "policy"
+    if not (folder / "policy.json").exists():
+        raise ConfigError(f"{run_dir} has no final policy yet (train it to its budget first)")
+    loaded = load_policy(folder)
+    for f in families:
+        loaded.check(make_config(profile, family=f, gaits=GAITS))
+    arms = {f: resolve(str(folder), f) for f in families}
+    run(arms, episodes, out, profile=profile, policy=loaded.act)
+
+
+def ship(run_dir: Path, evaluation: Path, out: Path) -> Path:
+    """Copies the run's final policy, config, run metadata, learning curve and evaluation
+    (``evaluation``'s summary) into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    for f in SHIPPED_FILES:
+        src = run_dir / "policy" / f
+        if src.exists():
+            shutil.copy2(src, out / f)
+    for f in ("config.json", "run.json", "learning_curve.csv"):
+        shutil.copy2(run_dir / f, out / f)
+    summary = evaluation / "summary.json"
+    if summary.exists():
+        shutil.copy2(summary, out / "evaluation.json")
+    load_policy(out)  # what a user will load: it must
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(prog="python -m training.publish_runs", description=__doc__)
+    parser.add_argument("--family", default="mixed", help="the family the runs trained on")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per family")
+    parser.add_argument("--profile", default="default")
+    parser.add_argument("--runs", type=Path, default=RUNS_DIR, help="folder of FAMILY/seed-S runs")
+    parser.add_argument("--ship", default=None, metavar="NAME", help="copy the first seed here")
+    parser.add_argument("--force", action="store_true", help="re-evaluate seeds evaluated before")
+    parser.add_argument("--families", nargs="+", default=list(FAMILIES), help="evaluated on")
+    parser.add_argument("--report", type=Path, default=REPORT_DIR, help="the benchmark's folder")
+    parser.add_argument("--policies", type=Path, default=POLICIES_DIR, help="where --ship copies")
+    args = parser.parse_args(argv)
+    curves = args.report / "training" / f"ppo-{args.family}"
+    curves.mkdir(parents=True, exist_ok=True)
+    for seed in args.seeds:
+        run_dir = args.runs / args.family / f"seed-{seed}"
+        results = args.report / "results" / arm_name(args.family, seed)
+        if args.force or not (results / "summary.json").exists():
+            evaluate_seed(run_dir, results, args.families, args.episodes, args.profile)
+        shutil.copy2(run_dir / "learning_curve.csv", curves / f"seed-{seed}.csv")
+    if args.ship:
+        seed = args.seeds[0]
+        run_dir = args.runs / args.family / f"seed-{seed}"
+        results = args.report / "results" / arm_name(args.family, seed)
+        out = ship(run_dir, results, args.policies / args.ship)
+        meta = json.loads((out / "policy.json").read_text())
+        print(f"shipped {out} (family {meta['family']}, seed {seed})")
+    return write_report(args.report)
+
+
+if __name__ == "__main__":
+    main()
