@@ -15,7 +15,7 @@ import pytest
 from envs import _core
 from envs.batch import course_seed
 from envs.errors import ConfigError, PolicyError
-from envs.families import STAIRS_MAX_LEVEL, FAMILIES, LEVEL_GRID, cell_family, family
+from envs.families import FAMILIES, LEVEL_GRID, STAIRS_MAX_LEVEL, cell_family, family
 from envs.gait_env import GaitVecEnv, make_config
 from training.arms import Arm, oracle_plan, resolve
 from training.evaluate import GAITS, bootstrap_ci, evaluate, summarize

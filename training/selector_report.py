@@ -156,13 +156,7 @@ def plot_learning_curves(training: Path, out: Path) -> Path | None:
                 )
             )
         grid = np.linspace(0, min(c[0][-1] for c in curves if len(c[0])), 50)
-        ys = np.array(
-            [
-                np.interp(grid, x, _moving_mean(y, 5))
-                for x, y in curves
-                if len(x)
-            ]
-        )
+        ys = np.array([np.interp(grid, x, _moving_mean(y, 5)) for x, y in curves if len(x)])
         ax.plot(grid, ys.mean(axis=0), label=f"{group.name} ({len(ys)} seeds)")
         ax.fill_between(grid, ys.min(axis=0), ys.max(axis=0), alpha=0.25)
     ax.set_xlabel("decisions")
