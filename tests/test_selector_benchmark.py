@@ -264,3 +264,37 @@ def test_the_report_tables_every_arm_with_its_margin(tmp_path: Path) -> None:
     assert "| oracle |" in text and "Oracle margin over the best fixed gait (bound" in text
     assert (tmp_path / "returns.png").stat().st_size > 1000
     assert (tmp_path / "traces.png").stat().st_size > 1000
+
+
+def test_the_learned_selectors_win_is_judged_against_the_stated_bars() -> None:
+    from training.selector_report import _win_rows
+
+    def entry(success: float, time: float, cot: float, ret: float) -> dict[str, object]:
+        return {
+            "success_rate": success,
+            "time_to_goal_s_median": time,
+            "cost_of_transport_median": cot,
+            "return_mean": ret,
+        }
+
+    def summaries(ppo: dict[str, object]) -> dict[str, dict[str, object]]:
+        base = {
+            "trot": entry(0.9, 50.0, 0.8, 5.0),
+            "bound": entry(0.7, 25.0, 1.0, 10.0),
+            "stall_timer": entry(0.8, 30.0, 1.0, 11.0),
+            "slope_rule": entry(0.8, 28.0, 1.0, 10.5),
+            "footholds": entry(0.7, 25.0, 1.0, 10.0),
+            "oracle": entry(0.95, 26.0, 1.0, 15.0),
+        }
+        out = {n: {"families": {"mixed": e}} for n, e in base.items()}
+        out["ppo (5 seeds)"] = {"families": {"mixed": ppo}}
+        return out
+
+    # 26 s is 13 % faster than the stall timer's 30 s: not 15 %; the CoT is not lower either.
+    rows = _win_rows(summaries(entry(0.9, 26.0, 1.0, 14.0)), ["mixed"])
+    assert rows[-1].endswith("| no |") and "75 % (of stall_timer → oracle)" in rows[-1]
+    assert _win_rows(summaries(entry(0.9, 25.0, 1.0, 14.0)), ["mixed"])[-1].endswith("| yes |")
+    # Success below the stall timer's less 2 points, or less than half the gap closed: no.
+    assert _win_rows(summaries(entry(0.77, 25.0, 1.0, 14.0)), ["mixed"])[-1].endswith("| no |")
+    assert _win_rows(summaries(entry(0.9, 25.0, 1.0, 12.5)), ["mixed"])[-1].endswith("| no |")
+    assert _win_rows(summaries(entry(0.9, 25.0, 1.0, 14.0)), [])[-1].startswith("|---")

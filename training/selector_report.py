@@ -6,6 +6,7 @@ evaluations under ``reports/selector/results/`` (``python -m training.benchmark`
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,97 @@ from training.arms import BASELINES, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
 
 MARGIN_TARGET = 0.15
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
+
+
+WIN_SUCCESS_SLACK = 0.02
+WIN_TIME_CUT = 0.15
+WIN_COT_CUT = 0.10
+WIN_EQUAL_TIME = 0.05
+WIN_GAP_CLOSED = 0.5
+WIN_HELDOUT_SUCCESS = 0.9
+
+
+def _win_rows(summaries: dict[str, dict[str, Any]], qualifying: Sequence[str]) -> list[str]:
+    """The learned selector's win as stated before training (the PPO issue), per learned arm
+    (pooled over seeds) on each family where the oracle clears its margin: success no lower
+    than the stall timer's and the foothold arm's less 2 points; time to goal 15 % below the
+    stall timer's, or cost of transport 10 % below it at equal time (within 5 %); half of the
+    return gap between the best baseline and the oracle closed; on ``heldout``, success at
+    least 90 % of the oracle's."""
+    learned = [n for n in summaries if n not in BASELINES]
+    needed = ("stall_timer", "footholds", "oracle")
+    if not learned or not all(n in summaries for n in needed):
+        return []
+    rows = [
+        "",
+        "### The learned selector's win, stated before training",
+        "",
+        "On each family where the oracle clears its margin ("
+        + (", ".join(qualifying) or "none")
+        + "), the mean over seeds: success ≥ max(stall timer, footholds) − 2 points; time to goal "
+        "≤ 85 % of the stall timer's, or CoT ≤ 90 % of it at equal time (±5 %); ≥ 50 % of the "
+        "return gap from the best baseline to the oracle closed. On `heldout`: success ≥ 90 % of "
+        "the oracle's.",
+        "",
+        "| learned | family | success (bar) | time to goal vs stall timer | CoT vs stall timer | "
+        "gap closed | met |",
+        "|---|---|---|---|---|---|---|",
+    ]
+
+    def fam_of(name: str, f: str) -> dict[str, Any] | None:
+        entry: dict[str, Any] | None = summaries.get(name, {}).get("families", {}).get(f)
+        return entry
+
+    for name in learned:
+        for f in qualifying:
+            mine, stall, feet, orc = (fam_of(n, f) for n in (name, *needed))
+            if mine is None or stall is None or feet is None or orc is None:
+                continue
+            bar = max(stall["success_rate"], feet["success_rate"]) - WIN_SUCCESS_SLACK
+            ok_success = mine["success_rate"] >= bar
+            t, t_ref = mine["time_to_goal_s_median"], stall["time_to_goal_s_median"]
+            c, c_ref = mine["cost_of_transport_median"], stall["cost_of_transport_median"]
+            t_ratio = t / t_ref if t is not None and t_ref else None
+            c_ratio = c / c_ref if c is not None and c_ref else None
+            ok_speed = t_ratio is not None and (
+                t_ratio <= 1 - WIN_TIME_CUT
+                or (
+                    c_ratio is not None
+                    and c_ratio <= 1 - WIN_COT_CUT
+                    and abs(t_ratio - 1) <= WIN_EQUAL_TIME
+                )
+            )
+            base = {
+                n: e["return_mean"]
+                for n in BASELINES
+                if n != "oracle" and (e := fam_of(n, f)) is not None
+            }
+            best = max(base, key=lambda n: base[n])
+            gap = orc["return_mean"] - base[best]
+            closed = (mine["return_mean"] - base[best]) / gap if gap > 0 else None
+            ok_gap = closed is not None and closed >= WIN_GAP_CLOSED
+            met = ok_success and ok_speed and ok_gap
+            if f == "heldout":
+                ok_held = mine["success_rate"] >= WIN_HELDOUT_SUCCESS * orc["success_rate"]
+                met = met and ok_held
+            rows.append(
+                f"| {name} | {f} | {100 * mine['success_rate']:.0f} % ({100 * bar:.0f} %) | "
+                + ("–" if t_ratio is None else f"{100 * (t_ratio - 1):+.0f} %")
+                + " | "
+                + ("–" if c_ratio is None else f"{100 * (c_ratio - 1):+.0f} %")
+                + " | "
+                + ("–" if closed is None else f"{100 * closed:.0f} % (of {best} → oracle)")
+                + f" | {'yes' if met else 'no'} |"
+            )
+        held = fam_of(name, "heldout"), fam_of("oracle", "heldout")
+        if "heldout" not in qualifying and held[0] is not None and held[1] is not None:
+            ok = held[0]["success_rate"] >= WIN_HELDOUT_SUCCESS * held[1]["success_rate"]
+            rows.append(
+                f"| {name} | heldout (success only) | {100 * held[0]['success_rate']:.0f} % "
+                f"({100 * WIN_HELDOUT_SUCCESS * held[1]['success_rate']:.0f} %) | | | | "
+                f"{'yes' if ok else 'no'} |"
+            )
+    return rows
 
 
 def _wall_rows(wall: dict[str, Any]) -> list[str]:
@@ -421,6 +513,8 @@ def write_report(out: Path) -> Path:
         + f" | {'yes' if met >= 2 else 'no'} |",
     ]
     lines += _wall_rows(wall)
+    qualifying = [f for f, m in headline_margins if m >= MARGIN_TARGET]
+    lines += _win_rows(summaries, qualifying)
     lines += ["", "![returns](returns.png)", "", "![traces](traces.png)", ""]
     lines += _tuned_section(tuned)
     lines += ["## Per-gait maps", ""]
