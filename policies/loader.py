@@ -102,11 +102,35 @@ def _read_json(path: Path) -> dict[str, Any]:
     return data
 
 
+_LOADED: dict[tuple[object, ...], Policy] = {}
+"""Policies loaded, by folder and file versions: resolving an arm and running it read the
+model once."""
+
+
+def _version(folder: Path) -> tuple[object, ...]:
+    stats: list[tuple[int, int] | None] = []
+    for name in ("policy.json", "model.zip", "vecnormalize.json"):
+        try:
+            st = (folder / name).stat()
+            stats.append((st.st_mtime_ns, st.st_size))
+        except OSError:
+            stats.append(None)
+    return (str(folder.resolve()), *stats)
+
+
 def load_policy(path: Path) -> Policy:
-    """The policy in folder ``path`` (or the folder of ``path/policy.json``), checked."""
+    """The policy in folder ``path`` (or the folder of ``path/policy.json``), checked; loaded
+    once per version of its files."""
     folder = path.parent if path.name == "policy.json" else path
     if not folder.is_dir():
         raise PolicyError(f"no policy folder at {folder}")
+    key = _version(folder)
+    if key not in _LOADED:
+        _LOADED[key] = _load(folder)
+    return _LOADED[key]
+
+
+def _load(folder: Path) -> Policy:
     meta = _read_json(folder / "policy.json")
     missing = [k for k in REQUIRED if k not in meta]
     if missing:
