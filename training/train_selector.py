@@ -215,6 +215,7 @@ def _atomic_dir_write(target: Path, write: Any) -> None:
     """Calls ``write(tmp_dir)`` then renames the folder over ``target``."""
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}."))
+    os.chmod(tmp, 0o755)  # mkdtemp's 0700 would hide the run from the user's group
     try:
         write(tmp)
         old = target.with_name(f".{target.name}.old")
