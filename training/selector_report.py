@@ -129,6 +129,8 @@ def _wall_rows(wall: dict[str, Any]) -> list[str]:
             + (("yes" if total <= 1800 else "no") if complete else "partial rerun, see below")
             + " |"
         )
+    if wall.get("_note"):
+        rows.append(f"| (timing conditions) | {wall['_note']} | |")
     full = wall.get("_full_run")
     if full and not (timed and set(families) == set(FAMILIES)):
         rows.append(
