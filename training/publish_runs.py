@@ -19,6 +19,7 @@ from pathlib import Path
 from envs.errors import ConfigError
 from envs.families import FAMILIES
 from envs.gait_env import make_config
+from envs.scenarios.common import write_text_atomic
 from policies.loader import load_policy
 from training.arms import REPORT_DIR, resolve
 from training.evaluate import GAITS, run
@@ -63,7 +64,42 @@ def ship(run_dir: Path, evaluation: Path, out: Path) -> Path:
     if summary.exists():
         shutil.copy2(summary, out / "evaluation.json")
     load_policy(out)  # what a user will load: it must
+    _write_readme(out, run_dir, evaluation)
     return out
+
+
+def _write_readme(out: Path, run_dir: Path, evaluation: Path) -> None:
+    config = json.loads((run_dir / "config.json").read_text())
+    run_meta = json.loads((run_dir / "run.json").read_text())
+    lines = [
+        f"# {out.name}: the learned gait selector",
+        "",
+        f"MaskablePPO trained on family `{config['family']}` (seed {config['seed']}, "
+        f"{config['budget_decisions']} decisions, profile `{config['profile']}`, MPC backend "
+        f"`{config['mpc_backend']}`) at commit `{run_meta['git_commit']}`; it picks among "
+        f"{', '.join(run_meta['gaits'])} every {run_meta['decision_s']:g} s from "
+        f"{len(run_meta['obs_names'])} observations (`run.json` names them).",
+        "",
+        f"`quadgait evaluate --selector policies/{out.name} --family mixed --out DIR` runs it; "
+        "`make demo` runs it against the stall timer on the paper's course. Files: "
+        "`policy.json`, `model.zip`, `vecnormalize.json` (the policy folder, "
+        "`policies/loader.py`), `config.json`, `run.json`, `learning_curve.csv`, and "
+        "`evaluation.json` (100 evaluation courses per family).",
+        "",
+    ]
+    summary = evaluation / "summary.json"
+    if summary.exists():
+        fams = json.loads(summary.read_text())["families"]
+        lines += ["| family | success | return | time to goal [s] |", "|---|---:|---:|---:|"]
+        for name, f in fams.items():
+            t = f["time_to_goal_s_median"]
+            lines.append(
+                f"| {name} | {100 * f['success_rate']:.0f} % | {f['return_mean']:.2f} | "
+                + ("–" if t is None else f"{t:.1f}")
+                + " |"
+            )
+        lines.append("")
+    write_text_atomic(out / "README.md", "\n".join(lines))
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
