@@ -131,23 +131,11 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from training.arms import resolve
-    from training.evaluate import run
+    from training.evaluate import resolve_arms, run
 
     # Everything is resolved and checked before anything is written: a bad selector, family or
     # policy file leaves --out untouched.
-    arms = {f: resolve(args.selector, f) for f in args.family}
-    policy = None
-    first = arms[args.family[0]]
-    if first.kind == "policy":
-        from envs.gait_env import make_config
-        from policies.loader import load_policy
-        from training.evaluate import GAITS
-
-        loaded = load_policy(Path(first.params["path"]))
-        for f in args.family:
-            loaded.check(make_config(args.profile, family=f, gaits=GAITS))
-        policy = loaded.act
+    arms, policy = resolve_arms(args.selector, args.family, args.profile)
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be ≥ 1, got {args.episodes}")
     if args.seed_offset < 0:

@@ -18,13 +18,13 @@ Families (``FAMILIES``):
   (roughness growing with the slope), 5 m of flat ground.
 - ``mixed``: three segments of sine, incline (up or down), stairs (up) and rocks at levels
   0.5–1.0, with 1.5–3.5 m flat stretches between them.
-
-Stairs clamp to level 0.75 in every family (:data:`STAIRS_MAX_LEVEL`: steeper stairs are beyond
-the robot's specification and no gait passes them).
 - ``heldout``: four segments at levels 0.75–1.0 with short (0.5–1.5 m) connectors, rocks and
   steep inclines twice as likely as the others: never used for training or tuning.
 - ``gaps``: gaps and stepping stones at levels 0.25–0.75. No controller arm passes them yet, so
   the family is reported as a row and is in no headline number.
+
+Stairs clamp to level 0.75 in every family (:data:`STAIRS_MAX_LEVEL`: steeper stairs are beyond
+the robot's specification and no gait passes them).
 """
 
 from __future__ import annotations

@@ -145,10 +145,7 @@ class GaitEnvConfig:
             from envs.families import family
 
             family(self.family)  # a ConfigError for an unknown family
-        if self.mpc_backend not in ("clarabel", "condensed"):
-            raise ConfigError(
-                f"mpc_backend must be 'clarabel' or 'condensed', got {self.mpc_backend!r}"
-            )
+        check_mpc_backend(self.mpc_backend)
         if self.friction_faces not in (4, 8):
             raise ConfigError(f"friction_faces must be 4 or 8, got {self.friction_faces}")
         if not (0.0 <= self.foothold_search <= 0.3):
@@ -213,6 +210,17 @@ class GaitEnvConfig:
     def obs_size(self) -> int:
         """Length of the observation."""
         return 20 + len(self.gaits) + len(self.strip)
+
+
+def check_mpc_backend(name: str) -> None:
+    """ConfigError unless ``name`` is one of the controller's QP solvers
+    (``envs._core.MPC_BACKENDS``)."""
+    from envs import _core
+
+    if name not in _core.MPC_BACKENDS:
+        raise ConfigError(
+            f"mpc_backend must be {' or '.join(repr(b) for b in _core.MPC_BACKENDS)}, got {name!r}"
+        )
 
 
 STEER_GAIN_PER_M = 0.5

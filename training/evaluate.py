@@ -33,7 +33,7 @@ from tqdm import tqdm
 from envs.families import family
 from envs.gait_env import GaitVecEnv, make_config
 from envs.scenarios.common import strict, write_text_atomic
-from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector
+from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector, resolve
 
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 12345
@@ -161,6 +161,24 @@ def evaluate(
     bar.close()
     env.close()
     return [done[k] for k in wanted]
+
+
+def resolve_arms(
+    spec: str, families: Sequence[str], profile: str
+) -> tuple[dict[str, Arm], PolicyFn | None]:
+    """The arm ``spec`` names for each of ``families``, and for a policy folder its decision
+    function, checked against every family's observation layout and gaits (ConfigError or
+    PolicyError before anything runs)."""
+    arms = {f: resolve(spec, f) for f in families}
+    first = arms[families[0]]
+    if first.kind != "policy":
+        return arms, None
+    from policies.loader import load_policy
+
+    loaded = load_policy(Path(first.params["path"]))
+    for f in families:
+        loaded.check(make_config(profile, family=f, gaits=GAITS))
+    return arms, loaded.act
 
 
 def rule_actions(

@@ -18,11 +18,10 @@ from pathlib import Path
 
 from envs.errors import ConfigError
 from envs.families import FAMILIES
-from envs.gait_env import make_config
 from envs.scenarios.common import write_text_atomic
 from policies.loader import load_policy
-from training.arms import REPORT_DIR, resolve
-from training.evaluate import GAITS, run
+from training.arms import REPORT_DIR
+from training.evaluate import resolve_arms, run
 from training.selector_report import SEED_SEPARATOR, write_report
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,11 +42,8 @@ def evaluate_seed(
     folder = run_dir / "policy"
     if not (folder / "policy.json").exists():
         raise ConfigError(f"{run_dir} has no final policy yet (train it to its budget first)")
-    loaded = load_policy(folder)
-    for f in families:
-        loaded.check(make_config(profile, family=f, gaits=GAITS))
-    arms = {f: resolve(str(folder), f) for f in families}
-    run(arms, episodes, out, profile=profile, policy=loaded.act)
+    arms, act = resolve_arms(str(folder), families, profile)
+    run(arms, episodes, out, profile=profile, policy=act)
 
 
 def ship(run_dir: Path, evaluation: Path, out: Path) -> Path:

@@ -45,7 +45,7 @@ import numpy as np
 
 from envs.errors import ConfigError
 from envs.families import family
-from envs.gait_env import GaitVecEnv, make_config, observation_doc
+from envs.gait_env import GaitVecEnv, check_mpc_backend, make_config, observation_doc
 from envs.profiles import PROFILES
 
 VALIDATION_OFFSET = 500_000
@@ -94,10 +94,7 @@ class TrainConfig:
         family(self.family)
         if self.profile not in PROFILES:
             raise ConfigError(f"profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
-        if self.mpc_backend not in ("clarabel", "condensed"):
-            raise ConfigError(
-                f"mpc_backend must be 'clarabel' or 'condensed', got {self.mpc_backend!r}"
-            )
+        check_mpc_backend(self.mpc_backend)
         checks = {
             "num_envs": (self.num_envs, 1, 1024),
             "budget_decisions": (self.budget_decisions, 1, 10**9),

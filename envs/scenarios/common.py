@@ -71,22 +71,20 @@ def run_sweep(
 
 def write_json(path: Path, payload: dict[str, Any]) -> None:
     """Writes ``payload`` as JSON atomically (:func:`write_text_atomic`)."""
-    # Through a round trip so that non-finite floats inside arrays (``_jsonable``) become null
-    # too: strict JSON, which every parser reads.
-    plain = json.loads(json.dumps(payload, default=_jsonable))
-    write_text_atomic(path, json.dumps(strict(plain), indent=2, allow_nan=False) + "\n")
+    write_text_atomic(path, json.dumps(strict(payload), indent=2, allow_nan=False) + "\n")
 
 
 def strict(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (strict JSON)."""
+    """``value`` as plain JSON data (numpy scalars and arrays to Python numbers and lists)
+    with every non-finite float replaced by None (strict JSON)."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
         return {k: strict(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [strict(v) for v in value]
-    if isinstance(value, np.generic):
-        return strict(value.item())
+    if isinstance(value, (np.generic, np.ndarray)):
+        return strict(value.tolist())
     return value
 
 
@@ -103,14 +101,6 @@ def write_text_atomic(path: Path, text: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 def centered_mean(t: NDArray[np.float64], x: NDArray[np.float64], window: float) -> NDArray[Any]:
