@@ -1,5 +1,6 @@
 """Type stubs of the native module ``envs._core`` (Rust, pyo3). Checked by mypy.stubtest."""
 
+import os
 from collections.abc import Sequence
 from typing import Any, final
 
@@ -9,6 +10,7 @@ from numpy.typing import NDArray
 __version__: str
 MPC_RECORD_MAGIC: bytes
 MPC_BACKENDS: list[str]
+OBSERVATION_LAYOUT_VERSION: int
 
 def forward_kinematics(q: NDArray[np.float64]) -> NDArray[np.float64]: ...
 def foot_jacobians(q: NDArray[np.float64]) -> NDArray[np.float64]: ...
@@ -23,6 +25,8 @@ def composite_body(
     link_inertias: NDArray[np.float64],
     q: NDArray[np.float64],
 ) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]: ...
+def observation_names(gaits: Sequence[str], strip: Sequence[float]) -> list[str]: ...
+def observation_groups() -> list[tuple[str, str, str, str]]: ...
 def terrain_height_and_normal(
     heights: NDArray[np.float64],
     origin: tuple[float, float],
@@ -148,6 +152,18 @@ class BatchController:
         time: NDArray[np.float64],
     ) -> NDArray[np.bool_]: ...
     def ground_heights(self, points: NDArray[np.float64]) -> NDArray[np.float64]: ...
+    def set_observation(self, gaits: Sequence[str], strip: Sequence[float]) -> None: ...
+    @property
+    def observation_names(self) -> list[str]: ...
+    def observe(
+        self,
+        qpos: NDArray[np.float64],
+        qvel: NDArray[np.float64],
+        com: NDArray[np.float64],
+        time: NDArray[np.float64],
+        commands: NDArray[np.float64],
+        indices: Sequence[int] | None = None,
+    ) -> NDArray[np.float32]: ...
     def slope_ahead(self, distance: float = 0.6) -> NDArray[np.float64]: ...
     def failure(self, i: int) -> str | None: ...
     def request_gait(self, i: int, gait: str) -> None: ...
@@ -194,16 +210,36 @@ class Selector:
     ) -> Selector: ...
     @staticmethod
     def oracle(start_gait: str, plan: list[tuple[float, str]]) -> Selector: ...
+    @staticmethod
+    def policy(path: str | os.PathLike[str]) -> Selector: ...
     def decide(
         self,
         t: float,
         x: float,
         slope_ahead_rad: float = 0.0,
         observation: Sequence[float] | None = None,
+        allowed: Sequence[bool] | None = None,
     ) -> str: ...
     def reset(self) -> None: ...
     @property
     def kind(self) -> str: ...
+
+@final
+class MlpPolicy:
+    def __new__(cls, path: str | os.PathLike[str]) -> MlpPolicy: ...
+    @staticmethod
+    def from_bytes(data: bytes, source: str = "bytes") -> MlpPolicy: ...
+    @property
+    def gaits(self) -> list[str]: ...
+    @property
+    def obs_names(self) -> list[str]: ...
+    @property
+    def metadata(self) -> dict[str, str]: ...
+    def check_layout(self, gaits: Sequence[str], strip: Sequence[float]) -> None: ...
+    def logits(self, obs: NDArray[np.float64]) -> NDArray[np.float32]: ...
+    def decide(
+        self, obs: NDArray[np.float64], masks: NDArray[np.bool_] | None = None
+    ) -> NDArray[np.int64]: ...
 
 @final
 class StallTimer:
@@ -230,8 +266,10 @@ class StallTimer:
 __all__ = [
     "MPC_BACKENDS",
     "MPC_RECORD_MAGIC",
+    "OBSERVATION_LAYOUT_VERSION",
     "BatchController",
     "Controller",
+    "MlpPolicy",
     "Selector",
     "SlopeSelector",
     "StallTimer",
@@ -243,6 +281,8 @@ __all__ = [
     "inverse_kinematics",
     "joint_ranges",
     "knee_torque_limit",
+    "observation_groups",
+    "observation_names",
     "terrain_height_and_normal",
     "torque_limits",
 ]

@@ -9,7 +9,11 @@ marks the gaits the scheduler can switch to now (the gait running is always allo
 ``sb3_contrib.MaskablePPO`` use ``env_method("action_masks")`` (what its ``get_action_masks``
 calls).
 
-Observation (float32, :data:`OBSERVATION_DOC` names each entry):
+Observation (float32): built in Rust (``quadgait::observation``, through
+``BatchController.observe``), the same builder a policy run in the Rust runtime reads, so training
+and deployment see the same numbers. :func:`observation_doc` names each entry; the layout is
+versioned (``envs._core.OBSERVATION_LAYOUT_VERSION``) and this table is the Rust layout's own
+(:func:`observation_table`, tested):
 
 | index | meaning | unit | frame |
 |---|---|---|---|
@@ -49,9 +53,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -70,8 +73,6 @@ from envs.terrain import Terrain
 
 JOULE_COEFFICIENT = 0.01
 """c_J of the power model [W/(N·m)²]."""
-HISTORY_WINDOWS = (0.5, 1.0, 2.0)
-"""Windows of the progress signals [s] (the stall timer's signal)."""
 
 
 @dataclass(frozen=True)
@@ -248,15 +249,20 @@ def centerline_yaw_rate(qpos: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def observation_doc(config: GaitEnvConfig) -> list[str]:
-    """The name of each observation entry (index order)."""
-    names = ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z", "roll", "pitch", "height"]
-    names += ["cmd_vx", "cmd_vy", "cmd_yaw_rate"]
-    names += [f"gait_{g}" for g in config.gaits]
-    names += ["phase_sin", "phase_cos", "time_since_switch"]
-    names += [f"progress_{w:g}s" for w in HISTORY_WINDOWS]
-    names += ["mpc_fallbacks", "log1p_mpc_cost"]
-    names += [f"terrain_ahead_{d:.2f}m" for d in config.strip]
-    return names
+    """The name of each observation entry (index order), from the Rust layout."""
+    from envs import _core
+
+    return list(_core.observation_names(list(config.gaits), list(config.strip)))
+
+
+def observation_table() -> str:
+    """The observation's entries as the module docstring's markdown table, from the Rust
+    layout (``envs._core.observation_groups``)."""
+    from envs import _core
+
+    rows = ["| index | meaning | unit | frame |", "|---|---|---|---|"]
+    rows += [f"| {' | '.join(group)} |" for group in _core.observation_groups()]
+    return "\n".join(rows)
 
 
 @dataclass
@@ -267,9 +273,6 @@ class _Episode:
     seed: int
     t0: float = 0.0
     x0: float = 0.0
-    x_hist: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
-    last_switch_t: float = 0.0
-    fallbacks_at_decision: float = 0.0
     switches_at_decision: float = 0.0
     energy_j: float = 0.0
     ret: float = 0.0
@@ -302,6 +305,7 @@ class GaitVecEnv(VecEnv):
             **cfg.controller_kwargs(),
         )
         self.substeps = round(cfg.decision_s / self.sim.dt)  # whole: the config checked it
+        self.sim.controller.set_observation(list(cfg.gaits), list(cfg.strip))
         observation_space = gym.spaces.Box(-np.inf, np.inf, (cfg.obs_size,), np.float32)
         action_space = gym.spaces.Discrete(len(cfg.gaits))
         self.render_mode = render_mode  # read by VecEnv.__init__
@@ -377,7 +381,7 @@ class GaitVecEnv(VecEnv):
         )
         x_after = sim.com()[:, 0]
         status = sim.controller.status()
-        obs = self._observe(status)
+        obs = self._observe()
         rewards = np.zeros(n, dtype=np.float32)
         dones = np.zeros(n, dtype=bool)
         infos: list[dict[str, Any]] = []
@@ -388,8 +392,6 @@ class GaitVecEnv(VecEnv):
             switches = float(status["gait_switches"][i])
             switched = switches - ep.switches_at_decision
             ep.switches_at_decision = switches
-            if switched > 0:
-                ep.last_switch_t = float(sim.time[i])
             terms = {
                 "progress": cfg.w_progress * progress,
                 "fall": -cfg.w_fall if fallen[i] else 0.0,
@@ -508,92 +510,19 @@ class GaitVecEnv(VecEnv):
         self.sim.commands[i] = (GAIT_SPEEDS[cfg.start_gait], 0.0, 0.0, NOMINAL_HEIGHT)
         ep.t0 = float(self.sim.time[i])
         ep.x0 = float(self.sim.com()[i, 0])
-        ep.last_switch_t = ep.t0
-        ep.x_hist.clear()
-        ep.x_hist.append((ep.t0, float(self.sim.com()[i, 0])))
-        ep.fallbacks_at_decision = 0.0
         ep.switches_at_decision = 0.0
 
-    def _observe(self, status: dict[str, Any] | None = None) -> NDArray[np.float32]:
-        # One status() for the whole batch: it builds arrays over every environment.
-        status = self.sim.controller.status() if status is None else status
-        ground = self._ground_strip()
-        return np.stack([self._observe_one(i, status, ground[i]) for i in range(self.num_envs)])
-
-    def _ground_strip(self) -> NDArray[np.float64]:
-        """(N, 1 + len(strip)) ground heights under each torso and the strip points ahead of it
-        along its heading, all robots in one call (the controllers' terrain maps, in Rust): a
-        numpy query per robot cost about a tenth of a decision."""
-        q = self.sim.qpos
-        w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
-        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        reach = np.concatenate(([0.0], self.config.strip))
-        points = np.stack(
-            (
-                q[:, :1] + np.cos(yaw)[:, None] * reach,
-                q[:, 1:2] + np.sin(yaw)[:, None] * reach,
-            ),
-            axis=-1,
-        )
-        return self.sim.controller.ground_heights(np.ascontiguousarray(points))
-
-    def _observe_one(
-        self,
-        i: int,
-        status: dict[str, Any] | None = None,
-        ground: NDArray[np.float64] | None = None,
-    ) -> NDArray[np.float32]:
-        """Robot ``i``'s observation; ``ground``: its row of :meth:`_ground_strip` (computed
-        here when None)."""
-        cfg = self.config
+    def _observe(self) -> NDArray[np.float32]:
+        """Every robot's observation (a decision: the Rust builders record their history)."""
         sim = self.sim
-        ep = self._episodes[i]
-        status = sim.controller.status() if status is None else status
-        q, qd = sim.qpos[i], sim.qvel[i]
-        w, x, y, z = q[3:7]
-        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        c, s = math.cos(yaw), math.sin(yaw)
-        v_heading = [c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2]]
-        if ground is None:
-            ground = self._ground_strip()[i]
-        gait = status["gait"][i]
-        one_hot = [1.0 if g == gait else 0.0 for g in cfg.gaits]
-        phase = float(status["phase"][i]) if math.isfinite(status["phase"][i]) else 0.0
-        now = float(sim.time[i])
-        com_x = float(sim.com()[i, 0])
-        if not ep.x_hist or now > ep.x_hist[-1][0] + 1e-9:
-            ep.x_hist.append((now, com_x))
-        progress = []
-        for window in HISTORY_WINDOWS:
-            past = [xv for tv, xv in ep.x_hist if tv <= now - window + 1e-9]
-            progress.append(com_x - past[-1] if past else 0.0)
-        fallbacks = float(status["mpc_fallbacks"][i])
-        new_fallbacks = fallbacks - ep.fallbacks_at_decision
-        ep.fallbacks_at_decision = fallbacks
-        cost = float(status["mpc_cost"][i])
-        obs = [
-            *v_heading,
-            *qd[3:6],
-            roll,
-            pitch,
-            q[2] - ground[0],
-            *sim.commands[i, :3],
-            *one_hot,
-            math.sin(2 * math.pi * phase),
-            math.cos(2 * math.pi * phase),
-            min(5.0, now - ep.last_switch_t),
-            *progress,
-            new_fallbacks,
-            math.log1p(max(0.0, cost)) if math.isfinite(cost) else 0.0,
-            *(ground[1:] - ground[0]),
-        ]
-        out = np.asarray(obs, dtype=np.float32)
-        # A diverged simulation ends its episode (the controller fails on the non-finite state
-        # and the fall tally latches); its last observation must still be a valid number for the
-        # policy.
-        return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
+        return sim.controller.observe(sim.qpos, sim.qvel, sim.com(), sim.time, sim.commands)
+
+    def _observe_one(self, i: int) -> NDArray[np.float32]:
+        """Robot ``i``'s observation (a decision for it alone)."""
+        sim = self.sim
+        rows = sim.controller.observe(sim.qpos, sim.qvel, sim.com(), sim.time, sim.commands, [i])
+        row: NDArray[np.float32] = rows[0]
+        return row
 
 
 class GaitEnv(gym.Env[NDArray[np.float32], np.int64]):

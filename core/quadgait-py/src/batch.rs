@@ -12,6 +12,7 @@ use rayon::prelude::*;
 use quadgait::control::{Controller, ControllerConfig};
 use quadgait::gait::Gait;
 use quadgait::inertia::MassProperties;
+use quadgait::observation::{BaseMeasurement, ObservationBuilder, ObservationLayout};
 use quadgait::state::{Command, RobotState};
 
 use crate::controller::{controller_config, parse_mass, terrain_or_flat, ConfigArgs};
@@ -77,6 +78,24 @@ pub(crate) struct PyBatchController {
     sims: Vec<Option<MjSim>>,
     /// MuJoCo's `mj_step`, for `advance` (see `set_mj_step`).
     mj_step: Option<MjStep>,
+    /// Each robot's observation builder (see `set_observation`); empty until set.
+    observers: Vec<ObservationBuilder>,
+}
+
+/// The observation layout of `gaits` (names) and `strip` [m], errors raised for `context`.
+pub(crate) fn observation_layout(
+    py: Python<'_>,
+    gaits: &[String],
+    strip: Vec<f64>,
+    context: &str,
+) -> PyResult<ObservationLayout> {
+    let fail = |e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, context);
+    let gaits = gaits
+        .iter()
+        .map(|g| g.parse())
+        .collect::<Result<Vec<Gait>, _>>()
+        .map_err(fail)?;
+    ObservationLayout::new(gaits, strip).map_err(fail)
 }
 
 /// The threads `BatchController.step` runs on: the first caller's thread (Python's main
@@ -290,6 +309,7 @@ impl PyBatchController {
             fall_up_z: fall_tilt_deg.to_radians().cos(),
             sims: (0..num_envs).map(|_| None).collect(),
             mj_step: None,
+            observers: Vec::new(),
         })
     }
 
@@ -334,7 +354,95 @@ impl PyBatchController {
         self.envs[i] = Some(controller);
         self.health[i] = Health::Ok;
         self.tallies[i] = Tally::default();
+        if let Some(observer) = self.observers.get_mut(i) {
+            observer.reset();
+        }
         Ok(())
+    }
+
+    /// Sets the gait selector's observation (``quadgait::observation``): the one-hot over
+    /// ``gaits`` (the action set, in order) and the terrain sampled ``strip`` [m] ahead of the
+    /// torso. Every robot's builder starts afresh (as at a reset).
+    fn set_observation(
+        &mut self,
+        py: Python<'_>,
+        gaits: Vec<String>,
+        strip: Vec<f64>,
+    ) -> PyResult<()> {
+        let layout = observation_layout(py, &gaits, strip, "BatchController.set_observation")?;
+        self.observers = (0..self.envs.len())
+            .map(|_| ObservationBuilder::new(layout.clone()))
+            .collect();
+        Ok(())
+    }
+
+    /// The names of the observation entries (``set_observation``), in index order.
+    #[getter]
+    fn observation_names(&self) -> Vec<String> {
+        self.observers
+            .first()
+            .map(|o| o.layout().names())
+            .unwrap_or_default()
+    }
+
+    /// The gait selector's observation (M, n) float32 of the robots ``indices`` (None: all, in
+    /// order), from the batch's state arrays as ``advance`` leaves them (``qpos`` (N, 19),
+    /// ``qvel`` (N, 18), ``com`` (N, 3), ``time`` (N,)) and the ``commands`` (N, 4), with each
+    /// controller's gait, phase, counters and terrain map. Each call is a decision: the builders
+    /// record the progress history and the counters seen (``quadgait::observation``).
+    #[pyo3(signature = (qpos, qvel, com, time, commands, indices=None))]
+    #[allow(clippy::too_many_arguments)] // reason: the batch's state arrays, one each
+    fn observe<'py>(
+        &mut self,
+        py: Python<'py>,
+        qpos: PyReadonlyArray2<'py, f64>,
+        qvel: PyReadonlyArray2<'py, f64>,
+        com: PyReadonlyArray2<'py, f64>,
+        time: PyReadonlyArray1<'py, f64>,
+        commands: PyReadonlyArray2<'py, f64>,
+        indices: Option<Vec<usize>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let context = "BatchController.observe";
+        let n = self.envs.len();
+        let fail = |f: PyFailure| f.into_pyerr(py, context);
+        if self.observers.is_empty() {
+            return Err(fail(PyFailure::Shape(
+                "set_observation was not called".to_owned(),
+            )));
+        }
+        check_shape("qpos", qpos.shape(), &[Some(n), Some(19)]).map_err(fail)?;
+        check_shape("qvel", qvel.shape(), &[Some(n), Some(18)]).map_err(fail)?;
+        check_shape("com", com.shape(), &[Some(n), Some(3)]).map_err(fail)?;
+        check_shape("time", time.shape(), &[Some(n)]).map_err(fail)?;
+        check_shape("commands", commands.shape(), &[Some(n), Some(4)]).map_err(fail)?;
+        let indices = indices.unwrap_or_else(|| (0..n).collect());
+        if let Some(&bad) = indices.iter().find(|&&i| i >= n) {
+            return Err(fail(PyFailure::Shape(format!(
+                "environment index {bad} out of range for {n} environments"
+            ))));
+        }
+        let (qpos, qvel, com) = (qpos.as_array(), qvel.as_array(), com.as_array());
+        let (time, commands) = (time.as_array(), commands.as_array());
+        let width = self.observers[0].layout().len();
+        let mut out = vec![0.0f32; indices.len() * width];
+        for (row, &i) in out.chunks_mut(width).zip(&indices) {
+            let Some(controller) = self.envs[i].as_ref() else {
+                return Err(fail(PyFailure::Shape(format!(
+                    "environment {i} has not been reset yet"
+                ))));
+            };
+            let base = BaseMeasurement {
+                qpos: std::array::from_fn(|k| qpos[[i, k]]),
+                qvel: std::array::from_fn(|k| qvel[[i, k]]),
+                com_x: com[[i, 0]],
+                time_s: time[i],
+            };
+            let command = [commands[[i, 0]], commands[[i, 1]], commands[[i, 2]]];
+            self.observers[i]
+                .observe_controller(controller, &base, command, row)
+                .map_err(|e| fail(e.into()))?;
+        }
+        out.into_pyarray(py).reshape([indices.len(), width])
     }
 
     /// Torques (N, 12) [N·m] and ``ok`` (N,) for one physics step of every environment.

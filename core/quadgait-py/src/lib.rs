@@ -78,6 +78,7 @@ fn raise(py: Python<'_>, failure: PyFailure, context: &str) -> PyResult<PyErr> {
                 Error::NonFinite { .. } => ("NonFiniteError", message, None),
                 Error::InvalidConfig { .. } => ("ConfigError", message, None),
                 Error::Shape { .. } => ("ShapeError", message, None),
+                Error::Policy { .. } => ("PolicyError", message, None),
                 _ => ("NativeError", message, None),
             }
         }
@@ -154,9 +155,9 @@ fn check_finite_nd(name: &str, data: &[f64], shape: &[usize]) -> Result<(), PyFa
 }
 
 /// Reads a C-contiguous copy of a float array's data.
-pub(crate) fn to_vec<D: numpy::ndarray::Dimension>(
-    array: &numpy::PyReadonlyArray<'_, f64, D>,
-) -> Vec<f64> {
+pub(crate) fn to_vec<T: numpy::Element + Copy, D: numpy::ndarray::Dimension>(
+    array: &numpy::PyReadonlyArray<'_, T, D>,
+) -> Vec<T> {
     array.as_array().iter().copied().collect()
 }
 
@@ -451,6 +452,23 @@ fn terrain_height_and_normal<'py>(
 }
 
 /// The native core of quadgait (Rust). See the `quadgait` crate for the algorithms.
+/// The observation entries' names (index order) for the action set ``gaits`` and the terrain
+/// ``strip`` distances [m] (``quadgait::observation::ObservationLayout``).
+#[pyfunction]
+fn observation_names(py: Python<'_>, gaits: Vec<String>, strip: Vec<f64>) -> PyResult<Vec<String>> {
+    Ok(batch::observation_layout(py, &gaits, strip, "observation_names")?.names())
+}
+
+/// The observation's groups of entries, in index order: ``(index, meaning, unit, frame)`` with
+/// the indices written for K gaits (the docstring table of ``envs.gait_env``).
+#[pyfunction]
+fn observation_groups() -> Vec<(&'static str, &'static str, &'static str, &'static str)> {
+    quadgait::observation::OBSERVATION_GROUPS
+        .iter()
+        .map(|g| (g.index, g.meaning, g.unit, g.frame))
+        .collect()
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(forward_kinematics, m)?)?;
@@ -462,11 +480,18 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(geometry, m)?)?;
     m.add_function(wrap_pyfunction!(composite_body, m)?)?;
     m.add_function(wrap_pyfunction!(terrain_height_and_normal, m)?)?;
+    m.add_function(wrap_pyfunction!(observation_names, m)?)?;
+    m.add_function(wrap_pyfunction!(observation_groups, m)?)?;
+    m.add(
+        "OBSERVATION_LAYOUT_VERSION",
+        quadgait::observation::OBSERVATION_LAYOUT_VERSION,
+    )?;
     m.add_class::<controller::PyController>()?;
     m.add_class::<batch::PyBatchController>()?;
     m.add_class::<selector::PyStallTimer>()?;
     m.add_class::<selector::PySlopeSelector>()?;
     m.add_class::<selector::PySelector>()?;
+    m.add_class::<selector::PyMlpPolicy>()?;
     m.add(
         "MPC_RECORD_MAGIC",
         pyo3::types::PyBytes::new(m.py(), quadgait::mpc::record::MAGIC),

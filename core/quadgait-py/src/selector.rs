@@ -1,14 +1,20 @@
 //! `envs._core.StallTimer`: the paper's stall-timer gait selector.
 
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 use quadgait::gait::Gait;
+use quadgait::observation::ObservationLayout;
+use quadgait::policy::MlpPolicy;
 use quadgait::selector::{
     FixedGait, GaitSelector, SegmentOracle, SelectorInput, SlopeSelector, SlopeSelectorConfig,
     StallTimer, StallTimerConfig,
 };
 
-use crate::PyFailure;
+use crate::{check_shape, PyFailure};
 
 /// The stall timer's settings from the Python arguments.
 fn stall_timer_config(
@@ -237,7 +243,9 @@ impl PySelector {
     /// The gait to run now, from the time since the episode started ``t`` [s], the CoM's
     /// position along the course ``x`` [m], the slope of the map ahead [rad] and the
     /// environment's ``observation``.
-    #[pyo3(signature = (t, x, slope_ahead_rad=0.0, observation=None))]
+    /// ``allowed``: per gait of the selector's action set, whether it may be chosen now (the
+    /// action mask; None: all; the rules ignore it).
+    #[pyo3(signature = (t, x, slope_ahead_rad=0.0, observation=None, allowed=None))]
     fn decide(
         &mut self,
         py: Python<'_>,
@@ -245,13 +253,16 @@ impl PySelector {
         x: f64,
         slope_ahead_rad: f64,
         observation: Option<Vec<f64>>,
+        allowed: Option<Vec<bool>>,
     ) -> PyResult<&'static str> {
         let observation = observation.unwrap_or_default();
+        let allowed = allowed.unwrap_or_default();
         let input = SelectorInput {
             t,
             x,
             slope_ahead_rad,
             observation: &observation,
+            allowed: &allowed,
         };
         self.inner
             .decide(&input)
@@ -259,14 +270,145 @@ impl PySelector {
             .map_err(selector_error(py, "Selector.decide"))
     }
 
+    /// A trained policy exported to ``path`` (``NAME.safetensors``), run in Rust (``MlpPolicy``).
+    #[staticmethod]
+    fn policy(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
+        let policy = MlpPolicy::load(&path).map_err(selector_error(py, "Selector.policy"))?;
+        Ok(Self {
+            inner: Box::new(policy),
+        })
+    }
+
     /// Back to the start of an episode.
     fn reset(&mut self) {
         self.inner.reset();
     }
 
-    /// ``fixed``, ``stall_timer``, ``slope_rule`` or ``oracle``.
+    /// ``fixed``, ``stall_timer``, ``slope_rule``, ``oracle`` or ``policy``.
     #[getter]
     fn kind(&self) -> &'static str {
         self.inner.kind()
+    }
+}
+
+/// A trained gait-selection policy run in Rust (``quadgait::policy::MlpPolicy``): the actor and
+/// its observation normaliser, read from an exported ``NAME.safetensors``
+/// (``python -m policies.export``). Decides a whole batch per call.
+#[pyclass(name = "MlpPolicy", module = "envs._core")]
+pub(crate) struct PyMlpPolicy {
+    inner: MlpPolicy,
+}
+
+#[pymethods]
+impl PyMlpPolicy {
+    #[new]
+    fn new(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
+        let inner = MlpPolicy::load(&path).map_err(selector_error(py, "MlpPolicy"))?;
+        Ok(Self { inner })
+    }
+
+    /// The policy from the bytes of a file (``source`` names it in errors).
+    #[staticmethod]
+    #[pyo3(signature = (data, source="bytes"))]
+    fn from_bytes(py: Python<'_>, data: Vec<u8>, source: &str) -> PyResult<Self> {
+        let inner = MlpPolicy::from_bytes(&data, source)
+            .map_err(selector_error(py, "MlpPolicy.from_bytes"))?;
+        Ok(Self { inner })
+    }
+
+    /// The action set, in logit order.
+    #[getter]
+    fn gaits(&self) -> Vec<&'static str> {
+        self.inner.gaits().iter().map(|g| g.name()).collect()
+    }
+
+    /// The observation entries the policy takes, in order.
+    #[getter]
+    fn obs_names(&self) -> Vec<String> {
+        self.inner.metadata().obs_names.clone()
+    }
+
+    /// Every metadata entry of the file (strings).
+    #[getter]
+    fn metadata<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (k, v) in &self.inner.metadata().raw {
+            d.set_item(k, v)?;
+        }
+        Ok(d)
+    }
+
+    /// PolicyError unless the observation layout of ``gaits`` and ``strip`` (as
+    /// ``BatchController.set_observation``) is the policy's.
+    fn check_layout(&self, py: Python<'_>, gaits: Vec<String>, strip: Vec<f64>) -> PyResult<()> {
+        let fail = selector_error(py, "MlpPolicy.check_layout");
+        let gaits = gaits
+            .iter()
+            .map(|g| g.parse())
+            .collect::<Result<Vec<Gait>, _>>()
+            .map_err(&fail)?;
+        let layout = ObservationLayout::new(gaits, strip).map_err(&fail)?;
+        self.inner.check_layout(&layout).map_err(&fail)
+    }
+
+    /// Logits (N, K) float32 for observations ``obs`` (N, n).
+    fn logits<'py>(
+        &self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let context = "MlpPolicy.logits";
+        let n = self.inner.obs_len();
+        check_shape("obs", obs.shape(), &[None, Some(n)]).map_err(|f| f.into_pyerr(py, context))?;
+        let rows = obs.shape()[0];
+        let k = self.inner.gaits().len();
+        let obs = crate::to_vec(&obs);
+        let mut out = vec![0.0f32; rows * k];
+        for (o, row) in out.chunks_mut(k).zip(obs.chunks(n)) {
+            self.inner
+                .logits(row, o)
+                .map_err(selector_error(py, context))?;
+        }
+        out.into_pyarray(py).reshape([rows, k])
+    }
+
+    /// The gait index (N,) chosen for each row of ``obs`` (N, n) among the gaits ``masks``
+    /// (N, K) allows (None: all), as ``MaskablePPO.predict(..., deterministic=True)``.
+    #[pyo3(signature = (obs, masks=None))]
+    fn decide<'py>(
+        &self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, f64>,
+        masks: Option<PyReadonlyArray2<'py, bool>>,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let context = "MlpPolicy.decide";
+        let n = self.inner.obs_len();
+        let k = self.inner.gaits().len();
+        let shape_err = |f: crate::PyFailure| f.into_pyerr(py, context);
+        check_shape("obs", obs.shape(), &[None, Some(n)]).map_err(shape_err)?;
+        let rows = obs.shape()[0];
+        let masks = match &masks {
+            Some(m) => {
+                check_shape("masks", m.shape(), &[Some(rows), Some(k)])
+                    .map_err(|f| f.into_pyerr(py, context))?;
+                crate::to_vec(m)
+            }
+            None => Vec::new(),
+        };
+        let obs = crate::to_vec(&obs);
+        let mut out = Vec::with_capacity(rows);
+        for (i, row) in obs.chunks(n).enumerate() {
+            let allowed = if masks.is_empty() {
+                &[][..]
+            } else {
+                &masks[k * i..k * (i + 1)]
+            };
+            let index = self
+                .inner
+                .decide_index(row, allowed)
+                .map_err(selector_error(py, context))?;
+            out.push(index as i64);
+        }
+        Ok(out.into_pyarray(py))
     }
 }

@@ -54,6 +54,15 @@ pub enum Error {
         /// The received length.
         got: usize,
     },
+    /// A policy file is unreadable, of another format, or does not match the controller it is
+    /// used with (observation layout, gaits).
+    #[error("policy {source_name}: {reason}")]
+    Policy {
+        /// The file (or "bytes" when read from memory).
+        source_name: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// The MPC's QP solver did not reach a solution (or refused the problem before iterating).
     #[error("MPC not solved: solver status {status} after {iterations} iterations")]
     MpcNotSolved {

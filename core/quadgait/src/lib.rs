@@ -34,6 +34,8 @@ pub mod gait;
 pub mod inertia;
 pub mod kinematics;
 pub mod mpc;
+pub mod observation;
+pub mod policy;
 pub mod reference;
 pub mod robot;
 pub mod selector;
@@ -47,6 +49,8 @@ pub use foothold::{plan_foothold, Foothold, FootholdConfig, FootholdQuery};
 pub use foothold_search::{FootholdSearch, SelectedFoothold};
 pub use gait::{Gait, GaitParams, GaitScheduler, LegPhase, PendingSwitch};
 pub use mpc::{ConvexMpc, MpcBackend, MpcConfig, MpcProblem, MpcSolution, MpcStatus};
+pub use observation::{ObservationBuilder, ObservationLayout, OBSERVATION_LAYOUT_VERSION};
+pub use policy::MlpPolicy;
 pub use reference::ReferenceModel;
 pub use robot::{Leg, SpotGeometry};
 pub use selector::{

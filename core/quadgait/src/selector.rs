@@ -318,6 +318,9 @@ pub struct SelectorInput<'a> {
     pub slope_ahead_rad: f64,
     /// The environment's observation (its layout is the environment's).
     pub observation: &'a [f64],
+    /// Per gait of the selector's action set, whether the scheduler can switch to it now (the
+    /// action mask; empty: all). The rules ignore it; a learned policy chooses among these.
+    pub allowed: &'a [bool],
 }
 
 /// A gait selector: one decision per call, its own state reset per episode.
@@ -521,6 +524,7 @@ mod tests {
             x,
             slope_ahead_rad: slope,
             observation: &[],
+            allowed: &[],
         }
     }
 
