@@ -159,6 +159,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from policies import export
+
+    return export.main(list(args.rest))
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from training.train_selector import train
 
@@ -321,7 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
         "the evaluation courses of each --family, the same courses for every selector, and "
         "writes OUT/summary.json (rates and means with 95 %% bootstrap intervals) and "
         "OUT/episodes.jsonl. Selectors: trot, bound, stall_timer, slope_rule, footholds, "
-        "oracle (NAME:key=value,… sets a rule's parameters), or a policy folder.",
+        "oracle (NAME:key=value,… sets a rule's parameters), a policy folder (run by torch) "
+        "or its exported NAME.safetensors (run by the Rust runtime).",
     )
     evaluate.add_argument("--selector", required=True, help="NAME or PATH")
     evaluate.add_argument(
@@ -348,6 +355,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_train_arguments(train)
     train.set_defaults(func=_cmd_train)
+
+    # Parses its own options (`quadgait export --help`): main() hands it the rest.
+    sub.add_parser(
+        "export",
+        help="export a trained selector for the Rust runtime (safetensors) and ONNX, checked",
+    )
 
     bench = sub.add_parser("bench", help="benchmarks (see `quadgait bench physics --help`)")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
@@ -383,6 +396,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             args = argparse.Namespace(command="bench", func=_cmd_bench_controller, rest=argv[2:])
         elif argv[:2] == ["bench", "env"]:
             args = argparse.Namespace(command="bench", func=_cmd_bench_env, rest=argv[2:])
+        elif argv[:1] == ["export"]:
+            args = argparse.Namespace(command="export", func=_cmd_export, rest=argv[1:])
         else:
             args = build_parser().parse_args(argv)
         code: int = args.func(args)

@@ -1,13 +1,16 @@
 """A trained gait-selection policy as a folder, and how it is loaded and checked.
 
-The folder holds:
+The folder holds (``python -m policies.export`` adds the last two):
 
 - ``policy.json``: ``format`` (:data:`FORMAT`), ``algorithm`` (``MaskablePPO``), ``obs_names``
   (the observation layout, in order), ``gaits`` (the action set, in order), ``decision_s``,
   ``profile``, ``family`` and ``start_gait``;
 - ``model.zip``: the SB3 model;
 - ``vecnormalize.json`` (optional): the observation normaliser's ``mean``, ``var``,
-  ``epsilon`` and ``clip_obs``.
+  ``epsilon`` and ``clip_obs``;
+- ``NAME.safetensors``: the actor and normaliser for the Rust runtime
+  (``quadgait::policy::MlpPolicy``), loaded by :func:`load_rust_policy`;
+- ``NAME.onnx``: the same policy as one ONNX graph, for other tools.
 
 :func:`load_policy` checks every file and raises :class:`~envs.errors.PolicyError` naming what is
 wrong; :meth:`Policy.check` refuses an environment whose observation layout or gaits differ from
@@ -67,13 +70,7 @@ class Policy:
                 f"policy {self.path} selects among {list(self.gaits)}, the environment among "
                 f"{list(config.gaits)}"
             )
-        # Within 5 %: the fast profile decides every 0.24 s (a whole number of 4 ms steps), the
-        # default one every 0.25 s, and a policy trained on one is evaluated on the other.
-        if not math.isclose(float(self.meta["decision_s"]), config.decision_s, rel_tol=0.05):
-            raise PolicyError(
-                f"policy {self.path} decides every {self.meta['decision_s']} s, the environment "
-                f"every {config.decision_s} s"
-            )
+        _check_decision_period(self.path, float(self.meta["decision_s"]), config)
 
     def normalize(self, obs: NDArray[np.float32]) -> NDArray[np.float32]:
         """The observation as the policy was trained on it."""
@@ -88,6 +85,59 @@ class Policy:
             raise PolicyError("observation holds NaN or infinity")
         action, _ = self.model.predict(self.normalize(obs), action_masks=masks, deterministic=True)
         return np.asarray(action, dtype=np.int64).reshape(len(obs))
+
+
+def _check_decision_period(path: Path, decision_s: float, config: GaitEnvConfig) -> None:
+    # Within 5 %: the fast profile decides every 0.24 s (a whole number of 4 ms steps), the
+    # default one every 0.25 s, and a policy trained on one is evaluated on the other.
+    if not math.isclose(decision_s, config.decision_s, rel_tol=0.05):
+        raise PolicyError(
+            f"policy {path} decides every {decision_s} s, the environment every "
+            f"{config.decision_s} s"
+        )
+
+
+@dataclass
+class RustPolicy:
+    """An exported policy (``NAME.safetensors``) run by the Rust runtime
+    (``envs._core.MlpPolicy``), with :class:`Policy`'s interface."""
+
+    path: Path
+    native: Any
+
+    @property
+    def meta(self) -> dict[str, str]:
+        return dict(self.native.metadata)
+
+    @property
+    def gaits(self) -> tuple[str, ...]:
+        return tuple(self.native.gaits)
+
+    @property
+    def start_gait(self) -> str:
+        return str(self.meta["start_gait"])
+
+    def check(self, config: GaitEnvConfig) -> None:
+        """PolicyError unless ``config``'s observation layout (checked in Rust, with its
+        version), gaits and decision period are the policy's."""
+        self.native.check_layout(list(config.gaits), list(config.strip))
+        _check_decision_period(self.path, float(self.meta["decision_s"]), config)
+
+    def act(self, obs: NDArray[np.float32], masks: NDArray[np.bool_]) -> NDArray[np.int64]:
+        """Deterministic actions for a batch of observations under the action masks, decided
+        in Rust."""
+        actions: NDArray[np.int64] = self.native.decide(
+            np.asarray(obs, dtype=np.float64), np.asarray(masks, dtype=bool)
+        )
+        return actions
+
+
+def load_rust_policy(path: Path) -> RustPolicy:
+    """The exported policy file ``path`` (``NAME.safetensors``), read and checked in Rust
+    (PolicyError naming the problem)."""
+    from envs import _core
+
+    return RustPolicy(path, _core.MlpPolicy(str(path)))
 
 
 def _read_json(path: Path) -> dict[str, Any]:

@@ -14,7 +14,9 @@ Names (``quadgait evaluate --selector NAME``):
   run the family's default search, 0.08 m);
 - ``oracle``: per segment, the gait the family's per-gait map says is best there, switched
   :data:`ORACLE_LEAD_M` before the segment, knowing the course;
-- a path: a trained policy (a folder with ``policy.json``).
+- a path: a trained policy (a folder with ``policy.json``), run by torch; or its exported
+  ``NAME.safetensors`` (``python -m policies.export``), run by the Rust runtime (the arm is named
+  ``NAME-rust``).
 
 ``NAME:key=value,…`` sets a rule's parameters (``stall_timer:window_s=1,epsilon_m=0.3``).
 """
@@ -140,6 +142,16 @@ def resolve(spec: str, family_name: str) -> Arm:
     """The arm ``spec`` names, for ``family_name`` (ConfigError for an unknown name or bad
     parameters; a path is a policy)."""
     fam = family(family_name)
+    if spec.endswith(".safetensors"):  # an exported policy, run by the Rust runtime
+        from policies.loader import load_rust_policy
+
+        rust = load_rust_policy(Path(spec))
+        return Arm(
+            f"{Path(spec).stem}-rust",
+            "policy",
+            {"path": spec, "runtime": "rust"},
+            start_gait=rust.start_gait,
+        )
     if "/" in spec or spec.endswith(".json") or Path(spec).is_dir():
         from policies.loader import load_policy
 
@@ -168,7 +180,8 @@ def resolve(spec: str, family_name: str) -> Arm:
     if name == "oracle":
         return Arm(name, "oracle", {"table": oracle_table(fam)}, start_gait="bound")
     raise ConfigError(
-        f"selector must be one of {', '.join(BASELINES)} or a policy folder, got {spec!r}"
+        f"selector must be one of {', '.join(BASELINES)}, a policy folder or an exported "
+        f"NAME.safetensors, got {spec!r}"
     )
 
 

@@ -173,9 +173,11 @@ def resolve_arms(
     first = arms[families[0]]
     if first.kind != "policy":
         return arms, None
-    from policies.loader import load_policy
+    from policies.loader import load_policy, load_rust_policy
 
-    loaded = load_policy(Path(first.params["path"]))
+    path = Path(first.params["path"])
+    runtime = first.params.get("runtime", "python")
+    loaded = load_rust_policy(path) if runtime == "rust" else load_policy(path)
     for f in families:
         loaded.check(make_config(profile, family=f, gaits=GAITS))
     return arms, loaded.act

@@ -316,6 +316,13 @@ impl MlpPolicy {
                 self.meta.layout_version, OBSERVATION_LAYOUT_VERSION
             )));
         }
+        if layout.gaits() != self.meta.gaits.as_slice() {
+            return Err(fail(format!(
+                "the policy selects among {:?}, the controller among {:?}",
+                self.meta.gaits,
+                layout.gaits()
+            )));
+        }
         let names = layout.names();
         if names != self.meta.obs_names {
             let first = names
@@ -325,18 +332,14 @@ impl MlpPolicy {
                 .unwrap_or(names.len().min(self.meta.obs_names.len()));
             return Err(fail(format!(
                 "the policy observes {} values, the controller {} (first difference at entry \
-                 {first}: policy {:?}, controller {:?})",
+                 {first}: policy {}, controller {})",
                 self.meta.obs_names.len(),
                 names.len(),
-                self.meta.obs_names.get(first),
-                names.get(first)
-            )));
-        }
-        if layout.gaits() != self.meta.gaits.as_slice() {
-            return Err(fail(format!(
-                "the policy selects among {:?}, the controller among {:?}",
-                self.meta.gaits,
-                layout.gaits()
+                self.meta
+                    .obs_names
+                    .get(first)
+                    .map_or("nothing", String::as_str),
+                names.get(first).map_or("nothing", String::as_str)
             )));
         }
         Ok(())
