@@ -92,6 +92,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         foothold_search=args.foothold_search,
         swing_feedforward=not args.no_swing_feedforward,
         reach_for_ground=not args.no_reach,
+        selector=None if args.selector is None else str(args.selector),
     )
     metrics = run(spec, args.out)
     summary = {k: v for k, v in metrics.items() if k != "spec"}
@@ -271,6 +272,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_terrain_controller_arguments(run, friction_faces=4, foothold_search=0.0)
     add_ablation_arguments(run)
+    run.add_argument(
+        "--selector",
+        type=Path,
+        default=None,
+        help="an exported policy (NAME.safetensors) run inside the Rust controller, choosing "
+        "the gait every decision period at each gait's nominal speed (--gait and --speed are "
+        "then ignored; the controller takes the policy's family settings)",
+    )
     run.add_argument("--out", type=Path, default=Path("out/run"), help="output folder")
     run.add_argument("--video", action="store_true", help="also write an MP4 (offscreen)")
     run.set_defaults(func=_cmd_run)

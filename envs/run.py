@@ -16,9 +16,16 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from envs import LEG_NAMES
-from envs.controller import make_controller
+from envs.controller import GAIT_SPEEDS, make_controller
 from envs.errors import ConfigError
-from envs.robot_model import FALL_GEOM_NAMES, MassModel, build_model, sensor_slices
+from envs.gait_env import GaitEnvConfig, make_config
+from envs.robot_model import (
+    DEFAULT_OPTIONS,
+    FALL_GEOM_NAMES,
+    MassModel,
+    build_model,
+    sensor_slices,
+)
 from envs.scenarios.common import write_json
 from envs.scene import make_terrain, place_robot
 from envs.sim import NOMINAL_HEIGHT, fallen
@@ -66,10 +73,33 @@ class RunSpec:
     """The swing feed-forward (``make_controller``)."""
     reach_for_ground: bool = True
     """The late-touchdown reach (``make_controller``)."""
+    selector: str | None = None
+    """An exported policy (``NAME.safetensors``) run inside the Rust controller: it chooses the
+    gait every decision period and each gait runs at its nominal speed (``gait`` and ``speed``
+    are then ignored), with the controller, physics and rates of the policy's family and
+    profile (:func:`policy_setup`)."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.duration <= 600.0):
             raise ConfigError(f"duration must be in (0, 600] s, got {self.duration}")
+
+
+def policy_setup(path: Path) -> tuple[Any, GaitEnvConfig]:
+    """The exported policy at ``path`` (checked in Rust) and the environment configuration it
+    was trained under (its family's controller and reward, its profile's rates)."""
+    from policies.loader import load_rust_policy
+
+    policy = load_rust_policy(path)
+    meta = policy.meta
+    family = meta.get("family")
+    config = make_config(
+        meta.get("profile", "default"),
+        family=None if family in (None, "None") else family,
+        gaits=policy.gaits,
+        start_gait=policy.start_gait,
+    )
+    policy.check(config)
+    return policy, config
 
 
 def run(spec: RunSpec, out: Path) -> dict[str, Any]:
@@ -82,21 +112,33 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     ground = (
         None if flat else make_terrain(spec.terrain, seed=spec.seed, difficulty=spec.difficulty)
     )
-    model = build_model(ground, mass_model=spec.mass_model)
+    controller_kwargs: dict[str, Any] = {
+        "gait": spec.gait,
+        "mpc_hz": spec.mpc_hz,
+        "horizon": spec.horizon,
+        "reference": spec.reference,
+        "friction_faces": spec.friction_faces,
+        "foothold_search": spec.foothold_search,
+        "swing_feedforward": spec.swing_feedforward,
+        "reach_for_ground": spec.reach_for_ground,
+    }
+    options = DEFAULT_OPTIONS
+    policy_config = None
+    if spec.selector is not None:
+        _, policy_config = policy_setup(Path(spec.selector))
+        options = policy_config.sim_options()
+        controller_kwargs = {**policy_config.controller_kwargs(), "gait": policy_config.start_gait}
+    model = build_model(ground, mass_model=spec.mass_model, options=options)
     data = mujoco.MjData(model)
     place_robot(model, data, ground)
-    controller = make_controller(
-        model,
-        ground,
-        gait=spec.gait,
-        mpc_hz=spec.mpc_hz,
-        horizon=spec.horizon,
-        reference=spec.reference,
-        friction_faces=spec.friction_faces,
-        foothold_search=spec.foothold_search,
-        swing_feedforward=spec.swing_feedforward,
-        reach_for_ground=spec.reach_for_ground,
-    )
+    controller = make_controller(model, ground, **controller_kwargs)
+    if policy_config is not None:
+        controller.set_policy(
+            spec.selector,
+            list(policy_config.strip),
+            policy_config.decision_s,
+            [GAIT_SPEEDS[g] for g in policy_config.gaits],
+        )
     sensors = sensor_slices(model)
     fall_geoms = {model.geom(name).id for name in FALL_GEOM_NAMES}
     dt = float(model.opt.timestep)
@@ -112,6 +154,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
         [],
         [],
     )
+    gait_log: list[str] = []
     frames: list[NDArray[np.uint8]] = []
     frame_every = round(1 / (VIDEO_FPS * dt))
     fell = False
@@ -139,6 +182,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
                 meas = [data.sensordata[sensors[f"{leg}_foot_force"]] for leg in LEG_NAMES]
                 force_meas.append([-m[1:4] for m in meas])  # sensor: foot on ground
                 contact_meas.append([m[0] > 0 for m in meas])
+                gait_log.append(controller.gait)
             if renderer is not None and step % frame_every == 0:
                 frames.append(renderer.rgb(data))
             if fallen(model, data, fall_geoms):
@@ -152,6 +196,15 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     qvel = np.array(qvel_log)
     metrics = _metrics(spec, controller.stats(), t, qpos, qvel, fell, data.time)
     metrics["reached_end"] = reached_end
+    if spec.selector is not None:
+        gaits = np.array(gait_log)
+        metrics["selector"] = {
+            "policy": spec.selector,
+            "decisions": controller.decisions,
+            "gait_switches": int(np.sum(gaits[1:] != gaits[:-1])) if len(gaits) > 1 else 0,
+            "time_share": {g: float(np.mean(gaits == g)) for g in sorted(set(gait_log))},
+            "x_reached_m": float(qpos[-1, 0]) if len(qpos) else 0.0,
+        }
     write_json(out / "metrics.json", metrics)
     _plots(
         out,

@@ -11,6 +11,9 @@ copied there when it is another folder) go:
 - ``NAME.onnx``: the same policy as one ONNX graph, normalisation (in float64, as SB3) → actor →
   ``logits``, input ``obs`` [batch, n] float32, output ``logits`` [batch, K], with the same
   metadata in ``metadata_props``, checked by ``onnx.checker``;
+- ``NAME.sample_obs.npy`` and ``NAME.sample_logits.npy``: the first :data:`SAMPLE_ROWS` recorded
+  observations and torch's logits for them, which the Rust tests and the example
+  ``policy_decide`` check the Rust runtime against without Python;
 - ``export.json``: the parity check. Observations recorded from episodes of the policy's family
   (training courses, the fast profile, ``--check-observations`` of them; the policy deciding)
   go through torch, the Rust runtime and the ONNX graph (``onnx.reference``): the largest logit
@@ -48,6 +51,8 @@ FORMAT = "quadgait-mlp-policy/1"
 SOURCE_FILES = ("policy.json", "model.zip", "vecnormalize.json", "config.json", "run.json")
 """The policy folder's files copied to ``--out``; also README, evaluation and curve if present."""
 OPTIONAL_FILES = ("README.md", "evaluation.json", "learning_curve.csv")
+SAMPLE_ROWS = 256
+"""Recorded observations kept beside the exported files (32 kB for 32 entries)."""
 TOLERANCE = 1e-5
 """Largest logit difference from torch accepted."""
 
@@ -280,6 +285,15 @@ def episode_parity(
     }
 
 
+def npy_bytes(array: NDArray[Any]) -> bytes:
+    """``array`` as the bytes of a ``.npy`` file."""
+    import io
+
+    buffer = io.BytesIO()
+    np.save(buffer, np.ascontiguousarray(array), allow_pickle=False)
+    return buffer.getvalue()
+
+
 def export(
     run_dir: Path,
     out: Path,
@@ -311,6 +325,8 @@ def export(
         policy, rust, check_observations, profile="fast", progress=progress
     )
     reference = torch_logits(policy, obs)
+    for suffix, rows in (("sample_obs", obs), ("sample_logits", reference)):
+        write_bytes_atomic(out / f"{name}.{suffix}.npy", npy_bytes(rows[:SAMPLE_ROWS]))
     rust_logits = rust.native.logits(obs.astype(np.float64))
     graph_logits = onnx_logits(graph, obs)
     masked = np.where(masks, reference, -np.inf)

@@ -6,10 +6,13 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
 use quadgait::control::{Controller, ControllerConfig};
+use quadgait::decider::GaitDecider;
 use quadgait::foothold_search::FootholdSearch;
 use quadgait::gait::Gait;
 use quadgait::inertia::{LinkInertial, MassProperties};
 use quadgait::mpc::MpcConfig;
+use quadgait::observation::ObservationLayout;
+use quadgait::policy::MlpPolicy;
 use quadgait::reference::ReferenceModel;
 use quadgait::state::{Command, RobotState};
 use quadgait::terrain::TerrainMap;
@@ -315,6 +318,45 @@ impl PyController {
                 Err(PyFailure::Panic("panic in the controller".to_owned()).into_pyerr(py, context))
             }
         }
+    }
+
+    /// Runs the exported policy ``path`` (``NAME.safetensors``) inside the controller: from the
+    /// next step, at the first step and every ``decision_s`` after it, the controller builds
+    /// the policy's observation (terrain sampled ``strip`` [m] ahead, the policy's gaits) from
+    /// the state it is given, decides the gait, requests it, and commands that gait's speed
+    /// from ``gait_speeds`` [m/s] (one per policy gait) instead of the step's forward command.
+    /// PolicyError for a file whose layout or gaits differ.
+    fn set_policy(
+        &mut self,
+        py: Python<'_>,
+        path: std::path::PathBuf,
+        strip: Vec<f64>,
+        decision_s: f64,
+        gait_speeds: Vec<f64>,
+    ) -> PyResult<()> {
+        let context = "Controller.set_policy";
+        let fail = |e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, context);
+        let policy = MlpPolicy::load(&path).map_err(fail)?;
+        let layout = ObservationLayout::new(policy.gaits().to_vec(), strip).map_err(fail)?;
+        policy.check_layout(&layout).map_err(fail)?;
+        let dt = self.inner.config().sim_dt;
+        if !(decision_s.is_finite() && decision_s >= dt) {
+            return Err(fail(quadgait::Error::InvalidConfig {
+                field: "decision_s",
+                reason: format!("must be at least the control step {dt} s, got {decision_s}"),
+            }));
+        }
+        let steps = (decision_s / dt).round() as usize;
+        let decider =
+            GaitDecider::new(Box::new(policy), layout, steps, gait_speeds).map_err(fail)?;
+        self.inner.set_decider(Some(decider));
+        Ok(())
+    }
+
+    /// Decisions the controller's own policy has made (0 without one).
+    #[getter]
+    fn decisions(&self) -> u64 {
+        self.inner.decider().map_or(0, GaitDecider::decisions)
     }
 
     /// Requests a gait change (taken at the next phase-safe moment).

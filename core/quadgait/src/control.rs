@@ -18,6 +18,7 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
+use crate::decider::{DecisionInputs, GaitDecider};
 use crate::error::{Error, Result};
 use crate::foothold::{nominal_hip_body, plan_foothold, FootholdConfig, FootholdQuery};
 use crate::foothold_search::FootholdSearch;
@@ -26,6 +27,7 @@ use crate::inertia::MassProperties;
 use crate::kinematics::{foot_jacobian, foot_position};
 use crate::mpc::record::MpcRecord;
 use crate::mpc::{static_force_distribution, ConvexMpc, MpcConfig, MpcProblem};
+use crate::observation::BaseMeasurement;
 use crate::reference::{fit_plane, ReferenceModel};
 use crate::robot::{leg_torque_limits, Leg, SpotGeometry};
 use crate::state::{Command, RobotState};
@@ -459,6 +461,8 @@ pub struct Controller {
     mpc_offset: usize,
     /// The MPC problems solved since recording was switched on (None: off).
     mpc_records: Option<Vec<MpcRecord>>,
+    /// The gait selector this controller runs itself (None: the caller requests gaits).
+    decider: Option<GaitDecider>,
 }
 
 impl Controller {
@@ -522,6 +526,7 @@ impl Controller {
             last_mpc_cost: 0.0,
             mpc_offset: 0,
             mpc_records: None,
+            decider: None,
             config,
         })
     }
@@ -687,6 +692,59 @@ impl Controller {
         self.setpoint_ideal
     }
 
+    /// Gives the controller a gait selector to run itself (None: none, the caller requests
+    /// gaits): from the next step, at the first step and every decision period after it, the
+    /// decider chooses the gait and its speed replaces the command's forward velocity
+    /// ([`crate::decider`]).
+    pub fn set_decider(&mut self, decider: Option<GaitDecider>) {
+        self.decider = decider;
+    }
+
+    /// The gait selector the controller runs, if any.
+    #[must_use]
+    pub fn decider(&self) -> Option<&GaitDecider> {
+        self.decider.as_ref()
+    }
+
+    /// At a decision step of the decider, decides and requests the gait; returns the command
+    /// to follow (the chosen gait's speed forward).
+    fn run_decider(&mut self, state: &RobotState, command: &Command) -> Result<Command> {
+        let Some(mut decider) = self.decider.take() else {
+            return Ok(*command);
+        };
+        let mut decide = || -> Result<()> {
+            if !decider.due() {
+                return Ok(());
+            }
+            let body = self.mass.composite(&self.geometry, &state.q);
+            let com = Vector3::from(state.p_base_world) + state.rotation() * body.com_body;
+            let (p, q) = (state.p_base_world, state.quat_world_body);
+            let (v, w) = (state.v_base_world, state.w_base_body);
+            let inputs = DecisionInputs {
+                base: BaseMeasurement {
+                    qpos: [p[0], p[1], p[2], q[0], q[1], q[2], q[3]],
+                    qvel: [v[0], v[1], v[2], w[0], w[1], w[2]],
+                    com_x: com.x,
+                    time_s: self.time,
+                },
+                command: [command.vx, command.vy, command.yaw_rate],
+            };
+            let gait = decider.decide(self, &inputs)?;
+            if gait != self.gait() && self.can_switch_to(gait) {
+                self.request_gait(gait)?;
+            }
+            Ok(())
+        };
+        let outcome = decide();
+        let speed = decider.speed();
+        self.decider = Some(decider);
+        outcome?;
+        Ok(Command {
+            vx: speed.unwrap_or(command.vx),
+            ..*command
+        })
+    }
+
     /// One physics step: torques [N·m] for `state` under `command`.
     ///
     /// # Errors
@@ -694,6 +752,7 @@ impl Controller {
     /// [`Error::InvalidConfig`] for an out-of-range command; never returns non-finite torques.
     pub fn step(&mut self, state: &RobotState, command: &Command) -> Result<[f64; 12]> {
         command.validate()?;
+        let command = &self.run_decider(state, command)?;
         self.ramp_command(command);
         self.integrate_velocity_error(state);
         let r_world_body = state.rotation();
@@ -1476,6 +1535,56 @@ mod tests {
         let g = SpotGeometry::default();
         let q = [0.0, 1.1, -1.8];
         (foot_jacobian(&g, Leg::HL, q), leg_torque_limits(q[2]))
+    }
+
+    /// The home pose standing on flat ground (MuJoCo qpos and qvel).
+    fn home_state() -> RobotState {
+        let mut qpos = vec![0.0, 0.0, 0.55, 1.0, 0.0, 0.0, 0.0];
+        for _ in 0..4 {
+            qpos.extend([0.0, 1.04, -1.8]);
+        }
+        RobotState::from_mujoco(&qpos, &[0.0; 18]).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn an_owned_selector_decides_at_its_period_and_commands_its_gaits_speed() {
+        use crate::decider::GaitDecider;
+        use crate::observation::ObservationLayout;
+        use crate::selector::FixedGait;
+
+        let layout = ObservationLayout::new(vec![Gait::Trot, Gait::Bound], vec![0.5, 1.0])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let decider =
+            GaitDecider::new(Box::new(FixedGait(Gait::Bound)), layout, 10, vec![0.6, 1.2])
+                .unwrap_or_else(|e| panic!("{e}"));
+        let mut c = Controller::new(
+            ControllerConfig::default(),
+            spot_like(),
+            TerrainMap::flat(),
+            Gait::Trot,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        c.set_decider(Some(decider));
+        let state = home_state();
+        let command = Command::default();
+        for step in 0..25 {
+            let tau = c.step(&state, &command).unwrap_or_else(|e| panic!("{e}"));
+            assert!(tau.iter().all(|t| t.is_finite()));
+            let decisions = c.decider().map_or(0, GaitDecider::decisions);
+            assert_eq!(decisions, 1 + step / 10, "step {step}");
+        }
+        let d = c.decider().unwrap_or_else(|| panic!("the decider is kept"));
+        assert_eq!(d.chosen(), Some(Gait::Bound));
+        assert_eq!(d.kind(), "fixed");
+        assert_eq!(d.last_observation().len(), 24);
+        // Bound was requested at the first step (pending or made), and the command ramps
+        // towards the bound's speed, not the caller's zero.
+        assert!(c.switch_pending() || c.gait() == Gait::Bound);
+        assert!(c.command.vx > 0.0);
+        let bad = ObservationLayout::new(vec![Gait::Trot, Gait::Bound], vec![0.5])
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(GaitDecider::new(Box::new(FixedGait(Gait::Trot)), bad.clone(), 0, vec![]).is_err());
+        assert!(GaitDecider::new(Box::new(FixedGait(Gait::Trot)), bad, 5, vec![1.0]).is_err());
     }
 
     #[test]

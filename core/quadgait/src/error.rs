@@ -63,6 +63,14 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A data file (a recorded observation log) is unreadable or malformed.
+    #[error("data file {source_name}: {reason}")]
+    DataFile {
+        /// The file.
+        source_name: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// The MPC's QP solver did not reach a solution (or refused the problem before iterating).
     #[error("MPC not solved: solver status {status} after {iterations} iterations")]
     MpcNotSolved {

@@ -27,6 +27,7 @@
 #![forbid(unsafe_code)] // the workspace only denies it; the binding crate calls MuJoCo
 
 pub mod control;
+pub mod decider;
 mod error;
 pub mod foothold;
 pub mod foothold_search;
@@ -34,6 +35,7 @@ pub mod gait;
 pub mod inertia;
 pub mod kinematics;
 pub mod mpc;
+pub mod npy;
 pub mod observation;
 pub mod policy;
 pub mod reference;
