@@ -132,7 +132,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
     data = mujoco.MjData(model)
     place_robot(model, data, ground)
     controller = make_controller(model, ground, **controller_kwargs)
-    if policy_config is not None:
+    if spec.selector is not None and policy_config is not None:
         controller.set_policy(
             spec.selector,
             list(policy_config.strip),
@@ -168,7 +168,12 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
 
             renderer = stack.enter_context(offscreen(model, 640, 360, shadows=False))
         for step in tqdm(
-            range(steps), desc=f"{spec.gait} {spec.speed:g} m/s", unit="step", mininterval=1.0
+            range(steps),
+            desc=f"{spec.gait} {spec.speed:g} m/s"
+            if spec.selector is None
+            else f"policy {Path(spec.selector).stem}",
+            unit="step",
+            mininterval=1.0,
         ):
             data.ctrl[:] = controller.step(data.qpos, data.qvel, command)
             mujoco.mj_step(model, data)

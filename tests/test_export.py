@@ -158,3 +158,16 @@ def test_the_cli_refuses_a_corrupt_policy_file_with_status_2(
     assert r.returncode == 2 and "bad.safetensors" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_the_controller_runs_the_exported_policy_itself(exported: Path, tmp_path: Path) -> None:
+    from envs.run import RunSpec, run
+
+    metrics = run(
+        RunSpec(selector=str(exported / "tiny.safetensors"), terrain="flat", duration=2.0),
+        tmp_path / "run",
+    )
+    chosen = metrics["selector"]
+    assert chosen["decisions"] == 8, "the first step, then every 0.25 s of 2 s"
+    assert not metrics["fell"]
+    assert abs(sum(chosen["time_share"].values()) - 1.0) < 1e-9
