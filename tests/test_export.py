@@ -90,10 +90,20 @@ def test_the_exported_files_give_torchs_logits_and_decisions(exported: Path) -> 
     assert {p.key: p.value for p in graph.metadata_props}["config_hash"] == meta["config_hash"]
 
 
-def test_the_rust_run_policy_is_an_arm_of_evaluate(exported: Path) -> None:
+def test_the_rust_run_policy_is_an_arm_of_evaluate_and_a_selector(exported: Path) -> None:
     arm = resolve(str(exported / "tiny.safetensors"), "paper")
     assert arm.name == "tiny-rust" and arm.kind == "policy"
     assert arm.params["runtime"] == "rust"
+    # Behind the one selector trait, as the rules are.
+    path = exported / "tiny.safetensors"
+    selector = _core.Selector.policy(str(path))
+    assert selector.kind == "policy"
+    rust = load_rust_policy(path)
+    n = len(rust.native.obs_names)
+    obs = np.random.default_rng(2).normal(0.0, 2.0, (40, n)).astype(np.float32)
+    want = rust.act(obs, np.ones((40, 2), dtype=bool))
+    got = [GAITS.index(selector.decide(0.0, 0.0, 0.0, row.tolist(), [True, True])) for row in obs]
+    assert got == want.tolist()
 
 
 def _bad(tmp: Path, name: str, data: bytes) -> Path:

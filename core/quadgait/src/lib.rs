@@ -37,6 +37,8 @@ pub mod kinematics;
 pub mod mpc;
 pub mod npy;
 pub mod observation;
+#[cfg(feature = "onnx")]
+pub mod onnx;
 pub mod policy;
 pub mod reference;
 pub mod robot;

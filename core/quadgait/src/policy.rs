@@ -63,6 +63,159 @@ pub struct PolicyMetadata {
     pub raw: HashMap<String, String>,
 }
 
+impl PolicyMetadata {
+    /// The metadata every policy file holds (safetensors `__metadata__`, ONNX
+    /// `metadata_props`): `format`, `observation_layout_version`, `obs_names`, `gaits`,
+    /// `decision_s`, `start_gait`; `source` names the file in errors.
+    ///
+    /// # Errors
+    /// [`Error::Policy`] for a missing or malformed entry, or another format.
+    pub fn parse(raw: HashMap<String, String>, source: &str) -> Result<Self> {
+        let reader = MetaReader { raw: &raw, source };
+        let format = reader.get("format")?;
+        if format != POLICY_FORMAT {
+            return Err(reader.fail(format!("has format {format:?}, expected {POLICY_FORMAT:?}")));
+        }
+        let layout_version = reader
+            .get("observation_layout_version")?
+            .parse::<u32>()
+            .map_err(|_| {
+                reader.fail("metadata observation_layout_version is not a whole number".into())
+            })?;
+        let obs_names = reader.list("obs_names")?;
+        let gaits = reader
+            .list("gaits")?
+            .iter()
+            .map(|g| reader.gait(g))
+            .collect::<Result<Vec<_>>>()?;
+        let decision_s = reader.number("decision_s")?;
+        if decision_s <= 0.0 {
+            return Err(reader.fail(format!("decision_s {decision_s} must be positive")));
+        }
+        let start_gait = reader.gait(reader.get("start_gait")?)?;
+        Ok(Self {
+            obs_names,
+            gaits,
+            layout_version,
+            decision_s,
+            start_gait,
+            raw,
+        })
+    }
+
+    /// Checks that `layout` is the one the policy was trained on (version, entry names and
+    /// gaits).
+    ///
+    /// # Errors
+    /// [`Error::Policy`] naming the first difference.
+    pub fn check_layout(&self, layout: &ObservationLayout) -> Result<()> {
+        let fail = |reason: String| policy_error("check", reason);
+        if self.layout_version != OBSERVATION_LAYOUT_VERSION {
+            return Err(fail(format!(
+                "observation layout version {} differs from the controller's {}",
+                self.layout_version, OBSERVATION_LAYOUT_VERSION
+            )));
+        }
+        if layout.gaits() != self.gaits.as_slice() {
+            return Err(fail(format!(
+                "the policy selects among {:?}, the controller among {:?}",
+                self.gaits,
+                layout.gaits()
+            )));
+        }
+        let names = layout.names();
+        if names != self.obs_names {
+            let first = names
+                .iter()
+                .zip(&self.obs_names)
+                .position(|(a, b)| a != b)
+                .unwrap_or(names.len().min(self.obs_names.len()));
+            return Err(fail(format!(
+                "the policy observes {} values, the controller {} (first difference at entry \
+                 {first}: policy {}, controller {})",
+                self.obs_names.len(),
+                names.len(),
+                self.obs_names.get(first).map_or("nothing", String::as_str),
+                names.get(first).map_or("nothing", String::as_str)
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Reads a policy file's string metadata, naming the file in errors.
+struct MetaReader<'a> {
+    raw: &'a HashMap<String, String>,
+    source: &'a str,
+}
+
+impl MetaReader<'_> {
+    fn fail(&self, reason: String) -> Error {
+        policy_error(self.source, reason)
+    }
+
+    fn get(&self, key: &str) -> Result<&str> {
+        self.raw
+            .get(key)
+            .map(String::as_str)
+            .ok_or_else(|| self.fail(format!("metadata lacks {key:?}")))
+    }
+
+    fn number(&self, key: &str) -> Result<f64> {
+        let text = self.get(key)?;
+        text.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| self.fail(format!("metadata {key} = {text:?} is not a finite number")))
+    }
+
+    fn list(&self, key: &str) -> Result<Vec<String>> {
+        serde_json::from_str(self.get(key)?)
+            .map_err(|e| self.fail(format!("metadata {key} is not a JSON list of strings: {e}")))
+    }
+
+    fn gait(&self, name: &str) -> Result<Gait> {
+        name.parse()
+            .map_err(|_| self.fail(format!("names an unknown gait {name:?}")))
+    }
+}
+
+/// The index of the largest of `logits` among the `allowed` ones (empty: all); the first of
+/// equal logits wins, as `torch.argmax`.
+///
+/// # Errors
+/// [`Error::Shape`] for an `allowed` of another length, [`Error::InvalidConfig`] if it allows
+/// nothing.
+pub(crate) fn choose(logits: &[f32], allowed: &[bool]) -> Result<usize> {
+    if !allowed.is_empty() && allowed.len() != logits.len() {
+        return Err(Error::Shape {
+            name: "allowed",
+            expected: logits.len(),
+            got: allowed.len(),
+        });
+    }
+    let mut best: Option<(usize, f32)> = None;
+    for (i, &l) in logits.iter().enumerate() {
+        if !allowed.is_empty() && !allowed[i] {
+            continue;
+        }
+        if best.is_none_or(|(_, b)| l > b) {
+            best = Some((i, l));
+        }
+    }
+    best.map(|(i, _)| i).ok_or_else(|| Error::InvalidConfig {
+        field: "allowed",
+        reason: "allows no gait".to_owned(),
+    })
+}
+
+pub(crate) fn policy_error(source: &str, reason: impl Into<String>) -> Error {
+    Error::Policy {
+        source_name: source.to_owned(),
+        reason: reason.into(),
+    }
+}
+
 /// A dense layer: `y = W x + b`.
 #[derive(Debug, Clone)]
 struct Layer {
@@ -81,13 +234,6 @@ pub struct MlpPolicy {
     /// sqrt(var + epsilon) per entry.
     scale: Vec<f64>,
     clip: f64,
-}
-
-fn policy_error(source: &str, reason: impl Into<String>) -> Error {
-    Error::Policy {
-        source_name: source.to_owned(),
-        reason: reason.into(),
-    }
 }
 
 impl MlpPolicy {
@@ -126,61 +272,28 @@ impl MlpPolicy {
             .metadata()
             .clone()
             .ok_or_else(|| fail("has no __metadata__".to_owned()))?;
-        let get = |key: &str| {
-            raw.get(key)
-                .ok_or_else(|| fail(format!("metadata lacks {key:?}")))
-        };
-        let format = get("format")?;
-        if format != POLICY_FORMAT {
-            return Err(fail(format!(
-                "has format {format:?}, expected {POLICY_FORMAT:?}"
-            )));
-        }
-        let number = |key: &str| -> Result<f64> {
-            let text = get(key)?;
-            text.parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| fail(format!("metadata {key} = {text:?} is not a finite number")))
-        };
-        let list = |key: &str| -> Result<Vec<String>> {
-            serde_json::from_str(get(key)?)
-                .map_err(|e| fail(format!("metadata {key} is not a JSON list of strings: {e}")))
-        };
-        let gait = |name: &str| -> Result<Gait> {
-            name.parse()
-                .map_err(|_| fail(format!("names an unknown gait {name:?}")))
-        };
-        let layout_version = get("observation_layout_version")?
-            .parse::<u32>()
-            .map_err(|_| {
-                fail("metadata observation_layout_version is not a whole number".into())
-            })?;
-        let obs_names = list("obs_names")?;
-        let gaits = list("gaits")?
-            .iter()
-            .map(|g| gait(g))
-            .collect::<Result<Vec<_>>>()?;
-        let activation = match get("activation")?.as_str() {
+        let reader = MetaReader { raw: &raw, source };
+        let activation = match reader.get("activation")? {
             "tanh" => Activation::Tanh,
             "relu" => Activation::Relu,
             other => return Err(fail(format!("has an unknown activation {other:?}"))),
         };
-        let hidden_layers = number("hidden_layers")?;
-        let epsilon = number("epsilon")?;
-        let clip = number("clip_obs")?;
-        let decision_s = number("decision_s")?;
+        let hidden_layers = reader.number("hidden_layers")?;
+        let epsilon = reader.number("epsilon")?;
+        let clip = reader.number("clip_obs")?;
         if !(0.0..=64.0).contains(&hidden_layers) || hidden_layers.fract() != 0.0 {
             return Err(fail(format!(
                 "hidden_layers {hidden_layers} is not in 0..=64"
             )));
         }
-        if epsilon < 0.0 || clip <= 0.0 || decision_s <= 0.0 {
+        if epsilon < 0.0 || clip <= 0.0 {
             return Err(fail(format!(
-                "epsilon {epsilon}, clip_obs {clip} and decision_s {decision_s} must be positive"
+                "epsilon {epsilon} must be ≥ 0 and clip_obs {clip} positive"
             )));
         }
-        let start_gait = gait(get("start_gait")?)?;
+        let meta = PolicyMetadata::parse(raw.clone(), source)?;
+        let obs_names = &meta.obs_names;
+        let gaits = &meta.gaits;
 
         let f64s = |name: &str, len: usize| -> Result<Vec<f64>> {
             let t = tensors
@@ -268,14 +381,7 @@ impl MlpPolicy {
             )));
         }
         Ok(Self {
-            meta: PolicyMetadata {
-                obs_names,
-                gaits,
-                layout_version,
-                decision_s,
-                start_gait,
-                raw,
-            },
+            meta,
             hidden,
             logits,
             activation,
@@ -303,46 +409,13 @@ impl MlpPolicy {
         &self.meta.gaits
     }
 
-    /// Checks that `layout` is the one the policy was trained on (version, entry names and
-    /// gaits).
+    /// Checks that `layout` is the one the policy was trained on (version, gaits and entry
+    /// names).
     ///
     /// # Errors
     /// [`Error::Policy`] naming the first difference.
     pub fn check_layout(&self, layout: &ObservationLayout) -> Result<()> {
-        let fail = |reason: String| policy_error("check", reason);
-        if self.meta.layout_version != OBSERVATION_LAYOUT_VERSION {
-            return Err(fail(format!(
-                "observation layout version {} differs from the controller's {}",
-                self.meta.layout_version, OBSERVATION_LAYOUT_VERSION
-            )));
-        }
-        if layout.gaits() != self.meta.gaits.as_slice() {
-            return Err(fail(format!(
-                "the policy selects among {:?}, the controller among {:?}",
-                self.meta.gaits,
-                layout.gaits()
-            )));
-        }
-        let names = layout.names();
-        if names != self.meta.obs_names {
-            let first = names
-                .iter()
-                .zip(&self.meta.obs_names)
-                .position(|(a, b)| a != b)
-                .unwrap_or(names.len().min(self.meta.obs_names.len()));
-            return Err(fail(format!(
-                "the policy observes {} values, the controller {} (first difference at entry \
-                 {first}: policy {}, controller {})",
-                self.meta.obs_names.len(),
-                names.len(),
-                self.meta
-                    .obs_names
-                    .get(first)
-                    .map_or("nothing", String::as_str),
-                names.get(first).map_or("nothing", String::as_str)
-            )));
-        }
-        Ok(())
+        self.meta.check_layout(layout)
     }
 
     /// The logits (K) for one observation.
@@ -396,31 +469,12 @@ impl MlpPolicy {
     /// [`Error::InvalidConfig`] if it allows no gait.
     pub fn decide_index(&self, obs: &[f64], allowed: &[bool]) -> Result<usize> {
         let k = self.meta.gaits.len();
-        if !allowed.is_empty() && allowed.len() != k {
-            return Err(Error::Shape {
-                name: "allowed",
-                expected: k,
-                got: allowed.len(),
-            });
-        }
         let mut logits = [0.0f32; 16];
         let logits = logits
             .get_mut(..k)
             .ok_or_else(|| policy_error("decide", format!("{k} gaits, at most 16 supported")))?;
         self.logits(obs, logits)?;
-        let mut best: Option<(usize, f32)> = None;
-        for (i, &l) in logits.iter().enumerate() {
-            if !allowed.is_empty() && !allowed[i] {
-                continue;
-            }
-            if best.is_none_or(|(_, b)| l > b) {
-                best = Some((i, l));
-            }
-        }
-        best.map(|(i, _)| i).ok_or_else(|| Error::InvalidConfig {
-            field: "allowed",
-            reason: "allows no gait".to_owned(),
-        })
+        choose(logits, allowed)
     }
 }
 
