@@ -14,7 +14,9 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use quadgait::control::{Controller, ControllerConfig};
 use quadgait::gait::Gait;
 use quadgait::inertia::{LinkInertial, MassProperties};
-use quadgait::observation::{BaseMeasurement, ObservationBuilder, ObservationLayout};
+use quadgait::observation::{
+    default_strip_m, BaseMeasurement, ObservationBuilder, ObservationLayout,
+};
 use quadgait::policy::MlpPolicy;
 use quadgait::terrain::TerrainMap;
 
@@ -30,11 +32,8 @@ fn bench(c: &mut Criterion) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../policies/mixed-ppo/mixed-ppo.safetensors");
     let policy = MlpPolicy::load(&path).unwrap_or_else(|e| panic!("{e}"));
-    let layout = ObservationLayout::new(
-        vec![Gait::Trot, Gait::Bound],
-        (1..=10).map(|k| 0.2 * f64::from(k)).collect(),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    let layout = ObservationLayout::new(vec![Gait::Trot, Gait::Bound], default_strip_m())
+        .unwrap_or_else(|e| panic!("{e}"));
     policy
         .check_layout(&layout)
         .unwrap_or_else(|e| panic!("{e}"));

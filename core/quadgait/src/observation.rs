@@ -35,6 +35,14 @@ pub const MAX_TIME_SINCE_SWITCH_S: f64 = 5.0;
 /// Progress samples kept (at a 0.25 s decision period, 16 s: far more than the 2 s window).
 const HISTORY_CAPACITY: usize = 64;
 
+/// The environment's default strip (`GaitEnvConfig.strip`): every 0.2 m from 0.2 to 2.0 m
+/// ahead, computed as the environment computes it (`0.2 * k`), so the values are the same
+/// floats.
+#[must_use]
+pub fn default_strip_m() -> Vec<f64> {
+    (1..=10).map(|k| 0.2 * f64::from(k)).collect()
+}
+
 /// Largest strip distance ahead of the torso [m].
 const MAX_STRIP_M: f64 = 5.0;
 

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use quadgait::gait::Gait;
 use quadgait::npy::read_matrix;
-use quadgait::observation::ObservationLayout;
+use quadgait::observation::{default_strip_m, ObservationLayout};
 use quadgait::policy::{MlpPolicy, POLICY_FORMAT};
 use quadgait::selector::{GaitSelector, SelectorInput};
 use quadgait::Error;
@@ -205,11 +205,8 @@ fn the_shipped_policy_gives_torchs_logits_on_recorded_observations() {
         read_matrix(&folder.join("mixed-ppo.sample_logits.npy")).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!((obs.rows, obs.cols), (want.rows, policy.obs_len()));
     assert!(obs.rows >= 100);
-    let layout = ObservationLayout::new(
-        vec![Gait::Trot, Gait::Bound],
-        (1..=10).map(|k| 0.2 * f64::from(k)).collect(),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    let layout = ObservationLayout::new(vec![Gait::Trot, Gait::Bound], default_strip_m())
+        .unwrap_or_else(|e| panic!("{e}"));
     policy
         .check_layout(&layout)
         .unwrap_or_else(|e| panic!("{e}"));
