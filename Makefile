@@ -61,8 +61,9 @@ test-python:
 test: setup ## Set up, then run every check and the default (fast) test suite
 	@$(MAKE) --no-print-directory lint test-rust test-python
 
-test-slow: setup ## The slow tests (long simulations), run on purpose
+test-slow: setup ## The slow tests (long simulations; the `onnx` feature's tract build, about 12 min), run on purpose
 	$(PY) -m pytest -m slow -q
+	cargo test --release -p quadgait --features onnx --test onnx_policy
 
 report: setup ## Run the paper's experiments (about 15 min on 2 cores) and write reports/paper/README.md
 	$(VENV)/bin/quadgait report --out reports/paper

@@ -37,7 +37,7 @@ impl OnnxPolicy {
         let name = path.display().to_string();
         let fail =
             |what: &str, e: &dyn std::fmt::Display| policy_error(&name, format!("{what} ({e})"));
-        let model = tract_onnx::onnx()
+        let mut model = tract_onnx::onnx()
             .model_for_path(path)
             .map_err(|e| fail("is not a loadable ONNX graph", &e))?;
         let raw: HashMap<String, String> = model
@@ -45,12 +45,20 @@ impl OnnxPolicy {
             .iter()
             .filter_map(|(key, value)| {
                 let key = key.strip_prefix(METADATA_PREFIX)?;
-                let value = value.to_scalar::<String>().ok()?;
+                let plain = value.try_as_plain_ram().ok()?;
+                let value = plain.to_scalar::<String>().ok()?;
                 Some((key.to_owned(), value.clone()))
             })
             .collect();
         let meta = PolicyMetadata::parse(raw, &name)?;
         let n = meta.obs_names.len();
+        // The exporter's dynamic batch dimension is the symbol `batch` in the declared shapes
+        // (value_info included): bind it before analysis, or the Cast after the input fails to
+        // unify its symbolic shape with the input's concrete one.
+        let batch = model.symbols.sym("batch");
+        model
+            .set_symbols(&HashMap::from([(batch, TDim::Val(1))]))
+            .map_err(|e| fail("cannot bind its batch dimension", &e))?;
         let plan = model
             .with_input_fact(0, f32::fact([1, n]).into())
             .and_then(|m| m.into_optimized())
@@ -105,7 +113,8 @@ impl OnnxPolicy {
             .plan
             .run(tvec!(Tensor::from(input).into()))
             .map_err(|e| run_error(&e))?;
-        let logits = outputs[0].as_slice::<f32>().map_err(|e| run_error(&e))?;
+        let plain = outputs[0].try_as_plain_ram().map_err(|e| run_error(&e))?;
+        let logits = plain.as_slice::<f32>().map_err(|e| run_error(&e))?;
         if logits.len() != k {
             return Err(run_error(&format!("{} logits for {k} gaits", logits.len())));
         }
