@@ -23,7 +23,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, DVectorView, DVectorViewMut};
 use safetensors::{Dtype, SafeTensors};
 
 use crate::error::{Error, Result};
@@ -33,6 +33,40 @@ use crate::selector::{GaitSelector, SelectorInput};
 
 /// The `format` the metadata of a policy file names.
 pub const POLICY_FORMAT: &str = "quadgait-mlp-policy/1";
+
+/// Widest layer (and longest observation) the runtime takes: its buffers live on the stack.
+const MAX_WIDTH: usize = 512;
+
+/// tanh in f32 as x·P(x²)/Q(x²), for the actor's hidden layers: the libm `tanhf` call was half
+/// of a decision (17 ns each, 128 per decision, measured here).
+///
+/// The coefficients were fitted here for this purpose: a rational least-squares fit on [0, 9]
+/// in the scaled variable (x/9)², linearised by Sanathanan–Koerner iterations (weights 1/Q of
+/// the previous iterate) with Lawson reweighting towards the minimax error, then rescaled to
+/// x². In f64 the fit is within 6e-9 of tanh; evaluated in f32 (Horner) it is within 3.2e-7
+/// (about 5 ulp near ±1) over the whole line (the test checks 5e-7), with |x| clamped at 9
+/// where tanh is 1 in f32.
+#[must_use]
+pub fn tanh(x: f32) -> f32 {
+    const P: [f32; 7] = [
+        0.999_999_97,
+        0.130_791_83,
+        0.003_098_675_7,
+        1.110_204_5e-5,
+        -2.003_045_5e-8,
+        5.193_123e-11,
+        -8.292_42e-14,
+    ];
+    const Q: [f32; 4] = [1.0, 0.464_125_03, 0.024_473_847, 0.000_253_863_2];
+    if x.is_nan() {
+        return x;
+    }
+    let x = x.clamp(-9.0, 9.0);
+    let z = x * x;
+    let p = P.iter().rev().fold(0.0f32, |acc, &c| acc * z + c);
+    let q = Q.iter().rev().fold(0.0f32, |acc, &c| acc * z + c);
+    (x * p / q).clamp(-1.0, 1.0)
+}
 
 /// Largest file read [bytes]: a selector actor is tens of kilobytes.
 const MAX_FILE_BYTES: u64 = 64 << 20;
@@ -331,6 +365,11 @@ impl MlpPolicy {
             if w.dtype() != Dtype::F32 || b.dtype() != Dtype::F32 {
                 return Err(fail(format!("tensors {w_name} and {b_name} must be F32")));
             }
+            if rows > MAX_WIDTH {
+                return Err(fail(format!(
+                    "layer {prefix} has {rows} units, more than the runtime's {MAX_WIDTH}"
+                )));
+            }
             if cols != inputs || b.shape() != [rows] || rows == 0 {
                 return Err(fail(format!(
                     "layer {prefix} is {:?} + {:?}, expected [_, {inputs}] + [rows]",
@@ -352,6 +391,11 @@ impl MlpPolicy {
         };
 
         let n = obs_names.len();
+        if n == 0 || n > MAX_WIDTH {
+            return Err(fail(format!(
+                "observes {n} values, expected 1 to {MAX_WIDTH}"
+            )));
+        }
         let mean = f64s("normalizer.mean", n)?;
         let var = f64s("normalizer.var", n)?;
         if mean.iter().chain(&var).any(|v| !v.is_finite()) || var.iter().any(|v| *v < 0.0) {
@@ -439,25 +483,42 @@ impl MlpPolicy {
             });
         }
         crate::error::check_finite("observation", obs)?;
-        let mut x = DVector::<f32>::from_iterator(
-            obs.len(),
-            obs.iter()
-                .zip(&self.mean)
-                .zip(&self.scale)
-                .map(|((o, m), s)| ((o - m) / s).clamp(-self.clip, self.clip) as f32),
-        );
-        for layer in &self.hidden {
-            let mut y = layer.bias.clone();
-            y.gemv(1.0, &layer.weight, &x, 1.0);
-            match self.activation {
-                Activation::Tanh => y.apply(|v| *v = v.tanh()),
-                Activation::Relu => y.apply(|v| *v = v.max(0.0)),
-            }
-            x = y;
+        // Two stack buffers, used in turn as a layer's input and output: no allocation per
+        // decision (the loader keeps every width within MAX_WIDTH).
+        let mut input = [0.0f32; MAX_WIDTH];
+        let mut output = [0.0f32; MAX_WIDTH];
+        for (z, ((o, m), s)) in input
+            .iter_mut()
+            .zip(obs.iter().zip(&self.mean).zip(&self.scale))
+        {
+            *z = ((o - m) / s).clamp(-self.clip, self.clip) as f32;
         }
-        let mut y = self.logits.bias.clone();
-        y.gemv(1.0, &self.logits.weight, &x, 1.0);
-        out.copy_from_slice(y.as_slice());
+        let mut width = obs.len();
+        let layers = self.hidden.len() + 1;
+        for (i, layer) in self
+            .hidden
+            .iter()
+            .chain(std::iter::once(&self.logits))
+            .enumerate()
+        {
+            let rows = layer.weight.nrows();
+            let x = DVectorView::from_slice(&input[..width], width);
+            let mut y = DVectorViewMut::from_slice(&mut output[..rows], rows);
+            y.copy_from(&layer.bias);
+            y.gemv(1.0, &layer.weight, &x, 1.0);
+            if i + 1 == layers {
+                out.copy_from_slice(&output[..rows]);
+                break;
+            }
+            for v in &mut output[..rows] {
+                *v = match self.activation {
+                    Activation::Tanh => tanh(*v),
+                    Activation::Relu => v.max(0.0),
+                };
+            }
+            std::mem::swap(&mut input, &mut output);
+            width = rows;
+        }
         Ok(())
     }
 
@@ -486,5 +547,28 @@ impl GaitSelector for MlpPolicy {
     fn reset(&mut self) {}
     fn kind(&self) -> &'static str {
         "policy"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rational_tanh_is_within_5e_7_of_tanh_everywhere() {
+        let mut worst = 0.0f64;
+        for k in -300_000..=300_000 {
+            let x = k as f32 * 4e-5; // [-12, 12]
+            let err = (f64::from(tanh(x)) - f64::from(x).tanh()).abs();
+            worst = worst.max(err);
+        }
+        assert!(worst < 5e-7, "max error {worst}");
+        assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(tanh(f32::INFINITY), 1.0);
+        assert_eq!(tanh(f32::NEG_INFINITY), -1.0);
+        assert!(tanh(f32::NAN).is_nan());
+        // Odd, and small arguments keep their relative precision.
+        assert_eq!(tanh(-0.7), -tanh(0.7));
+        assert!((f64::from(tanh(1e-6)) / 1e-6 - 1.0).abs() < 1e-6);
     }
 }
