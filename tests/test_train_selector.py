@@ -69,7 +69,8 @@ def test_a_short_run_writes_checkpoint_normalizer_and_metadata_that_reload(tmp_p
     publish_runs.main(
         ["--family", "cell", "--seeds", "0", "--episodes", "2", "--profile", "fast",
          "--families", "cell:flat@0:paper", "--runs", str(tmp_path / "runs"),
-         "--report", str(report), "--ship", "tiny", "--policies", str(tmp_path / "policies")]
+         "--report", str(report), "--ship", "tiny", "--policies", str(tmp_path / "policies"),
+         "--export-observations", "32", "--export-parity-episodes", "0"]
     )  # fmt: skip
     summary = json.loads((report / "results" / "ppo-cell-seed0" / "summary.json").read_text())
     assert summary["families"]["cell:flat@0:paper"]["episodes"] == 2
@@ -77,6 +78,8 @@ def test_a_short_run_writes_checkpoint_normalizer_and_metadata_that_reload(tmp_p
     shipped = tmp_path / "policies" / "tiny"
     assert load_policy(shipped).gaits == ("trot", "bound")
     assert json.loads((shipped / "evaluation.json").read_text()) == summary
+    assert json.loads((shipped / "export.json").read_text())["passed"]
+    assert (shipped / "tiny.safetensors").stat().st_size > 0
     assert "ppo-cell (1 seeds)" in (report / "README.md").read_text()
     # The run folder is a selector of the benchmark.
     ev = subprocess.run(

@@ -16,7 +16,7 @@ import shutil
 from collections.abc import Sequence
 from pathlib import Path
 
-from envs.errors import ConfigError
+from envs.errors import ConfigError, PolicyError
 from envs.families import FAMILIES
 from envs.scenarios.common import write_text_atomic
 from policies.loader import load_policy
@@ -46,9 +46,18 @@ def evaluate_seed(
     run(arms, episodes, out, profile=profile, policy=act)
 
 
-def ship(run_dir: Path, evaluation: Path, out: Path) -> Path:
+def ship(
+    run_dir: Path,
+    evaluation: Path,
+    out: Path,
+    *,
+    check_observations: int = 10_000,
+    parity_episodes: int = 20,
+) -> Path:
     """Copies the run's final policy, config, run metadata, learning curve and evaluation
-    (``evaluation``'s summary) into ``out``."""
+    (``evaluation``'s summary) into ``out``, and exports it for the Rust runtime
+    (:func:`policies.export.export`, its check on ``check_observations`` recorded observations
+    and ``parity_episodes`` evaluation courses)."""
     out.mkdir(parents=True, exist_ok=True)
     for f in SHIPPED_FILES:
         src = run_dir / "policy" / f
@@ -60,6 +69,17 @@ def ship(run_dir: Path, evaluation: Path, out: Path) -> Path:
     if summary.exists():
         shutil.copy2(summary, out / "evaluation.json")
     load_policy(out)  # what a user will load: it must
+    from policies.export import export
+
+    record = export(
+        out,
+        out,
+        check_observations=check_observations,
+        parity_episodes=parity_episodes,
+        progress=False,
+    )
+    if not record["passed"]:
+        raise PolicyError(f"the export of {out} does not match torch: see {out}/export.json")
     _write_readme(out, run_dir, evaluation)
     return out
 
@@ -81,6 +101,14 @@ def _write_readme(out: Path, run_dir: Path, evaluation: Path) -> None:
         "`policy.json`, `model.zip`, `vecnormalize.json` (the policy folder, "
         "`policies/loader.py`), `config.json`, `run.json`, `learning_curve.csv`, and "
         "`evaluation.json` (100 evaluation courses per family).",
+        "",
+        f"For the Rust runtime (`python -m policies.export`): `{out.name}.safetensors` (what "
+        f"`quadgait::policy::MlpPolicy` loads; `quadgait run --selector "
+        f"policies/{out.name}/{out.name}.safetensors`), `{out.name}.onnx` (the same policy as "
+        f"one ONNX graph), `{out.name}.sample_obs.npy` and `{out.name}.sample_logits.npy` "
+        "(recorded observations and torch's logits), and `export.json` (the parity check: "
+        "logits against torch on 10 000 recorded observations, and evaluation courses run "
+        "under both runtimes).",
         "",
     ]
     summary = evaluation / "summary.json"
@@ -110,6 +138,12 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser.add_argument("--families", nargs="+", default=list(FAMILIES), help="evaluated on")
     parser.add_argument("--report", type=Path, default=REPORT_DIR, help="the benchmark's folder")
     parser.add_argument("--policies", type=Path, default=POLICIES_DIR, help="where --ship copies")
+    parser.add_argument(
+        "--export-observations", type=int, default=10_000, help="the export check's (--ship)"
+    )
+    parser.add_argument(
+        "--export-parity-episodes", type=int, default=20, help="the export check's (--ship)"
+    )
     args = parser.parse_args(argv)
     curves = args.report / "training" / f"ppo-{args.family}"
     curves.mkdir(parents=True, exist_ok=True)
@@ -123,7 +157,13 @@ def main(argv: Sequence[str] | None = None) -> Path:
         seed = args.seeds[0]
         run_dir = args.runs / args.family / f"seed-{seed}"
         results = args.report / "results" / arm_name(args.family, seed)
-        out = ship(run_dir, results, args.policies / args.ship)
+        out = ship(
+            run_dir,
+            results,
+            args.policies / args.ship,
+            check_observations=args.export_observations,
+            parity_episodes=args.export_parity_episodes,
+        )
         meta = json.loads((out / "policy.json").read_text())
         print(f"shipped {out} (family {meta['family']}, seed {seed})")
     return write_report(args.report)
