@@ -58,7 +58,13 @@ test-rust:
 test-python:
 	$(PY) -m pytest -m "not slow" -q
 
-test: setup ## Set up, then run every check and the default (fast) test suite
+# The `ray` extra of pyproject.toml, installed for the tests marked `ray` (without it they skip);
+# installed directly: `pip install -e ".[ray]"` would rebuild the native module.
+$(VENV)/.ray-installed: $(VENV)/.installed
+	$(PY) -m pip install --quiet "ray>=2.40"
+	touch $@
+
+test: setup $(VENV)/.ray-installed ## Set up, then run every check and the default (fast) test suite
 	@$(MAKE) --no-print-directory lint test-rust test-python
 
 test-slow: setup ## The slow tests (long simulations; the `onnx` feature's tract build, about 12 min), run on purpose

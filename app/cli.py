@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from envs.errors import GL_HELP, ConfigError, QuadgaitError
+from envs.executor import add_executor_arguments, spec_from_args
 from envs.scenarios import SCENARIO_NAMES
 from envs.scenarios.common import add_ablation_arguments, add_terrain_controller_arguments
 
@@ -142,6 +143,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.seed_offset < 0:
         raise ConfigError(f"--seed-offset must be ≥ 0, got {args.seed_offset}")
     out = Path(args.out)
+    # Without --workers or Ray, one batch in this process (it steps on every core already).
+    distributed = args.workers is not None or args.ray or args.ray_address is not None
     summary = run(
         arms,
         args.episodes,
@@ -150,6 +153,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         profile=args.profile,
         num_envs=args.num_envs,
         policy=policy,
+        executor=spec_from_args(args) if distributed else None,
     )
     for f, fs in summary["families"].items():
         print(
@@ -185,7 +189,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     only = tuple(args.only) if args.only else None
     path = write_report(
-        Path(args.out or "reports/paper"), quick=args.quick, workers=args.workers, only=only
+        Path(args.out or "reports/paper"),
+        quick=args.quick,
+        executor=spec_from_args(args),
+        only=only,
     )
     print(f"wrote {path}")
     return 0
@@ -213,9 +220,7 @@ def _add_scenario_parsers(sub: argparse._SubParsersAction) -> None:
         )
         module.add_arguments(p)
         p.add_argument("--out", required=True, help="output directory")
-        p.add_argument(
-            "--workers", type=int, default=None, help="worker processes (default: one per core)"
-        )
+        add_executor_arguments(p)
         p.set_defaults(func=_cmd_scenario)
 
 
@@ -315,9 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument(
         "--quick", action="store_true", help="tiny grids (a smoke test of the pipeline)"
     )
-    report.add_argument(
-        "--workers", type=int, default=None, help="worker processes (default: one per core)"
-    )
+    add_executor_arguments(report)
     report.add_argument(
         "--only",
         nargs="+",
@@ -352,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--num-envs", type=int, default=None, help="robots per batch (default: 8 per core)"
     )
     evaluate.add_argument("--out", required=True, help="output folder")
+    add_executor_arguments(evaluate)
     evaluate.set_defaults(func=_cmd_evaluate)
 
     train = sub.add_parser(

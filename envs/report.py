@@ -9,10 +9,12 @@ import json
 import math
 import platform
 import time
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
 from envs.errors import ConfigError
+from envs.executor import ExecutorSpec, ray_session
 from envs.scenarios import SCENARIO_NAMES, scenario
 from envs.scenarios.common import write_json
 
@@ -45,12 +47,12 @@ QUICK_OPTIONS: dict[str, list[str]] = {
 """Tiny grids: a smoke test of the whole pipeline (``--quick``)."""
 
 
-def _parse(name: str, options: list[str], out: Path, workers: int | None) -> argparse.Namespace:
+def _parse(name: str, options: list[str], out: Path, executor: ExecutorSpec) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog=f"quadgait scenario {name}")
     scenario(name).add_arguments(parser)
     args = parser.parse_args(options)
     args.out = str(out / name)
-    args.workers = workers
+    args.executor = executor
     return args
 
 
@@ -63,13 +65,24 @@ def write_report(
     out: Path,
     *,
     quick: bool = False,
-    workers: int | None = None,
+    executor: ExecutorSpec | None = None,
     only: tuple[str, ...] | None = None,
 ) -> Path:
-    """Runs the scenarios into ``out/<name>/`` and writes ``out/README.md``; returns its path.
+    """Runs the scenarios into ``out/<name>/`` on ``executor`` (:mod:`envs.executor`; Ray, when
+    asked, starts once for all of them) and writes ``out/README.md``; returns its path.
 
     With ``only``, just those scenarios run; the others' summaries are read back from their
     ``metrics.json`` (which must exist)."""
+    executor = executor or ExecutorSpec()
+    with ExitStack() as stack:
+        if executor.uses_ray:
+            stack.enter_context(ray_session(executor))
+        return _write_report(out, quick, executor, only)
+
+
+def _write_report(
+    out: Path, quick: bool, executor: ExecutorSpec, only: tuple[str, ...] | None
+) -> Path:
     options = QUICK_OPTIONS if quick else FULL_OPTIONS
     summaries: dict[str, dict[str, Any]] = {}
     seconds: dict[str, float] = {}
@@ -83,7 +96,7 @@ def write_report(
             seconds[name] = float(payload.get("wall_s", math.nan))
             continue
         start = time.perf_counter()
-        summaries[name] = scenario(name).main(_parse(name, options[name], out, workers))
+        summaries[name] = scenario(name).main(_parse(name, options[name], out, executor))
         seconds[name] = time.perf_counter() - start
         _record_wall_time(out / name / "metrics.json", seconds[name])
     commands = {n: command(n, options[n], out) for n in SCENARIO_NAMES}

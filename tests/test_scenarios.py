@@ -14,6 +14,7 @@ import pytest
 from app.cli import main as cli_main
 from envs import _core
 from envs.errors import ConfigError, NonFiniteError
+from envs.executor import ExecutorSpec
 from envs.report import write_report
 from envs.scenarios import drop, incline, push, reference, scenario, transition
 from envs.scenarios.common import centered_mean, settle_time
@@ -190,7 +191,7 @@ def test_a_scenario_command_writes_metrics_and_plots(tmp_path: Path) -> None:
 
 
 def test_the_quick_report_writes_its_table_and_pictures(tmp_path: Path) -> None:
-    path = write_report(tmp_path, quick=True, workers=1)
+    path = write_report(tmp_path, quick=True, executor=ExecutorSpec(workers=1))
     text = path.read_text()
     assert "| claim | paper | ours | scenario |" in text
     assert "Quick mode" in text
@@ -198,7 +199,7 @@ def test_the_quick_report_writes_its_table_and_pictures(tmp_path: Path) -> None:
         if line.startswith("![") and "(" in line:
             assert (tmp_path / line.split("(")[1].rstrip(")")).exists(), line
     # Rerunning one scenario reuses the others' results.
-    write_report(tmp_path, quick=True, workers=1, only=("reference",))
+    write_report(tmp_path, quick=True, executor=ExecutorSpec(workers=1), only=("reference",))
     assert "## push" in path.read_text()
 
 

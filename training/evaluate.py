@@ -17,11 +17,13 @@ fell, truncated, time [s], distance [m], return, cost of transport, switches, an
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import time
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from envs.errors import ConfigError, NativeError
+from envs.executor import ExecutorSpec, ray_session, run_trials, split_failed
 from envs.families import family
 from envs.gait_env import GaitVecEnv, make_config
 from envs.scenarios.common import strict, write_text_atomic
@@ -173,14 +177,94 @@ def resolve_arms(
     first = arms[families[0]]
     if first.kind != "policy":
         return arms, None
-    from policies.loader import load_policy, load_rust_policy
-
-    path = Path(first.params["path"])
-    runtime = first.params.get("runtime", "python")
-    loaded = load_rust_policy(path) if runtime == "rust" else load_policy(path)
+    loaded = _load_policy(first)
     for f in families:
         loaded.check(make_config(profile, family=f, gaits=GAITS))
     return arms, loaded.act
+
+
+def _load_policy(arm: Arm) -> Any:
+    """The policy of a ``policy`` arm, run by torch or (``runtime`` ``rust``) by Rust."""
+    from policies.loader import load_policy, load_rust_policy
+
+    path = Path(arm.params["path"])
+    return load_rust_policy(path) if arm.params.get("runtime") == "rust" else load_policy(path)
+
+
+@dataclass(frozen=True)
+class EvaluationChunk:
+    """One task of a distributed evaluation: episodes ``seed_offset … + episodes − 1``."""
+
+    arm: Arm
+    family: str
+    episodes: int
+    seed_offset: int
+    profile: str
+    num_envs: int | None
+    split: str = "eval"
+
+
+def evaluate_chunk(chunk: EvaluationChunk) -> dict[str, Any]:
+    """A trial of :mod:`envs.executor`: the chunk's episodes, evaluated in this process (its
+    policy loaded here), as plain records."""
+    policy = _load_policy(chunk.arm).act if chunk.arm.kind == "policy" else None
+    episodes = evaluate(
+        chunk.arm,
+        chunk.family,
+        chunk.episodes,
+        seed_offset=chunk.seed_offset,
+        profile=chunk.profile,
+        split=chunk.split,
+        num_envs=chunk.num_envs,
+        progress=False,
+        policy=policy,
+    )
+    return {"episodes": [dataclasses.asdict(e) for e in episodes]}
+
+
+def evaluate_on(
+    executor: ExecutorSpec,
+    arm: Arm,
+    family_name: str,
+    episodes: int,
+    *,
+    seed_offset: int = 0,
+    profile: str = "default",
+    num_envs: int | None = None,
+    chunk_episodes: int = 10,
+) -> list[Episode]:
+    """:func:`evaluate`, its episodes split into chunks of ``chunk_episodes`` run as trials on
+    ``executor`` (:mod:`envs.executor`). Each episode's course, controller and policy are its
+    own, so the episodes are the same as one batched run's (tested)."""
+    if chunk_episodes < 1:
+        raise ConfigError(f"chunk_episodes must be ≥ 1, got {chunk_episodes}")
+    starts = range(seed_offset, seed_offset + episodes, chunk_episodes)
+    chunks = [
+        EvaluationChunk(
+            arm,
+            family_name,
+            min(chunk_episodes, seed_offset + episodes - k),
+            k,
+            profile,
+            num_envs,
+        )
+        for k in starts
+    ]
+    records = run_trials(
+        evaluate_chunk, chunks, executor=executor, desc=f"{arm.name} on {family_name}"
+    )
+    done, failures = split_failed(records)
+    if failures:
+        first = failures[0]
+        raise NativeError(
+            f"evaluation of {arm.name} on {family_name}: {len(failures)} of {len(chunks)} chunks "
+            f"failed; the first: {first['error_type']}: {first['error']}"
+        )
+    return [
+        Episode(**{**e, "trace": [tuple(t) for t in e["trace"]]})
+        for r in done
+        for e in r["episodes"]
+    ]
 
 
 def rule_actions(
@@ -298,24 +382,40 @@ def run(
     profile: str = "default",
     num_envs: int | None = None,
     policy: PolicyFn | None = None,
+    executor: ExecutorSpec | None = None,
 ) -> dict[str, Any]:
     """Evaluates each family's arm (``arms``: family → arm) and writes the results into
-    ``out``."""
+    ``out``. With an ``executor`` (:mod:`envs.executor`; Ray or local processes) the episodes
+    run in chunks as its trials; without one, in one batch in this process."""
     start = time.perf_counter()
     results: dict[str, list[Episode]] = {}
     walls: dict[str, float] = {}
-    for name, arm in arms.items():
-        began = time.perf_counter()
-        results[name] = evaluate(
-            arm,
-            name,
-            episodes,
-            seed_offset=seed_offset,
-            profile=profile,
-            num_envs=num_envs,
-            policy=policy,
-        )
-        walls[name] = time.perf_counter() - began
+    with ExitStack() as stack:
+        if executor is not None and executor.uses_ray:
+            stack.enter_context(ray_session(executor))
+        for name, arm in arms.items():
+            began = time.perf_counter()
+            if executor is None:
+                results[name] = evaluate(
+                    arm,
+                    name,
+                    episodes,
+                    seed_offset=seed_offset,
+                    profile=profile,
+                    num_envs=num_envs,
+                    policy=policy,
+                )
+            else:
+                results[name] = evaluate_on(
+                    executor,
+                    arm,
+                    name,
+                    episodes,
+                    seed_offset=seed_offset,
+                    profile=profile,
+                    num_envs=num_envs,
+                )
+            walls[name] = time.perf_counter() - began
     meta = {
         "profile": profile,
         "seed_offset": seed_offset,

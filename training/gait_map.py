@@ -45,13 +45,19 @@ from typing import Any
 import numpy as np
 
 from envs.controller import GAIT_SPEEDS
+from envs.errors import NativeError
+from envs.executor import (
+    add_executor_arguments,
+    default_workers,
+    run_trials,
+    spec_from_args,
+    split_failed,
+)
 from envs.profiles import DEFAULT_PROFILE, Profile, add_profile_arguments, profile_from_args
 from envs.scenarios.common import (
     add_terrain_controller_arguments,
-    default_workers,
     pyplot,
     rate,
-    run_trials,
     write_json,
 )
 from envs.sim import NOMINAL_HEIGHT, Sim
@@ -355,9 +361,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seeds", type=int, default=3, help="seeds per cell (default 3)")
     parser.add_argument("--levels", nargs="+", type=float, default=list(LEVELS))
     parser.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS))
-    parser.add_argument(
-        "--workers", type=int, default=None, help="worker processes (default: one per core)"
-    )
+    add_executor_arguments(parser)
     add_terrain_controller_arguments(parser, friction_faces=4, foothold_search=0.0)
     add_profile_arguments(parser)
     args = parser.parse_args(argv)
@@ -380,9 +384,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         return family_map.main(args.family, fam_out, args.episodes, args.profile)
     out = Path(args.out or "reports/gait_map")
     out.mkdir(parents=True, exist_ok=True)
+    executor = spec_from_args(args)
     workers = default_workers() if args.workers is None else args.workers
     start = time.perf_counter()
-    trials = run_trials(
+    records = run_trials(
         trial,
         grid(
             args.kinds,
@@ -392,10 +397,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             args.friction_faces,
             args.foothold_search,
         ),
-        workers=workers,
+        executor=executor,
         desc="gait map",
     )
     wall_s = time.perf_counter() - start
+    trials, failures = split_failed(records)
+    if failures:
+        first = failures[0]
+        raise NativeError(
+            f"gait map: {len(failures)} trials failed; the first: {first['error_type']}: "
+            f"{first['error']}"
+        )
     summary = summarize(trials)
     write_json(
         out / "metrics.json",
@@ -407,7 +419,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "friction_faces": args.friction_faces,
             "foothold_search_m": args.foothold_search,
             "seeds": args.seeds,
-            "workers": workers,
+            "workers": "ray" if executor.uses_ray else workers,
             "wall_s": wall_s,
             "summary": summary,
             "trials": trials,

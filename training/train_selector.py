@@ -3,7 +3,10 @@ environment of one benchmark family, with the scheduler's action masks and a run
 observation normaliser (``VecNormalize``).
 
 ``quadgait train --config configs/selector/NAME.toml [--seed S] [--set KEY=VALUE …]
-[--resume] --out RUN_DIR`` (also ``python -m training.train_selector``).
+[--resume] --out RUN_DIR`` (also ``python -m training.train_selector``). With ``--seeds S1 S2 …``
+each seed is a run folder ``RUN_DIR/seed-S`` and a trial of :mod:`envs.executor`: one after the
+other here, or one Ray task per seed with ``--ray`` / ``--ray-address`` (each task asks for
+``--task-cpus`` CPUs, and its torch and Rust threads are limited to them).
 
 One TOML file holds every setting (:class:`TrainConfig`; an unknown field or a value out of
 range is a ``ConfigError`` naming it); ``--seed`` and ``--set section.key=value`` override
@@ -504,8 +507,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override a field (ppo.learning_rate=1e-4); repeatable",
     )
+    parser.add_argument(
+        "--seeds", type=int, nargs="+", default=None, help="one run per seed: OUT/seed-S"
+    )
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
+    parser.add_argument(
+        "--task-cpus", type=int, default=2, help="CPUs per seed's Ray task (with --seeds)"
+    )
+    from envs.executor import add_executor_arguments
+
+    add_executor_arguments(parser, workers=False)
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
@@ -518,12 +530,80 @@ def main(argv: Sequence[str] | None = None) -> Path:
 
 
 def train(args: argparse.Namespace) -> Path:
+    """One run (``--seed``), or one per seed (``--seeds``, on the executor); returns the
+    (first) run's policy folder."""
+    if getattr(args, "seeds", None):
+        return train_seeds(args)[0]
     path = args.config
     if args.resume and path is None:
         path = args.out / "config.json"  # the run's own settings
     config = load_config(path, args.set, args.seed)
     trainer = Trainer(config, args.out, resume=args.resume)
     return trainer.run()
+
+
+@dataclass(frozen=True)
+class SeedJob:
+    """One seed's run, as a trial of :mod:`envs.executor` (absolute paths: a Ray worker's
+    working folder is not the driver's)."""
+
+    config: Path | None
+    overrides: tuple[str, ...]
+    seed: int
+    out: Path
+    resume: bool
+    threads: int
+
+
+def train_seed(job: SeedJob) -> dict[str, Any]:
+    """Trains one seed with its threads limited to ``job.threads``; returns its record."""
+    import torch
+
+    os.environ.setdefault("RAYON_NUM_THREADS", str(job.threads))  # the batch's thread pool
+    torch.set_num_threads(job.threads)
+    path = job.config
+    if job.resume and path is None:
+        path = job.out / "config.json"
+    config = load_config(path, list(job.overrides), job.seed)
+    started = time.perf_counter()
+    policy = Trainer(config, job.out, resume=job.resume).run()
+    return {"seed": job.seed, "policy": str(policy), "wall_s": time.perf_counter() - started}
+
+
+def train_seeds(args: argparse.Namespace) -> list[Path]:
+    """Every ``--seeds`` run, into ``OUT/seed-S``; the results table (seed, policy folder, wall
+    time, or the error) is written to ``OUT/seeds.json``."""
+    from envs.executor import ExecutorSpec, run_trials, spec_from_args, split_failed
+    from envs.scenarios.common import write_json
+
+    if args.seed is not None:
+        raise ConfigError("give --seed or --seeds, not both")
+    if args.task_cpus < 1:
+        raise ConfigError(f"--task-cpus must be ≥ 1, got {args.task_cpus}")
+    out = Path(args.out).resolve()
+    config = None if args.config is None else Path(args.config).resolve()
+    jobs = [
+        SeedJob(config, tuple(args.set), s, out / f"seed-{s}", args.resume, args.task_cpus)
+        for s in args.seeds
+    ]
+    spec = spec_from_args(args)
+    # Locally the seeds run one after the other: forking a process that holds torch is unsafe,
+    # and each run already uses every core.
+    executor = ExecutorSpec(
+        workers=1,
+        ray=spec.ray,
+        ray_address=spec.ray_address,
+        ray_cpus=spec.ray_cpus,
+        task_cpus=float(args.task_cpus),
+    )
+    records = run_trials(train_seed, jobs, executor=executor, desc="seeds")
+    write_json(out / "seeds.json", {"runs": records})
+    done, failures = split_failed(records)
+    for f in failures:
+        print(f"seed {args.seeds[f['trial_index']]} failed: {f['error_type']}: {f['error']}")
+    if not done:
+        raise ConfigError(f"every seed failed; see {out / 'seeds.json'}")
+    return [Path(r["policy"]) for r in done]
 
 
 if __name__ == "__main__":

@@ -14,12 +14,22 @@ import argparse
 import json
 import time
 from collections.abc import Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+from envs.errors import NativeError
+from envs.executor import (
+    ExecutorSpec,
+    add_executor_arguments,
+    ray_session,
+    run_trials,
+    spec_from_args,
+    split_failed,
+)
 from envs.scenarios.common import write_text_atomic
 from training.arms import TUNED_PATH, resolve, with_overrides
-from training.evaluate import evaluate, summarize
+from training.evaluate import EvaluationChunk, evaluate, summarize
 
 STALL_WINDOWS_S: tuple[float, ...] = (0.5, 1.0)
 STALL_SPEEDS_MPS: tuple[float, ...] = (0.2, 0.4, 0.6)
@@ -46,25 +56,55 @@ def grid(rule: str) -> list[dict[str, Any]]:
     raise ValueError(rule)
 
 
-def sweep(rule: str, family_name: str, episodes: int, profile: str) -> dict[str, Any]:
-    """Every grid point of ``rule`` on ``family_name``'s training seeds; the best one."""
+def grid_point(chunk: EvaluationChunk) -> dict[str, Any]:
+    """A trial of :mod:`envs.executor`: one grid point's arm on its training seeds."""
+    eps = evaluate(
+        chunk.arm,
+        chunk.family,
+        chunk.episodes,
+        profile=chunk.profile,
+        split=chunk.split,
+        progress=False,
+    )
+    s = summarize(eps)
+    return {
+        "params": dict(chunk.arm.params),
+        "success_rate": s["success_rate"],
+        "return_mean": s["return_mean"],
+        "switches_mean": s["switches_mean"],
+    }
+
+
+def sweep(
+    rule: str,
+    family_name: str,
+    episodes: int,
+    profile: str,
+    executor: ExecutorSpec | None = None,
+) -> dict[str, Any]:
+    """Every grid point of ``rule`` on ``family_name``'s training seeds, each a trial on
+    ``executor`` (default: one after the other in this process); the best one."""
     base = resolve(f"{rule}", family_name)
-    points: list[dict[str, Any]] = []
-    for params in grid(rule):
-        arm = with_overrides(base, **params)
-        eps = evaluate(arm, family_name, episodes, profile=profile, split="train", progress=False)
-        s = summarize(eps)
-        points.append(
-            {
-                "params": {k: v for k, v in arm.params.items()},
-                "success_rate": s["success_rate"],
-                "return_mean": s["return_mean"],
-                "switches_mean": s["switches_mean"],
-            }
+    chunks = [
+        EvaluationChunk(
+            with_overrides(base, **params), family_name, episodes, 0, profile, None, "train"
         )
+        for params in grid(rule)
+    ]
+    records = run_trials(
+        grid_point,
+        chunks,
+        executor=executor or ExecutorSpec(workers=1),
+        desc=f"{rule} on {family_name}",
+    )
+    points, failures = split_failed(records)
+    if failures:
+        first = failures[0]
+        raise NativeError(f"tuning {rule}: {first['error_type']}: {first['error']}")
+    for p in points:
         print(
-            f"  {rule} {family_name} {params}: success {s['success_rate']:.2f}, "
-            f"return {s['return_mean']:.2f}",
+            f"  {rule} {family_name} {p['params']}: success {p['success_rate']:.2f}, "
+            f"return {p['return_mean']:.2f}",
             flush=True,
         )
     best = max(points, key=lambda p: p["return_mean"])
@@ -78,17 +118,26 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--rules", nargs="+", default=["stall_timer", "slope_rule", "footholds"])
     parser.add_argument("--profile", default="default")
     parser.add_argument("--out", type=Path, default=TUNED_PATH)
+    add_executor_arguments(parser)
     args = parser.parse_args(argv)
+    # Without --workers or Ray, the points run one after the other (each batch uses every core).
+    distributed = args.workers is not None or args.ray or args.ray_address is not None
+    executor = spec_from_args(args) if distributed else ExecutorSpec(workers=1)
     if "heldout" in args.families:
         parser.error("the held-out family is never tuned on")
     result: dict[str, Any] = json.loads(args.out.read_text()) if args.out.exists() else {}
     start = time.perf_counter()
-    for rule in args.rules:
-        for fam in args.families:
-            result.setdefault(rule, {})[fam] = sweep(rule, fam, args.episodes, args.profile)
-            result["profile"] = args.profile
-            result["wall_s"] = time.perf_counter() - start
-            write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    with ExitStack() as stack:
+        if executor.uses_ray:
+            stack.enter_context(ray_session(executor))
+        for rule in args.rules:
+            for fam in args.families:
+                result.setdefault(rule, {})[fam] = sweep(
+                    rule, fam, args.episodes, args.profile, executor
+                )
+                result["profile"] = args.profile
+                result["wall_s"] = time.perf_counter() - start
+                write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
     return result
 
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing as mp
 import os
+import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -15,39 +15,11 @@ from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
-from tqdm import tqdm
+
+from envs.errors import NativeError
+from envs.executor import ExecutorSpec, run_trials, split_failed
 
 T = TypeVar("T")
-
-
-def default_workers() -> int:
-    """One worker per core."""
-    return max(1, os.cpu_count() or 1)
-
-
-def run_trials(
-    trial: Callable[[T], dict[str, Any]],
-    params: Sequence[T],
-    *,
-    workers: int | None = None,
-    desc: str = "trials",
-) -> list[dict[str, Any]]:
-    """``trial(p)`` for every ``p``, in ``workers`` processes (1: in this one), in order, with a
-    progress bar. ``trial`` must be a module-level function (it is pickled)."""
-    workers = default_workers() if workers is None else workers
-    if workers <= 1 or len(params) <= 1:
-        return [trial(p) for p in tqdm(params, desc=desc, unit="trial", mininterval=1.0)]
-    # Fork: the children inherit the imported modules; no GL context exists yet to be copied.
-    with mp.get_context("fork").Pool(workers) as pool:
-        return list(
-            tqdm(
-                pool.imap(trial, params),
-                total=len(params),
-                desc=desc,
-                unit="trial",
-                mininterval=1.0,
-            )
-        )
 
 
 def run_sweep(
@@ -57,14 +29,30 @@ def run_sweep(
     summarize: Callable[[list[dict[str, Any]]], dict[str, Any]],
     plot: Callable[[list[dict[str, Any]], Path], list[Path]],
     out: Path,
-    workers: int | None,
+    executor: ExecutorSpec | int | None,
 ) -> dict[str, Any]:
-    """Runs scenario ``name``'s trials, writes ``out/metrics.json`` (the summary and every trial,
-    less its plotting ``trace``) and the plots; returns the summary."""
-    trials = run_trials(trial, params, workers=workers, desc=name)
+    """Runs scenario ``name``'s trials on ``executor`` (:mod:`envs.executor`), writes
+    ``out/metrics.json`` (the summary, every trial less its plotting ``trace``, and the failed
+    trials with their errors) and the plots; returns the summary. A trial that raised is left
+    out of the summary and listed in ``failed_trials``; if every trial failed, nothing is
+    written and the first error is raised."""
+    records = run_trials(trial, params, executor=executor, desc=name)
+    trials, failures = split_failed(records)
+    for f in failures:
+        print(
+            f"{name}: trial {f['trial_index']} failed: {f['error_type']}: {f['error']}",
+            file=sys.stderr,
+        )
+    if not trials:
+        first = failures[0]
+        raise NativeError(
+            f"{name}: every trial failed; the first: {first['error_type']}: {first['error']}"
+        )
     summary = summarize(trials)
     slim = [{k: v for k, v in t.items() if k != "trace"} for t in trials]
-    write_json(out / "metrics.json", {"scenario": name, "summary": summary, "trials": slim})
+    payload = {"scenario": name, "summary": summary, "trials": slim}
+    payload["failed_trials"] = [{k: v for k, v in f.items() if k != "traceback"} for f in failures]
+    write_json(out / "metrics.json", payload)
     plot(trials, out)
     return summary
 

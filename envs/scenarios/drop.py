@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from envs import LEG_NAMES
+from envs.executor import spec_from_args
 from envs.scenarios.common import pyplot, rate, run_sweep, save_figure
 from envs.sim import NOMINAL_HEIGHT, Sim, quat_from_euler
 
@@ -185,4 +186,6 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    return run_sweep("drop", trial, grid(args), summarize, plot, Path(args.out), args.workers)
+    return run_sweep(
+        "drop", trial, grid(args), summarize, plot, Path(args.out), spec_from_args(args)
+    )

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.executor import spec_from_args
 from envs.robot_model import SimOptions
 from envs.scenarios.common import (
     add_ablation_arguments,
@@ -252,4 +253,6 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    return run_sweep("incline", trial, grid(args), summarize, plot, Path(args.out), args.workers)
+    return run_sweep(
+        "incline", trial, grid(args), summarize, plot, Path(args.out), spec_from_args(args)
+    )

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.executor import spec_from_args
 from envs.scenarios.common import (
     centered_mean,
     pyplot,
@@ -257,4 +258,6 @@ def pose_plot(forces: list[float], out: Path, mode: str = "trot") -> Path:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    return run_sweep("push", trial, grid(args), summarize, plot, Path(args.out), args.workers)
+    return run_sweep(
+        "push", trial, grid(args), summarize, plot, Path(args.out), spec_from_args(args)
+    )

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.executor import spec_from_args
 from envs.scenarios.common import pyplot, run_sweep, save_figure
 from envs.scene import make_terrain
 from envs.sim import NOMINAL_HEIGHT, Sim
@@ -152,4 +153,6 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    return run_sweep("reference", trial, grid(args), summarize, plot, Path(args.out), args.workers)
+    return run_sweep(
+        "reference", trial, grid(args), summarize, plot, Path(args.out), spec_from_args(args)
+    )

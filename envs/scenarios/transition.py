@@ -28,6 +28,7 @@ import numpy as np
 
 from envs import _core
 from envs.controller import GAIT_SPEEDS
+from envs.executor import spec_from_args
 from envs.scenarios.common import (
     add_terrain_controller_arguments,
     centered_mean,
@@ -382,4 +383,6 @@ def trace_plot(sample: dict[str, Any], out: Path) -> Path:
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs the sweep; writes ``metrics.json`` and the plots into ``args.out``."""
-    return run_sweep("transition", trial, grid(args), summarize, plot, Path(args.out), args.workers)
+    return run_sweep(
+        "transition", trial, grid(args), summarize, plot, Path(args.out), spec_from_args(args)
+    )
