@@ -132,3 +132,30 @@ def test_an_unreachable_cluster_fails_in_seconds_and_writes_nothing(tmp_path: Pa
     assert "127.0.0.1:9" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert time.perf_counter() - started < 30
     assert not out.exists()
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_a_tune_grid_trains_every_point_and_seed_and_writes_the_table(
+    local_ray: ExecutorSpec, tmp_path: Path
+) -> None:
+    pytest.importorskip("ray.tune")
+    from training.sweep_selector import sweep
+
+    tiny = [
+        'family="cell:flat@0:paper"', "num_envs=2", "checkpoint_every=16", "validate_every=16",
+        "validate_episodes=1", "ppo.n_steps=8", "ppo.batch_size=16", "profile=fast",
+        "budget_decisions=32",
+    ]  # fmt: skip
+    rows = sweep(
+        ROOT / "configs" / "selector" / "mixed.toml",
+        [0],
+        ["ppo.learning_rate=1e-4,3e-4"],
+        tiny,
+        tmp_path / "sweep",
+        local_ray,
+        1,
+    )
+    assert [r["point"] for r in rows] == ["ppo.learning_rate=1e-4", "ppo.learning_rate=3e-4"]
+    assert all(r.get("error") is None and r["decisions"] == 32 for r in rows), rows
+    assert (tmp_path / "sweep" / "sweep.csv").read_text().count("\n") == 3
