@@ -68,6 +68,7 @@ test: setup $(VENV)/.ray-installed ## Set up, then run every check and the defau
 	@$(MAKE) --no-print-directory lint test-rust test-python
 
 test-slow: setup ## The slow tests (long simulations; the `onnx` feature's tract build, about 12 min), run on purpose
+	$(PY) -m pip install --quiet "ray[tune]>=2.40"  # the `tune` extra, for the Tune sweep's test
 	$(PY) -m pytest -m slow -q
 	cargo test --release -p quadgait --features onnx --test onnx_policy
 
