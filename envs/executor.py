@@ -244,7 +244,14 @@ def _ray_map(
     jobs: Sequence[tuple[Callable[[Any], Record], Any, int]], spec: ExecutorSpec, desc: str
 ) -> list[Record]:
     ray = _import_ray()
-    remote = ray.remote(max_retries=spec.max_retries, num_cpus=spec.task_cpus)(_guarded)
+    # A task's simulations step on the batch's thread pool (rayon): limit it to the task's
+    # CPUs, or every task of a 16-core node would start 16 threads.
+    threads = str(max(1, int(spec.task_cpus)))
+    remote = ray.remote(
+        max_retries=spec.max_retries,
+        num_cpus=spec.task_cpus,
+        runtime_env={"env_vars": {"RAYON_NUM_THREADS": threads}},
+    )(_guarded)
     refs = [remote.remote(job) for job in jobs]
     pending = list(refs)
     with tqdm(total=len(refs), desc=desc, unit="trial", mininterval=1.0) as bar:
