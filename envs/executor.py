@@ -38,7 +38,7 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
-from envs.errors import ConfigError
+from envs.errors import ConfigError, NativeError
 
 T = TypeVar("T")
 Record = dict[str, Any]
@@ -134,6 +134,19 @@ def split_failed(records: Sequence[Record]) -> tuple[list[Record], list[Record]]
     ok = [r for r in records if not r.get("failed")]
     bad = [r for r in records if r.get("failed")]
     return ok, bad
+
+
+def all_succeeded(records: Sequence[Record], what: str) -> list[Record]:
+    """``records``, or a NativeError naming how many of ``what``'s trials failed and the first
+    error (for fan-outs that need every trial)."""
+    ok, bad = split_failed(records)
+    if bad:
+        first = bad[0]
+        raise NativeError(
+            f"{what}: {len(bad)} of {len(records)} trials failed; the first: "
+            f"{first['error_type']}: {first['error']}"
+        )
+    return ok
 
 
 def _guarded(job: tuple[Callable[[Any], Record], Any, int]) -> Record:
@@ -272,6 +285,7 @@ def _ray_map(
 __all__ = [
     "ExecutorSpec",
     "add_executor_arguments",
+    "all_succeeded",
     "default_workers",
     "failed",
     "ray_session",

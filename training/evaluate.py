@@ -32,8 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from envs.errors import ConfigError, NativeError
-from envs.executor import ExecutorSpec, ray_session, run_trials, split_failed
+from envs.errors import ConfigError
+from envs.executor import ExecutorSpec, all_succeeded, ray_session, run_trials
 from envs.families import family
 from envs.gait_env import GaitVecEnv, make_config
 from envs.scenarios.common import strict, write_text_atomic
@@ -253,13 +253,7 @@ def evaluate_on(
     records = run_trials(
         evaluate_chunk, chunks, executor=executor, desc=f"{arm.name} on {family_name}"
     )
-    done, failures = split_failed(records)
-    if failures:
-        first = failures[0]
-        raise NativeError(
-            f"evaluation of {arm.name} on {family_name}: {len(failures)} of {len(chunks)} chunks "
-            f"failed; the first: {first['error_type']}: {first['error']}"
-        )
+    done = all_succeeded(records, f"evaluation of {arm.name} on {family_name}")
     return [
         Episode(**{**e, "trace": [tuple(t) for t in e["trace"]]})
         for r in done

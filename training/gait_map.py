@@ -45,13 +45,12 @@ from typing import Any
 import numpy as np
 
 from envs.controller import GAIT_SPEEDS
-from envs.errors import NativeError
 from envs.executor import (
     add_executor_arguments,
+    all_succeeded,
     default_workers,
     run_trials,
     spec_from_args,
-    split_failed,
 )
 from envs.profiles import DEFAULT_PROFILE, Profile, add_profile_arguments, profile_from_args
 from envs.scenarios.common import (
@@ -401,13 +400,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         desc="gait map",
     )
     wall_s = time.perf_counter() - start
-    trials, failures = split_failed(records)
-    if failures:
-        first = failures[0]
-        raise NativeError(
-            f"gait map: {len(failures)} trials failed; the first: {first['error_type']}: "
-            f"{first['error']}"
-        )
+    trials = all_succeeded(records, "gait map")
     summary = summarize(trials)
     write_json(
         out / "metrics.json",

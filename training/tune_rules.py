@@ -18,14 +18,13 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from envs.errors import NativeError
 from envs.executor import (
     ExecutorSpec,
     add_executor_arguments,
+    all_succeeded,
     ray_session,
     run_trials,
     spec_from_args,
-    split_failed,
 )
 from envs.scenarios.common import write_text_atomic
 from training.arms import TUNED_PATH, resolve, with_overrides
@@ -97,10 +96,7 @@ def sweep(
         executor=executor or ExecutorSpec(workers=1),
         desc=f"{rule} on {family_name}",
     )
-    points, failures = split_failed(records)
-    if failures:
-        first = failures[0]
-        raise NativeError(f"tuning {rule}: {first['error_type']}: {first['error']}")
+    points = all_succeeded(records, f"tuning {rule} on {family_name}")
     for p in points:
         print(
             f"  {rule} {family_name} {p['params']}: success {p['success_rate']:.2f}, "
