@@ -137,3 +137,20 @@ def test_mismatched_resumes_and_corrupt_checkpoints_are_refused(tmp_path: Path) 
     assert r.returncode == 2 and "cannot be loaded" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert sorted(p.name for p in out.rglob("*")) == before
+
+
+def test_a_resume_across_commits_is_refused_unless_accepted_and_then_recorded(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "run"
+    assert _train(out, budget=32).returncode == 0
+    run_json = out / "run.json"
+    meta = json.loads(run_json.read_text())
+    meta["git_commit"] = "0" * 40
+    run_json.write_text(json.dumps(meta))
+    r = _train(out, "--resume", budget=48)
+    assert r.returncode == 2 and "--accept-commit" in r.stderr and "0000" in r.stderr
+    r = _train(out, "--resume", "--accept-commit", budget=48)
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads(run_json.read_text())["resumed_at_commits"]) == 1
+    assert json.loads((out / "checkpoint" / "state.json").read_text())["decisions"] == 48

@@ -50,6 +50,7 @@ from envs.errors import ConfigError
 from envs.families import family
 from envs.gait_env import GaitVecEnv, check_mpc_backend, make_config, observation_doc
 from envs.profiles import PROFILES
+from envs.scenarios.common import write_json
 
 VALIDATION_OFFSET = 500_000
 """Training-split course indices from here on validate; training starts at 0 and never gets
@@ -241,8 +242,11 @@ def normalizer_stats(venv: Any) -> dict[str, Any]:
 class Trainer:
     """One training run in ``out`` (module docstring)."""
 
-    def __init__(self, config: TrainConfig, out: Path, *, resume: bool = False) -> None:
+    def __init__(
+        self, config: TrainConfig, out: Path, *, resume: bool = False, accept_commit: bool = False
+    ) -> None:
         self.config = config
+        self.accept_commit = accept_commit
         self.out = out
         self.env_config = make_config(
             config.profile,
@@ -282,10 +286,14 @@ class Trainer:
                 raise ConfigError(f"--resume: {self.out} has another observation layout or gaits")
             commit = str(self.meta["git_commit"])
             if str(run["git_commit"]).split("+")[0] != commit.split("+")[0]:
-                raise ConfigError(
-                    f"--resume: {self.out} was run at commit {run['git_commit']}, this checkout "
-                    f"is {commit}"
-                )
+                if not self.accept_commit:
+                    raise ConfigError(
+                        f"--resume: {self.out} was run at commit {run['git_commit']}, this "
+                        f"checkout is {commit} (--accept-commit resumes it anyway, recording both)"
+                    )
+                # Recorded, so a result trained across code changes says so.
+                run.setdefault("resumed_at_commits", []).append(commit)
+                write_json(self.out / "run.json", run)
             state = self.out / "checkpoint" / "state.json"
             if not state.exists():
                 raise ConfigError(f"--resume: {self.out} has no checkpoint yet")
@@ -331,7 +339,7 @@ class Trainer:
             self.best = -np.inf if best is None else float(best)
         else:
             (self.out / "config.json").write_text(json.dumps(config_dict(cfg), indent=2) + "\n")
-            (self.out / "run.json").write_text(json.dumps(self.meta, indent=2) + "\n")
+            write_json(self.out / "run.json", self.meta)
             venv = self._make_env(0)
             tb = None
             try:
@@ -511,6 +519,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seeds", type=int, nargs="+", default=None, help="one run per seed: OUT/seed-S"
     )
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
+    parser.add_argument(
+        "--accept-commit",
+        action="store_true",
+        help="with --resume: continue a run begun at another commit (recorded in run.json)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     parser.add_argument(
         "--task-cpus", type=int, default=2, help="CPUs per seed's Ray task (with --seeds)"
@@ -538,7 +551,7 @@ def train(args: argparse.Namespace) -> Path:
     if args.resume and path is None:
         path = args.out / "config.json"  # the run's own settings
     config = load_config(path, args.set, args.seed)
-    trainer = Trainer(config, args.out, resume=args.resume)
+    trainer = Trainer(config, args.out, resume=args.resume, accept_commit=args.accept_commit)
     return trainer.run()
 
 
@@ -553,6 +566,7 @@ class SeedJob:
     out: Path
     resume: bool
     threads: int
+    accept_commit: bool = False
 
 
 def train_seed(job: SeedJob) -> dict[str, Any]:
@@ -566,7 +580,7 @@ def train_seed(job: SeedJob) -> dict[str, Any]:
         path = job.out / "config.json"
     config = load_config(path, list(job.overrides), job.seed)
     started = time.perf_counter()
-    policy = Trainer(config, job.out, resume=job.resume).run()
+    policy = Trainer(config, job.out, resume=job.resume, accept_commit=job.accept_commit).run()
     return {"seed": job.seed, "policy": str(policy), "wall_s": time.perf_counter() - started}
 
 
@@ -574,7 +588,6 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
     """Every ``--seeds`` run, into ``OUT/seed-S``; the results table (seed, policy folder, wall
     time, or the error) is written to ``OUT/seeds.json``."""
     from envs.executor import ExecutorSpec, run_trials, spec_from_args, split_failed
-    from envs.scenarios.common import write_json
 
     if args.seed is not None:
         raise ConfigError("give --seed or --seeds, not both")
@@ -583,7 +596,15 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
     out = Path(args.out).resolve()
     config = None if args.config is None else Path(args.config).resolve()
     jobs = [
-        SeedJob(config, tuple(args.set), s, out / f"seed-{s}", args.resume, args.task_cpus)
+        SeedJob(
+            config,
+            tuple(args.set),
+            s,
+            out / f"seed-{s}",
+            args.resume,
+            args.task_cpus,
+            args.accept_commit,
+        )
         for s in args.seeds
     ]
     spec = spec_from_args(args)
