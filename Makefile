@@ -10,7 +10,7 @@ OUT ?= out/demo
 
 .DEFAULT_GOAL := help
 .PHONY: help setup build gl-deps demo report test test-rust test-python lint lint-rust lint-python \
-        test-slow bench clean report-selector train-selector evaluate-selector
+        test-slow fuzz bench clean report-selector train-selector evaluate-selector
 
 help: ## List the targets with what they do
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
@@ -66,6 +66,10 @@ $(VENV)/.ray-installed: $(VENV)/.installed
 
 test: setup $(VENV)/.ray-installed ## Set up, then run every check and the default (fast) test suite
 	@$(MAKE) --no-print-directory lint test-rust test-python
+
+fuzz: setup ## The property tests at length (thousands of cases per entry point, Python and Rust)
+	QUADGAIT_FUZZ_EXAMPLES=2000 $(PY) -m pytest -q tests/test_fuzz.py -p no:cacheprovider
+	PROPTEST_CASES=5000 cargo test --release -p quadgait --test fuzz
 
 test-slow: setup ## The slow tests (long simulations; the `onnx` feature's tract build, about 12 min), run on purpose
 	$(PY) -m pip install --quiet "ray[tune]>=2.40"  # the `tune` extra, for the Tune sweep's test

@@ -132,9 +132,11 @@ class GaitEnvConfig:
     above and ``decision_s`` to the fast profile (:mod:`envs.profiles`)."""
 
     def __post_init__(self) -> None:
-        if len(self.gaits) < 2 or any(g not in GAIT_SPEEDS for g in self.gaits):
+        distinct = len(set(self.gaits)) == len(self.gaits)
+        if len(self.gaits) < 2 or not distinct or any(g not in GAIT_SPEEDS for g in self.gaits):
             raise ConfigError(
-                f"gaits must be at least two of {', '.join(GAIT_SPEEDS)}, got {self.gaits!r}"
+                f"gaits must be at least two distinct of {', '.join(GAIT_SPEEDS)}, got "
+                f"{self.gaits!r}"
             )
         if self.start_gait not in self.gaits:
             raise ConfigError(

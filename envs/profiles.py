@@ -54,9 +54,10 @@ class Profile:
         if not (1e-12 <= self.mpc_tolerance <= 1e-2):
             raise ConfigError(f"mpc_tolerance must be in [1e-12, 1e-2], got {self.mpc_tolerance}")
         self.sim_options()  # checks sim_dt and impratio
-        steps = round(self.decision_s / self.sim_dt)
+        in_range = 0.01 <= self.decision_s <= 5.0  # False for NaN
+        steps = round(self.decision_s / self.sim_dt) if in_range else 0
         whole = abs(steps * self.sim_dt - self.decision_s) <= 1e-9
-        if not (0.01 <= self.decision_s <= 5.0 and whole):
+        if not (in_range and whole):
             raise ConfigError(
                 f"decision_s must be a multiple of the physics step {self.sim_dt} s in "
                 f"[0.01, 5] s, got {self.decision_s}"

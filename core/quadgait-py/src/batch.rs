@@ -3,8 +3,8 @@
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use numpy::PyUntypedArrayMethods;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
-use numpy::{PyArrayMethods, PyReadonlyArray3, PyReadwriteArray1, PyReadwriteArray2};
+use numpy::{IntoPyArray, PyArray1, PyArray2};
+use numpy::{PyArrayMethods, PyReadwriteArray1, PyReadwriteArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use rayon::prelude::*;
@@ -15,6 +15,7 @@ use quadgait::inertia::MassProperties;
 use quadgait::observation::{BaseMeasurement, ObservationBuilder, ObservationLayout};
 use quadgait::state::{Command, RobotState};
 
+use crate::arrays::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use crate::controller::{controller_config, parse_mass, terrain_or_flat, ConfigArgs};
 use crate::mujoco_sim::{MjSim, MjStep};
 use crate::{check_shape, to_vec, PyFailure};

@@ -1,6 +1,6 @@
 //! `envs._core.Controller`: the Rust locomotion controller, one per simulated robot.
 
-use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{IntoPyArray, PyArray1};
 use numpy::{PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -17,6 +17,7 @@ use quadgait::reference::ReferenceModel;
 use quadgait::state::{Command, RobotState};
 use quadgait::terrain::TerrainMap;
 
+use crate::arrays::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use crate::{check_shape, to_vec, PyFailure};
 
 /// The locomotion controller (gait scheduler, convex MPC, swing and stance control) of one robot.

@@ -9,16 +9,16 @@
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use nalgebra::Vector3;
-use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray1, PyReadonlyArray2,
-    PyReadonlyArray3, PyUntypedArrayMethods,
-};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyUntypedArrayMethods};
+
+use crate::arrays::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use rayon::prelude::*;
 
 use quadgait::{kinematics, robot, Error, Leg, SpotGeometry};
 
+mod arrays;
 mod batch;
 mod controller;
 mod mujoco_sim;

@@ -1,8 +1,8 @@
 //! `envs._core.StallTimer`: the paper's stall-timer gait selector.
 
-use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods,
-};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
+
+use crate::arrays::PyReadonlyArray2;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
