@@ -88,6 +88,7 @@ def test_the_batch_steps_and_observes_or_raises_a_typed_error(
 ) -> None:
     try:
         tau, ok = batch.controller.step(qpos, qvel, commands)
+        assert ok.shape == (2,)
         assert tau.shape == (2, 12) and np.all(np.isfinite(tau))
     except QuadgaitError:
         pass
