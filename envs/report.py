@@ -16,7 +16,7 @@ from typing import Any
 from envs.errors import ConfigError
 from envs.executor import ExecutorSpec, ray_session
 from envs.scenarios import SCENARIO_NAMES, scenario
-from envs.scenarios.common import write_json
+from envs.scenarios.common import write_json, write_text_atomic
 
 FULL_OPTIONS: dict[str, list[str]] = {
     "transition": ["--timer-sweep"],
@@ -102,7 +102,7 @@ def _write_report(
     commands = {n: command(n, options[n], out) for n in SCENARIO_NAMES}
     text = render(summaries, commands, seconds, quick, out)
     path = out / "README.md"
-    path.write_text(text)
+    write_text_atomic(path, text)
     return path
 
 

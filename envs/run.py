@@ -26,7 +26,7 @@ from envs.robot_model import (
     build_model,
     sensor_slices,
 )
-from envs.scenarios.common import write_json
+from envs.scenarios.common import savefig_atomic, write_json
 from envs.scene import make_terrain, place_robot
 from envs.sim import NOMINAL_HEIGHT, fallen
 from envs.sim import euler as euler_angles
@@ -303,7 +303,7 @@ def _plots(
         ax.set_xlabel("time [s]")
     fig.suptitle("Torso pose")
     fig.tight_layout()
-    fig.savefig(out / "pose.png")
+    savefig_atomic(fig, out / "pose.png")
     plt.close(fig)
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 7), dpi=100, sharex=True)
@@ -316,7 +316,7 @@ def _plots(
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("Vertical ground reaction forces")
     fig.tight_layout()
-    fig.savefig(out / "forces.png")
+    savefig_atomic(fig, out / "forces.png")
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(10, 2.8), dpi=100)
@@ -345,5 +345,5 @@ def _plots(
     ax.set_title("Gait diagram")
     ax.legend(loc="upper right", fontsize=8, ncol=2)
     fig.tight_layout()
-    fig.savefig(out / "gait.png")
+    savefig_atomic(fig, out / "gait.png")
     plt.close(fig)

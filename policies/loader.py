@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from envs.errors import PolicyError
 from envs.gait_env import GaitEnvConfig, observation_doc
+from envs.scenarios.common import write_json
 
 FORMAT = "quadgait-policy/1"
 REQUIRED = ("format", "algorithm", "obs_names", "gaits", "decision_s", "profile", "start_gait")
@@ -251,7 +252,7 @@ def save_policy(
         "start_gait": config.start_gait,
         **(extra or {}),
     }
-    (folder / "policy.json").write_text(json.dumps(meta, indent=2) + "\n")
+    write_json(folder / "policy.json", meta)
     if normalizer is not None:
-        (folder / "vecnormalize.json").write_text(json.dumps(normalizer) + "\n")
+        write_json(folder / "vecnormalize.json", normalizer)
     return folder

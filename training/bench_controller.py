@@ -20,6 +20,7 @@ import mujoco
 
 from envs.controller import GAITS, make_controller
 from envs.robot_model import HOME_JOINT_POS, build_model, joint_pd
+from envs.scenarios.common import write_text_atomic
 from envs.scene import TERRAIN_NAMES, make_terrain, place_robot
 from envs.terrain import Terrain
 
@@ -91,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+        write_text_atomic(args.out, text + "\n")
     return 0
 
 

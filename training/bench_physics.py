@@ -49,6 +49,7 @@ from envs.robot_model import (
     build_model,
     joint_pd,
 )
+from envs.scenarios.common import strict, write_text_atomic
 
 KP = 300.0
 """Joint PD stiffness of the scripted scenarios [N·m/rad]."""
@@ -604,7 +605,7 @@ def main(argv: list[str] | None = None) -> int:
             "results": [{k: v for k, v in r.items() if k not in ("pos", "quat")} for r in rows],
         }
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(payload, indent=1))
+        write_text_atomic(args.out, json.dumps(strict(payload), indent=1, allow_nan=False))
     return 0
 
 

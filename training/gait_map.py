@@ -57,7 +57,9 @@ from envs.scenarios.common import (
     add_terrain_controller_arguments,
     pyplot,
     rate,
+    savefig_atomic,
     write_json,
+    write_text_atomic,
 )
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import SEGMENT_KINDS, Terrain, course_from_difficulty
@@ -304,7 +306,7 @@ def write_readme(
         + f"\nThe bound wins (success at least the trot's, and faster) on: {wins}.\n\n"
         f"Wall time: {wall_s:.0f} s.\n\n![success rates](gait_map.png)\n"
     )
-    path.write_text(text)
+    write_text_atomic(path, text)
 
 
 def plot(summary: dict[str, Any], out: Path) -> Path:
@@ -339,7 +341,7 @@ def plot(summary: dict[str, Any], out: Path) -> Path:
         ax.set_title(f"{gait} at {GAIT_SPEEDS[gait]:g} m/s: success rate")
     fig.colorbar(image, ax=axes, label="success rate", shrink=0.9)
     path = out / "gait_map.png"
-    fig.savefig(path, dpi=100, bbox_inches="tight")
+    savefig_atomic(fig, path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return path
 

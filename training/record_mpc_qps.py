@@ -29,6 +29,7 @@ import numpy as np
 
 from envs import _core
 from envs.robot_model import LEG_NAMES
+from envs.scenarios.common import write_bytes_atomic
 from envs.scenarios.incline import course as incline_course
 from envs.sim import Sim, quat_from_euler
 
@@ -159,13 +160,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         records.extend(chunk)
         print(f"{name}: {len(chunk)} QPs")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_bytes(_core.MPC_RECORD_MAGIC + b"".join(records))
+    write_bytes_atomic(args.out, _core.MPC_RECORD_MAGIC + b"".join(records))
     print(f"{len(records)} QPs -> {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
     if args.sample > 0:
         step = max(1, len(records) // args.sample)
         sample = records[::step][: args.sample]
         args.sample_out.parent.mkdir(parents=True, exist_ok=True)
-        args.sample_out.write_bytes(_core.MPC_RECORD_MAGIC + b"".join(sample))
+        write_bytes_atomic(args.sample_out, _core.MPC_RECORD_MAGIC + b"".join(sample))
         size = args.sample_out.stat().st_size / 1e6
         print(f"{len(sample)} QPs -> {args.sample_out} ({size:.2f} MB)")
     return 0

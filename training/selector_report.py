@@ -14,7 +14,7 @@ import numpy as np
 
 from envs.controller import GAIT_SPEEDS
 from envs.families import FAMILIES, HEADLINE_FAMILIES, family
-from envs.scenarios.common import pyplot, save_figure
+from envs.scenarios.common import pyplot, save_figure, write_text_atomic
 from training.arms import BASELINES, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
 
 MARGIN_TARGET = 0.15
@@ -532,5 +532,5 @@ def write_report(out: Path) -> Path:
     if plot_learning_curves(out / "training", out) is not None:
         lines += ["## Learning curves", "", "![learning curves](learning_curves.png)", ""]
     path = out / "README.md"
-    path.write_text("\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path

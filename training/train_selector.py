@@ -338,7 +338,7 @@ class Trainer:
             best = state.get("best_validation")
             self.best = -np.inf if best is None else float(best)
         else:
-            (self.out / "config.json").write_text(json.dumps(config_dict(cfg), indent=2) + "\n")
+            write_json(self.out / "config.json", config_dict(cfg))
             write_json(self.out / "run.json", self.meta)
             venv = self._make_env(0)
             tb = None

@@ -144,9 +144,18 @@ def save_figure(fig: Any, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    savefig_atomic(fig, path, dpi=100)
     plt.close(fig)
     return path
+
+
+def savefig_atomic(fig: Any, path: Path, **kwargs: Any) -> None:
+    """``fig.savefig(path, **kwargs)`` through a temporary file renamed over ``path``."""
+    import io
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=path.suffix.lstrip(".") or "png", **kwargs)
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
