@@ -24,6 +24,7 @@ FULL_OPTIONS: dict[str, list[str]] = {
     "drop": [],
     "incline": [],
     "reference": [],
+    "robustness": [],
 }
 """Options of each scenario's full sweep (beyond its defaults)."""
 QUICK_OPTIONS: dict[str, list[str]] = {
@@ -43,6 +44,17 @@ QUICK_OPTIONS: dict[str, list[str]] = {
     "drop": ["--heights", "1.0", "--orientations", "level", "--seeds", "1"],
     "incline": ["--slopes", "20", "--up-only", "--references", "terrain_aware", "--seeds", "1"],
     "reference": ["--models", "constant", "terrain_height", "--seeds", "1", "--duration", "4"],
+    "robustness": [
+        "--courses",
+        "paper",
+        "--gaits",
+        "bound",
+        "--perturbations",
+        "nominal",
+        "latency_ms",
+        "--seeds",
+        "1",
+    ],
 }
 """Tiny grids: a smoke test of the whole pipeline (``--quick``)."""
 
@@ -130,7 +142,7 @@ def render(
     out: Path,
 ) -> str:
     """The report's Markdown."""
-    tr, push, drop, inc, ref = (s[n] for n in SCENARIO_NAMES)
+    tr, push, drop, inc, ref, rob = (s[n] for n in SCENARIO_NAMES)
     rows = []
     for c in tr["per_slope"]:
         who = "stall timer (paper's rule)" if c["selector"] == "stall" else "slope ahead (ours)"
@@ -245,6 +257,7 @@ def render(
         ("drop 100 cm survived in ≥ 90 %", drop["target_100cm_90pct_met"]),
         ("incline 30° climbed in trot", inc["target_30deg_up_met"]),
     ]
+    targets += _robustness_targets(rob)
     targets += [
         (f"transition bound→trot ≥ 95 % on 20° over 20 seeds, no fall in a transition ({k})", v)
         for k, v in tr["target_20deg_95pct_met"].items()
@@ -278,8 +291,64 @@ def render(
         "drop": ["success_vs_height.png"],
         "incline": ["success_vs_slope.png"],
         "reference": ["torso_vs_time.png"],
+        "robustness": ["robustness.png"],
     }
     for name in SCENARIO_NAMES:
         lines += ["", f"## {name}", "", f"`{commands[name]}`", ""]
+        if name == "robustness":
+            lines += _robustness_table(rob)
         lines += [f"![{name} {p}]({name}/{p})" for p in pictures[name] if (out / name / p).exists()]
     return "\n".join(lines) + "\n"
+
+
+ROBUSTNESS_TARGETS: tuple[tuple[str, float, str], ...] = (
+    ("mass", 0.8, "mass −20 %"),
+    ("mass", 1.2, "mass +20 %"),
+    ("friction", 0.5, "μ = 0.5"),
+    ("latency_ms", 10.0, "10 ms latency"),
+)
+"""The issue's targets on the trot over the paper's course: ≥ 90 % under each on its own."""
+
+
+def _robustness_targets(rob: dict[str, Any]) -> list[tuple[str, bool | None]]:
+    cells = {
+        (c["perturbation"], c["level"]): c["success_rate"]
+        for c in rob["cells"]
+        if c["course"] == "paper" and c["gait"] == "trot"
+    }
+    out: list[tuple[str, bool | None]] = []
+    for name, level, label in ROBUSTNESS_TARGETS:
+        rate_ = cells.get((name, level))
+        out.append(
+            (
+                f"robustness: the trot on the paper's course ≥ 90 % with {label}",
+                None if rate_ is None else rate_ >= 0.9,
+            )
+        )
+    return out
+
+
+def _robustness_table(rob: dict[str, Any]) -> list[str]:
+    """Success [%] per perturbation level (rows) and course × gait (columns)."""
+    columns = sorted({(c["course"], c["gait"]) for c in rob["cells"]})
+    rows: dict[tuple[str, float], dict[tuple[str, str], float]] = {}
+    for c in rob["cells"]:
+        rows.setdefault((c["perturbation"], c["level"]), {})[(c["course"], c["gait"])] = c[
+            "success_rate"
+        ]
+    head = "| perturbation | level | " + " | ".join(f"{c} {g}" for c, g in columns) + " |"
+    lines = [head, "|---|---:|" + "---:|" * len(columns)]
+    for (name, level), by in rows.items():
+        cells = " | ".join(_pct(by.get(col)) for col in columns)
+        lines.append(f"| {name} | {level:g} | {cells} |")
+    below = rob.get("below_90", {})
+    if below:
+        lines += [
+            "",
+            "Below 90 %: "
+            + "; ".join(
+                f"{k} at {', '.join(f'{v:g}' for v in levels)}" for k, levels in below.items()
+            )
+            + ".",
+        ]
+    return [*lines, ""]

@@ -225,3 +225,30 @@ def test_metrics_are_written_as_strict_json_with_null_for_non_finite_values(tmp_
     text = path.read_text()
     assert "NaN" not in text and "Infinity" not in text
     assert json.loads(text) == {"a": None, "b": [1.0, None], "c": 2.5}
+
+
+def test_robustness_perturbs_the_simulated_robot_and_not_the_controller() -> None:
+    from envs.robot_model import build_model
+    from envs.scenarios import robustness
+
+    model = build_model(None)
+    torso = model.body("body").id
+    mass, ipos = float(model.body_mass.sum()), model.body_ipos[torso].copy()
+    robustness.perturb_model(model, torso, {"mass": 1.2, "motor": 0.8, "joint_damping": 0.5})
+    assert float(model.body_mass.sum()) == pytest.approx(1.2 * mass)
+    assert np.allclose(model.actuator_gear[:, 0], 0.8 * build_model(None).actuator_gear[:, 0])
+    assert np.all(model.dof_damping[6:] >= 0.5)
+    model = build_model(None)
+    robustness.perturb_model(model, torso, {"payload": 10.0})
+    # The payload's 10 kg 10 cm ahead moves the torso's centre of mass forward.
+    m_torso = float(build_model(None).body_mass[torso])
+    assert model.body_ipos[torso, 0] - ipos[0] == pytest.approx(1.0 / (m_torso + 10.0))
+    # One trial: nominal bound over a paper course reaches the goal; 20 ms latency does not.
+    ok = robustness.trial(robustness.RobustnessTrial("paper", "bound", "nominal", 0.0, 0))
+    assert ok["success"] and ok["x_reached_m"] >= ok["goal_x_m"]
+    assert (
+        robustness.settings(robustness.RobustnessTrial("paper", "trot", "all", 1.0, 0))[
+            "latency_ms"
+        ]
+        == 10.0
+    )

@@ -11,7 +11,14 @@ from __future__ import annotations
 
 from types import ModuleType
 
-SCENARIO_NAMES: tuple[str, ...] = ("transition", "push", "drop", "incline", "reference")
+SCENARIO_NAMES: tuple[str, ...] = (
+    "transition",
+    "push",
+    "drop",
+    "incline",
+    "reference",
+    "robustness",
+)
 """The scenarios, in the report's order."""
 
 

@@ -1,0 +1,313 @@
+"""``robustness``: how far the controller holds off its nominal model, one perturbation at a time
+and then all together.
+
+Protocol (one trial): a course of a benchmark family (``paper``: 5 m flat, a 15–30° inclined
+uneven stretch, 5 m flat; ``mixed``: three segments of sine, incline, stairs and rocks), seeded,
+walked with one gait at its nominal speed (trot 0.5 m/s, bound 1 m/s) by the benchmark's
+controller (terrain-aware reference, octagonal friction pyramid, 8 cm foothold search), steering
+back to the course's centre line. The controller is built from the nominal model; the
+perturbation changes the simulated robot after that, so the controller does not know it:
+
+- ``mass`` (every link's mass and inertia scaled), ``payload`` (10 kg 10 cm ahead of the
+  torso's centre of mass), ``com_offset`` (the torso's centre of mass moved along x [m]),
+  ``inertia`` (the torso's inertia scaled);
+- ``friction``: the feet's sliding friction μ (the MPC still assumes its own μ = 0.6);
+- ``motor``: every actuator's torque scaled (weaker motors); ``joint_damping`` [N·m·s/rad] and
+  ``joint_friction`` [N·m] added to every leg joint;
+- ``sensor_noise``: Gaussian noise on what the controller reads, times :data:`NOISE_SIGMAS`
+  (an IMU-grade attitude and gyro, joint encoders, a velocity estimate);
+  ``velocity_bias``: the estimated forward velocity off by this much [m/s];
+- ``latency_ms``: the torque applied is the one computed from the state this long ago;
+- ``pushes``: a horizontal push of this many newtons for 0.1 s in a random direction every
+  2–4 s;
+- ``all``: :data:`ALL_TOGETHER`, every perturbation at once.
+
+Success: the centre of mass reaches the course's goal without a fall within the family's time
+limit. The summary gives each cell's success rate (10 seeds by default) and, per perturbation,
+the levels where it is below 90 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections import deque
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from envs.controller import GAIT_SPEEDS
+from envs.errors import QuadgaitError
+from envs.executor import spec_from_args
+from envs.families import family
+from envs.gait_env import centerline_yaw_rate
+from envs.robot_model import SimOptions
+from envs.scenarios.common import pyplot, rate, run_sweep, save_figure
+from envs.sim import NOMINAL_HEIGHT, Sim, fallen
+
+COURSES: tuple[str, ...] = ("paper", "mixed")
+GAITS: tuple[str, ...] = ("trot", "bound")
+PERTURBATIONS: dict[str, tuple[float, ...]] = {
+    "nominal": (0.0,),
+    "mass": (0.8, 1.2),
+    "payload": (10.0,),
+    "com_offset": (-0.03, 0.03),
+    "inertia": (0.7, 1.3),
+    "friction": (0.4, 0.5, 0.6, 0.8, 1.2),
+    "motor": (0.8,),
+    "joint_damping": (0.5, 2.0),
+    "joint_friction": (0.5, 2.0),
+    "sensor_noise": (1.0, 2.0),
+    "velocity_bias": (0.1, 0.2),
+    "latency_ms": (0.0, 5.0, 10.0, 20.0),
+    "pushes": (100.0,),
+    "all": (1.0,),
+}
+"""Each perturbation's levels, mildest first."""
+ALL_TOGETHER: dict[str, float] = {
+    "mass": 1.2,
+    "com_offset": 0.03,
+    "inertia": 1.3,
+    "friction": 0.6,
+    "motor": 0.8,
+    "joint_damping": 0.5,
+    "joint_friction": 0.5,
+    "sensor_noise": 1.0,
+    "velocity_bias": 0.1,
+    "latency_ms": 10.0,
+    "pushes": 100.0,
+}
+"""The ``all`` cell: a moderate level of every perturbation at once."""
+NOISE_SIGMAS: dict[str, float] = {
+    "attitude_rad": math.radians(0.5),
+    "gyro_radps": 0.02,
+    "velocity_mps": 0.05,
+    "joint_rad": 0.001,
+    "joint_velocity_radps": 0.05,
+}
+"""Standard deviations of the sensor noise at level 1: attitude about 0.5° (an IMU's fused
+attitude), angular rate 0.02 rad/s, base velocity 0.05 m/s (a leg-odometry estimate), joint
+angle 1 mrad, joint rate 0.05 rad/s (encoders, differentiated)."""
+PAYLOAD_OFFSET_M = 0.10
+PUSH_DURATION_S = 0.1
+SUCCESS_TARGET = 0.9
+
+
+@dataclass(frozen=True)
+class RobustnessTrial:
+    """One course walked under one perturbation."""
+
+    course: str
+    gait: str
+    perturbation: str
+    level: float
+    seed: int
+
+
+def settings(p: RobustnessTrial) -> dict[str, float]:
+    """The perturbations in force in trial ``p`` (name → level)."""
+    if p.perturbation == "all":
+        return dict(ALL_TOGETHER)
+    if p.perturbation == "nominal":
+        return {}
+    return {p.perturbation: p.level}
+
+
+def perturb_model(model: mujoco.MjModel, torso: int, s: dict[str, float]) -> None:
+    """Applies the model errors of ``s`` to ``model`` (after the controller was built)."""
+    if "mass" in s:
+        model.body_mass[1:] *= s["mass"]
+        model.body_inertia[1:] *= s["mass"]
+    if "payload" in s:
+        m, extra = float(model.body_mass[torso]), s["payload"]
+        shift = extra * PAYLOAD_OFFSET_M / (m + extra)  # the torso's CoM moves towards it
+        model.body_ipos[torso, 0] += shift
+        model.body_mass[torso] = m + extra
+        # Parallel axes, the payload a point: about y and z it adds m d² (both parts' offsets).
+        arm = m * shift**2 + extra * (PAYLOAD_OFFSET_M - shift) ** 2
+        model.body_inertia[torso, 1:] += arm
+    if "com_offset" in s:
+        model.body_ipos[torso, 0] += s["com_offset"]
+    if "inertia" in s:
+        model.body_inertia[torso] *= s["inertia"]
+    if "motor" in s:
+        model.actuator_gear[:, 0] *= s["motor"]
+    if "joint_damping" in s:
+        model.dof_damping[6:] += s["joint_damping"]
+    if "joint_friction" in s:
+        model.dof_frictionloss[6:] += s["joint_friction"]
+
+
+def measured(
+    data: mujoco.MjData, s: dict[str, float], rng: np.random.Generator
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The state the controller reads: the simulator's, with the sensor errors of ``s``."""
+    qpos, qvel = data.qpos.copy(), data.qvel.copy()
+    k = s.get("sensor_noise", 0.0)
+    if k:
+        axis = rng.normal(0.0, k * NOISE_SIGMAS["attitude_rad"], 3)
+        angle = float(np.linalg.norm(axis))
+        turn = np.zeros(4)
+        mujoco.mju_axisAngle2Quat(turn, axis / max(angle, 1e-12), angle)
+        mujoco.mju_mulQuat(qpos[3:7], qpos[3:7].copy(), turn)
+        qpos[7:] += rng.normal(0.0, k * NOISE_SIGMAS["joint_rad"], 12)
+        qvel[:3] += rng.normal(0.0, k * NOISE_SIGMAS["velocity_mps"], 3)
+        qvel[3:6] += rng.normal(0.0, k * NOISE_SIGMAS["gyro_radps"], 3)
+        qvel[6:] += rng.normal(0.0, k * NOISE_SIGMAS["joint_velocity_radps"], 12)
+    if "velocity_bias" in s:
+        yaw = math.atan2(
+            2 * (qpos[3] * qpos[6] + qpos[4] * qpos[5]), 1 - 2 * (qpos[5] ** 2 + qpos[6] ** 2)
+        )
+        qvel[0] += s["velocity_bias"] * math.cos(yaw)
+        qvel[1] += s["velocity_bias"] * math.sin(yaw)
+    return qpos, qvel
+
+
+def trial(p: RobustnessTrial) -> dict[str, Any]:
+    """Runs one trial; returns its metrics."""
+    s = settings(p)
+    fam = family(p.course)
+    ground = fam.course(p.seed)[0].build()
+    defaults = SimOptions()
+    mu = s.get("friction", defaults.foot_friction[0])
+    sim = Sim(
+        ground,
+        gait=p.gait,
+        reference="terrain_aware",
+        friction_faces=8,
+        foothold_search=0.08,
+        options=SimOptions(foot_friction=(mu, *defaults.foot_friction[1:])),
+        log_every=10**9,
+    )
+    perturb_model(sim.model, sim.torso, s)
+    model, data = sim.model, sim.data
+    rng = np.random.default_rng([p.seed, 29])
+    delay = round(s.get("latency_ms", 0.0) / 1000.0 / sim.dt)
+    pending: deque[NDArray[np.float64]] = deque()
+    speed = GAIT_SPEEDS[p.gait]
+    episode_s: Any = fam.env_fields()["episode_s"]
+    limit_s = float(episode_s)
+    push_at = float(rng.uniform(2.0, 4.0))
+    push_until, push_force = -1.0, np.zeros(3)
+    yaw_rate = 0.0
+    fell = reached = failed = False
+    for step in range(round(limit_s / sim.dt)):
+        t = float(data.time)
+        if step % 25 == 0:
+            yaw_rate = float(centerline_yaw_rate(data.qpos[None, :])[0])
+        if "pushes" in s and t >= push_at:
+            heading = rng.uniform(0.0, 2.0 * math.pi)
+            push_force = s["pushes"] * np.array([math.cos(heading), math.sin(heading), 0.0])
+            push_until, push_at = t + PUSH_DURATION_S, t + float(rng.uniform(2.0, 4.0))
+        data.xfrc_applied[sim.torso, :3] = push_force if t < push_until else 0.0
+        qpos, qvel = measured(data, s, rng)
+        try:
+            tau = sim.controller.step(qpos, qvel, (speed, 0.0, yaw_rate, NOMINAL_HEIGHT))
+        except QuadgaitError:
+            failed = True  # the controller refused the state: the robot is lost
+            break
+        pending.append(tau)
+        # The torque computed `delay` steps ago; until there is one, the oldest computed.
+        data.ctrl[:] = pending.popleft() if len(pending) > delay else pending[0]
+        mujoco.mj_step(model, data)
+        if fallen(model, data, sim.fall_geoms):
+            fell = True
+            break
+        if data.subtree_com[sim.torso][0] >= fam.goal_x:
+            reached = True
+            break
+    return {
+        **asdict(p),
+        "success": reached and not fell and not failed,
+        "fell": fell or failed,
+        "time_s": float(data.time),
+        "x_reached_m": float(data.subtree_com[sim.torso][0]),
+        "goal_x_m": fam.goal_x,
+    }
+
+
+def grid(args: argparse.Namespace) -> list[RobustnessTrial]:
+    """Every course, gait, perturbation level and seed."""
+    return [
+        RobustnessTrial(course, gait, name, level, seed)
+        for course in args.courses
+        for gait in args.gaits
+        for name in args.perturbations
+        for level in PERTURBATIONS[name]
+        for seed in range(args.seeds)
+    ]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The scenario's options."""
+    parser.add_argument("--courses", nargs="+", choices=COURSES, default=list(COURSES))
+    parser.add_argument("--gaits", nargs="+", choices=GAITS, default=list(GAITS))
+    parser.add_argument(
+        "--perturbations", nargs="+", choices=list(PERTURBATIONS), default=list(PERTURBATIONS)
+    )
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per cell (default 10)")
+
+
+def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    """Success per cell; per course, gait and perturbation the levels below 90 %."""
+    cells: dict[tuple[str, str, str, float], list[dict[str, Any]]] = {}
+    for t in trials:
+        key = (t["course"], t["gait"], t["perturbation"], t["level"])
+        cells.setdefault(key, []).append(t)
+    table: list[dict[str, Any]] = [
+        {
+            "course": c,
+            "gait": g,
+            "perturbation": name,
+            "level": level,
+            "trials": len(ts),
+            "success_rate": rate([t["success"] for t in ts]),
+            "fall_rate": rate([t["fell"] for t in ts]),
+        }
+        for (c, g, name, level), ts in cells.items()
+    ]
+    below: dict[str, list[float]] = {}
+    for row in table:
+        if row["success_rate"] < SUCCESS_TARGET:
+            name = f"{row['course']}/{row['gait']}/{row['perturbation']}"
+            below.setdefault(name, []).append(row["level"])
+    return {"cells": table, "below_90": below, "target": SUCCESS_TARGET}
+
+
+def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
+    """``robustness.png``: success per perturbation level (rows) and course × gait (columns)."""
+    summary = summarize(trials)
+    columns = sorted({(c["course"], c["gait"]) for c in summary["cells"]})
+    rows = [(name, level) for name, levels in PERTURBATIONS.items() for level in levels]
+    rows = [r for r in rows if any((c["perturbation"], c["level"]) == r for c in summary["cells"])]
+    grid_values = np.full((len(rows), len(columns)), np.nan)
+    for c in summary["cells"]:
+        i = rows.index((c["perturbation"], c["level"]))
+        j = columns.index((c["course"], c["gait"]))
+        grid_values[i, j] = c["success_rate"]
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(2.0 + 1.6 * len(columns), 1.0 + 0.32 * len(rows)))
+    image = ax.imshow(grid_values, vmin=0.0, vmax=1.0, cmap="RdYlGn", aspect="auto")
+    for i in range(len(rows)):
+        for j in range(len(columns)):
+            if math.isfinite(grid_values[i, j]):
+                ax.text(
+                    j, i, f"{100 * grid_values[i, j]:.0f}", ha="center", va="center", fontsize=7
+                )
+    ax.set_xticks(range(len(columns)), [f"{c}\n{g}" for c, g in columns])
+    ax.set_yticks(range(len(rows)), [f"{n} {lv:g}" for n, lv in rows], fontsize=7)
+    ax.set_title("success rate [%] under one perturbation at a time")
+    fig.colorbar(image, ax=ax, fraction=0.05)
+    return [save_figure(fig, out / "robustness.png")]
+
+
+def main(args: argparse.Namespace) -> dict[str, Any]:
+    """Runs the grid; writes ``metrics.json`` and ``robustness.png`` into ``args.out``."""
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    return run_sweep(
+        "robustness", trial, grid(args), summarize, plot, Path(args.out), spec_from_args(args)
+    )
