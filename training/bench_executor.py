@@ -38,16 +38,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     batch = evaluate(arm, args.family, args.episodes, progress=False, policy=policy, **common)
     walls["one_batch_s"] = time.perf_counter() - began
 
+    def chunked(spec: ExecutorSpec) -> list[Any]:
+        return evaluate_on(
+            spec, arm, args.family, args.episodes, chunk_episodes=args.chunk_episodes, **common
+        )
+
     workers = default_workers()
     began = time.perf_counter()
-    local = evaluate_on(
-        ExecutorSpec(workers=workers),
-        arm,
-        args.family,
-        args.episodes,
-        chunk_episodes=args.chunk_episodes,
-        **common,
-    )
+    local = chunked(ExecutorSpec(workers=workers))
     walls["local_processes_s"] = time.perf_counter() - began
 
     import ray
@@ -63,14 +61,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     )
     walls["ray_start_s"] = time.perf_counter() - began
     began = time.perf_counter()
-    on_ray = evaluate_on(
-        ExecutorSpec(ray=True),
-        arm,
-        args.family,
-        args.episodes,
-        chunk_episodes=args.chunk_episodes,
-        **common,
-    )
+    on_ray = chunked(ExecutorSpec(ray=True))
     walls["ray_s"] = time.perf_counter() - began
     began = time.perf_counter()
     ray.shutdown()
