@@ -29,6 +29,7 @@
 pub mod control;
 pub mod decider;
 mod error;
+pub mod estimator;
 pub mod foothold;
 pub mod foothold_search;
 pub mod gait;

@@ -1,0 +1,283 @@
+//! Base position and velocity estimated from the IMU and the legs: a linear Kalman filter over
+//! the torso and the four feet, after Bledt et al., *MIT Cheetah 3* (IROS 2018), §IV-B.
+//!
+//! State (18, world frame): torso position p and velocity v, and the four foot positions. The
+//! prediction integrates the IMU's acceleration (its specific force rotated to the world frame,
+//! plus gravity); the feet stay where they are. The measurements, per foot: its position
+//! relative to the torso from leg kinematics (`R · fk(q)`), and for a foot in stance the torso
+//! velocity its leg implies (`−R (J q̇ + ω × fk(q))`, the foot not slipping) and its height on
+//! the ground. A swinging foot's measurements and process noise are made large, so stance feet
+//! anchor the estimate and swing feet follow the kinematics. Orientation and angular velocity
+//! are the IMU's own (an attitude filter's output); only p and v are estimated here.
+
+use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
+
+use crate::error::{check_finite, Result};
+use crate::kinematics::{foot_jacobian, foot_position};
+use crate::robot::{Leg, SpotGeometry};
+
+const N: usize = 18;
+const M: usize = 28;
+
+/// Noise settings of the filter (standard deviations).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorConfig {
+    /// Accelerometer noise [m/s²].
+    pub accel_sigma: f64,
+    /// Random walk of the torso position per √s [m].
+    pub position_sigma: f64,
+    /// Random walk of a stance foot per √s [m] (slip).
+    pub stance_foot_sigma: f64,
+    /// Random walk of a swinging foot per √s [m] (it moves).
+    pub swing_foot_sigma: f64,
+    /// Leg-kinematics foot position error [m].
+    pub kinematics_sigma: f64,
+    /// Leg-odometry velocity error [m/s].
+    pub velocity_sigma: f64,
+    /// Stance-foot height error [m].
+    pub height_sigma: f64,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            accel_sigma: 0.5,
+            position_sigma: 0.01,
+            stance_foot_sigma: 0.01,
+            swing_foot_sigma: 10.0,
+            kinematics_sigma: 0.01,
+            velocity_sigma: 0.1,
+            height_sigma: 0.01,
+        }
+    }
+}
+
+/// One step's sensor readings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorInputs {
+    /// Torso orientation (w, x, y, z), body → world.
+    pub quat_world_body: [f64; 4],
+    /// Angular velocity, body frame [rad/s].
+    pub gyro_body: [f64; 3],
+    /// Specific force (the accelerometer), body frame [m/s²].
+    pub accel_body: [f64; 3],
+    /// Joint angles and rates (FL, FR, HL, HR × hx, hy, kn).
+    pub q: [f64; 12],
+    /// Joint rates [rad/s].
+    pub qd: [f64; 12],
+    /// Which feet are in stance (the gait's plan or a contact detector).
+    pub contact: [bool; 4],
+    /// The ground height under each foot [m] (a stance foot stands on it).
+    pub ground_z: [f64; 4],
+}
+
+/// The Kalman filter's state and covariance.
+#[derive(Debug, Clone)]
+pub struct StateEstimator {
+    config: EstimatorConfig,
+    geometry: SpotGeometry,
+    x: SVector<f64, N>,
+    p: SMatrix<f64, N, N>,
+}
+
+impl StateEstimator {
+    /// A filter starting at torso position `p0` at rest, the feet where the kinematics of
+    /// `inputs` put them.
+    ///
+    /// # Errors
+    /// [`crate::Error::NonFinite`] for a NaN/inf input.
+    pub fn new(config: EstimatorConfig, p0: [f64; 3], inputs: &EstimatorInputs) -> Result<Self> {
+        check_inputs(inputs)?;
+        check_finite("p0", &p0)?;
+        let geometry = SpotGeometry::default();
+        let r = rotation(inputs);
+        let mut x = SVector::<f64, N>::zeros();
+        x.fixed_rows_mut::<3>(0).copy_from(&Vector3::from(p0));
+        for leg in Leg::ALL {
+            let foot = Vector3::from(p0) + r * leg_foot(&geometry, leg, &inputs.q);
+            x.fixed_rows_mut::<3>(6 + 3 * leg.index()).copy_from(&foot);
+        }
+        let p = SMatrix::<f64, N, N>::identity() * 1e-4;
+        Ok(Self {
+            config,
+            geometry,
+            x,
+            p,
+        })
+    }
+
+    /// Torso position estimate [m, world].
+    #[must_use]
+    pub fn position(&self) -> [f64; 3] {
+        [self.x[0], self.x[1], self.x[2]]
+    }
+
+    /// Torso velocity estimate [m/s, world].
+    #[must_use]
+    pub fn velocity(&self) -> [f64; 3] {
+        [self.x[3], self.x[4], self.x[5]]
+    }
+
+    /// One predict-and-correct step of `dt` seconds.
+    ///
+    /// # Errors
+    /// [`crate::Error::NonFinite`] for a NaN/inf input (the estimate is then unchanged).
+    pub fn step(&mut self, inputs: &EstimatorInputs, dt: f64) -> Result<()> {
+        check_inputs(inputs)?;
+        check_finite("dt", &[dt])?;
+        let c = self.config;
+        let r = rotation(inputs);
+        let accel = r * Vector3::from(inputs.accel_body) + Vector3::new(0.0, 0.0, -9.81);
+
+        // Predict.
+        let mut a = SMatrix::<f64, N, N>::identity();
+        for k in 0..3 {
+            a[(k, 3 + k)] = dt;
+        }
+        let mut x = a * self.x;
+        for k in 0..3 {
+            x[k] += 0.5 * dt * dt * accel[k];
+            x[3 + k] += dt * accel[k];
+        }
+        let mut q = SMatrix::<f64, N, N>::zeros();
+        for k in 0..3 {
+            q[(k, k)] = c.position_sigma.powi(2) * dt;
+            q[(3 + k, 3 + k)] = (c.accel_sigma * dt).powi(2);
+        }
+        for leg in Leg::ALL {
+            let sigma = if inputs.contact[leg.index()] {
+                c.stance_foot_sigma
+            } else {
+                c.swing_foot_sigma
+            };
+            for k in 0..3 {
+                let i = 6 + 3 * leg.index() + k;
+                q[(i, i)] = sigma.powi(2) * dt;
+            }
+        }
+        let p = a * self.p * a.transpose() + q;
+
+        // Correct.
+        let mut h = SMatrix::<f64, M, N>::zeros();
+        let mut y = SVector::<f64, M>::zeros();
+        let mut noise = SVector::<f64, M>::zeros();
+        let omega = Vector3::from(inputs.gyro_body);
+        let big = 1e3;
+        for leg in Leg::ALL {
+            let i = leg.index();
+            let stance = inputs.contact[i];
+            let r_foot = leg_foot(&self.geometry, leg, &inputs.q);
+            let j = foot_jacobian(&self.geometry, leg, leg_angles(&inputs.q, leg));
+            let qd = Vector3::new(inputs.qd[3 * i], inputs.qd[3 * i + 1], inputs.qd[3 * i + 2]);
+            let rel = r * r_foot;
+            let v_leg = -(r * (j * qd + omega.cross(&r_foot)));
+            for k in 0..3 {
+                // Foot relative to the torso.
+                h[(3 * i + k, k)] = -1.0;
+                h[(3 * i + k, 6 + 3 * i + k)] = 1.0;
+                y[3 * i + k] = rel[k];
+                noise[3 * i + k] = c.kinematics_sigma.powi(2) * if stance { 1.0 } else { big };
+                // The torso velocity the stance leg implies.
+                h[(12 + 3 * i + k, 3 + k)] = 1.0;
+                y[12 + 3 * i + k] = v_leg[k];
+                noise[12 + 3 * i + k] = c.velocity_sigma.powi(2) * if stance { 1.0 } else { big };
+            }
+            // A stance foot's height is the ground's.
+            h[(24 + i, 6 + 3 * i + 2)] = 1.0;
+            y[24 + i] = inputs.ground_z[i];
+            noise[24 + i] = c.height_sigma.powi(2) * if stance { 1.0 } else { big * big };
+        }
+        // The measurement noise is diagonal, so the measurements can be folded in one at a
+        // time (scalar updates, no matrix inverse): the same posterior, O(M·N²) work.
+        let (mut x, mut p) = (x, p);
+        for m in 0..M {
+            let row = h.row(m);
+            let ph = p * row.transpose();
+            let innovation_var = (row * ph)[0] + noise[m];
+            if innovation_var.is_nan() || innovation_var <= 0.0 {
+                continue;
+            }
+            let gain = ph / innovation_var;
+            let residual = y[m] - (row * x)[0];
+            x += gain * residual;
+            p -= gain * ph.transpose();
+        }
+        if x.iter().all(|v| v.is_finite()) {
+            self.x = x;
+            self.p = 0.5 * (p + p.transpose()); // symmetric against rounding drift
+        }
+        Ok(())
+    }
+}
+
+fn leg_angles(q: &[f64; 12], leg: Leg) -> [f64; 3] {
+    let i = 3 * leg.index();
+    [q[i], q[i + 1], q[i + 2]]
+}
+
+fn leg_foot(geometry: &SpotGeometry, leg: Leg, q: &[f64; 12]) -> Vector3<f64> {
+    foot_position(geometry, leg, leg_angles(q, leg))
+}
+
+fn rotation(inputs: &EstimatorInputs) -> nalgebra::Matrix3<f64> {
+    let [w, x, y, z] = inputs.quat_world_body;
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z))
+        .to_rotation_matrix()
+        .into_inner()
+}
+
+fn check_inputs(inputs: &EstimatorInputs) -> Result<()> {
+    check_finite("quat_world_body", &inputs.quat_world_body)?;
+    check_finite("gyro_body", &inputs.gyro_body)?;
+    check_finite("accel_body", &inputs.accel_body)?;
+    check_finite("q", &inputs.q)?;
+    check_finite("qd", &inputs.qd)?;
+    check_finite("ground_z", &inputs.ground_z)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn standing() -> EstimatorInputs {
+        let mut q = [0.0; 12];
+        for leg in 0..4 {
+            q[3 * leg + 1] = 1.04;
+            q[3 * leg + 2] = -1.8;
+        }
+        EstimatorInputs {
+            quat_world_body: [1.0, 0.0, 0.0, 0.0],
+            gyro_body: [0.0; 3],
+            accel_body: [0.0, 0.0, 9.81],
+            q,
+            qd: [0.0; 12],
+            contact: [true; 4],
+            ground_z: [0.0; 4],
+        }
+    }
+
+    #[test]
+    fn a_standing_robot_stays_put_and_a_moving_one_is_tracked() {
+        let inputs = standing();
+        let foot_z = leg_foot(&SpotGeometry::default(), Leg::FL, &inputs.q).z;
+        let mut est = StateEstimator::new(EstimatorConfig::default(), [0.0, 0.0, -foot_z], &inputs)
+            .unwrap_or_else(|e| panic!("{e}"));
+        for _ in 0..200 {
+            est.step(&inputs, 0.002).unwrap_or_else(|e| panic!("{e}"));
+        }
+        let v = est.velocity();
+        assert!(v.iter().all(|c| c.abs() < 1e-6), "{v:?}");
+        assert!((est.position()[2] + foot_z).abs() < 1e-6);
+        // An accelerometer bias of 0.5 m/s² forward for 1 s: pure integration would drift
+        // 0.5 m/s; the stance legs hold the velocity near zero.
+        let mut biased = inputs;
+        biased.accel_body[0] = 0.5;
+        for _ in 0..500 {
+            est.step(&biased, 0.002).unwrap_or_else(|e| panic!("{e}"));
+        }
+        assert!(est.velocity()[0].abs() < 0.05, "{:?}", est.velocity());
+        let mut bad = inputs;
+        bad.gyro_body[1] = f64::NAN;
+        assert!(est.step(&bad, 0.002).is_err());
+    }
+}
