@@ -322,7 +322,7 @@ def _robustness_targets(rob: dict[str, Any]) -> list[tuple[str, bool | None]]:
         out.append(
             (
                 f"robustness: the trot on the paper's course ≥ 90 % with {label}",
-                None if rate_ is None else rate_ >= 0.9,
+                None if rate_ is None else rate_ >= rob["target"],
             )
         )
     return out

@@ -168,8 +168,7 @@ def onnx_bytes(policy: Policy) -> bytes:
     import torch
 
     linears, logits, activation = actor(policy)
-    mean, var, _, clip = normaliser(policy)
-    _, _, epsilon, _ = normaliser(policy)
+    mean, var, epsilon, clip = normaliser(policy)
     hidden = copy.deepcopy(policy.model.policy.mlp_extractor.policy_net).cpu().float()
     head = copy.deepcopy(logits).cpu().float()
 

@@ -204,11 +204,10 @@ class EvaluationChunk:
     split: str = "eval"
 
 
-def evaluate_chunk(chunk: EvaluationChunk) -> dict[str, Any]:
-    """A trial of :mod:`envs.executor`: the chunk's episodes, evaluated in this process (its
-    policy loaded here), as plain records."""
+def chunk_episodes(chunk: EvaluationChunk) -> list[Episode]:
+    """The chunk's episodes, evaluated in this process (its policy loaded here)."""
     policy = _load_policy(chunk.arm).act if chunk.arm.kind == "policy" else None
-    episodes = evaluate(
+    return evaluate(
         chunk.arm,
         chunk.family,
         chunk.episodes,
@@ -219,7 +218,11 @@ def evaluate_chunk(chunk: EvaluationChunk) -> dict[str, Any]:
         progress=False,
         policy=policy,
     )
-    return {"episodes": [dataclasses.asdict(e) for e in episodes]}
+
+
+def evaluate_chunk(chunk: EvaluationChunk) -> dict[str, Any]:
+    """A trial of :mod:`envs.executor`: :func:`chunk_episodes` as plain records."""
+    return {"episodes": [dataclasses.asdict(e) for e in chunk_episodes(chunk)]}
 
 
 def evaluate_on(

@@ -111,7 +111,7 @@ def sweep(
         job = (result.config or {})["job"]
         metrics = result.metrics or {}
         row: dict[str, Any] = {
-            "point": point_name(dict(s.split("=", 1) for s in job.overrides[len(overrides) :])),
+            "point": job.out.parent.name,  # runs/<point>/seed-S
             "seed": job.seed,
             "run": str(job.out),
         }

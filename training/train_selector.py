@@ -587,7 +587,7 @@ def train_seed(job: SeedJob) -> dict[str, Any]:
 def train_seeds(args: argparse.Namespace) -> list[Path]:
     """Every ``--seeds`` run, into ``OUT/seed-S``; the results table (seed, policy folder, wall
     time, or the error) is written to ``OUT/seeds.json``."""
-    from envs.executor import ExecutorSpec, run_trials, spec_from_args, split_failed
+    from envs.executor import run_trials, spec_from_args, split_failed
 
     if args.seed is not None:
         raise ConfigError("give --seed or --seeds, not both")
@@ -610,13 +610,7 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
     spec = spec_from_args(args)
     # Locally the seeds run one after the other: forking a process that holds torch is unsafe,
     # and each run already uses every core.
-    executor = ExecutorSpec(
-        workers=1,
-        ray=spec.ray,
-        ray_address=spec.ray_address,
-        ray_cpus=spec.ray_cpus,
-        task_cpus=float(args.task_cpus),
-    )
+    executor = dataclasses.replace(spec, workers=1, task_cpus=float(args.task_cpus))
     records = run_trials(train_seed, jobs, executor=executor, desc="seeds")
     write_json(out / "seeds.json", {"runs": records})
     done, failures = split_failed(records)

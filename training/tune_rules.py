@@ -28,7 +28,7 @@ from envs.executor import (
 )
 from envs.scenarios.common import write_text_atomic
 from training.arms import TUNED_PATH, resolve, with_overrides
-from training.evaluate import EvaluationChunk, evaluate, summarize
+from training.evaluate import EvaluationChunk, chunk_episodes, summarize
 
 STALL_WINDOWS_S: tuple[float, ...] = (0.5, 1.0)
 STALL_SPEEDS_MPS: tuple[float, ...] = (0.2, 0.4, 0.6)
@@ -57,15 +57,7 @@ def grid(rule: str) -> list[dict[str, Any]]:
 
 def grid_point(chunk: EvaluationChunk) -> dict[str, Any]:
     """A trial of :mod:`envs.executor`: one grid point's arm on its training seeds."""
-    eps = evaluate(
-        chunk.arm,
-        chunk.family,
-        chunk.episodes,
-        profile=chunk.profile,
-        split=chunk.split,
-        progress=False,
-    )
-    s = summarize(eps)
+    s = summarize(chunk_episodes(chunk))
     return {
         "params": dict(chunk.arm.params),
         "success_rate": s["success_rate"],
