@@ -67,7 +67,7 @@
 //! 2 × 2 register blocking was slower than nalgebra's. Gondzio's centrality correctors
 //! (Gondzio 1996) saved no iteration on the benchmarks and were not kept.
 
-use nalgebra::{Cholesky, Const, DMatrix, DVectorViewMut, Dyn, Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{Cholesky, DMatrix, DVectorViewMut, Dyn, Matrix3, SMatrix, SVector, Vector3};
 
 use super::srb::{discrete_state_structure, ZeroOrderHold, IDX_GRAVITY, IDX_OMEGA};
 use super::{pose_offset, pyramid_faces, reference_offset, static_distribution, Derived};
@@ -508,9 +508,39 @@ fn a_transpose_times(entries: &[(usize, usize, f64)], v: &Col) -> Col {
 /// `Ā`, by its nonzero entries `(i, j, value)`.
 type Sparse12 = [(usize, usize, f64)];
 
+/// A 12 × 12 matrix by its columns.
+type Mat12 = [Col; NX];
+
+// The Riccati kernels below work on columns of 12 contiguous `f64` (`Col`) and express every
+// product as whole-column multiply-adds (`axpy`) or 12-long dot products, so the compiler keeps
+// each column in vector registers. nalgebra's generic small-matrix products and triangular
+// solves took about three times as long on these sizes (measured on the push benchmark).
+
+/// `y += a x` over one column.
+#[inline(always)]
+fn axpy(a: f64, x: &Col, y: &mut Col) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+/// `x · y` over one column, with four partial sums (the order is fixed, so it vectorises
+/// without reassociation flags and gives the same result on every run).
+#[inline(always)]
+fn dot12(x: &Col, y: &Col) -> f64 {
+    let mut acc = [0.0; 4];
+    for t in 0..NX / 4 {
+        for l in 0..4 {
+            acc[l] += x[4 * t + l] * y[4 * t + l];
+        }
+    }
+    (acc[0] + acc[2]) + (acc[1] + acc[3])
+}
+
 /// `Ā x`.
-fn a_times(a: &Sparse12, x: &SVector<f64, NX>) -> SVector<f64, NX> {
-    let mut out = SVector::<f64, NX>::zeros();
+#[inline(always)]
+fn a_times(a: &Sparse12, x: &Col) -> Col {
+    let mut out = [0.0; NX];
     for &(i, j, v) in a {
         out[i] += v * x[j];
     }
@@ -518,120 +548,221 @@ fn a_times(a: &Sparse12, x: &SVector<f64, NX>) -> SVector<f64, NX> {
 }
 
 /// `Āᵀ x`.
-fn a_transpose_vec(a: &Sparse12, x: &SVector<f64, NX>) -> SVector<f64, NX> {
-    let mut out = SVector::<f64, NX>::zeros();
+#[inline(always)]
+fn a_transpose_vec(a: &Sparse12, x: &Col) -> Col {
+    let mut out = [0.0; NX];
     for &(i, j, v) in a {
         out[j] += v * x[i];
     }
     out
 }
 
-/// `P Ā` (column operations on the column-major `P`).
-fn p_times_a(a: &Sparse12, p: &SMatrix<f64, NX, NX>) -> SMatrix<f64, NX, NX> {
-    let mut out = SMatrix::<f64, NX, NX>::zeros();
+/// `P ← W + Āᵀ P Ā − Σ_c y_c y_cᵀ` for the symmetric `P` (one step of the Riccati recursion;
+/// the `y_c` are the rows of `L⁻¹ Q_uz`, so the sum is `Q_uzᵀ Q_uu⁻¹ Q_uz`).
+fn riccati_update(a: &Sparse12, weights: &Col, y: &[Col], p: &mut Mat12) {
+    // P Ā by columns: (P Ā)[:, j] = Σ_i Ā_ij P[:, i].
+    let mut pa = [[0.0; NX]; NX];
     for &(i, j, v) in a {
-        out.column_mut(j).axpy(v, &p.column(i), 1.0);
+        axpy(v, &p[i], &mut pa[j]);
     }
-    out
+    // Āᵀ P = (P Ā)ᵀ (P symmetric); then Āᵀ P Ā by columns the same way.
+    let mut atp = [[0.0; NX]; NX];
+    for (j, col) in pa.iter().enumerate() {
+        for (i, &v) in col.iter().enumerate() {
+            atp[i][j] = v;
+        }
+    }
+    let mut next = [[0.0; NX]; NX];
+    for &(i, j, v) in a {
+        axpy(v, &atp[i], &mut next[j]);
+    }
+    for yc in y {
+        for (j, col) in next.iter_mut().enumerate() {
+            axpy(-yc[j], yc, col);
+        }
+    }
+    for (j, col) in next.iter_mut().enumerate() {
+        col[j] += weights[j];
+    }
+    *p = next;
 }
 
 /// One step of the Riccati recursion with `NU` force variables (3 per stance leg).
 #[derive(Debug, Clone)]
 struct Stage<const NU: usize> {
-    /// `B̂_k`.
-    b: SMatrix<f64, NX, NU>,
-    /// Cholesky factor of `Q_uu = Φ_k + B̂ᵀ P_{k+1} B̂`.
-    factor: Option<Cholesky<f64, Const<NU>>>,
-    /// The feedback gain `K = Q_uu⁻¹ Q_uz`, `Q_uz = B̂ᵀ P_{k+1} Ā`.
-    gain: SMatrix<f64, NU, NX>,
+    /// `B̂_k` by columns.
+    b: [Col; NU],
+    /// Cholesky factor `L` of `Q_uu = Φ_k + B̂ᵀ P_{k+1} B̂`, row-major, lower triangle (the
+    /// diagonal holds `1 / L_ii`).
+    l: [[f64; NU]; NU],
+    /// The feedback gain `K = Q_uu⁻¹ Q_uz` (`Q_uz = B̂ᵀ P_{k+1} Ā`) by rows.
+    gain: [Col; NU],
     /// `Q_uu⁻¹ q_u` of the current solve.
-    w: SVector<f64, NU>,
+    w: [f64; NU],
 }
 
+// reason: the triangular factor and substitutions index rows and columns of `L` together.
+#[allow(clippy::needless_range_loop)]
 impl<const NU: usize> Stage<NU> {
     fn new(cols: &[Col]) -> Self {
+        let mut b = [[0.0; NX]; NU];
+        b.copy_from_slice(cols);
         Self {
-            b: SMatrix::from_fn(|i, j| cols[j][i]),
-            factor: None,
-            gain: SMatrix::zeros(),
-            w: SVector::zeros(),
+            b,
+            l: [[0.0; NU]; NU],
+            gain: [[0.0; NX]; NU],
+            w: [0.0; NU],
         }
     }
 
-    /// Factors this step given `Ā` (entries), `P_{k+1}`, `ρ` and the step's `Gᵀ D G` blocks;
-    /// returns the Riccati term `Q_uzᵀ Q_uu⁻¹ Q_uz` (None if `Q_uu` is not positive definite).
+    /// Factors this step given `Ā` (entries), `P = P_{k+1}`, `ρ` and the step's `Gᵀ D G`
+    /// blocks; with `update`, overwrites `P` with `P_k`. False if `Q_uu` is not positive
+    /// definite (or not finite).
     fn factor(
         &mut self,
         a: &Sparse12,
-        p_next: &SMatrix<f64, NX, NX>,
+        weights: &Col,
+        p: &mut Mat12,
         rho: f64,
         blocks: &[[[f64; 3]; 3]],
-    ) -> Option<SMatrix<f64, NX, NX>> {
-        let m = p_next * self.b;
-        let mut q_uu = self.b.transpose() * m;
-        for (l, block) in blocks.iter().enumerate() {
-            for (p, row) in block.iter().enumerate() {
-                for (q, v) in row.iter().enumerate() {
-                    q_uu[(3 * l + p, 3 * l + q)] += v;
+        update: bool,
+    ) -> bool {
+        // M = P B̂ by columns.
+        let mut m = [[0.0; NX]; NU];
+        for (mc, bc) in m.iter_mut().zip(&self.b) {
+            for (pj, &bjc) in p.iter().zip(bc) {
+                axpy(bjc, pj, mc);
+            }
+        }
+        // Q_uu = B̂ᵀ M + ρ I + the blocks (lower triangle).
+        let l = &mut self.l;
+        for r in 0..NU {
+            for c in 0..=r {
+                l[r][c] = dot12(&self.b[r], &m[c]);
+            }
+            l[r][r] += rho;
+        }
+        for (leg, block) in blocks.iter().enumerate() {
+            for (p_, row) in block.iter().enumerate() {
+                for (q_, v) in row.iter().enumerate().take(p_ + 1) {
+                    l[3 * leg + p_][3 * leg + q_] += v;
                 }
             }
         }
-        for d in 0..NU {
-            q_uu[(d, d)] += rho;
-        }
-        // Q_uz = B̂ᵀ P Ā = (Āᵀ M)ᵀ, M = P B̂ (P symmetric), with the sparse Ā.
-        // With Q_uu = L Lᵀ: Y = L⁻¹ Q_uz, the Riccati term Yᵀ Y (symmetric by construction)
-        // and the gain K = L⁻ᵀ Y, by triangular solves rather than an explicit inverse (that
-        // lost accuracy on the recorded QPs late in a solve, where z/s spans many decades).
-        let mut y = SMatrix::<f64, NU, NX>::zeros();
-        for &(i, j, v) in a {
-            for c in 0..NU {
-                y[(c, j)] += v * m[(i, c)];
+        // Cholesky, Q_uu = L Lᵀ (the diagonal kept inverted for the substitutions).
+        for j in 0..NU {
+            let mut d = l[j][j];
+            for k in 0..j {
+                d -= l[j][k] * l[j][k];
+            }
+            if d.is_nan() || d <= 0.0 {
+                return false;
+            }
+            let inv = 1.0 / d.sqrt();
+            l[j][j] = inv;
+            for i in j + 1..NU {
+                let mut s = l[i][j];
+                for k in 0..j {
+                    s -= l[i][k] * l[j][k];
+                }
+                l[i][j] = s * inv;
             }
         }
-        let factor = Cholesky::new(q_uu)?;
-        let l = factor.l_dirty();
-        if !l.solve_lower_triangular_mut(&mut y) {
-            return None;
+        // Y = L⁻¹ Q_uz by rows (Q_uz's row c is M[:, c]ᵀ Ā), then K = L⁻ᵀ Y: triangular
+        // solves rather than an explicit inverse (that lost accuracy on the recorded QPs late
+        // in a solve, where z/s spans many decades).
+        let mut y = [[0.0; NX]; NU];
+        for (yc, mc) in y.iter_mut().zip(&m) {
+            *yc = a_transpose_vec(a, mc);
+        }
+        for r in 0..NU {
+            let (done, rest) = y.split_at_mut(r);
+            let yr = &mut rest[0];
+            for (k, yk) in done.iter().enumerate() {
+                axpy(-l[r][k], yk, yr);
+            }
+            for v in yr.iter_mut() {
+                *v *= l[r][r];
+            }
         }
         self.gain = y;
-        if !l.tr_solve_lower_triangular_mut(&mut self.gain) {
-            return None;
+        for r in (0..NU).rev() {
+            let (head, later) = self.gain.split_at_mut(r + 1);
+            let kr = &mut head[r];
+            for (k, kk) in later.iter().enumerate() {
+                axpy(-l[r + 1 + k][r], kk, kr);
+            }
+            for v in kr.iter_mut() {
+                *v *= l[r][r];
+            }
         }
-        self.factor = Some(factor);
-        Some(y.transpose() * y)
+        if update {
+            riccati_update(a, weights, &y, p);
+        }
+        true
+    }
+
+    /// `v ← Q_uu⁻¹ v` with the factor.
+    fn solve_quu(&self, v: &mut [f64; NU]) {
+        let l = &self.l;
+        for r in 0..NU {
+            let mut s = v[r];
+            for k in 0..r {
+                s -= l[r][k] * v[k];
+            }
+            v[r] = s * l[r][r];
+        }
+        for r in (0..NU).rev() {
+            let mut s = v[r];
+            for k in r + 1..NU {
+                s -= l[k][r] * v[k];
+            }
+            v[r] = s * l[r][r];
+        }
     }
 
     /// Backward pass of a solve: with `p = p_{k+1}` and the step's right-hand side `r_k`,
     /// keeps `w = Q_uu⁻¹ q_u` (`q_u = B̂ᵀ p − r_k`) and returns `Q_uzᵀ w = Kᵀ q_u`.
-    fn backward(&mut self, p: &SVector<f64, NX>, r: &[f64]) -> SVector<f64, NX> {
-        let mut q_u = self.b.transpose() * p;
-        for (q, &rk) in q_u.iter_mut().zip(r) {
-            *q -= rk;
+    fn backward(&mut self, p: &Col, r: &[f64]) -> Col {
+        let mut q_u = [0.0; NU];
+        let mut correction = [0.0; NX];
+        for ((q, bc), (&rk, kc)) in q_u.iter_mut().zip(&self.b).zip(r.iter().zip(&self.gain)) {
+            *q = dot12(bc, p) - rk;
+            axpy(*q, kc, &mut correction);
         }
-        let correction = self.gain.transpose() * q_u;
-        if let Some(factor) = &self.factor {
-            factor.solve_mut(&mut q_u);
-        }
+        self.solve_quu(&mut q_u);
         self.w = q_u;
         correction
     }
 
     /// Forward pass: the step's `u = −(K z + w)` into `out`; returns `B̂ u`.
-    fn forward(&self, z: &SVector<f64, NX>, out: &mut [f64]) -> SVector<f64, NX> {
-        let u = -(self.gain * z + self.w);
-        out.copy_from_slice(u.as_slice());
-        self.b * u
+    fn forward(&self, z: &Col, out: &mut [f64]) -> Col {
+        let mut bu = [0.0; NX];
+        for ((o, (kc, &wc)), bc) in out
+            .iter_mut()
+            .zip(self.gain.iter().zip(&self.w))
+            .zip(&self.b)
+        {
+            *o = -(dot12(kc, z) + wc);
+            axpy(*o, bc, &mut bu);
+        }
+        bu
     }
 
     /// `B̂ u` for this step's slice `u`.
-    fn b_times(&self, u: &[f64]) -> SVector<f64, NX> {
-        self.b * SVector::<f64, NU>::from_column_slice(u)
+    fn b_times(&self, u: &[f64]) -> Col {
+        let mut out = [0.0; NX];
+        for (bc, &uc) in self.b.iter().zip(u) {
+            axpy(uc, bc, &mut out);
+        }
+        out
     }
 
     /// `B̂ᵀ μ`.
-    fn bt_times(&self, mu: &SVector<f64, NX>, out: &mut [f64]) {
-        out.copy_from_slice((self.b.transpose() * mu).as_slice());
+    fn bt_times(&self, mu: &Col, out: &mut [f64]) {
+        for (o, bc) in out.iter_mut().zip(&self.b) {
+            *o = dot12(bc, mu);
+        }
     }
 }
 
@@ -670,13 +801,13 @@ macro_rules! with_stage {
 #[derive(Debug, Clone, Default)]
 pub(crate) struct RiccatiNewton {
     a: Vec<(usize, usize, f64)>,
-    weights: SVector<f64, NX>,
+    weights: Col,
     rho: f64,
     stages: Vec<AnyStage>,
     /// First variable of each step (`N + 1` entries).
     offsets: Vec<usize>,
     /// Scratch: predicted states of `H u`.
-    states: Vec<SVector<f64, NX>>,
+    states: Vec<Col>,
 }
 
 impl RiccatiNewton {
@@ -692,7 +823,7 @@ impl RiccatiNewton {
     ) {
         self.a.clear();
         self.a.extend_from_slice(a);
-        self.weights = SVector::from(weights);
+        self.weights = weights;
         self.rho = rho;
         self.offsets.clear();
         self.offsets.extend_from_slice(offsets);
@@ -715,21 +846,24 @@ impl NewtonSystem for RiccatiNewton {
         let horizon = self.stages.len();
         let states = &mut self.states;
         states.clear();
-        let mut z = SVector::<f64, NX>::zeros();
+        let mut z = [0.0; NX];
         for (k, stage) in self.stages.iter().enumerate() {
             let uk = &u[self.offsets[k]..self.offsets[k + 1]];
-            let bu = with_stage!(stage, st => st.b_times(uk), SVector::zeros());
-            z = a_times(&self.a, &z) + bu;
+            z = a_times(&self.a, &z);
+            with_stage!(stage, st => axpy(1.0, &st.b_times(uk), &mut z), ());
             states.push(z);
         }
-        let mut mu = SVector::<f64, NX>::zeros();
+        let mut mu = [0.0; NX];
         for k in (0..horizon).rev() {
-            mu = self.weights.component_mul(&states[k])
-                + if k + 1 < horizon {
-                    a_transpose_vec(&self.a, &mu)
-                } else {
-                    SVector::zeros()
-                };
+            let mut next = if k + 1 < horizon {
+                a_transpose_vec(&self.a, &mu)
+            } else {
+                [0.0; NX]
+            };
+            for ((n, &w), &x) in next.iter_mut().zip(&self.weights).zip(&states[k]) {
+                *n += w * x;
+            }
+            mu = next;
             let range = self.offsets[k]..self.offsets[k + 1];
             with_stage!(&self.stages[k], st => st.bt_times(&mu, &mut out[range.clone()]), ());
             for (o, &v) in out[range.clone()].iter_mut().zip(&u[range]) {
@@ -739,22 +873,25 @@ impl NewtonSystem for RiccatiNewton {
     }
 
     fn factor(&mut self, _qp: &BlockQp, blocks: &[[[f64; 3]; 3]]) -> bool {
-        let w = SMatrix::<f64, NX, NX>::from_diagonal(&self.weights);
-        let mut p = w;
+        let mut p = [[0.0; NX]; NX];
+        for (j, col) in p.iter_mut().enumerate() {
+            col[j] = self.weights[j];
+        }
         for k in (0..self.stages.len()).rev() {
             let step_blocks = &blocks[self.offsets[k] / 3..self.offsets[k + 1] / 3];
-            let (a, rho) = (&self.a, self.rho);
-            let term = with_stage!(
+            let (a, rho, weights) = (&self.a, self.rho, &self.weights);
+            let ok = with_stage!(
                 &mut self.stages[k],
-                st => match st.factor(a, &p, rho, step_blocks) {
-                    Some(t) => t,
-                    None => return false,
-                },
-                SMatrix::zeros()
+                st => st.factor(a, weights, &mut p, rho, step_blocks, k > 0),
+                {
+                    if k > 0 {
+                        riccati_update(a, weights, &[], &mut p);
+                    }
+                    true
+                }
             );
-            if k > 0 {
-                // Āᵀ P Ā = ((P Ā)ᵀ) Ā, P symmetric.
-                p = w + p_times_a(a, &p_times_a(a, &p).transpose()) - term;
+            if !ok {
+                return false;
             }
         }
         true
@@ -764,18 +901,19 @@ impl NewtonSystem for RiccatiNewton {
         // Backward: p_k = Āᵀ p_{k+1} − Q_uzᵀ Q_uu⁻¹ q_u, q_u = B̂ᵀ p_{k+1} − r_k (p_N = 0);
         // forward: u_k = −Q_uu⁻¹ (Q_uz z_k + q_u), z_{k+1} = Ā z_k + B̂ u_k (z_0 = 0).
         let stages = &mut self.stages;
-        let mut p = SVector::<f64, NX>::zeros();
+        let mut p = [0.0; NX];
         for k in (0..stages.len()).rev() {
             let r = &rhs[self.offsets[k]..self.offsets[k + 1]];
-            let correction =
-                with_stage!(&mut stages[k], st => st.backward(&p, r), SVector::zeros());
-            p = a_transpose_vec(&self.a, &p) - correction;
+            let correction = with_stage!(&mut stages[k], st => st.backward(&p, r), [0.0; NX]);
+            p = a_transpose_vec(&self.a, &p);
+            axpy(-1.0, &correction, &mut p);
         }
-        let mut z = SVector::<f64, NX>::zeros();
+        let mut z = [0.0; NX];
         for (k, stage) in stages.iter().enumerate() {
             let out = &mut rhs[self.offsets[k]..self.offsets[k + 1]];
-            let bu = with_stage!(stage, st => st.forward(&z, out), SVector::zeros());
-            z = a_times(&self.a, &z) + bu;
+            let bu = with_stage!(stage, st => st.forward(&z, out), [0.0; NX]);
+            z = a_times(&self.a, &z);
+            axpy(1.0, &bu, &mut z);
         }
     }
 }
