@@ -24,7 +24,7 @@
 //! # Ok::<(), quadgait::Error>(())
 //! ```
 
-#![forbid(unsafe_code)] // the workspace only denies it; the binding crate calls MuJoCo
+#![deny(unsafe_code)] // one documented exception: the run-time AVX2 dispatch of the MPC solve (mpc::condensed)
 
 pub mod control;
 pub mod decider;

@@ -66,6 +66,17 @@
 //! in a solve (six fallbacks on the recorded QPs), and a hand-written dense Cholesky with
 //! 2 × 2 register blocking was slower than nalgebra's. Gondzio's centrality correctors
 //! (Gondzio 1996) saved no iteration on the benchmarks and were not kept.
+//!
+//! # Speed
+//!
+//! The Riccati kernels work on fixed 12-row columns (`axpy` and 12-long dot products) rather
+//! than nalgebra's generic small-matrix products, which took about 1.4 times as long per cycle
+//! on the push benchmark. Where the CPU has AVX2 the whole interior point runs from a copy
+//! compiled for it ([`Isa`], chosen once at run time; about 10 % less time): every function on
+//! its path is `#[inline(always)]` so that copy gets the wide vectors too. Rust neither fuses
+//! `a * b + c` nor reorders sums, so both copies return the same bits (a test checks it). This
+//! is the crate's one `unsafe` call: the target-feature function may only run on a CPU that
+//! has the feature, which the run-time check establishes.
 
 use nalgebra::{Cholesky, DMatrix, DVectorViewMut, Dyn, Matrix3, SMatrix, SVector, Vector3};
 
@@ -123,6 +134,7 @@ impl BlockQp {
     }
 
     /// `out = G u`.
+    #[inline(always)]
     fn g_times(&self, u: &[f64], out: &mut [f64]) {
         let r = self.rows_per_block;
         for (b, ub) in u.chunks_exact(3).enumerate() {
@@ -136,6 +148,7 @@ impl BlockQp {
     }
 
     /// `out += Gᵀ v`.
+    #[inline(always)]
     fn add_gt_times(&self, v: &[f64], out: &mut [f64]) {
         let r = self.rows_per_block;
         for (b, ob) in out.chunks_exact_mut(3).enumerate() {
@@ -267,6 +280,7 @@ impl InteriorPoint {
     ///   found), `NumericalError` (the Newton matrix lost positive definiteness, or an iterate
     ///   became non-finite), `InvalidStart` (a `start` not strictly feasible) or
     ///   `MaxIterations`, and the iterations run.
+    #[inline(always)]
     pub(crate) fn solve(
         &mut self,
         qp: &BlockQp,
@@ -410,12 +424,14 @@ impl InteriorPoint {
     }
 
     /// `self.rhs = Gᵀ z` (for the infeasibility test).
+    #[inline(always)]
     fn work_gtz(&mut self, qp: &BlockQp) {
         self.rhs.fill(0.0);
         qp.add_gt_times(&self.z, &mut self.rhs);
     }
 
     /// The Newton direction for the current `r_d`, `r_p` and `r_c` with the factorised matrix.
+    #[inline(always)]
     fn direction(&mut self, qp: &BlockQp, newton: &mut impl NewtonSystem) {
         // rhs = −r_d + Gᵀ ((r_c − z∘r_p) / s)
         for i in 0..self.work.len() {
@@ -436,6 +452,7 @@ impl InteriorPoint {
     }
 
     /// The largest step `α` keeping `s + α Δs ≥ 0` and `z + α Δz ≥ 0` (∞ if none binds).
+    #[inline(always)]
     fn max_step(&self) -> f64 {
         let mut alpha = f64::INFINITY;
         for (v, d) in [(&self.s, &self.ds), (&self.z, &self.dz)] {
@@ -465,12 +482,14 @@ const WARM_START_MARGIN: f64 = 1e-6;
 const STEP_FRACTION: f64 = 0.999;
 
 /// `max |v_i|` (0 for an empty slice).
+#[inline(always)]
 fn inf_norm(v: &[f64]) -> f64 {
     v.iter().fold(0.0, |acc, x| acc.max(x.abs()))
 }
 
 /// `a · b` over the shorter length, with eight partial sums (so the loop vectorises without
 /// reassociation flags).
+#[inline(always)]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     let len = a.len().min(b.len());
     let (a, b) = (&a[..len], &b[..len]);
@@ -559,6 +578,7 @@ fn a_transpose_vec(a: &Sparse12, x: &Col) -> Col {
 
 /// `P ← W + Āᵀ P Ā − Σ_c y_c y_cᵀ` for the symmetric `P` (one step of the Riccati recursion;
 /// the `y_c` are the rows of `L⁻¹ Q_uz`, so the sum is `Q_uzᵀ Q_uu⁻¹ Q_uz`).
+#[inline(always)]
 fn riccati_update(a: &Sparse12, weights: &Col, y: &[Col], p: &mut Mat12) {
     // P Ā by columns: (P Ā)[:, j] = Σ_i Ā_ij P[:, i].
     let mut pa = [[0.0; NX]; NX];
@@ -615,9 +635,15 @@ impl<const NU: usize> Stage<NU> {
         }
     }
 
+    /// Replaces `B̂_k` (the rest is rewritten by the next factorisation).
+    fn set_b(&mut self, cols: &[Col]) {
+        self.b.copy_from_slice(cols);
+    }
+
     /// Factors this step given `Ā` (entries), `P = P_{k+1}`, `ρ` and the step's `Gᵀ D G`
     /// blocks; with `update`, overwrites `P` with `P_k`. False if `Q_uu` is not positive
     /// definite (or not finite).
+    #[inline(always)]
     fn factor(
         &mut self,
         a: &Sparse12,
@@ -703,6 +729,7 @@ impl<const NU: usize> Stage<NU> {
     }
 
     /// `v ← Q_uu⁻¹ v` with the factor.
+    #[inline(always)]
     fn solve_quu(&self, v: &mut [f64; NU]) {
         let l = &self.l;
         for r in 0..NU {
@@ -723,6 +750,7 @@ impl<const NU: usize> Stage<NU> {
 
     /// Backward pass of a solve: with `p = p_{k+1}` and the step's right-hand side `r_k`,
     /// keeps `w = Q_uu⁻¹ q_u` (`q_u = B̂ᵀ p − r_k`) and returns `Q_uzᵀ w = Kᵀ q_u`.
+    #[inline(always)]
     fn backward(&mut self, p: &Col, r: &[f64]) -> Col {
         let mut q_u = [0.0; NU];
         let mut correction = [0.0; NX];
@@ -736,6 +764,7 @@ impl<const NU: usize> Stage<NU> {
     }
 
     /// Forward pass: the step's `u = −(K z + w)` into `out`; returns `B̂ u`.
+    #[inline(always)]
     fn forward(&self, z: &Col, out: &mut [f64]) -> Col {
         let mut bu = [0.0; NX];
         for ((o, (kc, &wc)), bc) in out
@@ -750,6 +779,7 @@ impl<const NU: usize> Stage<NU> {
     }
 
     /// `B̂ u` for this step's slice `u`.
+    #[inline(always)]
     fn b_times(&self, u: &[f64]) -> Col {
         let mut out = [0.0; NX];
         for (bc, &uc) in self.b.iter().zip(u) {
@@ -759,6 +789,7 @@ impl<const NU: usize> Stage<NU> {
     }
 
     /// `B̂ᵀ μ`.
+    #[inline(always)]
     fn bt_times(&self, mu: &Col, out: &mut [f64]) {
         for (o, bc) in out.iter_mut().zip(&self.b) {
             *o = dot12(bc, mu);
@@ -827,21 +858,35 @@ impl RiccatiNewton {
         self.rho = rho;
         self.offsets.clear();
         self.offsets.extend_from_slice(offsets);
-        self.stages.clear();
-        for k in 0..offsets.len() - 1 {
+        // A step keeps its stage from the last cycle when its leg count is the same (most
+        // steps: the schedule only shifts by one), so only `B̂` is copied, not a whole stage.
+        let horizon = offsets.len() - 1;
+        self.stages.truncate(horizon);
+        self.stages.resize_with(horizon, || AnyStage::Empty);
+        for (k, stage) in self.stages.iter_mut().enumerate() {
             let c = &cols[offsets[k]..offsets[k + 1]];
-            self.stages.push(match c.len() {
-                0 => AnyStage::Empty,
-                3 => AnyStage::One(Stage::new(c)),
-                6 => AnyStage::Two(Stage::new(c)),
-                9 => AnyStage::Three(Stage::new(c)),
-                _ => AnyStage::Four(Stage::new(c)),
-            });
+            match (stage, c.len()) {
+                (AnyStage::Empty, 0) => {}
+                (AnyStage::One(st), 3) => st.set_b(c),
+                (AnyStage::Two(st), 6) => st.set_b(c),
+                (AnyStage::Three(st), 9) => st.set_b(c),
+                (AnyStage::Four(st), 12) => st.set_b(c),
+                (stage, len) => {
+                    *stage = match len {
+                        0 => AnyStage::Empty,
+                        3 => AnyStage::One(Stage::new(c)),
+                        6 => AnyStage::Two(Stage::new(c)),
+                        9 => AnyStage::Three(Stage::new(c)),
+                        _ => AnyStage::Four(Stage::new(c)),
+                    }
+                }
+            }
         }
     }
 }
 
 impl NewtonSystem for RiccatiNewton {
+    #[inline(always)]
     fn hessian_times(&mut self, _qp: &BlockQp, u: &[f64], out: &mut [f64]) {
         let horizon = self.stages.len();
         let states = &mut self.states;
@@ -872,6 +917,7 @@ impl NewtonSystem for RiccatiNewton {
         }
     }
 
+    #[inline(always)]
     fn factor(&mut self, _qp: &BlockQp, blocks: &[[[f64; 3]; 3]]) -> bool {
         let mut p = [[0.0; NX]; NX];
         for (j, col) in p.iter_mut().enumerate() {
@@ -897,6 +943,7 @@ impl NewtonSystem for RiccatiNewton {
         true
     }
 
+    #[inline(always)]
     fn solve(&mut self, rhs: &mut [f64]) {
         // Backward: p_k = Āᵀ p_{k+1} − Q_uzᵀ Q_uu⁻¹ q_u, q_u = B̂ᵀ p_{k+1} − r_k (p_N = 0);
         // forward: u_k = −Q_uu⁻¹ (Q_uz z_k + q_u), z_{k+1} = Ā z_k + B̂ u_k (z_0 = 0).
@@ -915,6 +962,34 @@ impl NewtonSystem for RiccatiNewton {
             z = a_times(&self.a, &z);
             axpy(1.0, &bu, &mut z);
         }
+    }
+}
+
+/// The instruction set the condensed solve runs on (module docs, "Speed").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Isa {
+    /// Whatever the build targets (SSE2 on a default x86-64 build).
+    Portable,
+    /// AVX2, chosen at run time where the CPU has it.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+}
+
+impl Isa {
+    /// The fastest one this CPU runs (the check is cached by the standard library).
+    pub(super) fn detect() -> Self {
+        Self::available().last().copied().unwrap_or(Isa::Portable)
+    }
+
+    /// Every instruction set this CPU runs, the portable one first.
+    pub(super) fn available() -> Vec<Self> {
+        #[allow(unused_mut)] // reason: only x86-64 has a second one
+        let mut all = vec![Isa::Portable];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            all.push(Isa::Avx2);
+        }
+        all
     }
 }
 
@@ -1155,12 +1230,43 @@ impl CondensedMpc {
         }
     }
 
-    /// Solves the condensed QP from the strictly feasible start.
+    /// Solves the condensed QP from the strictly feasible start, with the AVX2 build of the
+    /// interior point where the CPU has it ([`Self::solve_with`]).
     ///
     /// # Errors
     /// [`Error::MpcNotSolved`] if the interior point did not converge (see
     /// [`InteriorPoint::solve`]).
     pub(super) fn solve(&mut self, config: &MpcConfig) -> Result<IpmInfo> {
+        self.solve_with(config, Isa::detect())
+    }
+
+    /// [`Self::solve`] with the instruction set named: both give the same bits (tested), so
+    /// this exists for that test and for the benchmark.
+    pub(super) fn solve_with(&mut self, config: &MpcConfig, isa: Isa) -> Result<IpmInfo> {
+        match isa {
+            Isa::Portable => self.solve_portable(config),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa::Avx2` is only made where the CPU reports AVX2 (`Isa::detect`,
+            // `Isa::available`), the one requirement of `solve_avx2`'s target feature.
+            #[allow(unsafe_code)]
+            Isa::Avx2 => unsafe { self.solve_avx2(config) },
+        }
+    }
+
+    /// [`Self::solve_portable`] compiled for AVX2: every function it calls is inlined into it
+    /// (`#[inline(always)]` on the interior point's and the Riccati recursion's functions), so
+    /// the 12-row column loops run on 4-wide vectors instead of SSE2's 2-wide ones. Rust does
+    /// not contract `a * b + c` into fused multiply-adds or reorder sums, so each vector lane
+    /// does the portable build's operations in its order: the same results, bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn solve_avx2(&mut self, config: &MpcConfig) -> Result<IpmInfo> {
+        self.solve_portable(config)
+    }
+
+    /// The solve, for whichever instruction set the caller was compiled for.
+    #[inline(always)]
+    fn solve_portable(&mut self, config: &MpcConfig) -> Result<IpmInfo> {
         let settings = IpmSettings {
             max_iter: config.condensed_max_iter(),
             tolerance: config.condensed_tolerance(),

@@ -1663,6 +1663,77 @@ mod tests {
         assert!((t.fixed_view::<3, 3>(IDX_THETA, IDX_OMEGA) + rz_t).amax() < 1e-16);
     }
 
+    /// The condensed solve's run-time AVX2 build and its portable build return the same plan,
+    /// bit for bit, on a trot's phases with and without a push (module `condensed`, "Speed").
+    #[test]
+    fn every_instruction_set_gives_the_same_bits() {
+        let config = MpcConfig::builder()
+            .horizon(10)
+            .backend(MpcBackend::Condensed)
+            .build()
+            .expect("valid config");
+        let mut mpc = ConvexMpc::new(config).expect("builds");
+        let feet = [
+            [0.3, 0.166, -0.44],
+            [0.3, -0.166, -0.44],
+            [-0.3, 0.166, -0.44],
+            [-0.3, -0.166, -0.44],
+        ];
+        let isas = condensed::Isa::available();
+        for (phase, push) in [(0, false), (3, true), (7, true)] {
+            let mut x0 = [0.0; NUM_STATES];
+            x0[5] = 0.44;
+            x0[9] = 0.5;
+            x0[12] = -9.81;
+            if push {
+                x0[0] = 0.2;
+                x0[6] = 1.0;
+                x0[10] = 1.0;
+            }
+            let x_ref: Vec<_> = (1..=10)
+                .map(|k| {
+                    let mut x = x0;
+                    x[3] = 0.5 * k as f64 / 30.0;
+                    x[0] = 0.0;
+                    x[6] = 0.0;
+                    x[10] = 0.0;
+                    x
+                })
+                .collect();
+            let contact: Vec<_> = (0..10)
+                .map(|k| {
+                    let diagonal = (phase + k) % 10 < 5;
+                    [diagonal, !diagonal, !diagonal, diagonal]
+                })
+                .collect();
+            let r_foot = vec![feet; 10];
+            let problem = MpcProblem {
+                x0,
+                x_ref: &x_ref,
+                contact: &contact,
+                r_foot: &r_foot,
+                normal: [[0.0, 0.0, 1.0]; 4],
+                mass: 32.5,
+                inertia_body: [[0.46, 0.0, 0.0], [0.0, 2.57, 0.0], [0.0, 0.0, 2.68]],
+                yaw: 0.3,
+            };
+            let derived = mpc.check(&problem).expect("valid problem");
+            let zoh = mpc.zoh_yaw_zero.rotated(problem.yaw);
+            let mut plans = Vec::new();
+            for &isa in &isas {
+                mpc.condensed.forget_plan();
+                mpc.condensed.fill(&mpc.config, &zoh, &problem, &derived);
+                let info = mpc.condensed.solve_with(&mpc.config, isa).expect("solves");
+                let bits: Vec<u64> = mpc.condensed.ipm.u.iter().map(|v| v.to_bits()).collect();
+                plans.push((isa, info.iterations, bits));
+            }
+            for (isa, iterations, bits) in &plans[1..] {
+                assert_eq!(*iterations, plans[0].1, "{isa:?} iterations");
+                assert!(bits == &plans[0].2, "{isa:?} differs from {:?}", plans[0].0);
+            }
+        }
+    }
+
     #[test]
     fn wrap_angle_maps_into_half_open_interval() {
         use std::f64::consts::PI;
