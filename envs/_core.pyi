@@ -68,7 +68,7 @@ class Controller:
         foothold_search: float = 0.0,
         swing_feedforward: bool = True,
         reach_for_ground: bool = True,
-        mpc_backend: str = "clarabel",
+        mpc_backend: str = "condensed",
     ) -> Controller: ...
     def step(
         self,
@@ -125,7 +125,7 @@ class BatchController:
         reach_for_ground: bool = True,
         fall_sensors: list[int] | None = None,
         fall_tilt_deg: float = 60.0,
-        mpc_backend: str = "clarabel",
+        mpc_backend: str = "condensed",
     ) -> BatchController: ...
     @property
     def num_envs(self) -> int: ...

@@ -83,7 +83,7 @@ def make_controller(
     foothold_search: float = 0.0,
     swing_feedforward: bool = True,
     reach_for_ground: bool = True,
-    mpc_backend: str = "clarabel",
+    mpc_backend: str = "condensed",
 ) -> _core.Controller:
     """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).
 
@@ -100,8 +100,9 @@ def make_controller(
     heuristic's foothold (0: off; see ``foothold_search.rs``); ``swing_feedforward`` and
     ``reach_for_ground`` switch off the swing feed-forward and the late-touchdown reach (both on
     by default; ``ControllerConfig`` in ``control.rs`` says why); ``mpc_backend`` is the MPC's QP
-    solver (``"clarabel"``, the sparse reference, or ``"condensed"``, a dense interior point on
-    the condensed QP that falls back to clarabel when it does not converge; see ``mpc/mod.rs``).
+    solver (``"condensed"``, the default, an interior point on the condensed QP that falls back
+    to clarabel when it does not converge, or ``"clarabel"``, the sparse reference; see
+    ``mpc/mod.rs``).
 
     Raises:
         ConfigError: an invalid gait name or setting (the message names the field and range).

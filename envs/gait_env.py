@@ -114,9 +114,9 @@ class GaitEnvConfig:
     (:func:`centerline_yaw_rate`). Without it, a straight command drifts up to 2.6 m sideways
     over a 25 m course (measured, bound on ``mixed``), off the 4 m-wide course: a third of the
     bound's falls there."""
-    mpc_backend: str = "clarabel"
-    """The MPC's QP solver: ``clarabel`` (the reference) or ``condensed`` (the fast interior
-    point, with clarabel as its fallback; ``core/quadgait/src/mpc/condensed.rs``)."""
+    mpc_backend: str = "condensed"
+    """The MPC's QP solver: ``condensed`` (the default: the fast interior point, with clarabel as
+    its fallback; ``core/quadgait/src/mpc/condensed.rs``) or ``clarabel`` (the reference)."""
     start_gait: str = "trot"
     mpc_hz: float = 30.0
     """MPC rate [Hz]."""

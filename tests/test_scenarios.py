@@ -74,8 +74,11 @@ def test_the_terrain_aware_reference_leans_into_the_incline() -> None:
     assert abs(aware["mean_pitch_on_slope_deg"] + 20.0) < 4.0
     level = incline.trial(incline.InclineTrial(20.0, "terrain_height", 0))
     assert abs(level["mean_pitch_on_slope_deg"]) < 4.0
-    # Leaning in keeps the hind legs in range: less torque needed.
-    assert aware["max_torque_ratio"] < level["max_torque_ratio"]
+    # No torque claim: this test once asserted that leaning in needs less peak torque, but the
+    # peak is one step's spike and went either way with the seed and the MPC backend. On the
+    # slope (seeds 0 and 1, either backend) the 95th percentiles per joint were: knees front
+    # 0.41 vs 0.47 of their limit (aware vs level), hind 0.51 vs 0.41; front hip roll 0.78–0.91
+    # vs 0.51. Leaning in moves load from the front knees to the hind knees and front hips.
 
 
 def test_the_terrain_aware_trot_climbs_30_degrees() -> None:

@@ -56,7 +56,7 @@ class Setting:
     level: float = 0.0
     nthread: int = 0
     profile: Profile = DEFAULT_PROFILE
-    mpc_backend: str = "clarabel"
+    mpc_backend: str = "condensed"
 
 
 def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
@@ -169,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--mpc-backend",
         choices=("clarabel", "condensed"),
-        default="clarabel",
+        default="condensed",
         help="the MPC's QP solver (envs._core.MPC_BACKENDS): clarabel (sparse, the reference) or "
         "condensed (dense interior point on the condensed QP, clarabel as its fallback)",
     )

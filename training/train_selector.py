@@ -82,7 +82,7 @@ class TrainConfig:
     family: str = "mixed"
     profile: str = "fast"
     """The simulation profile trained on; evaluation runs the default one."""
-    mpc_backend: str = "clarabel"
+    mpc_backend: str = "condensed"
     """The MPC's QP solver while training (``condensed``: the fast one, within 0.2 N of
     clarabel's forces); validation and evaluation run clarabel."""
     num_envs: int = 16

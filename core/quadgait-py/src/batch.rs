@@ -230,7 +230,7 @@ impl PyBatchController {
         track_position=false, stagger=false, friction_faces=4, mpc_tolerance=1e-5,
         trot_duty=0.6, foothold_search=0.0, swing_feedforward=true, reach_for_ground=true,
         fall_sensors=None,
-        fall_tilt_deg=60.0, mpc_backend="clarabel"
+        fall_tilt_deg=60.0, mpc_backend="condensed"
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(

@@ -41,9 +41,9 @@ use crate::{check_shape, to_vec, PyFailure};
 ///         of applying the plan's force (default True).
 ///     mpc_tolerance: the MPC solver's tolerance (gap and feasibility), in [1e-12, 1e-2]: 1e-5 keeps
 ///         plans within 0.5 N of a tight solve; 1e-4 saves about an iteration in six.
-///     mpc_backend: the MPC's QP solver, "clarabel" (the default; sparse QP, the reference) or
-///         "condensed" (a dense interior point on the condensed QP, falling back to clarabel
-///         when it does not converge; ``mpc_tolerance`` is clarabel's only).
+///     mpc_backend: the MPC's QP solver, "condensed" (the default: an interior point on the
+///         condensed QP, falling back to clarabel when it does not converge) or "clarabel"
+///         (the sparse QP, the reference; ``mpc_tolerance`` is clarabel's only).
 #[pyclass(name = "Controller", module = "envs._core", unsendable)]
 pub(crate) struct PyController {
     inner: Controller,
@@ -213,7 +213,7 @@ impl PyController {
         r_weight=None, reference="terrain_height", reference_sine=(0.0, 1.0, 0.0),
         track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0,
         friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0,
-        swing_feedforward=true, reach_for_ground=true, mpc_backend="clarabel"
+        swing_feedforward=true, reach_for_ground=true, mpc_backend="condensed"
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(

@@ -124,8 +124,8 @@
 //! [`MpcBackend`] picks the QP solver ([`MpcConfigBuilder::backend`]); both solve the same QP
 //! (same cost, same friction and force rows) and return the same plan to their tolerances.
 //!
-//! - [`MpcBackend::Clarabel`] (default, the reference): the sparse QP above, clarabel.
-//! - [`MpcBackend::Condensed`] (module `condensed`): the states eliminated, a Mehrotra
+//! - [`MpcBackend::Clarabel`] (the reference): the sparse QP above, clarabel.
+//! - [`MpcBackend::Condensed`] (module `condensed`, the default): the states eliminated, a Mehrotra
 //!   predictor-corrector interior point on the stance forces alone, whose Newton systems are
 //!   solved by a Riccati recursion over the horizon (dense Cholesky when the Δu cost couples
 //!   the steps). It starts strictly inside the friction pyramids (each leg along its normal,
@@ -219,10 +219,10 @@ pub struct MpcConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum MpcBackend {
     /// clarabel on the sparse QP: the reference, and the fallback of the others.
-    #[default]
     Clarabel,
-    /// A dense Mehrotra interior point on the condensed QP (forces only), falling back to
-    /// clarabel when it does not converge.
+    /// The default: a Mehrotra interior point on the condensed QP (forces only), falling
+    /// back to clarabel when it does not converge.
+    #[default]
     Condensed,
 }
 
@@ -288,7 +288,7 @@ impl Default for MpcConfig {
             force_scale: 400.0,
             equilibrate: true,
             friction_faces: 4,
-            backend: MpcBackend::Clarabel,
+            backend: MpcBackend::Condensed,
             condensed_max_iter: 30,
             condensed_tolerance: 1e-7,
             condensed_warm_start: true,
@@ -587,7 +587,7 @@ impl MpcConfigBuilder {
         self
     }
 
-    /// The QP solver (module docs, "Backends"); default [`MpcBackend::Clarabel`].
+    /// The QP solver (module docs, "Backends"); default [`MpcBackend::Condensed`].
     #[must_use]
     pub fn backend(mut self, backend: MpcBackend) -> Self {
         self.config.backend = backend;
