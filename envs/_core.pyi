@@ -37,6 +37,45 @@ def terrain_height_and_normal(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
 
 @final
+class StateEstimator:
+    def __new__(
+        cls,
+        p0: NDArray[np.float64],
+        quat_world_body: NDArray[np.float64],
+        gyro_body: NDArray[np.float64],
+        accel_body: NDArray[np.float64],
+        q: NDArray[np.float64],
+        qd: NDArray[np.float64],
+        contact: Sequence[bool],
+        ground_z: NDArray[np.float64],
+        *,
+        accel_sigma: float = 0.5,
+        position_sigma: float = 0.01,
+        stance_foot_sigma: float = 0.01,
+        swing_foot_sigma: float = 10.0,
+        kinematics_sigma: float = 0.01,
+        velocity_sigma: float = 0.1,
+        height_sigma: float = 0.01,
+    ) -> StateEstimator: ...
+    def step(
+        self,
+        quat_world_body: NDArray[np.float64],
+        gyro_body: NDArray[np.float64],
+        accel_body: NDArray[np.float64],
+        q: NDArray[np.float64],
+        qd: NDArray[np.float64],
+        contact: Sequence[bool],
+        ground_z: NDArray[np.float64],
+        dt: float,
+    ) -> None: ...
+    @property
+    def position(self) -> NDArray[np.float64]: ...
+    @property
+    def velocity(self) -> NDArray[np.float64]: ...
+    @property
+    def feet(self) -> NDArray[np.float64]: ...
+
+@final
 class Controller:
     def __new__(
         cls,
@@ -69,6 +108,7 @@ class Controller:
         swing_feedforward: bool = True,
         reach_for_ground: bool = True,
         mpc_backend: str = "clarabel",
+        latency_compensation_s: float = 0.0,
     ) -> Controller: ...
     def step(
         self,

@@ -84,6 +84,7 @@ def make_controller(
     swing_feedforward: bool = True,
     reach_for_ground: bool = True,
     mpc_backend: str = "clarabel",
+    latency_compensation_s: float = 0.0,
 ) -> _core.Controller:
     """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).
 
@@ -101,7 +102,9 @@ def make_controller(
     ``reach_for_ground`` switch off the swing feed-forward and the late-touchdown reach (both on
     by default; ``ControllerConfig`` in ``control.rs`` says why); ``mpc_backend`` is the MPC's QP
     solver (``"clarabel"``, the sparse reference, or ``"condensed"``, a dense interior point on
-    the condensed QP that falls back to clarabel when it does not converge; see ``mpc/mod.rs``).
+    the condensed QP that falls back to clarabel when it does not converge; see ``mpc/mod.rs``);
+    ``latency_compensation_s`` [s] is the known delay between the state the controller reads
+    and its torque taking effect, which it predicts the state forward by (0: none).
 
     Raises:
         ConfigError: an invalid gait name or setting (the message names the field and range).
@@ -144,4 +147,5 @@ def make_controller(
         swing_feedforward=swing_feedforward,
         reach_for_ground=reach_for_ground,
         mpc_backend=mpc_backend,
+        latency_compensation_s=latency_compensation_s,
     )

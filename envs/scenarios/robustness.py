@@ -17,7 +17,15 @@ perturbation changes the simulated robot after that, so the controller does not 
 - ``sensor_noise``: Gaussian noise on what the controller reads, times :data:`NOISE_SIGMAS`
   (an IMU-grade attitude and gyro, joint encoders, a velocity estimate);
   ``velocity_bias``: the estimated forward velocity off by this much [m/s];
-- ``latency_ms``: the torque applied is the one computed from the state this long ago;
+- ``estimated_state``: the controller reads the torso position and velocity of a Kalman
+  filter (``envs._core.StateEstimator``: accelerometer prediction, leg kinematics and
+  stance-leg odometry, the gait's planned contacts as stance flags) instead of MuJoCo's; the
+  filter and the controller read the IMU's attitude and rate, the accelerometer (the torso's
+  ``imu_accel`` sensor) and the joint encoders with the sensor noise of this level (0: exact
+  sensors);
+- ``latency_ms``: the torque applied is the one computed from the state this long ago; the
+  controller is told the nominal delay and predicts the state forward by it
+  (``latency_compensation_s``) unless the trial turns that off;
 - ``pushes``: a horizontal push of this many newtons for 0.1 s in a random direction every
   2–4 s;
 - ``all``: :data:`ALL_TOGETHER`, every perturbation at once.
@@ -40,12 +48,13 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from envs import _core
 from envs.controller import GAIT_SPEEDS
-from envs.errors import QuadgaitError
+from envs.errors import ConfigError, QuadgaitError
 from envs.executor import spec_from_args
 from envs.families import family
 from envs.gait_env import centerline_yaw_rate
-from envs.robot_model import SimOptions
+from envs.robot_model import FOOT_RADIUS, SimOptions
 from envs.scenarios.common import pyplot, rate, run_sweep, save_figure
 from envs.sim import NOMINAL_HEIGHT, Sim, fallen
 
@@ -63,6 +72,7 @@ PERTURBATIONS: dict[str, tuple[float, ...]] = {
     "joint_friction": (0.5, 2.0),
     "sensor_noise": (1.0, 2.0),
     "velocity_bias": (0.1, 0.2),
+    "estimated_state": (0.0, 1.0),
     "latency_ms": (0.0, 5.0, 10.0, 20.0),
     "pushes": (100.0,),
     "all": (1.0,),
@@ -88,10 +98,12 @@ NOISE_SIGMAS: dict[str, float] = {
     "velocity_mps": 0.05,
     "joint_rad": 0.001,
     "joint_velocity_radps": 0.05,
+    "accel_mps2": 0.05,
 }
 """Standard deviations of the sensor noise at level 1: attitude about 0.5° (an IMU's fused
 attitude), angular rate 0.02 rad/s, base velocity 0.05 m/s (a leg-odometry estimate), joint
-angle 1 mrad, joint rate 0.05 rad/s (encoders, differentiated)."""
+angle 1 mrad, joint rate 0.05 rad/s (encoders, differentiated), accelerometer 0.05 m/s² (a
+MEMS IMU's white noise over the 250 Hz band of a 2 ms step)."""
 PAYLOAD_OFFSET_M = 0.10
 PUSH_DURATION_S = 0.1
 SUCCESS_TARGET = 0.9
@@ -106,6 +118,8 @@ class RobustnessTrial:
     perturbation: str
     level: float
     seed: int
+    latency_compensation: bool = True
+    """Whether the controller is told the trial's latency and predicts the state forward by it."""
 
 
 def settings(p: RobustnessTrial) -> dict[str, float]:
@@ -147,7 +161,7 @@ def measured(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The state the controller reads: the simulator's, with the sensor errors of ``s``."""
     qpos, qvel = data.qpos.copy(), data.qvel.copy()
-    k = s.get("sensor_noise", 0.0)
+    k = s.get("sensor_noise", 0.0) or s.get("estimated_state", 0.0)
     if k:
         axis = rng.normal(0.0, k * NOISE_SIGMAS["attitude_rad"], 3)
         angle = float(np.linalg.norm(axis))
@@ -167,6 +181,68 @@ def measured(
     return qpos, qvel
 
 
+class EstimatedBase:
+    """The torso position and velocity the controller reads under ``estimated_state``: a
+    :class:`envs._core.StateEstimator` fed, each step, the noisy IMU (attitude, rate and the
+    ``imu_accel`` sensor) and encoders, the contacts the controller planned and the ground height
+    under the estimated feet. Errors against MuJoCo's state are accumulated for the metrics."""
+
+    def __init__(self, sim: Sim, noise: float, rng: np.random.Generator) -> None:
+        if sim.ground is None:
+            raise ConfigError("estimated_state needs the course's terrain (got flat ground None)")
+        self.sim, self.noise, self.rng = sim, noise, rng
+        self.ground = sim.ground
+        self.accel = sim.sensors["imu_accel"]
+        self.estimator: _core.StateEstimator | None = None
+        self.sq_position = self.sq_velocity = 0.0
+        self.max_position = 0.0
+        self.steps = 0
+
+    def _accel(self) -> NDArray[np.float64]:
+        # After mj_step, sensordata holds the acceleration the step integrated (computed at
+        # its start), which is the one that carried the state from the last estimate to now.
+        accel = np.array(self.sim.data.sensordata[self.accel], dtype=np.float64)
+        if self.noise:
+            accel += self.rng.normal(0.0, self.noise * NOISE_SIGMAS["accel_mps2"], 3)
+        return accel
+
+    def read(
+        self, qpos: NDArray[np.float64], qvel: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``qpos``/``qvel`` as measured, with the torso position and velocity estimated."""
+        data = self.sim.data
+        contact = [bool(c) for c in self.sim.controller.last_output()["contact"]]
+        readings = (qpos[3:7], qvel[3:6], self._accel(), qpos[7:], qvel[6:], contact)
+        if self.estimator is None:
+            # Started from the known pose at rest (the constructor reads no contacts or ground).
+            self.estimator = _core.StateEstimator(data.qpos[:3], *readings, np.zeros(4))
+        else:
+            # A stance foot's centre sits one radius from the ground along its normal: r / n_z
+            # above the ground under it.
+            h, n = self.ground.height_and_normal(self.estimator.feet[:, :2], outside="clamp")
+            ground_z = h + FOOT_RADIUS / n[:, 2]
+            self.estimator.step(*readings, ground_z, self.sim.dt)
+        qpos, qvel = qpos.copy(), qvel.copy()
+        qpos[:3] = self.estimator.position
+        qvel[:3] = self.estimator.velocity
+        dp = float(np.linalg.norm(qpos[:3] - data.qpos[:3]))
+        self.sq_position += dp**2
+        self.sq_velocity += float(np.sum((qvel[:3] - data.qvel[:3]) ** 2))
+        self.max_position = max(self.max_position, dp)
+        self.steps += 1
+        return qpos, qvel
+
+    def metrics(self) -> dict[str, float]:
+        """RMS position [m] and velocity [m/s] error over the run, and the largest position
+        error [m]."""
+        n = max(self.steps, 1)
+        return {
+            "position_rmse_m": math.sqrt(self.sq_position / n),
+            "velocity_rmse_mps": math.sqrt(self.sq_velocity / n),
+            "position_error_max_m": self.max_position,
+        }
+
+
 def trial(p: RobustnessTrial) -> dict[str, Any]:
     """Runs one trial; returns its metrics."""
     s = settings(p)
@@ -174,6 +250,7 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
     ground = fam.course(p.seed)[0].build()
     defaults = SimOptions()
     mu = s.get("friction", defaults.foot_friction[0])
+    latency_s = s.get("latency_ms", 0.0) / 1000.0
     sim = Sim(
         ground,
         gait=p.gait,
@@ -182,11 +259,17 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         foothold_search=0.08,
         options=SimOptions(foot_friction=(mu, *defaults.foot_friction[1:])),
         log_every=10**9,
+        latency_compensation_s=latency_s if p.latency_compensation else 0.0,
     )
     perturb_model(sim.model, sim.torso, s)
     model, data = sim.model, sim.data
     rng = np.random.default_rng([p.seed, 29])
-    delay = round(s.get("latency_ms", 0.0) / 1000.0 / sim.dt)
+    delay = round(latency_s / sim.dt)
+    estimated = (
+        EstimatedBase(sim, s["estimated_state"], np.random.default_rng([p.seed, 31]))
+        if "estimated_state" in s
+        else None
+    )
     pending: deque[NDArray[np.float64]] = deque()
     speed = GAIT_SPEEDS[p.gait]
     episode_s: Any = fam.env_fields()["episode_s"]
@@ -206,6 +289,8 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         data.xfrc_applied[sim.torso, :3] = push_force if t < push_until else 0.0
         qpos, qvel = measured(data, s, rng)
         try:
+            if estimated is not None:
+                qpos, qvel = estimated.read(qpos, qvel)
             tau = sim.controller.step(qpos, qvel, (speed, 0.0, yaw_rate, NOMINAL_HEIGHT))
         except QuadgaitError:
             failed = True  # the controller refused the state: the robot is lost
@@ -227,17 +312,21 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         "time_s": float(data.time),
         "x_reached_m": float(data.subtree_com[sim.torso][0]),
         "goal_x_m": fam.goal_x,
+        **(estimated.metrics() if estimated is not None else {}),
     }
 
 
 def grid(args: argparse.Namespace) -> list[RobustnessTrial]:
     """Every course, gait, perturbation level and seed."""
+    levels = getattr(args, "levels", None)
+    compensate = not getattr(args, "no_latency_compensation", False)
     return [
-        RobustnessTrial(course, gait, name, level, seed)
+        RobustnessTrial(course, gait, name, level, seed, compensate)
         for course in args.courses
         for gait in args.gaits
         for name in args.perturbations
         for level in PERTURBATIONS[name]
+        if levels is None or any(math.isclose(level, v) for v in levels)
         for seed in range(args.seeds)
     ]
 
@@ -250,26 +339,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--perturbations", nargs="+", choices=list(PERTURBATIONS), default=list(PERTURBATIONS)
     )
     parser.add_argument("--seeds", type=int, default=10, help="seeds per cell (default 10)")
+    parser.add_argument(
+        "--levels",
+        nargs="+",
+        type=float,
+        default=None,
+        help="run only these levels of the chosen perturbations (default: all of them)",
+    )
+    parser.add_argument(
+        "--no-latency-compensation",
+        action="store_true",
+        help="do not tell the controller the latency (it then acts on the delayed state as is)",
+    )
 
 
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     """Success per cell; per course, gait and perturbation the levels below 90 %."""
-    cells: dict[tuple[str, str, str, float], list[dict[str, Any]]] = {}
+    cells: dict[tuple[str, str, str, float, bool], list[dict[str, Any]]] = {}
     for t in trials:
-        key = (t["course"], t["gait"], t["perturbation"], t["level"])
+        compensated = t.get("latency_compensation", True)
+        key = (t["course"], t["gait"], t["perturbation"], t["level"], compensated)
         cells.setdefault(key, []).append(t)
-    table: list[dict[str, Any]] = [
-        {
+    table: list[dict[str, Any]] = []
+    for (c, g, name, level, compensated), ts in cells.items():
+        row: dict[str, Any] = {
             "course": c,
             "gait": g,
             "perturbation": name,
             "level": level,
+            "latency_compensation": compensated,
             "trials": len(ts),
             "success_rate": rate([t["success"] for t in ts]),
             "fall_rate": rate([t["fell"] for t in ts]),
         }
-        for (c, g, name, level), ts in cells.items()
-    ]
+        for metric in ("position_rmse_m", "velocity_rmse_mps", "position_error_max_m"):
+            values = [t[metric] for t in ts if metric in t]
+            if values:
+                row[f"{metric}_mean"] = float(np.mean(values))
+        table.append(row)
     below: dict[str, list[float]] = {}
     for row in table:
         if row["success_rate"] < SUCCESS_TARGET:

@@ -297,6 +297,7 @@ impl PyBatchController {
             foothold_search,
             swing_feedforward,
             reach_for_ground,
+            latency_compensation_s: 0.0,
         })
         .map_err(fail)?;
         Ok(Self {

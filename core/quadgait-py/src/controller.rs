@@ -44,6 +44,9 @@ use crate::{check_shape, to_vec, PyFailure};
 ///     mpc_backend: the MPC's QP solver, "clarabel" (the default; sparse QP, the reference) or
 ///         "condensed" (a dense interior point on the condensed QP, falling back to clarabel
 ///         when it does not converge; ``mpc_tolerance`` is clarabel's only).
+///     latency_compensation_s: the known delay [s] between the state given to ``step`` and its
+///         torque taking effect, in [0, 0.05]; the controller predicts the state forward by it
+///         before planning (default 0: none).
 #[pyclass(name = "Controller", module = "envs._core", unsendable)]
 pub(crate) struct PyController {
     inner: Controller,
@@ -157,6 +160,7 @@ pub(crate) struct ConfigArgs<'a> {
     pub(crate) foothold_search: f64,
     pub(crate) swing_feedforward: bool,
     pub(crate) reach_for_ground: bool,
+    pub(crate) latency_compensation_s: f64,
 }
 
 /// The defaults with the caller's settings, validated.
@@ -197,6 +201,7 @@ pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfi
         },
         swing_feedforward: args.swing_feedforward,
         reach_for_ground: args.reach_for_ground,
+        latency_compensation_s: args.latency_compensation_s,
         ..defaults
     };
     config.validate()?;
@@ -213,7 +218,8 @@ impl PyController {
         r_weight=None, reference="terrain_height", reference_sine=(0.0, 1.0, 0.0),
         track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0,
         friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0,
-        swing_feedforward=true, reach_for_ground=true, mpc_backend="clarabel"
+        swing_feedforward=true, reach_for_ground=true, mpc_backend="clarabel",
+        latency_compensation_s=0.0
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -246,6 +252,7 @@ impl PyController {
         swing_feedforward: bool,
         reach_for_ground: bool,
         mpc_backend: &str,
+        latency_compensation_s: f64,
     ) -> PyResult<Self> {
         let context = "Controller";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -279,6 +286,7 @@ impl PyController {
             foothold_search,
             swing_feedforward,
             reach_for_ground,
+            latency_compensation_s,
         })
         .map_err(fail)?;
         let inner = Controller::new(config, mass, terrain, gait).map_err(|e| fail(e.into()))?;

@@ -21,6 +21,7 @@ use quadgait::{kinematics, robot, Error, Leg, SpotGeometry};
 mod arrays;
 mod batch;
 mod controller;
+mod estimator;
 mod mujoco_sim;
 mod selector;
 
@@ -136,7 +137,7 @@ pub(crate) fn check_shape(
 
 /// Fails with `NonFiniteError` naming the multi-dimensional index of the first NaN/inf in `data`
 /// (C order, shape `shape`).
-fn check_finite_nd(name: &str, data: &[f64], shape: &[usize]) -> Result<(), PyFailure> {
+pub(crate) fn check_finite_nd(name: &str, data: &[f64], shape: &[usize]) -> Result<(), PyFailure> {
     let Some(flat) = data.iter().position(|v| !v.is_finite()) else {
         return Ok(());
     };
@@ -487,6 +488,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         quadgait::observation::OBSERVATION_LAYOUT_VERSION,
     )?;
     m.add_class::<controller::PyController>()?;
+    m.add_class::<estimator::PyStateEstimator>()?;
     m.add_class::<batch::PyBatchController>()?;
     m.add_class::<selector::PyStallTimer>()?;
     m.add_class::<selector::PySlopeSelector>()?;

@@ -16,7 +16,9 @@
 //! per-joint clamp ([`ControllerConfig::stance_force_projection`]). Gait-dependent settings
 //! (swing apex, foothold inset) are in [`GaitTuning`].
 
-use nalgebra::{Matrix3, Vector2, Vector3};
+use std::collections::VecDeque;
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
 
 use crate::decider::{DecisionInputs, GaitDecider};
 use crate::error::{Error, Result};
@@ -142,6 +144,17 @@ pub struct ControllerConfig {
     /// uses) and the foot's kinematics tell it the foot's clearance. Measured: 30° climbed in
     /// 40 of 40 seeds with it, 33 of 40 without (`quadgait scenario incline --no-reach`).
     pub reach_for_ground: bool,
+    /// The known delay between the state the controller reads and the moment its torque takes
+    /// effect [s], in [0, 0.05]; default 0 (no compensation).
+    ///
+    /// With a delay, every feedback term (MPC, swing PD, foothold heuristic) acts on a state
+    /// that is this old by the time its torque is applied. The controller then predicts the
+    /// state forward by the delay before it plans ([`Controller::predict_latency`]): the base
+    /// moves with its measured velocity, accelerated by the ground forces it commanded in the
+    /// last delay (already sent, not yet applied) and gravity; the attitude turns with the
+    /// measured rate; the joints move with their measured rates. Measured: see the README's
+    /// robustness notes.
+    pub latency_compensation_s: f64,
 }
 
 /// Joint armature of the simulated motors [kg·m²] (`SimOptions.joint_armature` in the MJCF);
@@ -254,6 +267,7 @@ impl Default for ControllerConfig {
             foothold_search: FootholdSearch::off(),
             swing_feedforward: true,
             reach_for_ground: true,
+            latency_compensation_s: 0.0,
         }
     }
 }
@@ -331,6 +345,12 @@ impl ControllerConfig {
         )?;
         range("landing_damping", self.landing_damping, 0.0, 50.0)?;
         range("position_gain", self.position_gain, 0.0, 20.0)?;
+        range(
+            "latency_compensation_s",
+            self.latency_compensation_s,
+            0.0,
+            0.05,
+        )?;
         self.reference.validate()?;
         self.foothold_search.validate()?;
         if self.mpc.dt() < self.sim_dt {
@@ -388,6 +408,17 @@ pub struct StepOutput {
     /// Support margin of the planned stance feet [m] (see [`crate::support`]); `None` with
     /// no foot planned on the ground.
     pub support_margin: Option<f64>,
+}
+
+/// One step's command, kept for the latency prediction ([`Controller::predict_latency`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pending {
+    /// Ground reaction force per leg [N, world] (zero in swing).
+    forces: [[f64; 3]; 4],
+    /// Joint torques [N·m], saturated.
+    tau: [f64; 12],
+    /// Planned contact per leg.
+    contact: [bool; 4],
 }
 
 /// Landing mode: the legs are held ready under the hips and each becomes a stance leg when its
@@ -463,6 +494,9 @@ pub struct Controller {
     mpc_records: Option<Vec<MpcRecord>>,
     /// The gait selector this controller runs itself (None: the caller requests gaits).
     decider: Option<GaitDecider>,
+    /// What was commanded in each of the last steps, oldest first: what is still on its way to
+    /// the robot under [`ControllerConfig::latency_compensation_s`].
+    pending: VecDeque<Pending>,
 }
 
 impl Controller {
@@ -527,6 +561,7 @@ impl Controller {
             mpc_offset: 0,
             mpc_records: None,
             decider: None,
+            pending: VecDeque::new(),
             config,
         })
     }
@@ -752,6 +787,8 @@ impl Controller {
     /// [`Error::InvalidConfig`] for an out-of-range command; never returns non-finite torques.
     pub fn step(&mut self, state: &RobotState, command: &Command) -> Result<[f64; 12]> {
         command.validate()?;
+        let predicted = self.predict_latency(state);
+        let state = &predicted;
         let command = &self.run_decider(state, command)?;
         self.ramp_command(command);
         self.integrate_velocity_error(state);
@@ -896,6 +933,11 @@ impl Controller {
             .filter(|leg| contact[leg.index()])
             .map(|leg| [p_foot_world[leg.index()].x, p_foot_world[leg.index()].y])
             .collect();
+        self.remember_command(Pending {
+            forces,
+            tau,
+            contact,
+        });
         self.last = StepOutput {
             tau,
             tau_requested,
@@ -904,6 +946,132 @@ impl Controller {
             support_margin: support_margin(&stance_xy, [com_world.x, com_world.y]),
         };
         Ok(tau)
+    }
+
+    /// The delay of [`ControllerConfig::latency_compensation_s`] in physics steps.
+    fn latency_steps(&self) -> usize {
+        (self.config.latency_compensation_s / self.config.sim_dt).round() as usize
+    }
+
+    /// Keeps this step's command for the latency prediction.
+    fn remember_command(&mut self, pending: Pending) {
+        let steps = self.latency_steps();
+        if steps == 0 {
+            return;
+        }
+        self.pending.push_back(pending);
+        while self.pending.len() > steps {
+            self.pending.pop_front();
+        }
+    }
+
+    /// `state` predicted forward by [`ControllerConfig::latency_compensation_s`] (itself when
+    /// that is 0): the state the torque computed now will meet.
+    ///
+    /// Each physics step of the delay applies the command sent that many steps ago (the oldest
+    /// first), as a single rigid body with swinging legs:
+    /// - the base accelerates by the planned ground forces over the robot's mass, plus gravity,
+    ///   and turns by their moment about the CoM through the whole robot's inertia;
+    /// - a leg planned in swing accelerates by its torques less gravity through its own
+    ///   joint-space mass matrix (the torso's motion and the velocity terms left out: a swing
+    ///   trajectory asks for up to 58 m/s² at the foot, which over 10 ms is 0.6 m/s the swing
+    ///   PD would otherwise damp against); a stance leg keeps its joint rates.
+    ///
+    /// Before there are enough commanded steps (the first steps), the missing ones count as
+    /// holding the weight still.
+    #[must_use]
+    pub fn predict_latency(&self, state: &RobotState) -> RobotState {
+        let steps = self.latency_steps();
+        if steps == 0 {
+            return *state;
+        }
+        let dt = self.config.sim_dt;
+        let gravity = Vector3::new(0.0, 0.0, -GRAVITY);
+        let body = self.mass.composite(&self.geometry, &state.q);
+        let [w, x, y, z] = state.quat_world_body;
+        let mut attitude = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let r0 = attitude.to_rotation_matrix().into_inner();
+        let com_rel = r0 * body.com_body;
+        let feet_rel = Leg::ALL
+            .map(|leg| r0 * foot_position(&self.geometry, leg, leg_q(&state.q, leg)) - com_rel);
+        // The whole robot's inertia about its CoM (every leg's links counted, as for a rigid
+        // body), not the MPC's torso-only planning inertia: the prediction is of what the robot
+        // does with the forces over 10 ms, and with the torso's inertia alone its turn rate
+        // came out about twice too fast (measured: the trot with 10 ms latency fell within 4 s
+        // on flat ground).
+        let inertia_body = self
+            .mass
+            .planning_inertia(&self.geometry, &state.q, &[false; 4], &body);
+        let inertia_inv = (r0 * inertia_body * r0.transpose())
+            .try_inverse()
+            .unwrap_or_else(Matrix3::zeros);
+        let g_body = r0.transpose() * gravity;
+        let mut p = Vector3::from(state.p_base_world);
+        let mut v = Vector3::from(state.v_base_world);
+        let mut omega = r0 * Vector3::from(state.w_base_body);
+        let (mut q, mut qd) = (state.q, state.qd);
+        let missing = steps.saturating_sub(self.pending.len());
+        for k in 0..steps {
+            let command = k.checked_sub(missing).map(|i| &self.pending[i]);
+            if let Some(c) = command {
+                let force: Vector3<f64> = c.forces.iter().map(|f| Vector3::from(*f)).sum();
+                let moment: Vector3<f64> = c
+                    .forces
+                    .iter()
+                    .zip(&feet_rel)
+                    .map(|(f, r)| r.cross(&Vector3::from(*f)))
+                    .sum();
+                v += (force / body.mass + gravity) * dt;
+                omega += inertia_inv * moment * dt;
+                for leg in Leg::ALL.iter().filter(|leg| !c.contact[leg.index()]) {
+                    let i = 3 * leg.index();
+                    let angles = leg_q(&q, *leg);
+                    let m = self
+                        .mass
+                        .leg_mass_matrix(&self.geometry, *leg, angles, LEG_ARMATURE);
+                    let hold = self
+                        .mass
+                        .leg_gravity_torques(&self.geometry, *leg, angles, g_body);
+                    let tau = Vector3::new(c.tau[i], c.tau[i + 1], c.tau[i + 2]);
+                    if let Some(m_inv) = m.try_inverse() {
+                        let qdd = m_inv * (tau - hold);
+                        for j in 0..3 {
+                            qd[i + j] += qdd[j] * dt;
+                        }
+                    }
+                }
+            }
+            p += v * dt;
+            attitude = UnitQuaternion::from_scaled_axis(omega * dt) * attitude;
+            for (angle, rate) in q.iter_mut().zip(&qd) {
+                *angle += rate * dt;
+            }
+        }
+        let quat = attitude.quaternion();
+        let w_body = attitude.to_rotation_matrix().into_inner().transpose() * omega;
+        let predicted = RobotState {
+            p_base_world: p.into(),
+            quat_world_body: [quat.w, quat.i, quat.j, quat.k],
+            v_base_world: v.into(),
+            w_base_body: w_body.into(),
+            q,
+            qd,
+        };
+        // A prediction that went non-finite (it cannot with finite inputs, but it must never
+        // reach the torques) falls back to the measurement.
+        let finite = predicted.p_base_world.iter().all(|v| v.is_finite())
+            && predicted.v_base_world.iter().all(|v| v.is_finite())
+            && predicted.w_base_body.iter().all(|v| v.is_finite())
+            && predicted
+                .q
+                .iter()
+                .chain(&predicted.qd)
+                .all(|v| v.is_finite());
+        if finite {
+            predicted
+        } else {
+            *state
+        }
     }
 
     /// Where a stance foot (centre at `p_foot`) clear of the terrain map by more than
@@ -1744,7 +1912,58 @@ mod tests {
     }
 
     #[test]
+    fn the_latency_prediction_moves_the_state_on_by_the_delay() -> Result<()> {
+        let mut state = home_state();
+        state.v_base_world = [0.5, 0.0, 0.0];
+        state.w_base_body = [0.0, 0.0, 0.2];
+        state.qd[1] = 1.0;
+        let config = ControllerConfig {
+            latency_compensation_s: 0.01,
+            ..ControllerConfig::default()
+        };
+        let mut controller = Controller::new(config, spot_like(), TerrainMap::flat(), Gait::Stand)?;
+        // Before any command was sent, the missing ones hold the weight: the base coasts.
+        let predicted = controller.predict_latency(&state);
+        assert!((predicted.p_base_world[0] - 0.005).abs() < 1e-9);
+        assert!((predicted.euler()[2] - 0.002).abs() < 1e-9);
+        assert!((predicted.q[1] - (1.04 + 0.01)).abs() < 1e-9);
+        // Standing on its feet at the nominal height, after some steps, the commanded forces
+        // hold the weight: the predicted velocity stays near zero, where coasting under
+        // gravity alone would fall at 0.1 m/s.
+        let mut still = home_state();
+        let g = SpotGeometry::default();
+        still.p_base_world[2] = g.foot_radius - foot_position(&g, Leg::FL, [0.0, 1.04, -1.8]).z;
+        for _ in 0..20 {
+            controller.step(&still, &Command::default())?;
+        }
+        let predicted = controller.predict_latency(&still);
+        let dv = Vector3::from(predicted.v_base_world) - Vector3::from(still.v_base_world);
+        assert!(dv.norm() < 0.05, "{dv:?}");
+        assert!(predicted.p_base_world.iter().all(|v| v.is_finite()));
+        // Off, the state is the measurement.
+        let off = Controller::new(
+            ControllerConfig::default(),
+            spot_like(),
+            TerrainMap::flat(),
+            Gait::Stand,
+        )?;
+        assert_eq!(off.predict_latency(&state), state);
+        Ok(())
+    }
+
+    #[test]
     fn new_settings_are_validated() {
+        let latency = ControllerConfig {
+            latency_compensation_s: 0.06,
+            ..ControllerConfig::default()
+        };
+        assert!(matches!(
+            latency.validate(),
+            Err(Error::InvalidConfig {
+                field: "latency_compensation_s",
+                ..
+            })
+        ));
         let mut config = ControllerConfig {
             velocity_integral_gain: -1.0,
             ..ControllerConfig::default()

@@ -12,7 +12,7 @@
 
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
-use crate::error::{check_finite, Result};
+use crate::error::{check_finite, Error, Result};
 use crate::kinematics::{foot_jacobian, foot_position};
 use crate::robot::{Leg, SpotGeometry};
 
@@ -36,6 +36,34 @@ pub struct EstimatorConfig {
     pub velocity_sigma: f64,
     /// Stance-foot height error [m].
     pub height_sigma: f64,
+}
+
+impl EstimatorConfig {
+    /// Checks that every standard deviation is finite and positive (a zero one would make the
+    /// filter trust that input exactly, and its covariance singular).
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let fields = [
+            ("accel_sigma", self.accel_sigma),
+            ("position_sigma", self.position_sigma),
+            ("stance_foot_sigma", self.stance_foot_sigma),
+            ("swing_foot_sigma", self.swing_foot_sigma),
+            ("kinematics_sigma", self.kinematics_sigma),
+            ("velocity_sigma", self.velocity_sigma),
+            ("height_sigma", self.height_sigma),
+        ];
+        for (field, v) in fields {
+            if !(v.is_finite() && (1e-6..=1e3).contains(&v)) {
+                return Err(Error::InvalidConfig {
+                    field,
+                    reason: format!("must be in [1e-6, 1e3], got {v}"),
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for EstimatorConfig {
@@ -85,8 +113,10 @@ impl StateEstimator {
     /// `inputs` put them.
     ///
     /// # Errors
-    /// [`crate::Error::NonFinite`] for a NaN/inf input.
+    /// [`Error::InvalidConfig`] for an invalid `config`, [`Error::NonFinite`] for a NaN/inf
+    /// input.
     pub fn new(config: EstimatorConfig, p0: [f64; 3], inputs: &EstimatorInputs) -> Result<Self> {
+        config.validate()?;
         check_inputs(inputs)?;
         check_finite("p0", &p0)?;
         let geometry = SpotGeometry::default();
@@ -118,13 +148,34 @@ impl StateEstimator {
         [self.x[3], self.x[4], self.x[5]]
     }
 
+    /// Foot position estimates [m, world], FL, FR, HL, HR.
+    #[must_use]
+    pub fn feet(&self) -> [[f64; 3]; 4] {
+        Leg::ALL.map(|leg| {
+            let i = 6 + 3 * leg.index();
+            [self.x[i], self.x[i + 1], self.x[i + 2]]
+        })
+    }
+
+    /// The noise settings.
+    #[must_use]
+    pub fn config(&self) -> &EstimatorConfig {
+        &self.config
+    }
+
     /// One predict-and-correct step of `dt` seconds.
     ///
     /// # Errors
-    /// [`crate::Error::NonFinite`] for a NaN/inf input (the estimate is then unchanged).
+    /// [`Error::NonFinite`] for a NaN/inf input, [`Error::InvalidConfig`] for a `dt` outside
+    /// (0, 0.1] s or a zero quaternion (the estimate is then unchanged).
     pub fn step(&mut self, inputs: &EstimatorInputs, dt: f64) -> Result<()> {
         check_inputs(inputs)?;
-        check_finite("dt", &[dt])?;
+        if !(dt.is_finite() && dt > 0.0 && dt <= 0.1) {
+            return Err(Error::InvalidConfig {
+                field: "dt",
+                reason: format!("must be in (0, 0.1] s, got {dt}"),
+            });
+        }
         let c = self.config;
         let r = rotation(inputs);
         let accel = r * Vector3::from(inputs.accel_body) + Vector3::new(0.0, 0.0, -9.81);
@@ -232,7 +283,20 @@ fn check_inputs(inputs: &EstimatorInputs) -> Result<()> {
     check_finite("accel_body", &inputs.accel_body)?;
     check_finite("q", &inputs.q)?;
     check_finite("qd", &inputs.qd)?;
-    check_finite("ground_z", &inputs.ground_z)
+    check_finite("ground_z", &inputs.ground_z)?;
+    let norm = inputs
+        .quat_world_body
+        .iter()
+        .map(|v| v * v)
+        .sum::<f64>()
+        .sqrt();
+    if norm < 1e-9 {
+        return Err(Error::InvalidConfig {
+            field: "quat_world_body",
+            reason: "must be a non-zero quaternion".to_owned(),
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -279,5 +343,30 @@ mod tests {
         let mut bad = inputs;
         bad.gyro_body[1] = f64::NAN;
         assert!(est.step(&bad, 0.002).is_err());
+        assert!(est.step(&inputs, 0.0).is_err());
+        let mut zero = inputs;
+        zero.quat_world_body = [0.0; 4];
+        assert!(matches!(
+            est.step(&zero, 0.002),
+            Err(Error::InvalidConfig {
+                field: "quat_world_body",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn invalid_noise_settings_are_refused() {
+        let config = EstimatorConfig {
+            velocity_sigma: 0.0,
+            ..EstimatorConfig::default()
+        };
+        assert!(matches!(
+            StateEstimator::new(config, [0.0; 3], &standing()),
+            Err(Error::InvalidConfig {
+                field: "velocity_sigma",
+                ..
+            })
+        ));
     }
 }
