@@ -9,6 +9,13 @@
 //! the ground. A swinging foot's measurements and process noise are made large, so stance feet
 //! anchor the estimate and swing feet follow the kinematics. Orientation and angular velocity
 //! are the IMU's own (an attitude filter's output); only p and v are estimated here.
+//!
+//! The feet are spheres that roll: in stance the point in contact is still, not the foot's
+//! centre (which the kinematics give), so a stance foot's centre moves at `ω_shank × r n` (its
+//! lower leg's angular velocity, the radius along the ground normal, taken as world z). The
+//! prediction moves stance feet by it and the odometry adds it. Measured in MuJoCo on the
+//! trot at 0.5 m/s with exact sensors: leaving it out biased the velocity by −0.042 m/s (the
+//! shank turns at about 1 rad/s in stance, times 0.036 m), 0.37 m of position error in 9 s.
 
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
@@ -179,6 +186,7 @@ impl StateEstimator {
         let c = self.config;
         let r = rotation(inputs);
         let accel = r * Vector3::from(inputs.accel_body) + Vector3::new(0.0, 0.0, -9.81);
+        let rolling = Leg::ALL.map(|leg| self.rolling_velocity(&r, inputs, leg));
 
         // Predict.
         let mut a = SMatrix::<f64, N, N>::identity();
@@ -189,6 +197,11 @@ impl StateEstimator {
         for k in 0..3 {
             x[k] += 0.5 * dt * dt * accel[k];
             x[3 + k] += dt * accel[k];
+        }
+        for leg in Leg::ALL.iter().filter(|leg| inputs.contact[leg.index()]) {
+            for k in 0..3 {
+                x[6 + 3 * leg.index() + k] += dt * rolling[leg.index()][k];
+            }
         }
         let mut q = SMatrix::<f64, N, N>::zeros();
         for k in 0..3 {
@@ -221,7 +234,7 @@ impl StateEstimator {
             let j = foot_jacobian(&self.geometry, leg, leg_angles(&inputs.q, leg));
             let qd = Vector3::new(inputs.qd[3 * i], inputs.qd[3 * i + 1], inputs.qd[3 * i + 2]);
             let rel = r * r_foot;
-            let v_leg = -(r * (j * qd + omega.cross(&r_foot)));
+            let v_leg = rolling[i] - r * (j * qd + omega.cross(&r_foot));
             for k in 0..3 {
                 // Foot relative to the torso.
                 h[(3 * i + k, k)] = -1.0;
@@ -258,6 +271,25 @@ impl StateEstimator {
             self.p = 0.5 * (p + p.transpose()); // symmetric against rounding drift
         }
         Ok(())
+    }
+}
+
+impl StateEstimator {
+    /// The velocity [m/s, world] of `leg`'s foot centre rolling without slipping on level
+    /// ground: its lower leg's angular velocity (the torso's, plus the hip roll about body x
+    /// and hip pitch and knee about the rolled y axis) crossed with the radius along world z.
+    fn rolling_velocity(
+        &self,
+        r: &nalgebra::Matrix3<f64>,
+        inputs: &EstimatorInputs,
+        leg: Leg,
+    ) -> Vector3<f64> {
+        let i = 3 * leg.index();
+        let (s, c) = inputs.q[i].sin_cos();
+        let w_shank_body = Vector3::from(inputs.gyro_body)
+            + Vector3::x() * inputs.qd[i]
+            + Vector3::new(0.0, c, s) * (inputs.qd[i + 1] + inputs.qd[i + 2]);
+        (r * w_shank_body).cross(&Vector3::new(0.0, 0.0, self.geometry.foot_radius))
     }
 }
 
