@@ -322,6 +322,7 @@ __all__ = [
     "Selector",
     "SlopeSelector",
     "StallTimer",
+    "StateEstimator",
     "__version__",
     "composite_body",
     "foot_jacobians",
