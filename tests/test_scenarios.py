@@ -8,6 +8,7 @@ import json
 import math
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -243,9 +244,27 @@ def test_robustness_perturbs_the_simulated_robot_and_not_the_controller() -> Non
     # The payload's 10 kg 10 cm ahead moves the torso's centre of mass forward.
     m_torso = float(build_model(None).body_mass[torso])
     assert model.body_ipos[torso, 0] - ipos[0] == pytest.approx(1.0 / (m_torso + 10.0))
-    # One trial: nominal bound over a paper course reaches the goal; 20 ms latency does not.
+    # The centre of mass MuJoCo reports follows the perturbed masses (its subtree masses are
+    # recomputed): every mass scaled by 0.8 leaves it where it was.
+    model = build_model(None)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    data.qpos[0] = 10.0
+    mujoco.mj_forward(model, data)
+    com = data.subtree_com[torso].copy()
+    robustness.perturb_model(model, torso, {"mass": 0.8})
+    mujoco.mj_forward(model, data)
+    assert model.body_subtreemass[torso] == pytest.approx(0.8 * mass)
+    assert np.allclose(data.subtree_com[torso], com)
+    # One trial: nominal bound over a paper course reaches the goal.
     ok = robustness.trial(robustness.RobustnessTrial("paper", "bound", "nominal", 0.0, 0))
     assert ok["success"] and ok["x_reached_m"] >= ok["goal_x_m"]
+    # With 10 ms latency the trot falls on the incline unless the controller predicts the
+    # state forward by the delay.
+    late = robustness.RobustnessTrial("paper", "trot", "latency_ms", 10.0, 0)
+    assert robustness.trial(late)["success"]
+    uncompensated = robustness.RobustnessTrial("paper", "trot", "latency_ms", 10.0, 0, False)
+    assert robustness.trial(uncompensated)["fell"]
     assert (
         robustness.settings(robustness.RobustnessTrial("paper", "trot", "all", 1.0, 0))[
             "latency_ms"

@@ -154,6 +154,23 @@ def perturb_model(model: mujoco.MjModel, torso: int, s: dict[str, float]) -> Non
         model.dof_damping[6:] += s["joint_damping"]
     if "joint_friction" in s:
         model.dof_frictionloss[6:] += s["joint_friction"]
+    if "mass" in s or "payload" in s:
+        update_subtree_masses(model)
+
+
+def update_subtree_masses(model: mujoco.MjModel) -> None:
+    """Recomputes ``body_subtreemass`` from ``body_mass``.
+
+    MuJoCo derives it when the model is compiled and does not update it when ``body_mass`` is
+    written, and ``data.subtree_com`` (the goal test) divides by it: with every mass scaled by
+    0.8 and the old subtree mass, the robot's centre of mass read 0.8 of its true x, so the
+    trot under mass −20 % walked past the goal and off the course's end (a "fall" at 11.07 m
+    of 12.5, measured: the torso at 13.85 m). The rest of the physics does not read it.
+    """
+    subtree = model.body_mass.copy()
+    for body in range(model.nbody - 1, 0, -1):  # a parent's index is below its children's
+        subtree[model.body_parentid[body]] += subtree[body]
+    model.body_subtreemass[:] = subtree
 
 
 def measured(
