@@ -187,7 +187,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         return 0
     from envs.report import write_report
 
-    only = tuple(args.only) if args.only else None
+    only = tuple(args.only) if args.only is not None else None
     path = write_report(
         Path(args.out or "reports/paper"),
         quick=args.quick,
@@ -323,9 +323,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_executor_arguments(report)
     report.add_argument(
         "--only",
-        nargs="+",
+        nargs="*",
         choices=SCENARIO_NAMES,
-        help="rerun only these scenarios; the others' results are read from OUT/<name>/",
+        help="rerun only these scenarios; the others' results are read from OUT/<name>/ "
+        "(none given: rerun nothing, rewrite OUT/README.md from the results there)",
     )
     report.set_defaults(func=_cmd_report)
 

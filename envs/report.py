@@ -306,6 +306,7 @@ ROBUSTNESS_TARGETS: tuple[tuple[str, float, str], ...] = (
     ("mass", 1.2, "mass +20 %"),
     ("friction", 0.5, "μ = 0.5"),
     ("latency_ms", 10.0, "10 ms latency"),
+    ("estimated_state", 1.0, "the estimated state"),
 )
 """The issue's targets on the trot over the paper's course: ≥ 90 % under each on its own."""
 
@@ -314,7 +315,7 @@ def _robustness_targets(rob: dict[str, Any]) -> list[tuple[str, bool | None]]:
     cells = {
         (c["perturbation"], c["level"]): c["success_rate"]
         for c in rob["cells"]
-        if c["course"] == "paper" and c["gait"] == "trot"
+        if c["course"] == "paper" and c["gait"] == "trot" and c.get("latency_compensation", True)
     }
     out: list[tuple[str, bool | None]] = []
     for name, level, label in ROBUSTNESS_TARGETS:
@@ -333,9 +334,10 @@ def _robustness_table(rob: dict[str, Any]) -> list[str]:
     columns = sorted({(c["course"], c["gait"]) for c in rob["cells"]})
     rows: dict[tuple[str, float], dict[tuple[str, str], float]] = {}
     for c in rob["cells"]:
-        rows.setdefault((c["perturbation"], c["level"]), {})[(c["course"], c["gait"])] = c[
-            "success_rate"
-        ]
+        name = c["perturbation"]
+        if not c.get("latency_compensation", True):
+            name += " (uncompensated)"
+        rows.setdefault((name, c["level"]), {})[(c["course"], c["gait"])] = c["success_rate"]
     head = "| perturbation | level | " + " | ".join(f"{c} {g}" for c, g in columns) + " |"
     lines = [head, "|---|---:|" + "---:|" * len(columns)]
     for (name, level), by in rows.items():

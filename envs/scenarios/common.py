@@ -30,12 +30,14 @@ def run_sweep(
     plot: Callable[[list[dict[str, Any]], Path], list[Path]],
     out: Path,
     executor: ExecutorSpec | int | None,
+    previous: Sequence[dict[str, Any]] = (),
 ) -> dict[str, Any]:
     """Runs scenario ``name``'s trials on ``executor`` (:mod:`envs.executor`), writes
     ``out/metrics.json`` (the summary, every trial less its plotting ``trace``, and the failed
     trials with their errors) and the plots; returns the summary. A trial that raised is left
     out of the summary and listed in ``failed_trials``; if every trial failed, nothing is
-    written and the first error is raised."""
+    written and the first error is raised. ``previous`` trials (of an earlier run, kept) are
+    summarized, plotted and written with the new ones."""
     records = run_trials(trial, params, executor=executor, desc=name)
     trials, failures = split_failed(records)
     for f in failures:
@@ -48,6 +50,7 @@ def run_sweep(
         raise NativeError(
             f"{name}: every trial failed; the first: {first['error_type']}: {first['error']}"
         )
+    trials = [*previous, *trials]
     summary = summarize(trials)
     slim = [{k: v for k, v in t.items() if k != "trace"} for t in trials]
     payload = {"scenario": name, "summary": summary, "trials": slim}

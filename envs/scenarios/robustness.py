@@ -38,6 +38,7 @@ the levels where it is below 90 %.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from collections import deque
 from dataclasses import asdict, dataclass
@@ -364,6 +365,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run only these levels of the chosen perturbations (default: all of them)",
     )
     parser.add_argument(
+        "--update",
+        action="store_true",
+        help="rerun only the selected cells in OUT/metrics.json and keep its other trials",
+    )
+    parser.add_argument(
         "--no-latency-compensation",
         action="store_true",
         help="do not tell the controller the latency (it then acts on the delayed state as is)",
@@ -374,9 +380,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     """Success per cell; per course, gait and perturbation the levels below 90 %."""
     cells: dict[tuple[str, str, str, float, bool], list[dict[str, Any]]] = {}
     for t in trials:
-        compensated = t.get("latency_compensation", True)
-        key = (t["course"], t["gait"], t["perturbation"], t["level"], compensated)
-        cells.setdefault(key, []).append(t)
+        cells.setdefault(cell(t), []).append(t)
     table: list[dict[str, Any]] = []
     for (c, g, name, level, compensated), ts in cells.items():
         row: dict[str, Any] = {
@@ -405,6 +409,8 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
 def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     """``robustness.png``: success per perturbation level (rows) and course × gait (columns)."""
     summary = summarize(trials)
+    # Cells run without latency compensation (a comparison) are left out of the picture.
+    summary["cells"] = [c for c in summary["cells"] if c["latency_compensation"]]
     columns = sorted({(c["course"], c["gait"]) for c in summary["cells"]})
     rows = [(name, level) for name, levels in PERTURBATIONS.items() for level in levels]
     rows = [r for r in rows if any((c["perturbation"], c["level"]) == r for c in summary["cells"])]
@@ -429,9 +435,26 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     return [save_figure(fig, out / "robustness.png")]
 
 
+def cell(t: dict[str, Any]) -> tuple[str, str, str, float, bool]:
+    """The cell a trial record belongs to (course, gait, perturbation, level, compensation)."""
+    compensated = bool(t.get("latency_compensation", True))
+    return (t["course"], t["gait"], t["perturbation"], float(t["level"]), compensated)
+
+
 def main(args: argparse.Namespace) -> dict[str, Any]:
-    """Runs the grid; writes ``metrics.json`` and ``robustness.png`` into ``args.out``."""
-    Path(args.out).mkdir(parents=True, exist_ok=True)
+    """Runs the grid; writes ``metrics.json`` and ``robustness.png`` into ``args.out``. With
+    ``args.update``, the trials of an existing ``metrics.json`` in cells outside the grid are
+    kept, and those of the grid's cells replaced."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    params = grid(args)
+    previous: list[dict[str, Any]] = []
+    if getattr(args, "update", False):
+        path = out / "metrics.json"
+        if not path.exists():
+            raise ConfigError(f"--update: {path} does not exist (run without --update first)")
+        rerun = {cell(asdict(p)) for p in params}
+        previous = [t for t in json.loads(path.read_text())["trials"] if cell(t) not in rerun]
     return run_sweep(
-        "robustness", trial, grid(args), summarize, plot, Path(args.out), spec_from_args(args)
+        "robustness", trial, params, summarize, plot, out, spec_from_args(args), previous
     )
