@@ -343,6 +343,26 @@ def _robustness_table(rob: dict[str, Any]) -> list[str]:
     for (name, level), by in rows.items():
         cells = " | ".join(_pct(by.get(col)) for col in columns)
         lines.append(f"| {name} | {level:g} | {cells} |")
+    lines += [
+        "",
+        "`latency_ms`: the controller is told the nominal delay and predicts the measured state "
+        "forward by it (`latency_compensation_s`); rows marked *(uncompensated)* are the same "
+        "cells run with `--no-latency-compensation`. `estimated_state`: the controller reads "
+        "the torso position and velocity of the Kalman filter (`envs._core.StateEstimator`), "
+        "with exact (0) or level-1 noisy (1) sensors.",
+    ]
+    errors = [
+        f"{c['course']} {c['gait']} level {c['level']:g}: "
+        f"{c['velocity_rmse_mps_mean']:.3f} m/s, {100 * c['position_rmse_m_mean']:.1f} cm"
+        for c in rob["cells"]
+        if "velocity_rmse_mps_mean" in c
+    ]
+    if errors:
+        lines += [
+            "",
+            "Estimate error (RMS over each trial, falls included; mean of the seeds), velocity "
+            "and position: " + "; ".join(errors) + ".",
+        ]
     below = rob.get("below_90", {})
     if below:
         lines += [

@@ -74,6 +74,36 @@ def test_controller_step_ends_in_torques_or_a_typed_error(
     assert tau.shape == (12,) and np.all(np.isfinite(tau))
 
 
+@FUZZ
+@given(
+    quat=arrays((4,)),
+    accel=arrays((3,)),
+    q=arrays((12,)),
+    ground=arrays((4,)),
+    dt=st.sampled_from([0.002, 0.0, -1.0, 1e7, np.nan]),
+)
+def test_state_estimator_step_ends_in_a_finite_estimate_or_a_typed_error(
+    quat: Any, accel: Any, q: Any, ground: Any, dt: float
+) -> None:
+    home = np.tile([0.0, 1.04, -1.8], 4)
+    est = _core.StateEstimator(
+        np.zeros(3),
+        np.array([1.0, 0, 0, 0]),
+        np.zeros(3),
+        np.zeros(3),
+        home,
+        np.zeros(12),
+        [True] * 4,
+        np.zeros(4),
+    )
+    try:
+        est.step(quat, np.zeros(3), accel, q, np.zeros(12), [True, False, True, False], ground, dt)
+    except QuadgaitError:
+        return
+    assert np.all(np.isfinite(est.position)) and np.all(np.isfinite(est.velocity))
+    assert np.all(np.isfinite(est.feet))
+
+
 @pytest.fixture(scope="module")
 def batch() -> BatchSim:
     sim = BatchSim(2, nthread=1)

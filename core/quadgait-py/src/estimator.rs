@@ -21,7 +21,8 @@ use crate::{check_finite_nd, check_shape, to_vec, PyFailure};
 ///         force [m/s², body] (+9.81 along z at rest).
 ///     q: (12,) joint angles [rad]. qd: (12,) joint rates [rad/s].
 ///     contact: 4 booleans, FL, FR, HL, HR: which feet are in stance (the gait's plan).
-///     ground_z: (4,) ground height under each foot [m] (a stance foot stands on it).
+///     ground_z: (4,) height of each foot's centre when it stands on the ground [m, world]:
+///         the ground under it plus the foot radius along the normal (``h + r / n_z``).
 ///     accel_sigma … height_sigma: the filter's noise standard deviations (see
 ///         ``quadgait::estimator::EstimatorConfig``), each in [1e-6, 1e3].
 #[pyclass(name = "StateEstimator", module = "envs._core", unsendable)]

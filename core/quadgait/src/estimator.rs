@@ -102,7 +102,8 @@ pub struct EstimatorInputs {
     pub qd: [f64; 12],
     /// Which feet are in stance (the gait's plan or a contact detector).
     pub contact: [bool; 4],
-    /// The ground height under each foot [m] (a stance foot stands on it).
+    /// The height each foot's centre has when it stands on the ground [m, world]: the ground
+    /// under it plus the foot radius along the normal (`h + r / n_z`).
     pub ground_z: [f64; 4],
 }
 
