@@ -49,6 +49,7 @@ class StateEstimator:
         contact: Sequence[bool],
         ground_z: NDArray[np.float64],
         *,
+        ground_normal: NDArray[np.float64] | None = None,
         accel_sigma: float = 0.5,
         position_sigma: float = 0.01,
         stance_foot_sigma: float = 0.01,
@@ -67,6 +68,8 @@ class StateEstimator:
         contact: Sequence[bool],
         ground_z: NDArray[np.float64],
         dt: float,
+        *,
+        ground_normal: NDArray[np.float64] | None = None,
     ) -> None: ...
     @property
     def position(self) -> NDArray[np.float64]: ...

@@ -99,6 +99,10 @@ def test_bad_estimator_inputs_raise_typed_errors_and_leave_the_estimate() -> Non
         est.step(*args, [True] * 4, np.zeros(4), 0.0)
     with pytest.raises(ConfigError, match="quat_world_body"):
         est.step(np.zeros(4), *args[1:], [True] * 4, np.zeros(4), 0.002)
+    with pytest.raises(ShapeError, match="ground_normal"):
+        est.step(*args, [True] * 4, np.zeros(4), 0.002, ground_normal=np.ones((3, 3)))
+    with pytest.raises(ConfigError, match="ground_normal"):
+        est.step(*args, [True] * 4, np.zeros(4), 0.002, ground_normal=np.zeros((4, 3)))
     assert np.array_equal(est.position, before)
 
 

@@ -239,7 +239,7 @@ class EstimatedBase:
             # above the ground under it.
             h, n = self.ground.height_and_normal(self.estimator.feet[:, :2], outside="clamp")
             ground_z = h + FOOT_RADIUS / n[:, 2]
-            self.estimator.step(*readings, ground_z, self.sim.dt)
+            self.estimator.step(*readings, ground_z, self.sim.dt, ground_normal=n)
         qpos, qvel = qpos.copy(), qvel.copy()
         qpos[:3] = self.estimator.position
         qvel[:3] = self.estimator.velocity

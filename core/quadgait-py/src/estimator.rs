@@ -6,7 +6,7 @@ use pyo3::prelude::*;
 
 use quadgait::estimator::{EstimatorConfig, EstimatorInputs, StateEstimator};
 
-use crate::arrays::PyReadonlyArray1;
+use crate::arrays::{PyReadonlyArray1, PyReadonlyArray2};
 use crate::{check_finite_nd, check_shape, to_vec, PyFailure};
 
 /// The torso position and velocity [world frame] of one robot, estimated from its IMU and its
@@ -21,6 +21,8 @@ use crate::{check_finite_nd, check_shape, to_vec, PyFailure};
 ///         force [m/s², body] (+9.81 along z at rest).
 ///     q: (12,) joint angles [rad]. qd: (12,) joint rates [rad/s].
 ///     contact: 4 booleans, FL, FR, HL, HR: which feet are in stance (the gait's plan).
+///     ground_normal: (4, 3) the ground's unit normal under each foot [world] (keyword; default
+///         world z): a stance foot rolls about its contact point, one radius along it.
 ///     ground_z: (4,) height of each foot's centre when it stands on the ground [m, world]:
 ///         the ground under it plus the foot radius along the normal (``h + r / n_z``).
 ///     accel_sigma … height_sigma: the filter's noise standard deviations (see
@@ -43,6 +45,17 @@ fn fixed<const N: usize>(
     Ok(out)
 }
 
+/// The (4, 3) normals, world z without them.
+fn normals(ground_normal: Option<&PyReadonlyArray2<'_, f64>>) -> Result<[[f64; 3]; 4], PyFailure> {
+    let Some(array) = ground_normal else {
+        return Ok([[0.0, 0.0, 1.0]; 4]);
+    };
+    check_shape("ground_normal", array.shape(), &[Some(4), Some(3)])?;
+    let v = to_vec(array);
+    check_finite_nd("ground_normal", &v, &[4, 3])?;
+    Ok([0, 1, 2, 3].map(|i| [v[3 * i], v[3 * i + 1], v[3 * i + 2]]))
+}
+
 /// The readings of one step, checked (shape errors name the argument and both shapes).
 #[allow(clippy::too_many_arguments)] // reason: one argument per sensor, as in Python
 fn inputs(
@@ -53,6 +66,7 @@ fn inputs(
     qd: &PyReadonlyArray1<'_, f64>,
     contact: &[bool],
     ground_z: &PyReadonlyArray1<'_, f64>,
+    ground_normal: Option<&PyReadonlyArray2<'_, f64>>,
 ) -> Result<EstimatorInputs, PyFailure> {
     let contact: [bool; 4] = contact.try_into().map_err(|_| {
         PyFailure::Shape(format!(
@@ -68,6 +82,7 @@ fn inputs(
         qd: fixed("qd", qd)?,
         contact,
         ground_z: fixed("ground_z", ground_z)?,
+        ground_normal: normals(ground_normal)?,
     })
 }
 
@@ -76,7 +91,7 @@ impl PyStateEstimator {
     #[new]
     #[pyo3(signature = (
         p0, quat_world_body, gyro_body, accel_body, q, qd, contact, ground_z, *,
-        accel_sigma=0.5, position_sigma=0.01, stance_foot_sigma=0.01, swing_foot_sigma=10.0,
+        ground_normal=None, accel_sigma=0.5, position_sigma=0.01, stance_foot_sigma=0.01, swing_foot_sigma=10.0,
         kinematics_sigma=0.01, velocity_sigma=0.1, height_sigma=0.01
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
@@ -90,6 +105,7 @@ impl PyStateEstimator {
         qd: PyReadonlyArray1<'_, f64>,
         contact: Vec<bool>,
         ground_z: PyReadonlyArray1<'_, f64>,
+        ground_normal: Option<PyReadonlyArray2<'_, f64>>,
         accel_sigma: f64,
         position_sigma: f64,
         stance_foot_sigma: f64,
@@ -109,6 +125,7 @@ impl PyStateEstimator {
             &qd,
             &contact,
             &ground_z,
+            ground_normal.as_ref(),
         )
         .map_err(fail)?;
         let config = EstimatorConfig {
@@ -127,7 +144,11 @@ impl PyStateEstimator {
 
     /// One predict-and-correct step over ``dt`` [s] with this step's readings (the arguments
     /// of the constructor, less ``p0``). ShapeError, NonFiniteError or ConfigError (``dt``
-    /// outside (0, 0.1] s, a zero quaternion) leave the estimate unchanged.
+    /// outside (0, 0.1] s, a zero quaternion or normal) leave the estimate unchanged.
+    #[pyo3(signature = (
+        quat_world_body, gyro_body, accel_body, q, qd, contact, ground_z, dt, *,
+        ground_normal=None
+    ))]
     #[allow(clippy::too_many_arguments)] // reason: one argument per sensor, as in Python
     fn step(
         &mut self,
@@ -140,6 +161,7 @@ impl PyStateEstimator {
         contact: Vec<bool>,
         ground_z: PyReadonlyArray1<'_, f64>,
         dt: f64,
+        ground_normal: Option<PyReadonlyArray2<'_, f64>>,
     ) -> PyResult<()> {
         let context = "StateEstimator.step";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -151,6 +173,7 @@ impl PyStateEstimator {
             &qd,
             &contact,
             &ground_z,
+            ground_normal.as_ref(),
         )
         .map_err(fail)?;
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {

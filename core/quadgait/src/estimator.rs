@@ -12,10 +12,12 @@
 //!
 //! The feet are spheres that roll: in stance the point in contact is still, not the foot's
 //! centre (which the kinematics give), so a stance foot's centre moves at `ω_shank × r n` (its
-//! lower leg's angular velocity, the radius along the ground normal, taken as world z). The
-//! prediction moves stance feet by it and the odometry adds it. Measured in MuJoCo on the
-//! trot at 0.5 m/s with exact sensors: leaving it out biased the velocity by −0.042 m/s (the
-//! shank turns at about 1 rad/s in stance, times 0.036 m), 0.37 m of position error in 9 s.
+//! lower leg's angular velocity, the radius along the ground normal). The prediction moves
+//! stance feet by it and the odometry adds it. Measured in MuJoCo on the trot at 0.5 m/s with
+//! exact sensors: leaving it out biased the velocity by −0.042 m/s (the shank turns at about
+//! 1 rad/s in stance, times 0.036 m), 0.37 m of position error in 9 s; on a 20° slope, taking
+//! the normal as world z instead of the ground's leaves a vertical bias of r ω sin 20°, about
+//! 0.01 m/s.
 
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
@@ -105,6 +107,9 @@ pub struct EstimatorInputs {
     /// The height each foot's centre has when it stands on the ground [m, world]: the ground
     /// under it plus the foot radius along the normal (`h + r / n_z`).
     pub ground_z: [f64; 4],
+    /// The ground's normal under each foot (world frame; normalised here): a stance foot
+    /// rolls about its contact point, one radius along it.
+    pub ground_normal: [[f64; 3]; 4],
 }
 
 /// The Kalman filter's state and covariance.
@@ -276,9 +281,9 @@ impl StateEstimator {
 }
 
 impl StateEstimator {
-    /// The velocity [m/s, world] of `leg`'s foot centre rolling without slipping on level
-    /// ground: its lower leg's angular velocity (the torso's, plus the hip roll about body x
-    /// and hip pitch and knee about the rolled y axis) crossed with the radius along world z.
+    /// The velocity [m/s, world] of `leg`'s foot centre rolling without slipping: its lower
+    /// leg's angular velocity (the torso's, plus the hip roll about body x and hip pitch and
+    /// knee about the rolled y axis) crossed with the radius along the ground's normal.
     fn rolling_velocity(
         &self,
         r: &nalgebra::Matrix3<f64>,
@@ -290,7 +295,8 @@ impl StateEstimator {
         let w_shank_body = Vector3::from(inputs.gyro_body)
             + Vector3::x() * inputs.qd[i]
             + Vector3::new(0.0, c, s) * (inputs.qd[i + 1] + inputs.qd[i + 2]);
-        (r * w_shank_body).cross(&Vector3::new(0.0, 0.0, self.geometry.foot_radius))
+        let normal = Vector3::from(inputs.ground_normal[leg.index()]).normalize();
+        (r * w_shank_body).cross(&(self.geometry.foot_radius * normal))
     }
 }
 
@@ -317,6 +323,15 @@ fn check_inputs(inputs: &EstimatorInputs) -> Result<()> {
     check_finite("q", &inputs.q)?;
     check_finite("qd", &inputs.qd)?;
     check_finite("ground_z", &inputs.ground_z)?;
+    for n in &inputs.ground_normal {
+        check_finite("ground_normal", n)?;
+        if n.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
+            return Err(Error::InvalidConfig {
+                field: "ground_normal",
+                reason: "each normal must be a non-zero vector".to_owned(),
+            });
+        }
+    }
     let norm = inputs
         .quat_world_body
         .iter()
@@ -350,6 +365,7 @@ mod tests {
             qd: [0.0; 12],
             contact: [true; 4],
             ground_z: [0.0; 4],
+            ground_normal: [[0.0, 0.0, 1.0]; 4],
         }
     }
 
