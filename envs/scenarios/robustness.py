@@ -381,8 +381,19 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     cells: dict[tuple[str, str, str, float, bool], list[dict[str, Any]]] = {}
     for t in trials:
         cells.setdefault(cell(t), []).append(t)
+    names = list(PERTURBATIONS)
+
+    def order(key: tuple[str, str, str, float, bool]) -> tuple[Any, ...]:
+        # The grid's order (course, gait, perturbation, level), whatever order the trials
+        # came in (an --update appends its cells); uncompensated cells after the others.
+        course, gait, name, level, compensated = key
+        rank = names.index(name) if name in names else len(names)
+        return (not compensated, COURSES.index(course), GAITS.index(gait), rank, level)
+
     table: list[dict[str, Any]] = []
-    for (c, g, name, level, compensated), ts in cells.items():
+    for key in sorted(cells, key=order):
+        ts = cells[key]
+        c, g, name, level, compensated = key
         row: dict[str, Any] = {
             "course": c,
             "gait": g,
@@ -402,6 +413,8 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     for row in table:
         if row["success_rate"] < SUCCESS_TARGET:
             name = f"{row['course']}/{row['gait']}/{row['perturbation']}"
+            if not row["latency_compensation"]:
+                name += " (uncompensated)"
             below.setdefault(name, []).append(row["level"])
     return {"cells": table, "below_90": below, "target": SUCCESS_TARGET}
 
