@@ -271,3 +271,26 @@ def test_robustness_perturbs_the_simulated_robot_and_not_the_controller() -> Non
         ]
         == 10.0
     )
+
+
+def test_a_robustness_update_replaces_its_cells_and_keeps_the_others(tmp_path: Path) -> None:
+    from envs.scenarios import robustness
+
+    parser = argparse.ArgumentParser()
+    robustness.add_arguments(parser)
+    old = {"course": "paper", "gait": "trot", "level": 0.0, "seed": 0, "success": False}
+    kept = {**old, "perturbation": "pushes", "level": 100.0, "fell": True}
+    stale = {**old, "perturbation": "nominal", "fell": True}
+    payload = {"scenario": "robustness", "trials": [kept, stale]}
+    (tmp_path / "metrics.json").write_text(json.dumps(payload))
+    options = ["--courses", "paper", "--gaits", "trot", "--perturbations", "nominal"]
+    args = parser.parse_args([*options, "--seeds", "1", "--update"])
+    args.out, args.executor = str(tmp_path), ExecutorSpec(workers=1)
+    robustness.main(args)
+    trials = json.loads((tmp_path / "metrics.json").read_text())["trials"]
+    assert [t["perturbation"] for t in trials] == ["pushes", "nominal"]
+    assert trials[1]["success"], "the nominal cell was rerun, not kept"
+    args = parser.parse_args([*options, "--levels", "7", "--update"])
+    args.out = str(tmp_path)
+    with pytest.raises(ConfigError, match="no trials"):
+        robustness.main(args)

@@ -461,6 +461,8 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     params = grid(args)
+    if not params:
+        raise ConfigError("no trials selected (check --perturbations, --levels and --seeds)")
     previous: list[dict[str, Any]] = []
     if getattr(args, "update", False):
         path = out / "metrics.json"
