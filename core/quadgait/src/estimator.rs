@@ -9,10 +9,19 @@
 //! the ground. A swinging foot's measurements and process noise are made large, so stance feet
 //! anchor the estimate and swing feet follow the kinematics. Orientation and angular velocity
 //! are the IMU's own (an attitude filter's output); only p and v are estimated here.
+//!
+//! The feet are spheres that roll: in stance the point in contact is still, not the foot's
+//! centre (which the kinematics give), so a stance foot's centre moves at `ω_shank × r n` (its
+//! lower leg's angular velocity, the radius along the ground normal). The prediction moves
+//! stance feet by it and the odometry adds it. Measured in MuJoCo on the trot at 0.5 m/s with
+//! exact sensors: leaving it out biased the velocity by −0.042 m/s (the shank turns at about
+//! 1 rad/s in stance, times 0.036 m), 0.37 m of position error in 9 s; on a 20° slope, taking
+//! the normal as world z instead of the ground's leaves a vertical bias of r ω sin 20°, about
+//! 0.01 m/s.
 
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
-use crate::error::{check_finite, Result};
+use crate::error::{check_finite, Error, Result};
 use crate::kinematics::{foot_jacobian, foot_position};
 use crate::robot::{Leg, SpotGeometry};
 
@@ -36,6 +45,34 @@ pub struct EstimatorConfig {
     pub velocity_sigma: f64,
     /// Stance-foot height error [m].
     pub height_sigma: f64,
+}
+
+impl EstimatorConfig {
+    /// Checks that every standard deviation is finite and positive (a zero one would make the
+    /// filter trust that input exactly, and its covariance singular).
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let fields = [
+            ("accel_sigma", self.accel_sigma),
+            ("position_sigma", self.position_sigma),
+            ("stance_foot_sigma", self.stance_foot_sigma),
+            ("swing_foot_sigma", self.swing_foot_sigma),
+            ("kinematics_sigma", self.kinematics_sigma),
+            ("velocity_sigma", self.velocity_sigma),
+            ("height_sigma", self.height_sigma),
+        ];
+        for (field, v) in fields {
+            if !(v.is_finite() && (1e-6..=1e3).contains(&v)) {
+                return Err(Error::InvalidConfig {
+                    field,
+                    reason: format!("must be in [1e-6, 1e3], got {v}"),
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for EstimatorConfig {
@@ -67,8 +104,12 @@ pub struct EstimatorInputs {
     pub qd: [f64; 12],
     /// Which feet are in stance (the gait's plan or a contact detector).
     pub contact: [bool; 4],
-    /// The ground height under each foot [m] (a stance foot stands on it).
+    /// The height each foot's centre has when it stands on the ground [m, world]: the ground
+    /// under it plus the foot radius along the normal (`h + r / n_z`).
     pub ground_z: [f64; 4],
+    /// The ground's normal under each foot (world frame; normalised here): a stance foot
+    /// rolls about its contact point, one radius along it.
+    pub ground_normal: [[f64; 3]; 4],
 }
 
 /// The Kalman filter's state and covariance.
@@ -85,8 +126,10 @@ impl StateEstimator {
     /// `inputs` put them.
     ///
     /// # Errors
-    /// [`crate::Error::NonFinite`] for a NaN/inf input.
+    /// [`Error::InvalidConfig`] for an invalid `config`, [`Error::NonFinite`] for a NaN/inf
+    /// input.
     pub fn new(config: EstimatorConfig, p0: [f64; 3], inputs: &EstimatorInputs) -> Result<Self> {
+        config.validate()?;
         check_inputs(inputs)?;
         check_finite("p0", &p0)?;
         let geometry = SpotGeometry::default();
@@ -118,16 +161,38 @@ impl StateEstimator {
         [self.x[3], self.x[4], self.x[5]]
     }
 
+    /// Foot position estimates [m, world], FL, FR, HL, HR.
+    #[must_use]
+    pub fn feet(&self) -> [[f64; 3]; 4] {
+        Leg::ALL.map(|leg| {
+            let i = 6 + 3 * leg.index();
+            [self.x[i], self.x[i + 1], self.x[i + 2]]
+        })
+    }
+
+    /// The noise settings.
+    #[must_use]
+    pub fn config(&self) -> &EstimatorConfig {
+        &self.config
+    }
+
     /// One predict-and-correct step of `dt` seconds.
     ///
     /// # Errors
-    /// [`crate::Error::NonFinite`] for a NaN/inf input (the estimate is then unchanged).
+    /// [`Error::NonFinite`] for a NaN/inf input, [`Error::InvalidConfig`] for a `dt` outside
+    /// (0, 0.1] s or a zero quaternion (the estimate is then unchanged).
     pub fn step(&mut self, inputs: &EstimatorInputs, dt: f64) -> Result<()> {
         check_inputs(inputs)?;
-        check_finite("dt", &[dt])?;
+        if !(dt.is_finite() && dt > 0.0 && dt <= 0.1) {
+            return Err(Error::InvalidConfig {
+                field: "dt",
+                reason: format!("must be in (0, 0.1] s, got {dt}"),
+            });
+        }
         let c = self.config;
         let r = rotation(inputs);
         let accel = r * Vector3::from(inputs.accel_body) + Vector3::new(0.0, 0.0, -9.81);
+        let rolling = Leg::ALL.map(|leg| self.rolling_velocity(&r, inputs, leg));
 
         // Predict.
         let mut a = SMatrix::<f64, N, N>::identity();
@@ -138,6 +203,11 @@ impl StateEstimator {
         for k in 0..3 {
             x[k] += 0.5 * dt * dt * accel[k];
             x[3 + k] += dt * accel[k];
+        }
+        for leg in Leg::ALL.iter().filter(|leg| inputs.contact[leg.index()]) {
+            for k in 0..3 {
+                x[6 + 3 * leg.index() + k] += dt * rolling[leg.index()][k];
+            }
         }
         let mut q = SMatrix::<f64, N, N>::zeros();
         for k in 0..3 {
@@ -170,7 +240,7 @@ impl StateEstimator {
             let j = foot_jacobian(&self.geometry, leg, leg_angles(&inputs.q, leg));
             let qd = Vector3::new(inputs.qd[3 * i], inputs.qd[3 * i + 1], inputs.qd[3 * i + 2]);
             let rel = r * r_foot;
-            let v_leg = -(r * (j * qd + omega.cross(&r_foot)));
+            let v_leg = rolling[i] - r * (j * qd + omega.cross(&r_foot));
             for k in 0..3 {
                 // Foot relative to the torso.
                 h[(3 * i + k, k)] = -1.0;
@@ -210,6 +280,26 @@ impl StateEstimator {
     }
 }
 
+impl StateEstimator {
+    /// The velocity [m/s, world] of `leg`'s foot centre rolling without slipping: its lower
+    /// leg's angular velocity (the torso's, plus the hip roll about body x and hip pitch and
+    /// knee about the rolled y axis) crossed with the radius along the ground's normal.
+    fn rolling_velocity(
+        &self,
+        r: &nalgebra::Matrix3<f64>,
+        inputs: &EstimatorInputs,
+        leg: Leg,
+    ) -> Vector3<f64> {
+        let i = 3 * leg.index();
+        let (s, c) = inputs.q[i].sin_cos();
+        let w_shank_body = Vector3::from(inputs.gyro_body)
+            + Vector3::x() * inputs.qd[i]
+            + Vector3::new(0.0, c, s) * (inputs.qd[i + 1] + inputs.qd[i + 2]);
+        let normal = Vector3::from(inputs.ground_normal[leg.index()]).normalize();
+        (r * w_shank_body).cross(&(self.geometry.foot_radius * normal))
+    }
+}
+
 fn leg_angles(q: &[f64; 12], leg: Leg) -> [f64; 3] {
     let i = 3 * leg.index();
     [q[i], q[i + 1], q[i + 2]]
@@ -232,7 +322,29 @@ fn check_inputs(inputs: &EstimatorInputs) -> Result<()> {
     check_finite("accel_body", &inputs.accel_body)?;
     check_finite("q", &inputs.q)?;
     check_finite("qd", &inputs.qd)?;
-    check_finite("ground_z", &inputs.ground_z)
+    check_finite("ground_z", &inputs.ground_z)?;
+    for n in &inputs.ground_normal {
+        check_finite("ground_normal", n)?;
+        if n.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
+            return Err(Error::InvalidConfig {
+                field: "ground_normal",
+                reason: "each normal must be a non-zero vector".to_owned(),
+            });
+        }
+    }
+    let norm = inputs
+        .quat_world_body
+        .iter()
+        .map(|v| v * v)
+        .sum::<f64>()
+        .sqrt();
+    if norm < 1e-9 {
+        return Err(Error::InvalidConfig {
+            field: "quat_world_body",
+            reason: "must be a non-zero quaternion".to_owned(),
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -253,6 +365,7 @@ mod tests {
             qd: [0.0; 12],
             contact: [true; 4],
             ground_z: [0.0; 4],
+            ground_normal: [[0.0, 0.0, 1.0]; 4],
         }
     }
 
@@ -279,5 +392,30 @@ mod tests {
         let mut bad = inputs;
         bad.gyro_body[1] = f64::NAN;
         assert!(est.step(&bad, 0.002).is_err());
+        assert!(est.step(&inputs, 0.0).is_err());
+        let mut zero = inputs;
+        zero.quat_world_body = [0.0; 4];
+        assert!(matches!(
+            est.step(&zero, 0.002),
+            Err(Error::InvalidConfig {
+                field: "quat_world_body",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn invalid_noise_settings_are_refused() {
+        let config = EstimatorConfig {
+            velocity_sigma: 0.0,
+            ..EstimatorConfig::default()
+        };
+        assert!(matches!(
+            StateEstimator::new(config, [0.0; 3], &standing()),
+            Err(Error::InvalidConfig {
+                field: "velocity_sigma",
+                ..
+            })
+        ));
     }
 }
