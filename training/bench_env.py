@@ -5,7 +5,8 @@ In one run, on one batch of ``--num-envs`` robots on the same kind of course:
 - physics only: ``mujoco.batch.Batch.step`` over the same models, with the robots held
   standing by a vectorised joint PD in numpy (no controller);
 - closed loop: the robots trotting under the Rust ``BatchController``, 50 physics steps per
-  ``BatchSim.step`` call (each robot's control steps and ``mj_step`` in one native task);
+  ``BatchSim.step`` call (each robot's control steps and ``mj_step`` in one native task), until
+  ``--seconds`` have passed or a robot has fallen (nothing resets it here; the JSON says which);
 - the environment: ``GaitVecEnv.step`` with a fixed action, which adds observations, rewards
   and resets.
 
@@ -38,13 +39,19 @@ from envs.profiles import DEFAULT_PROFILE, Profile, add_profile_arguments, profi
 from envs.robot_model import STAND_KD, STAND_KP, TORQUE_LIMITS
 
 
-def _closed_loop(sim: BatchSim, seconds: float) -> tuple[float, int]:
+def _closed_loop(sim: BatchSim, seconds: float) -> tuple[float, int, bool]:
+    """Steps ``sim`` for ``seconds`` of wall time, or until a robot falls: robots are not reset
+    here, and a fallen one (walked off its course's end, say) would go on solving the MPC on
+    a tumbling torso, QPs no walking robot poses (most end in the condensed backend's
+    iteration limit and clarabel). Returns the wall time, the steps and whether one fell."""
     steps = 0
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
         sim.step(50)
         steps += 50
-    return time.perf_counter() - start, steps
+        if sim.tallies()["fallen"].any():
+            return time.perf_counter() - start, steps, True
+    return time.perf_counter() - start, steps, False
 
 
 @dataclass(frozen=True)
@@ -82,7 +89,7 @@ def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
     for _ in range(20):
         sim.step()
     solved_before = [len(sim.controller.solve_times(i)) for i in range(num_envs)]
-    wall, steps = _closed_loop(sim, seconds)
+    wall, steps, fell = _closed_loop(sim, seconds)
     closed = steps * num_envs / wall
     solve_s = np.concatenate(
         [sim.controller.solve_times(i)[solved_before[i] :] for i in range(num_envs)]
@@ -111,6 +118,8 @@ def measure(setting: Setting, stagger: bool) -> dict[str, Any]:
         "ratio": closed / physics,
         "closed_loop_sim_s_per_wall_s": closed * sim.dt,
         "reset_ms_median": 1e3 * float(np.median(reset_s)),
+        "closed_loop_stopped_on_fall": fell,
+        "closed_loop_wall_s": wall,
         "mpc_backend": setting.mpc_backend,
         "mpc_solve_us_median": 1e6 * float(np.median(solve_s)) if len(solve_s) else None,
         "mpc_solve_us_p95": 1e6 * float(np.percentile(solve_s, 95)) if len(solve_s) else None,
