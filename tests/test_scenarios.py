@@ -297,3 +297,26 @@ def test_a_robustness_update_replaces_its_cells_and_keeps_the_others(tmp_path: P
     args.out = str(tmp_path)
     with pytest.raises(ConfigError, match="no trials"):
         robustness.main(args)
+
+
+def test_the_robustness_stall_timer_arm_switches_on_its_rule(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from envs.scenarios import robustness
+
+    # Its settings are the benchmark's tuned ones for both courses.
+    repo = Path(__file__).resolve().parents[1]
+    tuned = json.loads((repo / "reports/selector/tuned.json").read_text())["stall_timer"]
+    for course in robustness.COURSES:
+        assert tuned[course]["params"] == robustness.STALL_TIMER
+    # The tuned rule never fires on a nominal paper course: the bound does not stall there.
+    nominal = robustness.trial(
+        robustness.RobustnessTrial("paper", "stall_timer", "nominal", 0.0, 0)
+    )
+    assert nominal["success"] and nominal["stall_fired_s"] is None
+    # A threshold no robot meets (10 m per 0.5 s) fires as the 1 s grace period ends, and the
+    # trot it switches to finishes the course, slower than the bound.
+    monkeypatch.setitem(robustness.STALL_TIMER, "epsilon_m", 10.0)
+    forced = robustness.trial(robustness.RobustnessTrial("paper", "stall_timer", "nominal", 0.0, 0))
+    assert forced["stall_fired_s"] == pytest.approx(1.0, abs=0.3)
+    assert forced["success"] and forced["time_s"] > nominal["time_s"]

@@ -3,7 +3,10 @@ and then all together.
 
 Protocol (one trial): a course of a benchmark family (``paper``: 5 m flat, a 15–30° inclined
 uneven stretch, 5 m flat; ``mixed``: three segments of sine, incline, stairs and rocks), seeded,
-walked with one gait at its nominal speed (trot 0.5 m/s, bound 1 m/s) by the benchmark's
+walked by one arm, a gait at its nominal speed (trot 0.5 m/s, bound 1 m/s) or the paper's stall
+timer (``stall_timer``: bound, switching to trot when the progress over T falls below ε, with the
+benchmark's tuned T, ε and grace period, :data:`STALL_TIMER`; it reads the position the
+controller reads, so the estimate under ``estimated_state``), by the benchmark's
 controller (terrain-aware reference, octagonal friction pyramid, 8 cm foothold search), steering
 back to the course's centre line. The controller is built from the nominal model; the
 perturbation changes the simulated robot after that, so the controller does not know it:
@@ -61,6 +64,13 @@ from envs.sim import NOMINAL_HEIGHT, Sim, fallen
 
 COURSES: tuple[str, ...] = ("paper", "mixed")
 GAITS: tuple[str, ...] = ("trot", "bound")
+ARMS: tuple[str, ...] = (*GAITS, "stall_timer")
+"""What walks a course: a fixed gait, or the stall timer choosing between bound and trot."""
+STALL_TIMER: dict[str, float] = {"window_s": 0.5, "epsilon_m": 0.1, "grace_s": 1.0}
+"""The stall timer's settings: the selector benchmark's tuned values for both ``paper`` and
+``mixed`` (``reports/selector/tuned.json``, tuned on training seeds; a test keeps them equal)."""
+DECISION_S = 0.25
+"""How often the stall timer decides [s] (the benchmark's decision period)."""
 PERTURBATIONS: dict[str, tuple[float, ...]] = {
     "nominal": (0.0,),
     "mass": (0.8, 1.2),
@@ -269,9 +279,17 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
     defaults = SimOptions()
     mu = s.get("friction", defaults.foot_friction[0])
     latency_s = s.get("latency_ms", 0.0) / 1000.0
+    timer = (
+        _core.StallTimer(
+            STALL_TIMER["window_s"], STALL_TIMER["epsilon_m"], grace_s=STALL_TIMER["grace_s"]
+        )
+        if p.gait == "stall_timer"
+        else None
+    )
+    gait = timer.gait if timer is not None else p.gait
     sim = Sim(
         ground,
-        gait=p.gait,
+        gait=gait,
         reference="terrain_aware",
         friction_faces=8,
         foothold_search=0.08,
@@ -289,7 +307,8 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         else None
     )
     pending: deque[NDArray[np.float64]] = deque()
-    speed = GAIT_SPEEDS[p.gait]
+    speed = GAIT_SPEEDS[gait]
+    every = round(DECISION_S / sim.dt)
     episode_s: Any = fam.env_fields()["episode_s"]
     limit_s = float(episode_s)
     push_at = float(rng.uniform(2.0, 4.0))
@@ -309,6 +328,11 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         try:
             if estimated is not None:
                 qpos, qvel = estimated.read(qpos, qvel)
+            if timer is not None and step % every == 0:
+                choice = timer.update(t, float(qpos[0]))
+                if choice != gait:
+                    sim.controller.request_gait(choice)
+                    gait, speed = choice, GAIT_SPEEDS[choice]
             tau = sim.controller.step(qpos, qvel, (speed, 0.0, yaw_rate, NOMINAL_HEIGHT))
         except QuadgaitError:
             failed = True  # the controller refused the state: the robot is lost
@@ -330,6 +354,7 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         "time_s": float(data.time),
         "x_reached_m": float(data.subtree_com[sim.torso][0]),
         "goal_x_m": fam.goal_x,
+        "stall_fired_s": None if timer is None or timer.fired_at is None else timer.fired_at,
         **(estimated.metrics() if estimated is not None else {}),
     }
 
@@ -352,7 +377,13 @@ def grid(args: argparse.Namespace) -> list[RobustnessTrial]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The scenario's options."""
     parser.add_argument("--courses", nargs="+", choices=COURSES, default=list(COURSES))
-    parser.add_argument("--gaits", nargs="+", choices=GAITS, default=list(GAITS))
+    parser.add_argument(
+        "--gaits",
+        nargs="+",
+        choices=ARMS,
+        default=list(GAITS),
+        help="arms: fixed gaits, or stall_timer (the paper's rule; not in the default set)",
+    )
     parser.add_argument(
         "--perturbations", nargs="+", choices=list(PERTURBATIONS), default=list(PERTURBATIONS)
     )
@@ -388,7 +419,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
         # came in (an --update appends its cells); uncompensated cells after the others.
         course, gait, name, level, compensated = key
         rank = names.index(name) if name in names else len(names)
-        return (not compensated, COURSES.index(course), GAITS.index(gait), rank, level)
+        return (not compensated, COURSES.index(course), ARMS.index(gait), rank, level)
 
     table: list[dict[str, Any]] = []
     for key in sorted(cells, key=order):
