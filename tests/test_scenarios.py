@@ -320,3 +320,13 @@ def test_the_robustness_stall_timer_arm_switches_on_its_rule(
     forced = robustness.trial(robustness.RobustnessTrial("paper", "stall_timer", "nominal", 0.0, 0))
     assert forced["stall_fired_s"] == pytest.approx(1.0, abs=0.3)
     assert forced["success"] and forced["time_s"] > nominal["time_s"]
+
+
+def test_the_robustness_policy_arm_decides_in_the_controller() -> None:
+    from envs.scenarios import robustness
+
+    trial = robustness.RobustnessTrial("paper", "mixed-ppo", "nominal", 0.0, 0)
+    r = robustness.trial(trial)
+    # One decision per 0.25 s of the run, made by the Rust decider on the shipped policy.
+    assert r["policy_decisions"] == pytest.approx(r["time_s"] / 0.25, abs=2)
+    assert r["success"]

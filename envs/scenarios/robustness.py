@@ -3,10 +3,12 @@ and then all together.
 
 Protocol (one trial): a course of a benchmark family (``paper``: 5 m flat, a 15–30° inclined
 uneven stretch, 5 m flat; ``mixed``: three segments of sine, incline, stairs and rocks), seeded,
-walked by one arm, a gait at its nominal speed (trot 0.5 m/s, bound 1 m/s) or the paper's stall
+walked by one arm, a gait at its nominal speed (trot 0.5 m/s, bound 1 m/s), the paper's stall
 timer (``stall_timer``: bound, switching to trot when the progress over T falls below ε, with the
 benchmark's tuned T, ε and grace period, :data:`STALL_TIMER`; it reads the position the
-controller reads, so the estimate under ``estimated_state``), by the benchmark's
+controller reads, so the estimate under ``estimated_state``) or the shipped learned selector
+(``mixed-ppo``, :data:`SHIPPED_POLICY`, run by the controller itself every decision period on
+the observation of the state it reads, as ``quadgait run --selector`` does), by the benchmark's
 controller (terrain-aware reference, octagonal friction pyramid, 8 cm foothold search), steering
 back to the course's centre line. The controller is built from the nominal model; the
 perturbation changes the simulated robot after that, so the controller does not know it:
@@ -64,8 +66,10 @@ from envs.sim import NOMINAL_HEIGHT, Sim, fallen
 
 COURSES: tuple[str, ...] = ("paper", "mixed")
 GAITS: tuple[str, ...] = ("trot", "bound")
-ARMS: tuple[str, ...] = (*GAITS, "stall_timer")
-"""What walks a course: a fixed gait, or the stall timer choosing between bound and trot."""
+ARMS: tuple[str, ...] = (*GAITS, "stall_timer", "mixed-ppo")
+"""What walks a course: a fixed gait, the stall timer or the shipped policy choosing the gait."""
+SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "policies/mixed-ppo/mixed-ppo.safetensors"
+"""The ``mixed-ppo`` arm's policy file (exported for the Rust runtime)."""
 STALL_TIMER: dict[str, float] = {"window_s": 0.5, "epsilon_m": 0.1, "grace_s": 1.0}
 """The stall timer's settings: the selector benchmark's tuned values for both ``paper`` and
 ``mixed`` (``reports/selector/tuned.json``, tuned on training seeds; a test keeps them equal)."""
@@ -286,7 +290,18 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         if p.gait == "stall_timer"
         else None
     )
-    gait = timer.gait if timer is not None else p.gait
+    policy_config = None
+    if p.gait == "mixed-ppo":
+        from envs.run import policy_setup
+
+        _, policy_config = policy_setup(SHIPPED_POLICY)
+    gait = (
+        timer.gait
+        if timer is not None
+        else policy_config.start_gait
+        if policy_config is not None
+        else p.gait
+    )
     sim = Sim(
         ground,
         gait=gait,
@@ -297,6 +312,13 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         log_every=10**9,
         latency_compensation_s=latency_s if p.latency_compensation else 0.0,
     )
+    if policy_config is not None:
+        sim.controller.set_policy(
+            SHIPPED_POLICY,
+            list(policy_config.strip),
+            policy_config.decision_s,
+            [GAIT_SPEEDS[g] for g in policy_config.gaits],
+        )
     perturb_model(sim.model, sim.torso, s)
     model, data = sim.model, sim.data
     rng = np.random.default_rng([p.seed, 29])
@@ -355,6 +377,7 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         "x_reached_m": float(data.subtree_com[sim.torso][0]),
         "goal_x_m": fam.goal_x,
         "stall_fired_s": None if timer is None or timer.fired_at is None else timer.fired_at,
+        "policy_decisions": sim.controller.decisions if policy_config is not None else None,
         **(estimated.metrics() if estimated is not None else {}),
     }
 
@@ -382,7 +405,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         choices=ARMS,
         default=list(GAITS),
-        help="arms: fixed gaits, or stall_timer (the paper's rule; not in the default set)",
+        help="arms: fixed gaits, stall_timer (the paper's rule) or mixed-ppo (the shipped "
+        "policy); the default runs the gaits",
     )
     parser.add_argument(
         "--perturbations", nargs="+", choices=list(PERTURBATIONS), default=list(PERTURBATIONS)
