@@ -1,12 +1,20 @@
 //! Behaviour of the convex MPC on Spot-sized problems: standing, trotting, pushes, invariances,
-//! typed errors, and in-place solver reuse.
+//! typed errors, and in-place solver reuse, with the clarabel backend (the reference: its
+//! solver builds, tolerance and iteration limit are what several of these check). The condensed
+//! backend, the default, is checked against it in `mpc_backends.rs`.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use quadgait::mpc::srb::{input_matrix, rotation_z, state_matrix, world_inertia, ZeroOrderHold};
 use quadgait::mpc::{
-    static_force_distribution, ConvexMpc, MpcConfig, MpcProblem, MpcSolution, MpcStatus,
+    static_force_distribution, ConvexMpc, MpcBackend, MpcConfig, MpcConfigBuilder, MpcProblem,
+    MpcSolution, MpcStatus,
 };
 use quadgait::Error;
+
+/// The configuration builder of these tests: the defaults with the clarabel backend.
+fn clarabel() -> MpcConfigBuilder {
+    MpcConfig::builder().backend(MpcBackend::Clarabel)
+}
 
 const MASS: f64 = 32.5;
 const G: f64 = 9.81;
@@ -125,7 +133,7 @@ fn assert_feasible(config: &MpcConfig, scenario: &Scenario, solution: &MpcSoluti
 #[test]
 fn standing_carries_the_weight_symmetrically() {
     let scenario = Scenario::standing(10);
-    let solution = solve(MpcConfig::default(), &scenario);
+    let solution = solve(clarabel().build().expect("valid"), &scenario);
     assert_eq!(solution.status, MpcStatus::Solved);
     assert_eq!(solution.forces.len(), 10);
     assert_eq!(solution.states.len(), 10);
@@ -155,7 +163,7 @@ fn standing_carries_the_weight_symmetrically() {
 
 #[test]
 fn trot_gives_zero_swing_forces_inside_the_pyramid() {
-    let config = MpcConfig::default();
+    let config = clarabel().build().expect("valid");
     let scenario = Scenario::trot(10);
     let solution = solve(config.clone(), &scenario);
     assert_feasible(&config, &scenario, &solution, 1e-4);
@@ -167,11 +175,7 @@ fn trot_gives_zero_swing_forces_inside_the_pyramid() {
 fn sloped_terrain_and_tight_friction_respect_the_rotated_pyramid() {
     // 15° slope about the x axis, μ = 0.3 and f_max = 200 N: the pyramid is about the tilted
     // normal, and the weight along +z must be split into normal and tangential parts.
-    let config = MpcConfig::builder()
-        .mu(0.3)
-        .f_max(200.0)
-        .build()
-        .expect("valid");
+    let config = clarabel().mu(0.3).f_max(200.0).build().expect("valid");
     let mut scenario = Scenario::push(10);
     let (s, c) = 15f64.to_radians().sin_cos();
     scenario.normal = [[0.0, -s, c]; 4];
@@ -191,7 +195,7 @@ fn higher_reference_pushes_harder() {
     for x in &mut scenario.x_ref {
         x[5] += 0.05;
     }
-    let solution = solve(MpcConfig::default(), &scenario);
+    let solution = solve(clarabel().build().expect("valid"), &scenario);
     let fz0 = total(&solution.forces[0]).z;
     assert!(fz0 > MASS * G * 1.01, "Σfz = {fz0}");
     // The predicted height rises towards the reference.
@@ -223,12 +227,8 @@ fn the_octagonal_pyramid_keeps_plans_inside_the_friction_cone() {
     let mut scenario = Scenario::push(10);
     scenario.x0[9] = -0.8;
     let mu = 0.3;
-    let square = MpcConfig::builder().mu(mu).build().expect("valid");
-    let octagon = MpcConfig::builder()
-        .mu(mu)
-        .friction_faces(8)
-        .build()
-        .expect("valid");
+    let square = clarabel().mu(mu).build().expect("valid");
+    let octagon = clarabel().mu(mu).friction_faces(8).build().expect("valid");
     assert_eq!(octagon.friction_faces(), 8);
     let plan_square = solve(square, &scenario);
     let plan_octagon = solve(octagon.clone(), &scenario);
@@ -236,7 +236,7 @@ fn the_octagonal_pyramid_keeps_plans_inside_the_friction_cone() {
     assert!(cone_excess(mu, &scenario, &plan_octagon) < 1e-3);
     assert_feasible(&octagon, &scenario, &plan_octagon, 1e-3);
     assert!(matches!(
-        MpcConfig::builder().friction_faces(6).build(),
+        clarabel().friction_faces(6).build(),
         Err(Error::InvalidConfig {
             field: "friction_faces",
             ..
@@ -248,14 +248,11 @@ fn the_octagonal_pyramid_keeps_plans_inside_the_friction_cone() {
 fn default_tolerance_plans_stay_close_to_tight_solves() {
     // Over a trot cycle of push-recovery problems (the benchmark's), the default tolerance's
     // plan is within 1 N of a tolerance-1e-10 solve at every step of the horizon.
-    let tight = MpcConfig::builder()
-        .tolerance(1e-10)
-        .build()
-        .expect("valid");
+    let tight = clarabel().tolerance(1e-10).build().expect("valid");
     for shift in 0..10 {
         let mut scenario = Scenario::push(10);
         scenario.contact.rotate_left(shift);
-        let plan = solve(MpcConfig::default(), &scenario);
+        let plan = solve(clarabel().build().expect("valid"), &scenario);
         let reference = solve(tight.clone(), &scenario);
         let diff = max_force_difference(&plan, &reference);
         assert!(diff < 1.0, "shift {shift}: max |Δf| = {diff} N");
@@ -264,7 +261,7 @@ fn default_tolerance_plans_stay_close_to_tight_solves() {
 
 #[test]
 fn push_recovery_solves_with_active_friction_and_moves_towards_the_reference() {
-    let config = MpcConfig::default();
+    let config = clarabel().build().expect("valid");
     let scenario = Scenario::push(10);
     let solution = solve(config.clone(), &scenario);
     assert_feasible(&config, &scenario, &solution, 1e-4);
@@ -294,7 +291,7 @@ fn push_recovery_solves_with_active_friction_and_moves_towards_the_reference() {
 #[test]
 fn predicted_states_follow_the_discrete_model() {
     // Re-simulate x_{k+1} = A_d x_k + Γ B_k f_k with the returned forces.
-    let config = MpcConfig::default();
+    let config = clarabel().build().expect("valid");
     let scenario = Scenario::push(10);
     let solution = solve(config.clone(), &scenario);
     let zoh = ZeroOrderHold::new(&state_matrix(scenario.yaw), config.dt());
@@ -344,18 +341,12 @@ fn solver_is_built_once_per_layout_and_matches_fresh_solves() {
     // tolerance; without equilibration the numbers clarabel sees are identical, and so are the
     // plans.
     let cases = [
-        (MpcConfig::default(), 5e-4 * weight),
+        (clarabel().build().expect("valid"), 5e-4 * weight),
         (
-            MpcConfig::builder().tolerance(1e-9).build().expect("valid"),
+            clarabel().tolerance(1e-9).build().expect("valid"),
             1e-6 * weight,
         ),
-        (
-            MpcConfig::builder()
-                .equilibrate(false)
-                .build()
-                .expect("valid"),
-            0.0,
-        ),
+        (clarabel().equilibrate(false).build().expect("valid"), 0.0),
     ];
     for (config, allowed) in cases {
         let mut mpc = ConvexMpc::new(config.clone()).expect("valid");
@@ -398,7 +389,7 @@ fn walk(phase: usize) -> Scenario {
 fn many_layouts_build_few_solvers_and_hosted_schedules_solve_exactly() {
     // Without equilibration, a schedule solved in a layout with spare (empty) slots sees the same
     // problem as in its own layout, so the plans agree to the solver tolerance.
-    let config = MpcConfig::builder()
+    let config = clarabel()
         .equilibrate(false)
         .tolerance(1e-9)
         .build()
@@ -438,14 +429,14 @@ fn many_layouts_build_few_solvers_and_hosted_schedules_solve_exactly() {
 fn the_force_bound_rows_are_added_only_when_a_plan_exceeds_it() {
     let scenario = Scenario::push(10);
     // 600 N is never reached here: one solve, one layout, no bound rows.
-    let config = MpcConfig::default();
+    let config = clarabel().build().expect("valid");
     let mut mpc = ConvexMpc::new(config.clone()).expect("valid");
     let free = mpc.solve(&scenario.problem()).expect("solves").clone();
     assert_eq!(mpc.solver_builds(), 1);
     assert!(free.forces.iter().flatten().all(|f| f[2] < config.f_max()));
     // At 200 N two stance legs cannot carry the weight (319 N), so the first plan exceeds the
     // bound and the bounded layout is solved: the plan respects it exactly.
-    let tight = MpcConfig::builder().f_max(200.0).build().expect("valid");
+    let tight = clarabel().f_max(200.0).build().expect("valid");
     let mut mpc = ConvexMpc::new(tight.clone()).expect("valid");
     let bounded = mpc.solve(&scenario.problem()).expect("solves").clone();
     assert_eq!(mpc.solver_builds(), 2);
@@ -465,11 +456,11 @@ fn the_force_bound_rows_are_added_only_when_a_plan_exceeds_it() {
 #[test]
 fn set_weights_updates_the_hessian_in_place() {
     // Without equilibration a solver updated in place sees exactly the numbers a fresh one does.
-    let base = MpcConfig::builder().equilibrate(false);
+    let base = clarabel().equilibrate(false);
     let scenario = Scenario::push(10);
     let mut mpc = ConvexMpc::new(base.clone().build().expect("valid")).expect("valid");
     let before = mpc.solve(&scenario.problem()).expect("solves").clone();
-    let mut q = MpcConfig::default().q_weights();
+    let mut q = clarabel().build().expect("valid").q_weights();
     q[10] *= 20.0; // care much more about lateral velocity
     mpc.set_weights(q, 1e-6).expect("valid weights");
     let after = mpc.solve(&scenario.problem()).expect("solves").clone();
@@ -504,7 +495,7 @@ fn set_weights_updates_the_hessian_in_place() {
 #[test]
 fn plan_is_invariant_to_yaw_and_world_position() {
     // Tight tolerance: the two solves are equilibrated differently, so they agree only to it.
-    let config = MpcConfig::builder().tolerance(1e-9).build().expect("valid");
+    let config = clarabel().tolerance(1e-9).build().expect("valid");
     let base = Scenario::push(10);
     let reference = solve(config.clone(), &base);
 
@@ -544,7 +535,7 @@ fn plan_is_invariant_to_yaw_and_world_position() {
 
 #[test]
 fn bad_inputs_are_typed_errors() {
-    let mut mpc = ConvexMpc::new(MpcConfig::default()).expect("valid");
+    let mut mpc = ConvexMpc::new(clarabel().build().expect("valid")).expect("valid");
     let good = Scenario::standing(10);
 
     let mut short = good.clone();
@@ -626,7 +617,7 @@ fn bad_inputs_are_typed_errors() {
     assert!(mpc.solve(&good.problem()).is_ok());
 
     // One iteration cannot converge: a typed error carrying the status, never zero forces.
-    let config = MpcConfig::builder().max_iter(1).build().expect("valid");
+    let config = clarabel().max_iter(1).build().expect("valid");
     let mut starved = ConvexMpc::new(config).expect("valid");
     match starved.solve(&Scenario::push(10).problem()) {
         Err(Error::MpcNotSolved { status, iterations }) => {
@@ -646,35 +637,20 @@ fn config_is_validated_field_by_field() {
         }
         other => panic!("expected InvalidConfig, got {other:?}"),
     };
-    assert_eq!(field(MpcConfig::builder().mu(-0.1).build()), "mu");
-    assert_eq!(field(MpcConfig::builder().mu(f64::NAN).build()), "mu");
-    assert_eq!(field(MpcConfig::builder().horizon(0).build()), "horizon");
-    assert_eq!(field(MpcConfig::builder().dt(0.0).build()), "dt");
-    assert_eq!(field(MpcConfig::builder().f_max(-1.0).build()), "f_max");
-    assert_eq!(
-        field(MpcConfig::builder().r_weight(0.0).build()),
-        "r_weight"
-    );
-    assert_eq!(
-        field(MpcConfig::builder().du_weight(-1.0).build()),
-        "du_weight"
-    );
-    assert_eq!(field(MpcConfig::builder().max_iter(0).build()), "max_iter");
-    assert_eq!(
-        field(MpcConfig::builder().tolerance(1.0).build()),
-        "tolerance"
-    );
-    assert_eq!(
-        field(MpcConfig::builder().force_scale(0.0).build()),
-        "force_scale"
-    );
+    assert_eq!(field(clarabel().mu(-0.1).build()), "mu");
+    assert_eq!(field(clarabel().mu(f64::NAN).build()), "mu");
+    assert_eq!(field(clarabel().horizon(0).build()), "horizon");
+    assert_eq!(field(clarabel().dt(0.0).build()), "dt");
+    assert_eq!(field(clarabel().f_max(-1.0).build()), "f_max");
+    assert_eq!(field(clarabel().r_weight(0.0).build()), "r_weight");
+    assert_eq!(field(clarabel().du_weight(-1.0).build()), "du_weight");
+    assert_eq!(field(clarabel().max_iter(0).build()), "max_iter");
+    assert_eq!(field(clarabel().tolerance(1.0).build()), "tolerance");
+    assert_eq!(field(clarabel().force_scale(0.0).build()), "force_scale");
     let mut q = [1.0; 12];
     q[4] = f64::INFINITY;
-    assert_eq!(
-        field(MpcConfig::builder().q_weights(q).build()),
-        "q_weights"
-    );
-    let reason = match MpcConfig::builder().mu(-0.1).build() {
+    assert_eq!(field(clarabel().q_weights(q).build()), "q_weights");
+    let reason = match clarabel().mu(-0.1).build() {
         Err(e) => e.to_string(),
         Ok(_) => String::new(),
     };
@@ -682,14 +658,14 @@ fn config_is_validated_field_by_field() {
         reason,
         "invalid configuration: mu must be in (0, 5], got -0.1"
     );
-    assert_eq!(MpcConfig::builder().build(), Ok(MpcConfig::default()));
+    assert_eq!(clarabel().build(), Ok(clarabel().build().expect("valid")));
 }
 
 #[test]
 fn force_rate_weight_smooths_stance_forces() {
     let scenario = Scenario::push(10);
-    let rough = solve(MpcConfig::default(), &scenario);
-    let config = MpcConfig::builder().du_weight(1e-4).build().expect("valid");
+    let rough = solve(clarabel().build().expect("valid"), &scenario);
+    let config = clarabel().du_weight(1e-4).build().expect("valid");
     let smooth = solve(config.clone(), &scenario);
     assert_feasible(&config, &scenario, &smooth, 1e-4);
     // Σ ‖f_i,k − f_i,k−1‖ over legs in stance at both steps.

@@ -251,12 +251,17 @@ fn condensed_plan_reports_its_backend_and_matches_the_predicted_states() {
         .backend(MpcBackend::Condensed)
         .build()
         .expect("valid");
-    assert_eq!(MpcConfig::default().backend(), MpcBackend::Clarabel);
+    assert_eq!(MpcConfig::default().backend(), MpcBackend::Condensed);
     let mut fast = ConvexMpc::new(config).expect("valid");
     let fast_plan = fast.solve(&r.problem()).expect("solves").clone();
     assert_eq!(fast_plan.backend, MpcBackend::Condensed);
     assert!(fast_plan.iterations > 0);
-    let reference_config = r.config().tolerance(REFERENCE_TOL).build().expect("valid");
+    let reference_config = r
+        .config()
+        .backend(MpcBackend::Clarabel)
+        .tolerance(REFERENCE_TOL)
+        .build()
+        .expect("valid");
     let reference = ConvexMpc::new(reference_config)
         .expect("valid")
         .solve(&r.problem())
@@ -355,11 +360,16 @@ fn a_condensed_solve_that_does_not_converge_falls_back_to_clarabel() {
     let plan = mpc.solve(&r.problem()).expect("clarabel answers").clone();
     assert_eq!(plan.backend, MpcBackend::Clarabel);
     assert_eq!(mpc.backend_fallbacks(), 1);
-    let clarabel = ConvexMpc::new(r.config().build().expect("valid"))
-        .expect("valid")
-        .solve(&r.problem())
-        .expect("solves")
-        .clone();
+    let clarabel = ConvexMpc::new(
+        r.config()
+            .backend(MpcBackend::Clarabel)
+            .build()
+            .expect("valid"),
+    )
+    .expect("valid")
+    .solve(&r.problem())
+    .expect("solves")
+    .clone();
     assert_eq!(plan.forces, clarabel.forces);
     mpc.solve(&r.problem()).expect("clarabel answers");
     assert_eq!(mpc.backend_fallbacks(), 2);
