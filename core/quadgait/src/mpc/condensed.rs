@@ -976,18 +976,22 @@ pub(super) enum Isa {
 }
 
 impl Isa {
-    /// The fastest one this CPU runs (the check is cached by the standard library).
+    /// The fastest one this CPU runs (the check is cached by the standard library; this runs
+    /// on every solve, so it allocates nothing).
     pub(super) fn detect() -> Self {
-        Self::available().last().copied().unwrap_or(Isa::Portable)
-    }
-
-    /// Every instruction set this CPU runs, the portable one first.
-    pub(super) fn available() -> Vec<Self> {
-        #[allow(unused_mut)] // reason: only x86-64 has a second one
-        let mut all = vec![Isa::Portable];
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
-            all.push(Isa::Avx2);
+            return Isa::Avx2;
+        }
+        Isa::Portable
+    }
+
+    /// Every instruction set this CPU runs, the portable one first (for the tests).
+    #[cfg(test)]
+    pub(super) fn available() -> Vec<Self> {
+        let mut all = vec![Isa::Portable];
+        if Self::detect() != Isa::Portable {
+            all.push(Self::detect());
         }
         all
     }
