@@ -23,8 +23,9 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
 use crate::decider::{DecisionInputs, GaitDecider};
 use crate::error::{Error, Result};
 use crate::foothold::{nominal_hip_body, plan_foothold, FootholdConfig, FootholdQuery};
-use crate::foothold_search::FootholdSearch;
+use crate::foothold_search::{FootholdSearch, SearchQuery};
 use crate::gait::{Gait, GaitParams, GaitScheduler};
+use crate::holes::hole_ahead;
 use crate::inertia::MassProperties;
 use crate::kinematics::{foot_jacobian, foot_position};
 use crate::mpc::record::MpcRecord;
@@ -183,6 +184,26 @@ const SEARCH_UNTIL: f64 = 0.7;
 /// [m]: half the default lattice spacing, so the choice follows a drifting foothold lattice
 /// point by lattice point, and a swing costs a handful of searches instead of one per step.
 const RESEARCH_DISTANCE: f64 = 0.01;
+
+/// How far ahead of the front hips the controller looks for a gap it cannot step over [m]: the
+/// stop from 1 m/s at [`GAP_DECELERATION`] (0.63 m) plus [`GAP_STANDOFF`], plus room to see the
+/// far rim of a gap the gait can cross.
+const GAP_LOOKAHEAD: f64 = 1.5;
+/// Deceleration planned for a stop before a gap [m/s²]: below the command ramp's 1 m/s², so the
+/// ramped command follows the speed cap.
+const GAP_DECELERATION: f64 = 0.8;
+/// Where the front hips stop before a gap's rim [m]: a front foot at rest lands about under its
+/// hip, and the foothold search keeps it a further 7.5 cm from the rim.
+const GAP_STANDOFF: f64 = 0.2;
+/// Physics steps between two looks for a gap ahead (20 ms at 2 ms: the body moves 2 cm).
+const GAP_CHECK_STEPS: usize = 10;
+/// Below this speed [m/s], stopped before a gap, the robot stands (the trot steps in place
+/// otherwise).
+const STAND_SPEED: f64 = 0.1;
+/// Clearance of the foot sphere over an obstacle on the swing's path [m].
+const SWING_OBSTACLE_CLEARANCE: f64 = 0.05;
+/// Highest apex a swing raises to clear an obstacle [m].
+const SWING_OBSTACLE_APEX_MAX: f64 = 0.3;
 
 /// MPC state weights for a Spot-sized robot (roll, pitch, yaw, x, y, z, ω, v): Cheetah's
 /// weights are for a 9 kg robot whose forces are a quarter of Spot's, so attitude and height are
@@ -497,6 +518,12 @@ pub struct Controller {
     /// What was commanded in each of the last steps, oldest first: what is still on its way to
     /// the robot under [`ControllerConfig::latency_compensation_s`].
     pending: VecDeque<Pending>,
+    /// The forward speed cap before a gap too wide to step over [m/s] (None: no such gap ahead),
+    /// and the steps until the next look.
+    gap_cap: Option<f64>,
+    gap_check_in: usize,
+    /// The gait the robot walked in before it stopped and stood at a gap.
+    stood_from: Option<Gait>,
 }
 
 impl Controller {
@@ -562,6 +589,9 @@ impl Controller {
             mpc_records: None,
             decider: None,
             pending: VecDeque::new(),
+            gap_cap: None,
+            gap_check_in: 0,
+            stood_from: None,
             config,
         })
     }
@@ -790,6 +820,7 @@ impl Controller {
         let predicted = self.predict_latency(state);
         let state = &predicted;
         let command = &self.run_decider(state, command)?;
+        let command = &self.stop_before_gap(state, command)?;
         self.ramp_command(command);
         self.integrate_velocity_error(state);
         let r_world_body = state.rotation();
@@ -834,8 +865,14 @@ impl Controller {
             }
             let target = self.foothold(leg, state, &r_world_body)?;
             let elapsed = self.swing_elapsed(leg);
+            let start = match &self.swing[i] {
+                Some(traj) if !was_contact[i] => traj.start(),
+                _ => p_foot_world[i],
+            };
+            let apex = self.swing_apex(start, target);
             match &mut self.swing[i] {
                 Some(traj) if !was_contact[i] => {
+                    traj.set_apex_height(apex)?;
                     traj.set_target(elapsed, target)?;
                 }
                 slot => {
@@ -843,7 +880,7 @@ impl Controller {
                     *slot = Some(SwingTrajectory::new(
                         p_foot_world[i],
                         target,
-                        self.tuning.swing_height_scale * self.config.swing_height,
+                        apex,
                         duration,
                     )?);
                 }
@@ -1341,7 +1378,13 @@ impl Controller {
                 // The chosen spot stands until the heuristic's foothold has moved on.
                 Some((at, choice)) if (nominal - at).norm() < RESEARCH_DISTANCE => choice,
                 previous => {
-                    let chosen = search.select(foothold.position, previous.map(|p| p.1), &map);
+                    let query = SearchQuery {
+                        nominal: foothold.position,
+                        hip: (hip_world + v_cmd_world * query.time_to_touchdown).xy(),
+                        previous: previous.map(|p| p.1),
+                        mu: self.config.mpc.mu(),
+                    };
+                    let chosen = search.select(&query, &self.terrain);
                     self.searched[leg.index()] = Some((nominal, chosen.position.xy()));
                     chosen.position.xy()
                 }
@@ -1353,6 +1396,102 @@ impl Controller {
         };
         // The planner returns the ground point; the foot centre sits one radius along the normal.
         Ok(position + self.geometry.foot_radius * normal)
+    }
+
+    /// The swing's apex height above the higher of `p0` and `p1` (foot centres, world frame)
+    /// [m]: the configured one, raised where the ground on the straight path between them stands
+    /// higher than both ends (a stone's or a step's edge), so that the foot clears it by
+    /// [`SWING_OBSTACLE_CLEARANCE`].
+    fn swing_apex(&self, p0: Vector3<f64>, p1: Vector3<f64>) -> f64 {
+        let nominal = self.tuning.swing_height_scale * self.config.swing_height;
+        if !self.config.foothold_search.is_on() {
+            return nominal;
+        }
+        let r = self.geometry.foot_radius;
+        let top = p0.z.max(p1.z) - r;
+        let samples = ((p1 - p0).xy().norm() / crate::holes::RAY_STEP).ceil() as usize;
+        let mut apex = nominal;
+        for k in 1..samples {
+            let u = k as f64 / samples as f64;
+            let p = p0 + u * (p1 - p0);
+            let rise = self.terrain.height(p.x, p.y) - top;
+            if rise > 0.0 {
+                // The foot is below its apex away from mid-swing: a parabola in the path
+                // fraction under-estimates its height (min-jerk rises faster), so this is
+                // conservative.
+                let shape = (4.0 * u * (1.0 - u)).max(0.25);
+                apex = apex.max((rise + SWING_OBSTACLE_CLEARANCE) / shape);
+            }
+        }
+        apex.min(SWING_OBSTACLE_APEX_MAX.max(nominal))
+    }
+
+    /// Caps the forward command before a gap too wide to step over (checked every
+    /// [`GAP_CHECK_STEPS`]), and stands once stopped there; walks on in the gait it stood from
+    /// once no such gap is ahead or the command turns back. Only with the foothold search on,
+    /// and the stand only when the controller runs no decider of its own (the decider owns the
+    /// gait then).
+    fn stop_before_gap(&mut self, state: &RobotState, command: &Command) -> Result<Command> {
+        if !self.config.foothold_search.is_on() {
+            return Ok(*command);
+        }
+        if self.gap_check_in == 0 {
+            self.gap_cap = self.gap_speed_cap(state);
+            self.gap_check_in = GAP_CHECK_STEPS;
+        }
+        self.gap_check_in -= 1;
+        let cap = match self.gap_cap {
+            Some(cap) if command.vx > 0.0 => cap,
+            _ => {
+                if let Some(gait) = self.stood_from {
+                    if self.can_switch_to(gait) {
+                        self.request_gait(gait)?;
+                        self.stood_from = None;
+                    }
+                }
+                return Ok(*command);
+            }
+        };
+        let speed = state.v_base_world[0].hypot(state.v_base_world[1]);
+        let gait = self.scheduler.current();
+        if cap == 0.0
+            && speed < STAND_SPEED
+            && self.decider.is_none()
+            && self.stood_from.is_none()
+            && gait != Gait::Stand
+            && self.can_switch_to(Gait::Stand)
+        {
+            self.request_gait(Gait::Stand)?;
+            self.stood_from = Some(gait);
+        }
+        Ok(Command {
+            vx: command.vx.min(cap),
+            ..*command
+        })
+    }
+
+    /// The forward speed [m/s] from which the body stops [`GAP_STANDOFF`] before the nearest
+    /// gap ahead that the gait cannot step over (wider than `max_gap`, or running on past the
+    /// look-ahead), at [`GAP_DECELERATION`]; None when there is none. A gap counts only when it
+    /// cuts every line ahead, through both front hips and the centre: between stepping stones a
+    /// line may run along a lane of the deep floor that a foot never needs to cross.
+    fn gap_speed_cap(&self, state: &RobotState) -> Option<f64> {
+        let search = self.config.foothold_search;
+        let (s, c) = state.euler()[2].sin_cos();
+        let dir = Vector2::new(c, s);
+        let p = state.p_base_world;
+        let left = nominal_hip_body(&self.geometry, Leg::FL);
+        let right = nominal_hip_body(&self.geometry, Leg::FR);
+        let mut nearest = f64::NEG_INFINITY;
+        for h in [left, (left + right) / 2.0, right] {
+            let start = Vector2::new(p[0] + c * h.x - s * h.y, p[1] + s * h.x + c * h.y);
+            let hole = hole_ahead(&self.terrain, start, dir, GAP_LOOKAHEAD, search.hole_depth)?;
+            if hole.closed && hole.width <= search.max_gap {
+                return None;
+            }
+            nearest = nearest.max(hole.distance);
+        }
+        Some((2.0 * GAP_DECELERATION * (nearest - GAP_STANDOFF).max(0.0)).sqrt())
     }
 
     fn solve_mpc(

@@ -1,14 +1,24 @@
-//! Terrain-aware foothold selection: moves the heuristic's foothold to the best nearby spot of
-//! the height map (the paper's future work, "perception-based foothold selection").
+//! Terrain-aware foothold selection: moves the heuristic's foothold to the best safe spot of the
+//! height map within the leg's reach (the paper's future work, "perception-based foothold
+//! selection").
 //!
 //! The heuristic ([`crate::foothold`]) knows where the foot should go for balance; it does not
-//! look at what is there. On rough ground the spot it picks may be a steep facet or an edge. A
-//! foot on a facet tilted by α holds a vertical load only with friction ≥ tan α. On the incline
-//! scenario's 30° course (2 cm roughness on a 10 cm lattice) a foot's 3 cm footprint tilts by
-//! 20.5–38° (5th–95th percentile, up to 45°): a third of the spots (32 %) are steeper than the
-//! 32.9° that the MPC's friction pyramid (μ 0.7, octagon: 0.647) allows a vertical load, and 4 %
-//! steeper than the feet's μ 0.8 holds. The search scores candidates on a world-fixed lattice
-//! within `radius` of the heuristic's foothold:
+//! look at what is there. On rough ground the spot it picks may be a steep facet or an edge; over
+//! a gap it is the gap. A foot on a facet tilted by α holds a vertical load only with friction ≥
+//! tan α. On the incline scenario's 30° course (2 cm roughness on a 10 cm lattice) a foot's 3 cm
+//! footprint tilts by 20.5–38° (5th–95th percentile, up to 45°): a third of the spots (32 %) are
+//! steeper than the 32.9° that the MPC's friction pyramid (μ 0.7, octagon: 0.647) allows a
+//! vertical load, and 4 % steeper than the feet's μ 0.8 holds.
+//!
+//! **Safe spots.** A candidate is safe when the map knows it, it is not in a hole (more than
+//! `hole_depth` below the bridged ground, [`crate::holes`], at the nominal foothold or under the
+//! hip: the floor of a gap is level, so only its depth gives it away), its footprint is no steeper than the friction cone holds (`tan tilt ≤ μ`), and no
+//! point of the footprint or of a ring `footprint + margin` around it lies more than
+//! `edge_height` off the footprint's plane: the ring is the foot sphere's size plus what the
+//! swing's tracking may miss by, so a safe foot lands clear of every edge and hole.
+//!
+//! **Cost.** Among the candidates on a world-fixed lattice within `reach` of the heuristic's
+//! foothold and `hip_reach` of the hip at touchdown:
 //!
 //! ```text
 //! cost = tan(tilt of the footprint's plane)          friction a vertical load needs there
@@ -17,53 +27,81 @@
 //!      + stick_weight · |c − previous| / radius       do not hop between near-equal spots
 //! ```
 //!
+//! the cheapest safe one wins. Candidates are scored nearest first, and the scan stops once the
+//! distance term alone reaches the best cost so far: on safe ground only the nominal foothold
+//! and the first ring are scored, and a first search keeps the nominal foothold exactly on flat
+//! ground. When no candidate is safe (a gap wider than the reach) the cheapest one within
+//! `radius` is taken, as without safety, and [`SelectedFoothold::safe`] says so; the controller
+//! then stops the body before such a gap ([`crate::control`]).
+//!
 //! The footprint's plane is the least-squares plane through the height at the candidate and at
 //! four points `footprint` away (the foot sphere rests on a patch, not a point, and on a
-//! heightfield a point's normal is one triangle's). A candidate more than `max_drop` below the
-//! nominal foothold (a hole, a gap) is not taken. On flat ground every candidate costs only its
-//! distance (and its distance from the previous choice), so a first search keeps the nominal
-//! foothold exactly. The controller searches again only when the heuristic's foothold has moved
-//! 1 cm, and not after 70 % of the swing, so there its footholds lag the heuristic's by up to
-//! that much.
-//!
-//! The lattice is fixed in the world so that, as the heuristic's foothold drifts during a swing,
-//! the chosen spot stays put instead of sliding with it.
+//! heightfield a point's normal is one triangle's). The lattice is fixed in the world so that, as
+//! the heuristic's foothold drifts during a swing, the chosen spot stays put instead of sliding
+//! with it.
 
 use nalgebra::{Vector2, Vector3};
 
 use crate::error::{Error, Result};
+use crate::holes::{bridged_height, HOLE_DEPTH};
 use crate::reference::fit_plane;
+use crate::terrain::TerrainMap;
 
 /// Search settings; `radius` 0 turns the search off (the heuristic's foothold as it is).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FootholdSearch {
-    /// Largest distance from the heuristic's foothold [m], in [0, 0.2]; default 0.08.
+    /// Scale of the distance cost, and the farthest an unsafe choice moves [m], in [0, 0.2];
+    /// default 0.08.
     pub radius: f64,
+    /// Farthest a safe choice may lie from the heuristic's foothold [m], in [0, 0.5]; default
+    /// 0.25 (a gap's half-width plus the margins: the widest gap of the `gaps` kind is 0.40 m).
+    pub reach: f64,
+    /// Farthest a choice may lie from the hip at touchdown, horizontally [m], in [0.05, 0.6];
+    /// default 0.35: Spot's leg (0.32 m thigh, 0.34 m shin) reaches 0.37 m out at the nominal
+    /// 0.46 m body height.
+    pub hip_reach: f64,
     /// Lattice spacing of the candidates [m], in [0.005, 0.1]; default 0.02.
     pub spacing: f64,
     /// Distance from a candidate to the four points of its footprint [m]; default 0.03 (the foot
     /// sphere's radius is 0.036 m, and it rests on the patch within about that).
     pub footprint: f64,
+    /// Clearance kept between the footprint and an edge or hole [m], in [0, 0.2]; default 0.045:
+    /// the ring `footprint + margin` = 0.075 m is the foot sphere's 0.036 m radius plus a swing
+    /// tracking error of 4 cm.
+    pub margin: f64,
+    /// Largest height off the footprint's plane within that ring [m], in [0.005, 0.5]; default
+    /// 0.05 (above the incline course's 4 cm roughness; below a 5 cm stair edge).
+    pub edge_height: f64,
+    /// Depth below its rims from which a dip is a hole [m], in [0.05, 2]; default
+    /// [`HOLE_DEPTH`].
+    pub hole_depth: f64,
+    /// Widest hole the gait steps over [m], in [0, 1]; a wider one ahead stops the body before
+    /// it. Default 0.45: the farthest a foot can be moved on (`reach`) on either side of a gap,
+    /// less the margins.
+    pub max_gap: f64,
     /// Weight of the footprint's height residual (per metre of footprint); default 1.0.
     pub edge_weight: f64,
     /// Weight of the squared distance from the nominal foothold, per radius²; default 0.25.
     pub distance_weight: f64,
     /// Weight of the distance from the previous choice, per radius; default 0.1.
     pub stick_weight: f64,
-    /// Deepest a candidate may lie below the nominal foothold [m]; default 0.15.
-    pub max_drop: f64,
 }
 
 impl Default for FootholdSearch {
     fn default() -> Self {
         Self {
             radius: 0.08,
+            reach: 0.25,
+            hip_reach: 0.35,
             spacing: 0.02,
             footprint: 0.03,
+            margin: 0.045,
+            edge_height: 0.05,
+            hole_depth: HOLE_DEPTH,
+            max_gap: 0.45,
             edge_weight: 1.0,
             distance_weight: 0.25,
             stick_weight: 0.1,
-            max_drop: 0.15,
         }
     }
 }
@@ -77,6 +115,28 @@ pub struct SelectedFoothold {
     pub normal: Vector3<f64>,
     /// The candidate's cost (module docs).
     pub cost: f64,
+    /// Whether the spot is safe (module docs); false when none within reach is.
+    pub safe: bool,
+}
+
+/// Where the foot should go and what it can reach, for one search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SearchQuery {
+    /// The heuristic's foothold (a ground point, world frame) [m].
+    pub nominal: Vector3<f64>,
+    /// The hip's horizontal position at touchdown (world frame) [m].
+    pub hip: Vector2<f64>,
+    /// The previous choice for this swing, if any.
+    pub previous: Option<Vector2<f64>>,
+    /// The friction coefficient the MPC's cone assumes: steeper footprints are not safe.
+    pub mu: f64,
+}
+
+/// A candidate's score.
+struct Score {
+    cost: f64,
+    safe: bool,
+    height: f64,
 }
 
 impl FootholdSearch {
@@ -100,10 +160,16 @@ impl FootholdSearch {
     /// # Errors
     /// [`Error::InvalidConfig`] naming the first field out of range (`foothold_search.*`).
     pub fn validate(&self) -> Result<()> {
-        let checks: [(&'static str, f64, f64, f64); 7] = [
+        let checks: [(&'static str, f64, f64, f64); 12] = [
             ("foothold_search.radius", self.radius, 0.0, 0.2),
+            ("foothold_search.reach", self.reach, 0.0, 0.5),
+            ("foothold_search.hip_reach", self.hip_reach, 0.05, 0.6),
             ("foothold_search.spacing", self.spacing, 0.005, 0.1),
             ("foothold_search.footprint", self.footprint, 0.005, 0.1),
+            ("foothold_search.margin", self.margin, 0.0, 0.2),
+            ("foothold_search.edge_height", self.edge_height, 0.005, 0.5),
+            ("foothold_search.hole_depth", self.hole_depth, 0.05, 2.0),
+            ("foothold_search.max_gap", self.max_gap, 0.0, 1.0),
             ("foothold_search.edge_weight", self.edge_weight, 0.0, 100.0),
             (
                 "foothold_search.distance_weight",
@@ -117,7 +183,6 @@ impl FootholdSearch {
                 0.0,
                 100.0,
             ),
-            ("foothold_search.max_drop", self.max_drop, 0.0, 1.0),
         ];
         for (field, value, lo, hi) in checks {
             if !(lo..=hi).contains(&value) {
@@ -130,64 +195,91 @@ impl FootholdSearch {
         Ok(())
     }
 
-    /// The best candidate near `nominal` (a ground point, world frame), given the previous
-    /// choice for this swing, if any; `terrain(x, y)` gives the map's height and unit normal.
+    /// The cheapest safe candidate for `query` on `map` (module docs).
     #[must_use]
-    pub fn select(
-        &self,
-        nominal: Vector3<f64>,
-        previous: Option<Vector2<f64>>,
-        terrain: &dyn Fn(f64, f64) -> (f64, Vector3<f64>),
-    ) -> SelectedFoothold {
-        let here = nominal.xy();
-        let mut best = self.evaluate(here, here, previous, terrain);
+    pub fn select(&self, query: &SearchQuery, map: &TerrainMap) -> SelectedFoothold {
+        let here = query.nominal.xy();
+        // The ground the foot steps from and towards, over any hole: a spot far below both is a
+        // hole's floor (a stair's step down, or a pit, is shallower than a hole).
+        let ground = bridged_height(map, here.x, here.y, self.hole_depth)
+            .0
+            .max(bridged_height(map, query.hip.x, query.hip.y, self.hole_depth).0);
+        let chosen = |c: Vector2<f64>, score: &Score| SelectedFoothold {
+            position: Vector3::new(c.x, c.y, score.height),
+            normal: map.height_and_normal(c.x, c.y).1,
+            cost: score.cost,
+            safe: score.safe,
+        };
+        let nominal = self.score(here, query, ground, map);
         if !self.is_on() {
-            return best;
+            return chosen(here, &nominal);
         }
+        let mut best_safe = nominal.safe.then_some((here, nominal.cost));
+        let mut best_any = (here, nominal.cost);
         let s = self.spacing;
-        let steps = (self.radius / s).floor() as i64;
+        let steps = (self.reach.max(self.radius) / s).floor() as i64;
         let (i0, j0) = ((here.x / s).round() as i64, (here.y / s).round() as i64);
+        let mut candidates: Vec<(f64, Vector2<f64>)> = Vec::new();
         for i in (i0 - steps)..=(i0 + steps) {
             for j in (j0 - steps)..=(j0 + steps) {
                 let c = Vector2::new(i as f64 * s, j as f64 * s);
-                if (c - here).norm() > self.radius {
-                    continue;
-                }
-                let candidate = self.evaluate(c, here, previous, terrain);
-                if candidate.cost < best.cost && candidate.position.z >= nominal.z - self.max_drop {
-                    best = candidate;
+                let d = (c - here).norm();
+                if d <= self.reach.max(self.radius) {
+                    candidates.push((d, c));
                 }
             }
         }
-        best
+        candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (d, c) in candidates {
+            let distance_cost = self.distance_weight * (d / self.radius).powi(2);
+            // Every term of the cost is ≥ 0: farther candidates cannot beat the best safe one.
+            if best_safe.is_some_and(|(_, cost)| cost <= distance_cost) {
+                break;
+            }
+            let within_radius = d <= self.radius;
+            let safe_reach = d <= self.reach && (c - query.hip).norm() <= self.hip_reach;
+            if !within_radius && !safe_reach {
+                continue;
+            }
+            let score = self.score(c, query, ground, map);
+            if score.safe && safe_reach && best_safe.is_none_or(|(_, cost)| score.cost < cost) {
+                best_safe = Some((c, score.cost));
+            }
+            if within_radius && score.cost < best_any.1 {
+                best_any = (c, score.cost);
+            }
+        }
+        let (c, safe) = match best_safe {
+            Some((c, _)) => (c, true),
+            None => (best_any.0, false),
+        };
+        let mut score = self.score(c, query, ground, map);
+        score.safe = safe;
+        chosen(c, &score)
     }
 
-    /// Candidate `c` scored against the nominal foothold `here` (module docs).
-    fn evaluate(
-        &self,
-        c: Vector2<f64>,
-        here: Vector2<f64>,
-        previous: Option<Vector2<f64>>,
-        terrain: &dyn Fn(f64, f64) -> (f64, Vector3<f64>),
-    ) -> SelectedFoothold {
-        let (h, normal) = terrain(c.x, c.y);
+    /// Candidate `c` scored for `query` (module docs); `ground` is the higher of the bridged
+    /// heights at the nominal foothold and under the hip.
+    fn score(&self, c: Vector2<f64>, query: &SearchQuery, ground: f64, map: &TerrainMap) -> Score {
+        let h = map.height(c.x, c.y);
         let d = self.footprint;
         let mut samples = [([0.0, 0.0], h); 5];
         for (k, (dx, dy)) in [(d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)]
             .into_iter()
             .enumerate()
         {
-            samples[k + 1] = ([dx, dy], terrain(c.x + dx, c.y + dy).0);
+            samples[k + 1] = ([dx, dy], map.height(c.x + dx, c.y + dy));
         }
         let [a, b, cy] = fit_plane(&samples);
+        let off_plane = |[x, y]: [f64; 2], z: f64| (z - (a + b * x + cy * y)).abs();
         let residual = samples
             .iter()
-            .map(|&([x, y], z)| (z - (a + b * x + cy * y)).abs())
+            .map(|&(xy, z)| off_plane(xy, z))
             .fold(0.0, f64::max);
         let tilt = b.hypot(cy);
         let (dist, moved) = if self.is_on() {
-            let moved = previous.map_or(0.0, |p| (c - p).norm() / self.radius);
-            ((c - here).norm() / self.radius, moved)
+            let moved = query.previous.map_or(0.0, |p| (c - p).norm() / self.radius);
+            ((c - query.nominal.xy()).norm() / self.radius, moved)
         } else {
             (0.0, 0.0)
         };
@@ -195,45 +287,95 @@ impl FootholdSearch {
             + self.edge_weight * residual / d
             + self.distance_weight * dist * dist
             + self.stick_weight * moved;
-        SelectedFoothold {
-            position: Vector3::new(c.x, c.y, h),
-            normal,
+        let in_hole = h < ground - self.hole_depth;
+        let mut safe = tilt <= query.mu && residual <= self.edge_height && !in_hole;
+        if safe {
+            let r = self.footprint + self.margin;
+            safe = RING.iter().all(|&[ux, uy]| {
+                let (x, y) = (r * ux, r * uy);
+                off_plane([x, y], map.height(c.x + x, c.y + y)) <= self.edge_height
+            });
+        }
+        Score {
             cost,
+            safe,
+            height: h,
         }
     }
 }
 
+/// Eight unit directions: the ring around a footprint checked for edges and holes.
+const RING: [[f64; 2]; 8] = [
+    [1.0, 0.0],
+    [
+        std::f64::consts::FRAC_1_SQRT_2,
+        std::f64::consts::FRAC_1_SQRT_2,
+    ],
+    [0.0, 1.0],
+    [
+        -std::f64::consts::FRAC_1_SQRT_2,
+        std::f64::consts::FRAC_1_SQRT_2,
+    ],
+    [-1.0, 0.0],
+    [
+        -std::f64::consts::FRAC_1_SQRT_2,
+        -std::f64::consts::FRAC_1_SQRT_2,
+    ],
+    [0.0, -1.0],
+    [
+        std::f64::consts::FRAC_1_SQRT_2,
+        -std::f64::consts::FRAC_1_SQRT_2,
+    ],
+];
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::holes::tests::{grid, trench};
 
-    /// A height function with its numerical normal, as a [`crate::TerrainMap`] query gives them.
-    fn map(h: impl Fn(f64, f64) -> f64) -> impl Fn(f64, f64) -> (f64, Vector3<f64>) {
-        move |x, y| {
-            let e = 1e-4;
-            let gx = (h(x + e, y) - h(x - e, y)) / (2.0 * e);
-            let gy = (h(x, y + e) - h(x, y - e)) / (2.0 * e);
-            (h(x, y), Vector3::new(-gx, -gy, 1.0).normalize())
+    fn query(map: &TerrainMap, x: f64, y: f64) -> SearchQuery {
+        SearchQuery {
+            nominal: Vector3::new(x, y, map.height(x, y)),
+            hip: Vector2::new(x, y),
+            previous: None,
+            mu: 0.7,
         }
     }
 
-    fn nominal(x: f64, y: f64, h: &dyn Fn(f64, f64) -> (f64, Vector3<f64>)) -> Vector3<f64> {
-        Vector3::new(x, y, h(x, y).0)
+    /// Distance from `p` to the nearest point of the map whose height differs from `p`'s by
+    /// more than 5 cm, searched on a 5 mm grid within 0.2 m.
+    fn clearance(map: &TerrainMap, p: Vector3<f64>) -> f64 {
+        let mut nearest = f64::INFINITY;
+        for i in -40..=40 {
+            for j in -40..=40 {
+                let (dx, dy) = (0.005 * f64::from(i), 0.005 * f64::from(j));
+                if (map.height(p.x + dx, p.y + dy) - p.z).abs() > 0.05 {
+                    nearest = nearest.min(dx.hypot(dy));
+                }
+            }
+        }
+        nearest
     }
 
     #[test]
     fn flat_ground_keeps_the_nominal_foothold() {
-        let flat = map(|_, _| 0.2);
-        let p = nominal(0.313, -0.171, &flat);
+        let flat = grid(-1.0, 1.0, |_, _| 0.2);
+        let q = query(&flat, 0.313, -0.171);
         for search in [FootholdSearch::default(), FootholdSearch::off()] {
-            let s = search.select(p, None, &flat);
-            assert_eq!(s.position, p);
-            assert_eq!(s.normal, Vector3::z());
+            let s = search.select(&q, &flat);
+            assert!((s.position - q.nominal).norm() < 1e-12);
+            assert!((s.normal - Vector3::z()).norm() < 1e-12);
+            assert!(s.safe);
         }
         // A plane, however steep, has no better spot either: every candidate has its tilt.
-        let plane = map(|x, _| 30f64.to_radians().tan() * x);
-        let p = nominal(1.0, 0.0, &plane);
-        assert!((FootholdSearch::default().select(p, None, &plane).position - p).norm() < 1e-12);
+        let slope = 30f64.to_radians().tan();
+        let plane = grid(0.0, 2.0, move |x, _| slope * x);
+        let q = query(&plane, 1.0, 0.0);
+        let s = FootholdSearch::default().select(&q, &plane);
+        assert!((s.position - q.nominal).norm() < 1e-9 && s.safe);
+        // Steeper than the cone holds, it is kept but not safe.
+        let s = FootholdSearch::default().select(&SearchQuery { mu: 0.5, ..q }, &plane);
+        assert!((s.position - q.nominal).norm() < 1e-9 && !s.safe);
     }
 
     #[test]
@@ -241,48 +383,95 @@ mod tests {
         // 30° ground with a bump: a 40 % steeper facet on its near flank (x < 1), a 40 % flatter
         // one on its far flank. The nominal foothold sits on the steep flank.
         let slope = 30f64.to_radians().tan();
-        let bumpy =
-            map(move |x, _| slope * x + 0.02 * (std::f64::consts::TAU * (x - 1.0) / 0.2).cos());
-        let p = nominal(0.95, 0.0, &bumpy);
+        let bumpy = grid(0.0, 2.0, move |x, _| {
+            slope * x + 0.02 * (std::f64::consts::TAU * (x - 1.0) / 0.2).cos()
+        });
+        let q = query(&bumpy, 0.95, 0.0);
         let search = FootholdSearch::default();
-        let s = search.select(p, None, &bumpy);
-        let tilt = |q: Vector3<f64>| bumpy(q.x, q.y).1.z.acos();
-        assert!(
-            tilt(s.position) < tilt(p) - 0.1,
-            "{} vs {}",
-            tilt(s.position),
-            tilt(p)
-        );
-        assert!((s.position.xy() - p.xy()).norm() <= search.radius + 1e-12);
-        // The choice is on the lattice, with the map's height and normal.
+        let s = search.select(&q, &bumpy);
+        let tilt = |p: Vector3<f64>| bumpy.height_and_normal(p.x + 0.003, p.y).1.z.acos();
+        assert!(tilt(s.position) < tilt(q.nominal) - 0.1);
+        assert!(s.safe && (s.position.xy() - q.nominal.xy()).norm() <= search.reach + 1e-12);
+        // The choice is on the lattice, with the map's height.
         let on_lattice = |v: f64| ((v / search.spacing).round() * search.spacing - v).abs() < 1e-9;
         assert!(on_lattice(s.position.x) && on_lattice(s.position.y));
-        assert_eq!(s.position.z, bumpy(s.position.x, s.position.y).0);
+        assert_eq!(s.position.z, bumpy.height(s.position.x, s.position.y));
     }
 
     #[test]
-    fn edges_are_avoided_and_holes_not_taken() {
-        // A 10 cm step up at x = 0.5: the nominal foothold 1 cm before its edge moves off it.
-        let step = map(|x, _| if x >= 0.5 { 0.1 } else { 0.0 });
-        let p = nominal(0.49, 0.0, &step);
-        let s = FootholdSearch::default().select(p, None, &step);
-        assert!((s.position.x - 0.5).abs() >= 0.03, "{}", s.position.x);
-        // A deep hole beside a nominal foothold on a steep facet: the search keeps out of it.
-        let holed = map(|x, _| if x > 0.03 { -0.5 } else { 0.6 * x });
-        let p = nominal(0.0, 0.0, &holed);
-        let s = FootholdSearch::default().select(p, None, &holed);
-        assert!(s.position.z >= p.z - FootholdSearch::default().max_drop);
+    fn a_foot_is_never_chosen_in_a_gap_or_over_an_edge() {
+        let search = FootholdSearch::default();
+        let ring = search.footprint + search.margin;
+        // A 30 cm trench and a 15 cm step up: from nominal footholds all over and around them,
+        // every choice is on solid ground, the ring's width clear of the rims.
+        let gap = trench(1.0, 1.3);
+        let step = grid(0.0, 2.0, |x, _| if x >= 1.0 { 0.15 } else { 0.0 });
+        for map in [&gap, &step] {
+            for k in 0..40 {
+                let x = 0.8 + 0.0175 * f64::from(k);
+                let s = search.select(&query(map, x, 0.03), map);
+                assert!(s.safe, "x = {x}: {s:?}");
+                assert!(s.position.z > -0.5, "x = {x}: in the gap");
+                let c = clearance(map, s.position);
+                assert!(c >= ring - 0.006, "x = {x}: {c} m from an edge");
+            }
+        }
+    }
+
+    #[test]
+    fn stones_are_stepped_on_their_tops_clear_of_their_edges() {
+        // 30 cm stones at a 45 cm pitch over a floor a metre down (the map's boxes).
+        let mut boxes = Vec::new();
+        for i in 0..6 {
+            for j in -2..=2 {
+                let (x, y) = (0.45 * f64::from(i), 0.45 * f64::from(j));
+                boxes.push(([x, y, -0.5], [0.15, 0.15, 0.5]));
+            }
+        }
+        let floor = vec![-1.0; 4];
+        let map = TerrainMap::new(floor, 2, 2, [-1.0, -2.0], [5.0, 4.0], boxes).expect("valid");
+        let search = FootholdSearch::default();
+        for k in 0..60 {
+            let (x, y) = (0.2 + 0.031 * f64::from(k), -0.3 + 0.011 * f64::from(k));
+            let s = search.select(&query(&map, x, y), &map);
+            assert!(s.safe && s.position.z == 0.0, "({x}, {y}): {s:?}");
+            // The nearest stone's edges are the ring's width away.
+            let (cx, cy) = (
+                (s.position.x / 0.45).round() * 0.45,
+                (s.position.y / 0.45).round() * 0.45,
+            );
+            let inset = 0.15 - (s.position.x - cx).abs().max((s.position.y - cy).abs());
+            assert!(
+                inset >= search.footprint + search.margin - 1e-9,
+                "({x}, {y}): {inset}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_gap_wider_than_the_reach_has_no_safe_foothold() {
+        // 70 cm: wider than the reach on both sides of a foothold in its middle.
+        let wide = trench(1.0, 1.7);
+        let s = FootholdSearch::default().select(&query(&wide, 1.35, 0.0), &wide);
+        assert!(!s.safe);
+        // The unsafe choice moves no farther than the radius.
+        assert!((s.position.xy() - Vector2::new(1.35, 0.0)).norm() <= 0.08 + 1e-12);
     }
 
     #[test]
     fn the_previous_choice_is_kept_between_equal_spots() {
         // Two equally flat spots (a crest and a trough) 6 cm either side of the nominal foothold,
         // which sits on the steep flank between them.
-        let valley = map(|x, _| 0.02 * (std::f64::consts::TAU * x / 0.24).sin());
-        let p = nominal(0.0, 0.0, &valley);
+        let valley = grid(-1.0, 1.0, |x, _| {
+            0.02 * (std::f64::consts::TAU * x / 0.24).sin()
+        });
         let search = FootholdSearch::default();
         for side in [-0.06, 0.06] {
-            let s = search.select(p, Some(Vector2::new(side, 0.0)), &valley);
+            let q = SearchQuery {
+                previous: Some(Vector2::new(side, 0.0)),
+                ..query(&valley, 0.0, 0.0)
+            };
+            let s = search.select(&q, &valley);
             assert!(
                 (s.position.x - side).abs() < 0.011,
                 "{side}: {}",
@@ -307,9 +496,15 @@ mod tests {
             })
         ));
         let bad = FootholdSearch {
-            radius: f64::NAN,
+            margin: f64::NAN,
             ..FootholdSearch::default()
         };
-        assert!(bad.validate().is_err());
+        assert!(matches!(
+            bad.validate(),
+            Err(Error::InvalidConfig {
+                field: "foothold_search.margin",
+                ..
+            })
+        ));
     }
 }

@@ -33,6 +33,7 @@ pub mod estimator;
 pub mod foothold;
 pub mod foothold_search;
 pub mod gait;
+pub mod holes;
 pub mod inertia;
 pub mod kinematics;
 pub mod mpc;

@@ -7,6 +7,7 @@
 //! the integrated velocity command; the models differ in height, roll and pitch.
 
 use crate::error::{Error, Result};
+use crate::holes::{bridged_height, HOLE_DEPTH};
 use crate::terrain::TerrainMap;
 
 /// How the reference height and attitude are made (module docs).
@@ -29,12 +30,13 @@ pub enum ReferenceModel {
         /// Phase at x = 0 [rad].
         phase: f64,
     },
-    /// Height above the terrain map under each reference point; level attitude (the default).
+    /// Height above the terrain map under each reference point, holes bridged
+    /// ([`crate::holes`]); level attitude (the default).
     #[default]
     TerrainHeight,
-    /// Height above the terrain under each reference point, and roll and pitch along the
-    /// terrain's plane under the hips: the body leans into an incline so the legs keep their
-    /// working range on both ends.
+    /// Height above the terrain under each reference point (holes bridged), and roll and pitch
+    /// along the terrain's plane under the hips: the body leans into an incline so the legs keep
+    /// their working range on both ends.
     TerrainAware,
 }
 
@@ -114,6 +116,8 @@ impl ReferenceModel {
         stance_plane: [f64; 3],
         hips: &[[f64; 2]; 4],
     ) -> (f64, f64, f64) {
+        // The body follows the ground over a gap, not the gap's floor.
+        let ground = |x: f64, y: f64| bridged_height(terrain, x, y, HOLE_DEPTH).0;
         match *self {
             Self::Constant => (start_ground, 0.0, 0.0),
             Self::Ramp => {
@@ -128,20 +132,20 @@ impl ReferenceModel {
                 let arg = std::f64::consts::TAU * p[0] / wavelength + phase;
                 (start_ground + amplitude * arg.sin(), 0.0, 0.0)
             }
-            Self::TerrainHeight => (terrain.height(p[0], p[1]), 0.0, 0.0),
+            Self::TerrainHeight => (ground(p[0], p[1]), 0.0, 0.0),
             Self::TerrainAware => {
                 let (s, c) = yaw.sin_cos();
                 let samples = hips.map(|[hx, hy]| {
                     let x = p[0] + c * hx - s * hy;
                     let y = p[1] + s * hx + c * hy;
-                    ([hx, hy], terrain.height(x, y))
+                    ([hx, hy], ground(x, y))
                 });
                 let [_, slope_fwd, slope_left] = fit_plane(&samples);
                 // ZYX Euler angles: a positive pitch dips the nose, so climbing (ground rising
                 // ahead) is a negative pitch; a positive roll lifts the left side.
                 let pitch = -slope_fwd.atan();
                 let roll = slope_left.atan();
-                (terrain.height(p[0], p[1]), roll, pitch)
+                (ground(p[0], p[1]), roll, pitch)
             }
         }
     }

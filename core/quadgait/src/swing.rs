@@ -188,6 +188,22 @@ impl SwingTrajectory {
         self.apex_height
     }
 
+    /// Sets the apex height above the higher end point [m] for the next (re)plan
+    /// ([`Self::set_target`]).
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming `apex_height` outside [0, 1] m.
+    pub fn set_apex_height(&mut self, apex_height: f64) -> Result<()> {
+        if !(0.0..=SWING_APEX_MAX).contains(&apex_height) {
+            return Err(Error::InvalidConfig {
+                field: "apex_height",
+                reason: format!("must be in [0, {SWING_APEX_MAX}] m, got {apex_height}"),
+            });
+        }
+        self.apex_height = apex_height;
+        Ok(())
+    }
+
     /// Height of the apex, world frame [m]: `apex_height` above the higher end point.
     #[must_use]
     pub fn apex_z(&self) -> f64 {
