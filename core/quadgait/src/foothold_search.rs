@@ -210,52 +210,95 @@ impl FootholdSearch {
             cost: score.cost,
             safe: score.safe,
         };
-        let nominal = self.score(here, query, ground, map);
         if !self.is_on() {
-            return chosen(here, &nominal);
+            return chosen(here, &self.score(here, query, ground, map));
         }
-        let mut best_safe = nominal.safe.then_some((here, nominal.cost));
-        let mut best_any = (here, nominal.cost);
-        let s = self.spacing;
-        let steps = (self.reach.max(self.radius) / s).floor() as i64;
-        let (i0, j0) = ((here.x / s).round() as i64, (here.y / s).round() as i64);
-        let mut candidates: Vec<(f64, Vector2<f64>)> = Vec::new();
-        for i in (i0 - steps)..=(i0 + steps) {
-            for j in (j0 - steps)..=(j0 + steps) {
-                let c = Vector2::new(i as f64 * s, j as f64 * s);
-                let d = (c - here).norm();
-                if d <= self.reach.max(self.radius) {
-                    candidates.push((d, c));
+        // A choice already made for this swing moves on by at most `radius` while a safe spot
+        // the hip reaches lies there, however far the heuristic's foothold has moved: as that
+        // drifts across a gap, the choice would otherwise flip from one rim to the other in
+        // mid-swing, and the foot, already on its way, lands in between (measured: a bound's
+        // hind feet in the second gap of `gaps` at level 0.5, and its front feet before the
+        // stones of `stepping_stones` at 0.25, every seed).
+        if let Some(previous) = query.previous {
+            let near = self.lattice(previous, self.radius, here);
+            if let Some(choice) = self.cheapest_safe(&near, f64::INFINITY, query, ground, map) {
+                return choice;
+            }
+        }
+        // The nominal foothold first, then the lattice nearest first.
+        let mut candidates = vec![(0.0, here)];
+        candidates.extend(self.lattice(here, self.reach.max(self.radius), here));
+        if let Some(choice) = self.cheapest_safe(&candidates, self.reach, query, ground, map) {
+            return choice;
+        }
+        // Nothing safe within reach: the cheapest spot within the radius, as without safety.
+        let mut best = (here, self.score(here, query, ground, map));
+        for &(d, c) in candidates.iter().skip(1) {
+            if d <= self.radius {
+                let score = self.score(c, query, ground, map);
+                if score.cost < best.1.cost {
+                    best = (c, score);
                 }
             }
         }
-        candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-        for (d, c) in candidates {
+        best.1.safe = false;
+        chosen(best.0, &best.1)
+    }
+
+    /// The lattice points within `radius` of `centre`, each with its distance from `nominal`,
+    /// nearest to `nominal` first.
+    fn lattice(
+        &self,
+        centre: Vector2<f64>,
+        radius: f64,
+        nominal: Vector2<f64>,
+    ) -> Vec<(f64, Vector2<f64>)> {
+        let s = self.spacing;
+        let steps = (radius / s).floor() as i64 + 1;
+        let (i0, j0) = ((centre.x / s).round() as i64, (centre.y / s).round() as i64);
+        let mut points = Vec::new();
+        for i in (i0 - steps)..=(i0 + steps) {
+            for j in (j0 - steps)..=(j0 + steps) {
+                let c = Vector2::new(i as f64 * s, j as f64 * s);
+                if (c - centre).norm() <= radius {
+                    points.push(((c - nominal).norm(), c));
+                }
+            }
+        }
+        points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        points
+    }
+
+    /// The cheapest safe candidate of `candidates` (distance from the nominal foothold, point;
+    /// nearest first) within `reach` of the nominal foothold and `hip_reach` of the hip, if any.
+    fn cheapest_safe(
+        &self,
+        candidates: &[(f64, Vector2<f64>)],
+        reach: f64,
+        query: &SearchQuery,
+        ground: f64,
+        map: &TerrainMap,
+    ) -> Option<SelectedFoothold> {
+        let mut best: Option<(Vector2<f64>, Score)> = None;
+        for &(d, c) in candidates {
             let distance_cost = self.distance_weight * (d / self.radius).powi(2);
-            // Every term of the cost is ≥ 0: farther candidates cannot beat the best safe one.
-            if best_safe.is_some_and(|(_, cost)| cost <= distance_cost) {
+            if best.as_ref().is_some_and(|(_, b)| b.cost <= distance_cost) {
                 break;
             }
-            let within_radius = d <= self.radius;
-            let safe_reach = d <= self.reach && (c - query.hip).norm() <= self.hip_reach;
-            if !within_radius && !safe_reach {
+            if d > reach || (c - query.hip).norm() > self.hip_reach {
                 continue;
             }
             let score = self.score(c, query, ground, map);
-            if score.safe && safe_reach && best_safe.is_none_or(|(_, cost)| score.cost < cost) {
-                best_safe = Some((c, score.cost));
-            }
-            if within_radius && score.cost < best_any.1 {
-                best_any = (c, score.cost);
+            if score.safe && best.as_ref().is_none_or(|(_, b)| score.cost < b.cost) {
+                best = Some((c, score));
             }
         }
-        let (c, safe) = match best_safe {
-            Some((c, _)) => (c, true),
-            None => (best_any.0, false),
-        };
-        let mut score = self.score(c, query, ground, map);
-        score.safe = safe;
-        chosen(c, &score)
+        best.map(|(c, score)| SelectedFoothold {
+            position: Vector3::new(c.x, c.y, score.height),
+            normal: map.height_and_normal(c.x, c.y).1,
+            cost: score.cost,
+            safe: true,
+        })
     }
 
     /// Candidate `c` scored for `query` (module docs); `ground` is the higher of the bridged
