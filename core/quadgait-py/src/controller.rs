@@ -461,7 +461,9 @@ impl PyController {
     }
 
     /// The last step's commanded forces (4, 3) [N, world], planned contacts (4,), joint torques
-    /// (12,) [N·m] after (`tau`) and before (`tau_requested`) saturation.
+    /// (12,) [N·m] after (`tau`) and before (`tau_requested`) saturation, the support margin
+    /// [m] and the time it spent on the terrain (`terrain_s` [s]: footholds, swing apexes, the
+    /// look for a gap ahead).
     fn last_output<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let out = self.inner.last_output();
         let d = PyDict::new(py);
@@ -471,6 +473,7 @@ impl PyController {
         d.set_item("tau", out.tau.to_vec().into_pyarray(py))?;
         d.set_item("tau_requested", out.tau_requested.to_vec().into_pyarray(py))?;
         d.set_item("support_margin", out.support_margin)?;
+        d.set_item("terrain_s", out.terrain_s)?;
         Ok(d)
     }
 }

@@ -429,6 +429,9 @@ pub struct StepOutput {
     /// Support margin of the planned stance feet [m] (see [`crate::support`]); `None` with
     /// no foot planned on the ground.
     pub support_margin: Option<f64>,
+    /// Time this step spent on the terrain [s]: the footholds and their search, the swing apex
+    /// over obstacles and the look for a gap ahead (`quadgait bench controller` reports it).
+    pub terrain_s: f64,
 }
 
 /// One step's command, kept for the latency prediction ([`Controller::predict_latency`]).
@@ -820,7 +823,9 @@ impl Controller {
         let predicted = self.predict_latency(state);
         let state = &predicted;
         let command = &self.run_decider(state, command)?;
+        let terrain_start = std::time::Instant::now();
         let command = &self.stop_before_gap(state, command)?;
+        let mut terrain_s = terrain_start.elapsed().as_secs_f64();
         self.ramp_command(command);
         self.integrate_velocity_error(state);
         let r_world_body = state.rotation();
@@ -863,6 +868,7 @@ impl Controller {
                 self.searched[i] = None;
                 continue;
             }
+            let leg_start = std::time::Instant::now();
             let target = self.foothold(leg, state, &r_world_body)?;
             let elapsed = self.swing_elapsed(leg);
             let start = match &self.swing[i] {
@@ -870,6 +876,7 @@ impl Controller {
                 _ => p_foot_world[i],
             };
             let apex = self.swing_apex(start, target);
+            terrain_s += leg_start.elapsed().as_secs_f64();
             match &mut self.swing[i] {
                 Some(traj) if !was_contact[i] => {
                     traj.set_apex_height(apex)?;
@@ -981,6 +988,7 @@ impl Controller {
             forces,
             contact,
             support_margin: support_margin(&stance_xy, [com_world.x, com_world.y]),
+            terrain_s,
         };
         Ok(tau)
     }
