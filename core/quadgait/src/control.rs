@@ -201,9 +201,11 @@ const GAP_CHECK_STEPS: usize = 10;
 /// otherwise).
 const STAND_SPEED: f64 = 0.1;
 /// Clearance of the foot sphere over an obstacle on the swing's path [m].
-const SWING_OBSTACLE_CLEARANCE: f64 = 0.05;
+const SWING_OBSTACLE_CLEARANCE: f64 = 0.03;
 /// Highest apex a swing raises to clear an obstacle [m].
-const SWING_OBSTACLE_APEX_MAX: f64 = 0.3;
+const SWING_OBSTACLE_APEX_MAX: f64 = 0.2;
+/// Samples in time along a swing checked for obstacles.
+const SWING_PATH_SAMPLES: usize = 20;
 
 /// MPC state weights for a Spot-sized robot (roll, pitch, yaw, x, y, z, ω, v): Cheetah's
 /// weights are for a 9 kg robot whose forces are a quarter of Spot's, so attitude and height are
@@ -1407,29 +1409,38 @@ impl Controller {
     }
 
     /// The swing's apex height above the higher of `p0` and `p1` (foot centres, world frame)
-    /// [m]: the configured one, raised where the ground on the straight path between them stands
-    /// higher than both ends (a stone's or a step's edge), so that the foot clears it by
-    /// [`SWING_OBSTACLE_CLEARANCE`].
+    /// [m]: the configured one, raised where the foot sphere would pass less than
+    /// [`SWING_OBSTACLE_CLEARANCE`] above the ground on its way (a stone's or a step's edge).
+    ///
+    /// The path is sampled in time as [`SwingTrajectory`] moves: horizontally along the straight
+    /// line by the minimum-jerk fraction of the whole swing, vertically by that of each half.
+    /// Raising only where the configured swing would pass too low keeps the legs' usual motion
+    /// elsewhere: raising whenever the ground rose above both ends (rocks) folded a hind leg so
+    /// far that its knee struck the rock it stepped over.
     fn swing_apex(&self, p0: Vector3<f64>, p1: Vector3<f64>) -> f64 {
         let nominal = self.tuning.swing_height_scale * self.config.swing_height;
         if !self.config.foothold_search.is_on() {
             return nominal;
         }
-        let r = self.geometry.foot_radius;
-        let top = p0.z.max(p1.z) - r;
-        let samples = ((p1 - p0).xy().norm() / crate::holes::RAY_STEP).ceil() as usize;
+        let min_jerk = |t: f64| t * t * t * (10.0 + t * (-15.0 + 6.0 * t));
+        let top = p0.z.max(p1.z);
         let mut apex = nominal;
-        for k in 1..samples {
-            let u = k as f64 / samples as f64;
-            let p = p0 + u * (p1 - p0);
-            let rise = self.terrain.height(p.x, p.y) - top;
-            if rise > 0.0 {
-                // The foot is below its apex away from mid-swing: a parabola in the path
-                // fraction under-estimates its height (min-jerk rises faster), so this is
-                // conservative.
-                let shape = (4.0 * u * (1.0 - u)).max(0.25);
-                apex = apex.max((rise + SWING_OBSTACLE_CLEARANCE) / shape);
+        for k in 1..SWING_PATH_SAMPLES {
+            let tau = k as f64 / SWING_PATH_SAMPLES as f64;
+            let p = p0 + min_jerk(tau) * (p1 - p0);
+            // The vertical fraction from the half's end point towards the apex.
+            let (end, up) = if tau < 0.5 {
+                (p0.z, min_jerk(2.0 * tau))
+            } else {
+                (p1.z, 1.0 - min_jerk(2.0 * tau - 1.0))
+            };
+            if up < 0.05 {
+                continue; // at lift-off or touchdown, on the end point's own ground
             }
+            let need = self.terrain.height(p.x, p.y)
+                + self.geometry.foot_radius
+                + SWING_OBSTACLE_CLEARANCE;
+            apex = apex.max((need - end) / up - (top - end));
         }
         apex.min(SWING_OBSTACLE_APEX_MAX.max(nominal))
     }
