@@ -205,7 +205,7 @@ const SWING_OBSTACLE_CLEARANCE: f64 = 0.03;
 /// Highest apex a swing raises to clear an obstacle [m].
 const SWING_OBSTACLE_APEX_MAX: f64 = 0.2;
 /// Samples in time along a swing checked for obstacles.
-const SWING_PATH_SAMPLES: usize = 20;
+const SWING_PATH_SAMPLES: usize = 32;
 
 /// MPC state weights for a Spot-sized robot (roll, pitch, yaw, x, y, z, ω, v): Cheetah's
 /// weights are for a 9 kg robot whose forces are a quarter of Spot's, so attitude and height are
@@ -1410,7 +1410,8 @@ impl Controller {
 
     /// The swing's apex height above the higher of `p0` and `p1` (foot centres, world frame)
     /// [m]: the configured one, raised where the foot sphere would pass less than
-    /// [`SWING_OBSTACLE_CLEARANCE`] above the ground on its way (a stone's or a step's edge).
+    /// [`SWING_OBSTACLE_CLEARANCE`] above ground that stands higher than both ends (a stone's
+    /// edge, a rock).
     ///
     /// The path is sampled in time as [`SwingTrajectory`] moves: horizontally along the straight
     /// line by the minimum-jerk fraction of the whole swing, vertically by that of each half.
@@ -1424,22 +1425,39 @@ impl Controller {
         }
         let min_jerk = |t: f64| t * t * t * (10.0 + t * (-15.0 + 6.0 * t));
         let top = p0.z.max(p1.z);
-        let mut apex = nominal;
-        for k in 1..SWING_PATH_SAMPLES {
-            let tau = k as f64 / SWING_PATH_SAMPLES as f64;
+        // At swing time fraction τ: the ground under the foot, the half's end point's height
+        // and the vertical fraction from it towards the apex.
+        let at = |tau: f64| {
             let p = p0 + min_jerk(tau) * (p1 - p0);
-            // The vertical fraction from the half's end point towards the apex.
             let (end, up) = if tau < 0.5 {
                 (p0.z, min_jerk(2.0 * tau))
             } else {
                 (p1.z, 1.0 - min_jerk(2.0 * tau - 1.0))
             };
+            (self.terrain.height(p.x, p.y), end, up)
+        };
+        let mut apex = nominal;
+        let mut last = at(0.0);
+        for k in 1..=SWING_PATH_SAMPLES {
+            let next = at(k as f64 / SWING_PATH_SAMPLES as f64);
+            // Over each interval: the higher ground against the lower foot.
+            let ground = last.0.max(next.0);
+            let (end, up) = if last.2 < next.2 {
+                (last.1, last.2)
+            } else {
+                (next.1, next.2)
+            };
+            last = next;
             if up < 0.05 {
                 continue; // at lift-off or touchdown, on the end point's own ground
             }
-            let need = self.terrain.height(p.x, p.y)
-                + self.geometry.foot_radius
-                + SWING_OBSTACLE_CLEARANCE;
+            if ground <= top - self.geometry.foot_radius + SWING_OBSTACLE_CLEARANCE {
+                // No higher than the higher end's ground: a stair's riser on the way up, which
+                // the configured apex above that end clears (raising there cost the bound the
+                // 0.75 stairs, every seed).
+                continue;
+            }
+            let need = ground + self.geometry.foot_radius + SWING_OBSTACLE_CLEARANCE;
             apex = apex.max((need - end) / up - (top - end));
         }
         apex.min(SWING_OBSTACLE_APEX_MAX.max(nominal))
@@ -2033,6 +2051,37 @@ mod tests {
             );
             let planned = Vector3::from(pushing.last_output().forces[leg.index()]);
             assert!((push + planned).norm() < 1e-6, "{push} vs {planned}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn a_swing_over_a_stone_is_raised_to_clear_it_and_nowhere_else() -> Result<()> {
+        // A 12 cm stone between two level spots 30 cm apart, and the same course without it.
+        let stone = vec![([0.15, 0.0, 0.06], [0.05, 0.2, 0.06])];
+        let course = |boxes| TerrainMap::new(vec![0.0; 4], 2, 2, [-5.0, -5.0], [10.0, 10.0], boxes);
+        let config = ControllerConfig {
+            foothold_search: FootholdSearch::default(),
+            ..ControllerConfig::default()
+        };
+        let r = SpotGeometry::default().foot_radius;
+        let (p0, p1) = (Vector3::new(0.0, 0.0, r), Vector3::new(0.3, 0.0, r));
+        let plain = Controller::new(config.clone(), spot_like(), course(vec![])?, Gait::Trot)?;
+        let nominal = plain.tuning.swing_height_scale * plain.config.swing_height;
+        assert_eq!(plain.swing_apex(p0, p1), nominal);
+        let over = Controller::new(config, spot_like(), course(stone)?, Gait::Trot)?;
+        let apex = over.swing_apex(p0, p1);
+        assert!(apex > nominal && apex <= SWING_OBSTACLE_APEX_MAX, "{apex}");
+        // The swing planned with it passes over the stone with the clearance.
+        let swing = SwingTrajectory::new(p0, p1, apex, 0.25)?;
+        for k in 0..=250 {
+            let (p, _, _) = swing.sample(0.001 * f64::from(k));
+            let ground = over.terrain.height(p.x, p.y);
+            let gap = p.z - r - ground;
+            assert!(
+                ground == 0.0 || gap >= SWING_OBSTACLE_CLEARANCE - 2e-3,
+                "{k} ms: {gap}"
+            );
         }
         Ok(())
     }
