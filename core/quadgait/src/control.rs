@@ -25,6 +25,7 @@ use crate::error::{Error, Result};
 use crate::foothold::{nominal_hip_body, plan_foothold, FootholdConfig, FootholdQuery};
 use crate::foothold_search::FootholdSearch;
 use crate::gait::{Gait, GaitParams, GaitScheduler};
+use crate::height_map::{PerceivedMap, PerceivedMapConfig};
 use crate::inertia::MassProperties;
 use crate::kinematics::{foot_jacobian, foot_position};
 use crate::mpc::record::MpcRecord;
@@ -155,6 +156,10 @@ pub struct ControllerConfig {
     /// measured rate; the joints move with their measured rates. Measured: see the README's
     /// robustness notes.
     pub latency_compensation_s: f64,
+    /// Plan on a map perceived by a height scan ([`crate::height_map`], fed by
+    /// [`Controller::perceive`]) over the given terrain's extent instead of on the terrain
+    /// itself; default None (the exact map).
+    pub perceived_map: Option<PerceivedMapConfig>,
 }
 
 /// Joint armature of the simulated motors [kg·m²] (`SimOptions.joint_armature` in the MJCF);
@@ -268,6 +273,7 @@ impl Default for ControllerConfig {
             swing_feedforward: true,
             reach_for_ground: true,
             latency_compensation_s: 0.0,
+            perceived_map: None,
         }
     }
 }
@@ -353,6 +359,9 @@ impl ControllerConfig {
         )?;
         self.reference.validate()?;
         self.foothold_search.validate()?;
+        if let Some(map) = &self.perceived_map {
+            map.validate()?;
+        }
         if self.mpc.dt() < self.sim_dt {
             return Err(Error::InvalidConfig {
                 field: "mpc.dt",
@@ -497,6 +506,8 @@ pub struct Controller {
     /// What was commanded in each of the last steps, oldest first: what is still on its way to
     /// the robot under [`ControllerConfig::latency_compensation_s`].
     pending: VecDeque<Pending>,
+    /// The fusion state of `terrain` when it is perceived ([`ControllerConfig::perceived_map`]).
+    perceived: Option<PerceivedMap>,
 }
 
 impl Controller {
@@ -529,6 +540,13 @@ impl Controller {
                 scheduler.advance(config.sim_dt + wait + 1e-9)?;
             }
         }
+        let (perceived, terrain) = match &config.perceived_map {
+            None => (None, terrain),
+            Some(map) => {
+                let (state, grid) = PerceivedMap::new(map.clone(), &terrain)?;
+                (Some(state), grid)
+            }
+        };
         let mpc = ConvexMpc::new(config.mpc.clone())?;
         // The MPC runs every k physics steps, k the nearest whole number to dt_mpc / dt_sim.
         let steps_per_solve = ((config.mpc.dt() / config.sim_dt).round() as usize).max(1);
@@ -562,8 +580,26 @@ impl Controller {
             mpc_records: None,
             decider: None,
             pending: VecDeque::new(),
+            perceived,
             config,
         })
+    }
+
+    /// Fuses a height scan's world-frame ray hits `points` [m] (NaN rows: rays without a hit)
+    /// into the perceived map, stamped with the controller's time.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] (`perceived_map`) when the controller plans on the exact map;
+    /// [`Error::NonFinite`] for an infinite coordinate (nothing is fused then).
+    pub fn perceive(&mut self, points: &[[f64; 3]]) -> Result<()> {
+        let Some(state) = self.perceived.as_mut() else {
+            return Err(Error::InvalidConfig {
+                field: "perceived_map",
+                reason: "is off: this controller plans on the exact map".to_owned(),
+            });
+        };
+        state.fuse(&mut self.terrain, points, self.time)?;
+        Ok(())
     }
 
     /// The configuration.

@@ -6,6 +6,10 @@
 //! from vertex (r, c) to (r+1, c+1) — and a point covered by a box whose top is higher takes the
 //! box top, with normal +z. Points outside the grid take the nearest point of the grid (the
 //! controller looks a little ahead of the robot, and a clamped answer is safer than none).
+//!
+//! A map may also be *perceived* ([`crate::height_map`]): a grid without boxes whose vertices
+//! carry a known mask. Its unknown vertices hold a prior height (so every height query stays
+//! finite) and [`TerrainMap::is_known`] tells which answers rest on observations.
 
 use nalgebra::Vector3;
 
@@ -23,7 +27,13 @@ pub struct TerrainMap {
     dy: f64,
     /// Boxes as (centre, half-size), axis-aligned.
     boxes: Vec<([f64; 3], [f64; 3])>,
+    /// Per vertex (row-major, as `heights`): observed yet. None on an exact map (all known).
+    known: Option<Vec<bool>>,
 }
+
+/// The most vertices a perceived map may have: 4 M (about 70 MB of map and fusion state, the
+/// 28 m × 4 m batch course at 2 cm has 0.28 M).
+pub const MAX_PERCEIVED_VERTICES: usize = 4_000_000;
 
 impl TerrainMap {
     /// Level ground at height 0 (a 2 × 2 grid spanning ±1 km).
@@ -38,6 +48,7 @@ impl TerrainMap {
             dx: 2000.0,
             dy: 2000.0,
             boxes: Vec::new(),
+            known: None,
         }
     }
 
@@ -96,7 +107,120 @@ impl TerrainMap {
             dx: spacing[0],
             dy: spacing[1],
             boxes,
+            known: None,
         })
+    }
+
+    /// A perceived map over this map's x/y extent: a grid of spacing at most `resolution` [m]
+    /// (the extent divided evenly), no boxes, every vertex unknown at height `prior` [m].
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] (`perceived_map.resolution`) for a non-positive resolution or
+    /// a grid over [`MAX_PERCEIVED_VERTICES`] (an exact map without bounds, such as
+    /// [`TerrainMap::flat`], has no extent to perceive); [`Error::NonFinite`] for `prior`.
+    pub fn unknown_like(&self, resolution: f64, prior: f64) -> Result<Self> {
+        crate::error::check_finite("perceived_map.prior_height", &[prior])?;
+        if !(resolution.is_finite() && resolution > 0.0) {
+            return Err(Error::InvalidConfig {
+                field: "perceived_map.resolution",
+                reason: format!("must be > 0 m, got {resolution}"),
+            });
+        }
+        let width = self.dx * (self.ncol - 1) as f64;
+        let depth = self.dy * (self.nrow - 1) as f64;
+        let cells = |extent: f64| (extent / resolution).ceil().max(1.0);
+        let (cx, cy) = (cells(width), cells(depth));
+        if (cx + 1.0) * (cy + 1.0) > MAX_PERCEIVED_VERTICES as f64 {
+            return Err(Error::InvalidConfig {
+                field: "perceived_map.resolution",
+                reason: format!(
+                    "gives {cx} × {cy} cells over {width} m × {depth} m, more than \
+                     {MAX_PERCEIVED_VERTICES} vertices (a coarser resolution, or a bounded terrain)"
+                ),
+            });
+        }
+        // Whole numbers below the 4 M cap: the casts are exact.
+        let (ncol, nrow) = (cx as usize + 1, cy as usize + 1);
+        Ok(Self {
+            heights: vec![prior; nrow * ncol],
+            nrow,
+            ncol,
+            x_min: self.x_min,
+            y_min: self.y_min,
+            dx: width / cx,
+            dy: depth / cy,
+            boxes: Vec::new(),
+            known: Some(vec![false; nrow * ncol]),
+        })
+    }
+
+    /// Grid shape (rows along +y, columns along +x).
+    #[must_use]
+    pub fn shape(&self) -> (usize, usize) {
+        (self.nrow, self.ncol)
+    }
+
+    /// Vertex heights [m], row-major.
+    #[must_use]
+    pub fn heights(&self) -> &[f64] {
+        &self.heights
+    }
+
+    /// Whether this is a perceived map (vertices carry a known mask).
+    #[must_use]
+    pub fn is_perceived(&self) -> bool {
+        self.known.is_some()
+    }
+
+    /// The row-major index of the vertex nearest `(x, y)` [m]; None outside the grid (by more
+    /// than half a cell).
+    #[must_use]
+    pub fn nearest_vertex(&self, x: f64, y: f64) -> Option<usize> {
+        let u = ((x - self.x_min) / self.dx).round();
+        let v = ((y - self.y_min) / self.dy).round();
+        let inside = (0.0..self.ncol as f64).contains(&u) && (0.0..self.nrow as f64).contains(&v);
+        // In range after the check (and NaN fails it): the casts are exact.
+        inside.then(|| v as usize * self.ncol + u as usize)
+    }
+
+    /// Writes vertex `index`'s height [m] and marks it known (perceived maps). An index out of
+    /// range is ignored: callers take indices from [`TerrainMap::nearest_vertex`].
+    pub fn set_vertex_height(&mut self, index: usize, height: f64) {
+        if let Some(h) = self.heights.get_mut(index) {
+            *h = height;
+            if let Some(known) = self.known.as_mut() {
+                known[index] = true;
+            }
+        }
+    }
+
+    /// Whether the height at `(x, y)` [m] rests on observations: always on an exact map; on a
+    /// perceived map, when the three vertices of the triangle under `(x, y)` have been observed
+    /// (never outside the grid, where an exact map clamps).
+    #[must_use]
+    pub fn is_known(&self, x: f64, y: f64) -> bool {
+        let Some(known) = &self.known else {
+            return true;
+        };
+        let x_max = self.x_min + self.dx * (self.ncol - 1) as f64;
+        let y_max = self.y_min + self.dy * (self.nrow - 1) as f64;
+        if !((self.x_min..=x_max).contains(&x) && (self.y_min..=y_max).contains(&y)) {
+            return false;
+        }
+        let (r, c, fu, fv) = self.cell(x, y);
+        let k = |rr: usize, cc: usize| known[rr * self.ncol + cc];
+        let third = if fu >= fv { k(r, c + 1) } else { k(r + 1, c) };
+        k(r, c) && k(r + 1, c + 1) && third
+    }
+
+    /// The cell (row, column) holding the clamped `(x, y)` and the fractions across it.
+    fn cell(&self, x: f64, y: f64) -> (usize, usize, f64, f64) {
+        let u = (x - self.x_min) / self.dx;
+        let v = (y - self.y_min) / self.dy;
+        // Truncation is the floor here: u, v ≥ 0 after the clamp.
+        let c = (u.floor() as usize).min(self.ncol - 2);
+        let r = (v.floor() as usize).min(self.nrow - 2);
+        (r, c, u - c as f64, v - r as f64)
     }
 
     /// Ground height [m] and unit surface normal (world frame, z > 0) at `(x, y)` [m].
@@ -105,12 +229,7 @@ impl TerrainMap {
         let x_max = self.x_min + self.dx * (self.ncol - 1) as f64;
         let y_max = self.y_min + self.dy * (self.nrow - 1) as f64;
         let (x, y) = (x.clamp(self.x_min, x_max), y.clamp(self.y_min, y_max));
-        let u = (x - self.x_min) / self.dx;
-        let v = (y - self.y_min) / self.dy;
-        // Truncation is the floor here: u, v ≥ 0 after the clamp.
-        let c = (u.floor() as usize).min(self.ncol - 2);
-        let r = (v.floor() as usize).min(self.nrow - 2);
-        let (fu, fv) = (u - c as f64, v - r as f64);
+        let (r, c, fu, fv) = self.cell(x, y);
         let h = |rr: usize, cc: usize| self.heights[rr * self.ncol + cc];
         let (h00, h01, h10, h11) = (h(r, c), h(r, c + 1), h(r + 1, c), h(r + 1, c + 1));
         let (sx, sy) = if fu >= fv {
@@ -169,6 +288,37 @@ mod tests {
         assert_eq!(t.height(0.55, 0.45), 0.5);
         // Clamped outside the grid.
         assert!((t.height(10.0, 0.2) - 0.15).abs() < 1e-12);
+    }
+
+    #[test]
+    fn perceived_grid_keeps_the_extent_and_starts_unknown() {
+        let exact = TerrainMap::new(vec![0.0; 6], 2, 3, [-1.0, -0.5], [0.5, 1.0], vec![])
+            .expect("valid grid");
+        let mut map = exact.unknown_like(0.3, 0.25).expect("small grid");
+        // 1 m × 1 m at ≤ 0.3 m: 4 cells of 0.25 m each way.
+        assert_eq!(map.shape(), (5, 5));
+        assert!(exact.is_known(0.0, 0.0) && !map.is_known(0.0, 0.0));
+        assert_eq!(map.height(-0.2, 0.1), 0.25);
+        let i = map.nearest_vertex(-0.49, 0.01).expect("inside");
+        assert_eq!(i, 2 * 5 + 2);
+        map.set_vertex_height(i, 1.0);
+        assert!(!map.is_known(-0.4, 0.1), "one vertex of three");
+        for (x, y) in [(-0.25, 0.0), (-0.25, 0.25)] {
+            let j = map.nearest_vertex(x, y).expect("inside");
+            map.set_vertex_height(j, 1.0);
+        }
+        // The triangle (-0.5, 0) – (-0.25, 0) – (-0.25, 0.25) is known, its neighbour is not.
+        assert!(map.is_known(-0.3, 0.05));
+        assert!(!map.is_known(-0.45, 0.2));
+        assert!(!map.is_known(5.0, 0.0), "outside the grid");
+        assert_eq!(map.nearest_vertex(1.0, 0.0), None);
+        assert!(matches!(
+            TerrainMap::flat().unknown_like(0.02, 0.0),
+            Err(Error::InvalidConfig {
+                field: "perceived_map.resolution",
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -1,0 +1,469 @@
+//! The perceived map: ray hits of a height scan fused into a height grid, one Kalman filter per
+//! grid vertex.
+//!
+//! Each vertex carries a height estimate (in the [`TerrainMap`] the controller plans on, so every
+//! height query reads it unchanged) and its variance (here). A hit `z` on a vertex with estimate
+//! `h` and variance `P` updates it as the scalar Kalman filter of a constant state observed with
+//! noise `σ²` (Fankhauser et al., "Robot-Centric Elevation Mapping with Uncertainty Estimates",
+//! CLAWAR 2014, §III-B, the height update without their ray-direction variance):
+//! `h ← (σ² h + P z) / (σ² + P)`, `P ← σ² P / (σ² + P)`. Between observations the variance grows
+//! by `q² Δt` (a random walk of the map relative to the robot: the sensor's pose drift), so old
+//! estimates give way to new ones at the rate the drift makes them wrong rather than freezing.
+//! A vertex's first hit sets `h = z`, `P = σ²`.
+//!
+//! A hit updates the one vertex nearest to it, not a splat over its neighbours: a splat of
+//! radius r smears a step's or a gap's edge over r and, worse, marks the vertices just inside a
+//! gap as observed at the edge's height, which a foothold search would take for ground. With
+//! nearest-vertex updates a vertex is known only where a ray landed within half a cell of it,
+//! so a gap bottom hidden behind its edge stays unknown. The scan is dense enough (2–3 cm near
+//! the feet, the map's resolution 2 cm) and moves with the robot, so the ground it walks on fills
+//! in within a few scans.
+
+use crate::error::{Error, Result};
+use crate::terrain::TerrainMap;
+
+/// Settings of the perceived map's fusion (see each field for its unit and default).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerceivedMapConfig {
+    /// Largest grid spacing [m], in [0.005, 0.2]; default 0.02 (the scan's spacing near the
+    /// feet, fine enough to place a 5 cm gap's edge within a centimetre).
+    pub resolution: f64,
+    /// Standard deviation of one hit's height that the fusion assumes [m], in [1e-4, 0.5];
+    /// default 0.02 (the scanner's default range noise, `envs.height_scan`).
+    pub measurement_sigma: f64,
+    /// Random-walk intensity of the map relative to the robot [m/√s], in [0, 1]: a vertex's
+    /// variance grows by its square per second between observations; default 0.01 (the
+    /// scanner's default drift, `envs.height_scan`).
+    pub process_noise: f64,
+    /// Height of the vertices not observed yet [m], |h| ≤ 1000; default 0. The controller's
+    /// callers set it to the ground under the start pose (what the standing feet touch).
+    pub prior_height: f64,
+}
+
+impl Default for PerceivedMapConfig {
+    fn default() -> Self {
+        Self {
+            resolution: 0.02,
+            measurement_sigma: 0.02,
+            process_noise: 0.01,
+            prior_height: 0.0,
+        }
+    }
+}
+
+impl PerceivedMapConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming the first field out of range (`perceived_map.*`).
+    pub fn validate(&self) -> Result<()> {
+        let checks: [(&'static str, f64, f64, f64); 4] = [
+            ("perceived_map.resolution", self.resolution, 0.005, 0.2),
+            (
+                "perceived_map.measurement_sigma",
+                self.measurement_sigma,
+                1e-4,
+                0.5,
+            ),
+            ("perceived_map.process_noise", self.process_noise, 0.0, 1.0),
+            ("perceived_map.prior_height", self.prior_height, -1e3, 1e3),
+        ];
+        for (field, value, lo, hi) in checks {
+            // NaN fails `contains`.
+            if !(lo..=hi).contains(&value) {
+                return Err(Error::InvalidConfig {
+                    field,
+                    reason: format!("must be in [{lo}, {hi}], got {value}"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What one fusion did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FusionStats {
+    /// Hits fused into a vertex.
+    pub fused: usize,
+    /// Rows without a hit (NaN).
+    pub misses: usize,
+    /// Hits outside the grid.
+    pub outside: usize,
+}
+
+/// The fusion state of a perceived [`TerrainMap`]: per vertex the variance of its height and
+/// when it was last updated. `f32` halves the memory (16 robots on the 28 m × 4 m course at 2 cm
+/// hold 4.5 M vertices); its 7 digits are far finer than the sensor.
+#[derive(Debug, Clone)]
+pub struct PerceivedMap {
+    config: PerceivedMapConfig,
+    /// Variance of each vertex's height [m²]; infinite while unknown.
+    variance: Vec<f32>,
+    /// Time of each vertex's last update [s].
+    stamp: Vec<f32>,
+}
+
+impl PerceivedMap {
+    /// An empty map over `exact`'s x/y extent: the fusion state and the grid it writes, every
+    /// vertex unknown at the prior height.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for an invalid configuration or a grid too large
+    /// ([`TerrainMap::unknown_like`]).
+    pub fn new(config: PerceivedMapConfig, exact: &TerrainMap) -> Result<(Self, TerrainMap)> {
+        config.validate()?;
+        let grid = exact.unknown_like(config.resolution, config.prior_height)?;
+        let (nrow, ncol) = grid.shape();
+        let state = Self {
+            config,
+            variance: vec![f32::INFINITY; nrow * ncol],
+            stamp: vec![0.0; nrow * ncol],
+        };
+        Ok((state, grid))
+    }
+
+    /// The configuration.
+    #[must_use]
+    pub fn config(&self) -> &PerceivedMapConfig {
+        &self.config
+    }
+
+    /// Variance of vertex `index`'s height [m²] (infinite while unknown; None out of range).
+    #[must_use]
+    pub fn variance(&self, index: usize) -> Option<f64> {
+        self.variance.get(index).map(|&v| f64::from(v))
+    }
+
+    /// Fuses world-frame ray hits `points` [m] taken at time `time` [s] into `map` (the grid
+    /// [`PerceivedMap::new`] returned). A row with a NaN is a ray that hit nothing and is
+    /// skipped; hits outside the grid are skipped.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] (`points`) for an infinite coordinate or a non-finite `time`;
+    /// [`Error::Shape`] when `map` is not this state's grid. Nothing is fused on an error.
+    pub fn fuse(
+        &mut self,
+        map: &mut TerrainMap,
+        points: &[[f64; 3]],
+        time: f64,
+    ) -> Result<FusionStats> {
+        crate::error::check_finite("perceive.time", &[time])?;
+        let (nrow, ncol) = map.shape();
+        if nrow * ncol != self.variance.len() || !map.is_perceived() {
+            return Err(Error::Shape {
+                name: "perceived_map.grid",
+                expected: self.variance.len(),
+                got: nrow * ncol,
+            });
+        }
+        if let Some((i, j)) = points
+            .iter()
+            .enumerate()
+            .find_map(|(i, p)| p.iter().position(|v| v.is_infinite()).map(|j| (i, j)))
+        {
+            return Err(Error::NonFinite {
+                name: "points",
+                index: 3 * i + j,
+                value: points[i][j],
+            });
+        }
+        let r = self.config.measurement_sigma.powi(2);
+        let q = self.config.process_noise.powi(2);
+        let mut stats = FusionStats::default();
+        for p in points {
+            if p.iter().any(|v| v.is_nan()) {
+                stats.misses += 1;
+                continue;
+            }
+            let Some(index) = map.nearest_vertex(p[0], p[1]) else {
+                stats.outside += 1;
+                continue;
+            };
+            let prior_var = f64::from(self.variance[index]);
+            let (h, var) = if prior_var.is_finite() {
+                let elapsed = (time - f64::from(self.stamp[index])).max(0.0);
+                let p_var = prior_var + q * elapsed;
+                let h = map.heights()[index];
+                (
+                    (r * h + p_var * p[2]) / (r + p_var),
+                    r * p_var / (r + p_var),
+                )
+            } else {
+                (p[2], r)
+            };
+            map.set_vertex_height(index, h);
+            // Rounded to f32 for storage: a variance of (2 cm)² keeps 7 digits.
+            self.variance[index] = var as f32;
+            self.stamp[index] = time as f32;
+            stats.fused += 1;
+        }
+        Ok(stats)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic normal sampler (Box–Muller on a 64-bit LCG), to keep the tests free
+    /// of a random-number dependency.
+    struct Noise(u64);
+    impl Noise {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+        fn normal(&mut self, sigma: f64) -> f64 {
+            let (u1, u2) = (self.uniform(), self.uniform());
+            sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        }
+    }
+
+    /// A 2 m × 1 m exact map (its extent is all the perceived map takes from it).
+    fn extent() -> TerrainMap {
+        TerrainMap::new(vec![0.0; 4], 2, 2, [0.0, 0.0], [2.0, 1.0], vec![]).expect("grid")
+    }
+
+    /// Scans of `ground` at 1 cm spacing over x in [x0, x1], y in [0.2, 0.8], with noise σ.
+    fn scan(
+        ground: impl Fn(f64) -> f64,
+        x0: f64,
+        x1: f64,
+        noise: &mut Noise,
+        sigma: f64,
+    ) -> Vec<[f64; 3]> {
+        let mut points = Vec::new();
+        let mut x = x0;
+        while x <= x1 {
+            let mut y = 0.2;
+            while y <= 0.8 {
+                // A ray that lands off a vertex: jittered by up to half the 1 cm spacing.
+                let (jx, jy) = (
+                    0.01 * (noise.uniform() - 0.5),
+                    0.01 * (noise.uniform() - 0.5),
+                );
+                points.push([x + jx, y + jy, ground(x + jx) + noise.normal(sigma)]);
+                y += 0.01;
+            }
+            x += 0.01;
+        }
+        points
+    }
+
+    fn fused_error(
+        ground: impl Fn(f64) -> f64 + Copy,
+        sigma: f64,
+        scans: usize,
+        skip_edge: Option<f64>,
+    ) -> f64 {
+        let config = PerceivedMapConfig {
+            measurement_sigma: sigma,
+            ..PerceivedMapConfig::default()
+        };
+        let (mut state, mut map) = PerceivedMap::new(config, &extent()).expect("map");
+        let mut noise = Noise(7);
+        for k in 0..scans {
+            let points = scan(ground, 0.3, 1.7, &mut noise, sigma);
+            state
+                .fuse(&mut map, &points, 0.1 * k as f64)
+                .expect("fused");
+        }
+        // The worst error over the scanned vertices (their cells known), away from an edge.
+        let mut worst: f64 = 0.0;
+        let mut x = 0.31;
+        while x < 1.66 {
+            let mut y = 0.21;
+            while y < 0.79 {
+                let near_edge = skip_edge.is_some_and(|e| (x - e).abs() < 0.03);
+                assert!(map.is_known(x, y), "({x}, {y}) was scanned");
+                if !near_edge {
+                    worst = worst.max((map.height(x, y) - ground(x)).abs());
+                }
+                y += 0.037;
+            }
+            x += 0.037;
+        }
+        worst
+    }
+
+    #[test]
+    fn converges_on_flat_ground_under_noise() {
+        let ground = |_x: f64| 0.1;
+        // One noisy scan: about σ; 20 scans average it down (σ/√n per vertex, a worst case over
+        // a few hundred queries of about 3–4 times that).
+        let one = fused_error(ground, 0.02, 1, None);
+        let many = fused_error(ground, 0.02, 20, None);
+        assert!(one < 0.1, "one scan: {one}");
+        assert!(many < 0.02, "20 scans: {many}");
+        assert!(many < one);
+        assert!(
+            fused_error(ground, 0.0001, 1, None) < 1e-3,
+            "noise-free hits are exact"
+        );
+    }
+
+    #[test]
+    fn converges_on_a_step_under_noise() {
+        // A 15 cm step up at x = 1.0.
+        let ground = |x: f64| if x < 1.0 { 0.0 } else { 0.15 };
+        let err = fused_error(ground, 0.02, 20, Some(1.0));
+        assert!(err < 0.02, "away from the edge: {err}");
+    }
+
+    #[test]
+    fn unobserved_vertices_stay_unknown_at_the_prior() {
+        let config = PerceivedMapConfig {
+            prior_height: 0.3,
+            ..PerceivedMapConfig::default()
+        };
+        let (mut state, mut map) = PerceivedMap::new(config, &extent()).expect("map");
+        // A gap between x = 1.0 and 1.2 whose bottom no ray reached: hits on both sides only.
+        let mut noise = Noise(3);
+        let mut points = scan(|_| 0.0, 0.5, 0.99, &mut noise, 0.01);
+        points.extend(scan(|_| 0.0, 1.21, 1.5, &mut noise, 0.01));
+        points.push([f64::NAN, f64::NAN, f64::NAN]);
+        points.push([5.0, 0.5, 0.0]);
+        let stats = state.fuse(&mut map, &points, 0.0).expect("fused");
+        assert_eq!((stats.misses, stats.outside), (1, 1));
+        for x in [1.04, 1.1, 1.16] {
+            assert!(!map.is_known(x, 0.5), "gap bottom at x = {x}");
+            let i = map.nearest_vertex(x, 0.5).expect("inside");
+            assert_eq!(state.variance(i), Some(f64::INFINITY));
+            assert_eq!(map.heights()[i], 0.3, "the prior");
+        }
+        assert!(map.is_known(0.9, 0.5) && map.is_known(1.3, 0.5));
+        assert!(!map.is_known(0.1, 0.5), "never scanned");
+    }
+
+    #[test]
+    fn drift_lets_new_hits_replace_old_ones() {
+        let config = PerceivedMapConfig {
+            process_noise: 0.05,
+            ..PerceivedMapConfig::default()
+        };
+        let (mut state, mut map) = PerceivedMap::new(config, &extent()).expect("map");
+        for k in 0..20 {
+            state
+                .fuse(&mut map, &[[1.0, 0.5, 0.0]], 0.01 * k as f64)
+                .expect("fused");
+        }
+        // After 10 s a new height carries most of the weight.
+        state
+            .fuse(&mut map, &[[1.0, 0.5, 0.1]], 10.2)
+            .expect("fused");
+        assert!(map.height(1.0, 0.5) > 0.09);
+    }
+
+    #[test]
+    fn bad_input_is_refused_by_name() {
+        for (config, field) in [
+            (
+                PerceivedMapConfig {
+                    resolution: 0.0,
+                    ..PerceivedMapConfig::default()
+                },
+                "perceived_map.resolution",
+            ),
+            (
+                PerceivedMapConfig {
+                    measurement_sigma: f64::NAN,
+                    ..PerceivedMapConfig::default()
+                },
+                "perceived_map.measurement_sigma",
+            ),
+            (
+                PerceivedMapConfig {
+                    process_noise: -0.1,
+                    ..PerceivedMapConfig::default()
+                },
+                "perceived_map.process_noise",
+            ),
+        ] {
+            match PerceivedMap::new(config, &extent()) {
+                Err(Error::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("{field}: {other:?}"),
+            }
+        }
+        let (mut state, mut map) =
+            PerceivedMap::new(PerceivedMapConfig::default(), &extent()).expect("map");
+        assert!(matches!(
+            state.fuse(&mut map, &[[0.5, 0.5, 0.0], [0.5, f64::INFINITY, 0.0]], 0.0),
+            Err(Error::NonFinite {
+                name: "points",
+                index: 4,
+                ..
+            })
+        ));
+        assert!(!map.is_known(0.5, 0.5), "nothing fused on an error");
+        let mut exact = extent();
+        assert!(matches!(
+            state.fuse(&mut exact, &[[0.5, 0.5, 0.0]], 0.0),
+            Err(Error::Shape { .. })
+        ));
+    }
+
+    #[test]
+    fn the_controller_plans_on_what_it_perceives() {
+        use crate::control::{Controller, ControllerConfig};
+        use crate::gait::Gait;
+        use crate::inertia::{LinkInertial, MassProperties};
+        let link = |mass| LinkInertial {
+            mass,
+            com: [0.0; 3],
+            inertia: [[1e-3, 0.0, 0.0], [0.0, 1e-3, 0.0], [0.0, 0.0, 1e-3]],
+        };
+        let mass = MassProperties {
+            torso: link(21.2),
+            legs: [[link(1.08), link(1.51), link(0.23)]; 4],
+        };
+        let perceived = |map: PerceivedMapConfig| ControllerConfig {
+            perceived_map: Some(map),
+            ..ControllerConfig::default()
+        };
+        let mut exact = Controller::new(
+            ControllerConfig::default(),
+            mass.clone(),
+            extent(),
+            Gait::Stand,
+        )
+        .expect("controller");
+        assert!(matches!(
+            exact.perceive(&[[0.5, 0.5, 0.0]]),
+            Err(Error::InvalidConfig {
+                field: "perceived_map",
+                ..
+            })
+        ));
+        let bad = PerceivedMapConfig {
+            resolution: 0.5,
+            ..PerceivedMapConfig::default()
+        };
+        assert!(matches!(
+            Controller::new(perceived(bad), mass.clone(), extent(), Gait::Stand),
+            Err(Error::InvalidConfig {
+                field: "perceived_map.resolution",
+                ..
+            })
+        ));
+        let prior = PerceivedMapConfig {
+            prior_height: 0.2,
+            ..PerceivedMapConfig::default()
+        };
+        let mut c = Controller::new(perceived(prior), mass, extent(), Gait::Stand).expect("ok");
+        assert_eq!(c.terrain().height(1.0, 0.5), 0.2);
+        let mut noise = Noise(11);
+        c.perceive(&scan(|_| 0.05, 0.8, 1.2, &mut noise, 0.0))
+            .expect("fused");
+        assert!(c.terrain().is_known(1.0, 0.5));
+        assert!((c.terrain().height(1.0, 0.5) - 0.05).abs() < 1e-12);
+        assert!(!c.terrain().is_known(0.5, 0.5));
+        assert!(matches!(
+            c.perceive(&[[f64::NEG_INFINITY, 0.0, 0.0]]),
+            Err(Error::NonFinite { .. })
+        ));
+    }
+}
