@@ -1,6 +1,7 @@
 """The Rust locomotion controller (``envs._core.Controller``) set up from a MuJoCo model and a
 terrain: the model supplies the link inertials, the terrain its height grid and boxes, so the
-controller plans on exactly what the physics simulates.
+controller plans on exactly what the physics simulates (``map="exact"``), or on the map it
+builds from height scans over the terrain's extent (``map="perceived"``).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs import LEG_NAMES, _core
+from envs.errors import ConfigError
 from envs.terrain import Terrain
 
 LINK_BODIES: tuple[str, ...] = (
@@ -33,6 +35,9 @@ GAIT_SPEEDS: dict[str, float] = {
 """Nominal forward speed of each gait [m/s]: the pace it is run at (the paper bounds for
 high speed and trots at a medium pace). The environment, the transition scenario and the
 per-gait map all run gaits at these speeds."""
+
+MAPS: tuple[str, ...] = ("exact", "perceived")
+"""What a controller can plan on: the simulated terrain itself, or a map from height scans."""
 
 REFERENCE_MODELS: tuple[str, ...] = ("constant", "ramp", "sine", "terrain_height", "terrain_aware")
 """Torso reference models the controller accepts (see ``quadgait::reference``)."""
@@ -85,6 +90,11 @@ def make_controller(
     reach_for_ground: bool = True,
     mpc_backend: str = "condensed",
     latency_compensation_s: float = 0.0,
+    map: str = "exact",
+    map_resolution: float = 0.02,
+    map_sigma: float = 0.02,
+    map_process_noise: float = 0.01,
+    map_prior_height: float = 0.0,
 ) -> _core.Controller:
     """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).
 
@@ -105,11 +115,21 @@ def make_controller(
     to clarabel when it does not converge, or ``"clarabel"``, the sparse reference; see
     ``mpc/mod.rs``); ``latency_compensation_s`` [s] is the known delay between the state the
     controller reads and its torque taking effect, which it predicts the state forward by (0:
-    none).
+    none). ``map`` is what the controller plans on: ``"exact"`` (the default: ``terrain``'s grid
+    and boxes, what the physics simulates) or ``"perceived"`` (a grid over ``terrain``'s extent,
+    at most ``map_resolution`` [m] apart, built from the height scans given to the controller's
+    ``perceive``, ``envs.height_scan``; each hit's height is fused with the noise ``map_sigma``
+    [m] and the map may drift by ``map_process_noise`` [m/√s]; vertices not seen yet hold
+    ``map_prior_height`` [m], the ground under the start pose; ``quadgait::height_map``).
 
     Raises:
         ConfigError: an invalid gait name or setting (the message names the field and range).
     """
+    if map == "perceived" and terrain is None:
+        raise ConfigError(
+            "map='perceived' needs a terrain: its extent bounds the perceived map (for level "
+            "ground, build a flat Course)"
+        )
     masses, coms, inertias = link_inertials(model)
     heights = box_centers = box_half_sizes = None
     origin, spacing = (0.0, 0.0), (1.0, 1.0)
@@ -149,4 +169,9 @@ def make_controller(
         reach_for_ground=reach_for_ground,
         mpc_backend=mpc_backend,
         latency_compensation_s=latency_compensation_s,
+        map=map,
+        map_resolution=map_resolution,
+        map_sigma=map_sigma,
+        map_process_noise=map_process_noise,
+        map_prior_height=map_prior_height,
     )

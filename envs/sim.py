@@ -14,7 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs import LEG_NAMES
-from envs.controller import make_controller
+from envs.controller import MAPS, make_controller
+from envs.errors import ConfigError
+from envs.height_scan import HeightScanner, ScanConfig, fusion_settings
 from envs.robot_model import (
     DEFAULT_OPTIONS,
     FALL_GEOM_NAMES,
@@ -102,6 +104,12 @@ class Sim:
     ``roll_deg``/``pitch_deg`` tilt it, for drops. ``options`` are the physics options (its
     timestep is also the controller's). Controller keyword arguments go to
     :func:`envs.controller.make_controller`.
+
+    ``map="perceived"`` makes the controller plan on a map built from height scans
+    (:mod:`envs.height_scan`, sensor model ``scan``, default :class:`ScanConfig`) instead of on
+    ``ground`` itself: one scan before the first step, then one every ``1 / scan.rate_hz`` s,
+    drawn from the sim's own generator seeded by ``scan_seed``. It needs a ``ground`` (its
+    extent bounds the map).
     """
 
     def __init__(
@@ -116,8 +124,13 @@ class Sim:
         mass_model: MassModel = "published",
         options: SimOptions = DEFAULT_OPTIONS,
         log_every: int = 5,
+        map: str = "exact",
+        scan: ScanConfig | None = None,
+        scan_seed: int = 0,
         **controller_kwargs: Any,
     ) -> None:
+        if map not in MAPS:
+            raise ConfigError(f"map must be one of {', '.join(MAPS)}, got {map!r}")
         self.ground = ground
         self.model = build_model(ground, mass_model=mass_model, options=options)
         self.data = mujoco.MjData(self.model)
@@ -128,7 +141,23 @@ class Sim:
                 math.radians(roll_deg), math.radians(pitch_deg), 0.0
             )
             mujoco.mj_forward(self.model, self.data)
-        self.controller = make_controller(self.model, ground, gait=gait, **controller_kwargs)
+        self.scanner: HeightScanner | None = None
+        self.scan_rng = np.random.default_rng(scan_seed)
+        if map == "perceived":
+            if ground is None:
+                raise ConfigError(
+                    "map='perceived' needs a ground terrain: its extent bounds the perceived map"
+                )
+            self.scanner = HeightScanner(self.model, scan)
+            base_xy = self.data.qpos[None, :2]
+            controller_kwargs = {
+                **fusion_settings(self.scanner.config),
+                "map_prior_height": float(ground.height(base_xy, outside="clamp")[0]),
+                **controller_kwargs,
+            }
+        self.controller = make_controller(
+            self.model, ground, gait=gait, map=map, **controller_kwargs
+        )
         self.sensors = sensor_slices(self.model)
         self.fall_geoms = {self.model.geom(name).id for name in FALL_GEOM_NAMES}
         self.torso = self.model.body("body").id
@@ -139,6 +168,19 @@ class Sim:
         self.fell = False
         self.peak_contact_force = 0.0
         self.weight = float(self.model.body_subtreemass[self.torso]) * 9.81
+        self.scan_every = (
+            max(1, round(1.0 / (self.scanner.config.rate_hz * self.dt)))
+            if self.scanner is not None
+            else 0
+        )
+        self.scans = 0
+
+    def perceive(self) -> None:
+        """One height scan fused into the controller's perceived map."""
+        if self.scanner is None:
+            raise ConfigError("this Sim plans on the exact map (map='exact'): nothing to scan")
+        self.controller.perceive(self.scanner.scan(self.data, self.scan_rng))
+        self.scans += 1
 
     def foot_contact_force(self) -> float:
         """Vertical ground reaction force on all four feet now [N] (the sensor gives the force
@@ -156,6 +198,8 @@ class Sim:
         on the torso's centre of mass [N, world frame]; returns whether the robot has fallen."""
         data = self.data
         data.xfrc_applied[self.torso, :3] = push_world if push_world is not None else 0.0
+        if self.scanner is not None and self.steps % self.scan_every == 0:
+            self.perceive()
         data.ctrl[:] = self.controller.step(data.qpos, data.qvel, command)
         mujoco.mj_step(self.model, data)
         self.steps += 1

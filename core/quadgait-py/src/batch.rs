@@ -16,7 +16,9 @@ use quadgait::observation::{BaseMeasurement, ObservationBuilder, ObservationLayo
 use quadgait::state::{Command, RobotState};
 
 use crate::arrays::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
-use crate::controller::{controller_config, parse_mass, terrain_or_flat, ConfigArgs};
+use crate::controller::{
+    controller_config, parse_mass, parse_points, terrain_or_flat, ConfigArgs, MapArgs,
+};
 use crate::mujoco_sim::{MjSim, MjStep};
 use crate::{check_shape, to_vec, PyFailure};
 
@@ -54,7 +56,8 @@ enum Health {
 ///     num_envs: N ≥ 1.
 ///     mpc_hz, horizon, sim_dt, mu, swing_height, reference, track_position, friction_faces,
 ///     mpc_tolerance, trot_duty, foothold_search, swing_feedforward, reach_for_ground,
-///     mpc_backend: as ``Controller``.
+///     mpc_backend, map, map_resolution, map_sigma, map_process_noise: as ``Controller``
+///         (each ``reset`` gives the perceived map's prior height).
 ///     fall_sensors: columns of ``sensordata`` (given to ``step``) whose reading > 0 means a
 ///         fall (the torso and knee touch sensors); None: no sensor test.
 ///     fall_tilt_deg: the torso's tilt from upright beyond which the robot has fallen [deg].
@@ -230,7 +233,8 @@ impl PyBatchController {
         track_position=false, stagger=false, friction_faces=4, mpc_tolerance=1e-5,
         trot_duty=0.6, foothold_search=0.0, swing_feedforward=true, reach_for_ground=true,
         fall_sensors=None,
-        fall_tilt_deg=60.0, mpc_backend="condensed"
+        fall_tilt_deg=60.0, mpc_backend="condensed", map="exact", map_resolution=0.02,
+        map_sigma=0.02, map_process_noise=0.01
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -256,6 +260,10 @@ impl PyBatchController {
         fall_sensors: Option<Vec<usize>>,
         fall_tilt_deg: f64,
         mpc_backend: &str,
+        map: &str,
+        map_resolution: f64,
+        map_sigma: f64,
+        map_process_noise: f64,
     ) -> PyResult<Self> {
         let fail = |f: PyFailure| f.into_pyerr(py, "BatchController");
         if num_envs == 0 || num_envs > 4096 {
@@ -298,6 +306,13 @@ impl PyBatchController {
             swing_feedforward,
             reach_for_ground,
             latency_compensation_s: 0.0,
+            map: MapArgs {
+                kind: map,
+                resolution: map_resolution,
+                sigma: map_sigma,
+                process_noise: map_process_noise,
+                prior_height: 0.0,
+            },
         })
         .map_err(fail)?;
         Ok(Self {
@@ -322,8 +337,10 @@ impl PyBatchController {
     }
 
     /// A fresh controller for environment ``i`` on the terrain grid ``heights`` (rows along
-    /// +y; None: flat ground) with its boxes, starting in ``gait``.
-    #[pyo3(signature = (i, heights=None, origin=(0.0, 0.0), spacing=(1.0, 1.0), box_centers=None, box_half_sizes=None, gait="trot"))]
+    /// +y; None: flat ground) with its boxes, starting in ``gait``; a perceived map
+    /// (``map="perceived"``) covers the grid's extent, its unobserved vertices at
+    /// ``map_prior_height`` [m].
+    #[pyo3(signature = (i, heights=None, origin=(0.0, 0.0), spacing=(1.0, 1.0), box_centers=None, box_half_sizes=None, gait="trot", map_prior_height=0.0))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn reset(
         &mut self,
@@ -335,6 +352,7 @@ impl PyBatchController {
         box_centers: Option<PyReadonlyArray2<'_, f64>>,
         box_half_sizes: Option<PyReadonlyArray2<'_, f64>>,
         gait: &str,
+        map_prior_height: f64,
     ) -> PyResult<()> {
         let context = "BatchController.reset";
         let i = self.index(py, i, context)?;
@@ -348,7 +366,11 @@ impl PyBatchController {
         )
         .map_err(fail)?;
         let gait = gait_of(py, gait, context)?;
-        let mut controller = Controller::new(self.config.clone(), self.mass.clone(), terrain, gait)
+        let mut config = self.config.clone();
+        if let Some(map) = config.perceived_map.as_mut() {
+            map.prior_height = map_prior_height;
+        }
+        let mut controller = Controller::new(config, self.mass.clone(), terrain, gait)
             .map_err(|e| fail(e.into()))?;
         if self.stagger {
             controller.stagger_mpc(i);
@@ -689,9 +711,36 @@ impl PyBatchController {
         Ok(ok.into_pyarray(py))
     }
 
+    /// Fuses robot ``i``'s height scan ``points`` (K, 3) [m, world frame; NaN rows: no hit]
+    /// into its perceived map (``Controller.perceive``).
+    ///
+    /// Raises:
+    ///     ShapeError: a bad index or shape. NonFiniteError: an infinite coordinate.
+    ///     ConfigError: the batch plans on the exact map.
+    fn perceive(
+        &mut self,
+        py: Python<'_>,
+        i: usize,
+        points: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<()> {
+        let context = "BatchController.perceive";
+        let i = self.index(py, i, context)?;
+        let points = parse_points(&points).map_err(|f| f.into_pyerr(py, context))?;
+        let Some(controller) = self.envs[i].as_mut() else {
+            return Err(
+                PyFailure::Shape(format!("environment {i} has not been reset yet"))
+                    .into_pyerr(py, context),
+            );
+        };
+        controller
+            .perceive(&points)
+            .map_err(|e| PyFailure::Core(e).into_pyerr(py, context))
+    }
+
     /// Ground heights (N, K) [m] under ``points`` (N, K, 2) [m, world xy], each environment on
-    /// its own terrain (heightfield and boxes; points outside it take the nearest edge, as
-    /// ``Terrain.height(..., outside="clamp")``). NaN for an environment not reset.
+    /// the map its controller plans on: its own terrain (heightfield and boxes; points outside
+    /// it take the nearest edge, as ``Terrain.height(..., outside="clamp")``), or its perceived
+    /// map. NaN for an environment not reset.
     fn ground_heights<'py>(
         &self,
         py: Python<'py>,

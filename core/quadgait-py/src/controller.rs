@@ -9,6 +9,7 @@ use quadgait::control::{Controller, ControllerConfig};
 use quadgait::decider::GaitDecider;
 use quadgait::foothold_search::FootholdSearch;
 use quadgait::gait::Gait;
+use quadgait::height_map::PerceivedMapConfig;
 use quadgait::inertia::{LinkInertial, MassProperties};
 use quadgait::mpc::MpcConfig;
 use quadgait::observation::ObservationLayout;
@@ -47,6 +48,14 @@ use crate::{check_shape, to_vec, PyFailure};
 ///     latency_compensation_s: the known delay [s] between the state given to ``step`` and its
 ///         torque taking effect, in [0, 0.05]; the controller predicts the state forward by it
 ///         before planning (default 0: none).
+///     map: what the controller plans on: "exact" (the default: the terrain given) or
+///         "perceived" (a map over the terrain's extent built from the height scans given to
+///         ``perceive``; ``quadgait::height_map``).
+///     map_resolution: the perceived map's largest grid spacing [m], in [0.005, 0.2].
+///     map_sigma: the height noise [m] the fusion assumes of one hit, in [1e-4, 0.5].
+///     map_process_noise: the map's random walk relative to the robot [m/√s], in [0, 1].
+///     map_prior_height: the height of vertices not observed yet [m] (the ground under the
+///         start pose).
 #[pyclass(name = "Controller", module = "envs._core", unsendable)]
 pub(crate) struct PyController {
     inner: Controller,
@@ -161,6 +170,51 @@ pub(crate) struct ConfigArgs<'a> {
     pub(crate) swing_feedforward: bool,
     pub(crate) reach_for_ground: bool,
     pub(crate) latency_compensation_s: f64,
+    pub(crate) map: MapArgs<'a>,
+}
+
+/// The map settings a Python caller can give (``map``, ``map_resolution``…).
+#[derive(Clone, Copy)]
+pub(crate) struct MapArgs<'a> {
+    pub(crate) kind: &'a str,
+    pub(crate) resolution: f64,
+    pub(crate) sigma: f64,
+    pub(crate) process_noise: f64,
+    pub(crate) prior_height: f64,
+}
+
+impl MapArgs<'_> {
+    /// The perceived map's settings (None for the exact map), validated.
+    pub(crate) fn config(&self) -> Result<Option<PerceivedMapConfig>, PyFailure> {
+        match self.kind {
+            "exact" => Ok(None),
+            "perceived" => {
+                let config = PerceivedMapConfig {
+                    resolution: self.resolution,
+                    measurement_sigma: self.sigma,
+                    process_noise: self.process_noise,
+                    prior_height: self.prior_height,
+                };
+                config.validate()?;
+                Ok(Some(config))
+            }
+            other => Err(quadgait::Error::InvalidConfig {
+                field: "map",
+                reason: format!("must be \"exact\" or \"perceived\", got {other:?}"),
+            }
+            .into()),
+        }
+    }
+}
+
+/// Reads ray hits (K, 3) [m, world frame]: NaN rows are rays without a hit, kept for the core
+/// to skip; an infinite value is refused there.
+pub(crate) fn parse_points(points: &PyReadonlyArray2<'_, f64>) -> Result<Vec<[f64; 3]>, PyFailure> {
+    check_shape("points", points.shape(), &[None, Some(3)])?;
+    Ok(to_vec(points)
+        .chunks_exact(3)
+        .map(|p| [p[0], p[1], p[2]])
+        .collect())
 }
 
 /// The defaults with the caller's settings, validated.
@@ -202,6 +256,7 @@ pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfi
         swing_feedforward: args.swing_feedforward,
         reach_for_ground: args.reach_for_ground,
         latency_compensation_s: args.latency_compensation_s,
+        perceived_map: args.map.config()?,
         ..defaults
     };
     config.validate()?;
@@ -219,7 +274,8 @@ impl PyController {
         track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0,
         friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0,
         swing_feedforward=true, reach_for_ground=true, mpc_backend="condensed",
-        latency_compensation_s=0.0
+        latency_compensation_s=0.0, map="exact", map_resolution=0.02, map_sigma=0.02,
+        map_process_noise=0.01, map_prior_height=0.0
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -253,6 +309,11 @@ impl PyController {
         reach_for_ground: bool,
         mpc_backend: &str,
         latency_compensation_s: f64,
+        map: &str,
+        map_resolution: f64,
+        map_sigma: f64,
+        map_process_noise: f64,
+        map_prior_height: f64,
     ) -> PyResult<Self> {
         let context = "Controller";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -287,6 +348,13 @@ impl PyController {
             swing_feedforward,
             reach_for_ground,
             latency_compensation_s,
+            map: MapArgs {
+                kind: map,
+                resolution: map_resolution,
+                sigma: map_sigma,
+                process_noise: map_process_noise,
+                prior_height: map_prior_height,
+            },
         })
         .map_err(fail)?;
         let inner = Controller::new(config, mass, terrain, gait).map_err(|e| fail(e.into()))?;
@@ -405,6 +473,45 @@ impl PyController {
     #[getter]
     fn gait(&self) -> &'static str {
         self.inner.gait().name()
+    }
+
+    /// Fuses a height scan's ray hits ``points`` (K, 3) [m, world frame; NaN rows: no hit]
+    /// into the perceived map (``map="perceived"``), stamped with the controller's time.
+    ///
+    /// Raises:
+    ///     ShapeError: ``points`` is not (K, 3). NonFiniteError: an infinite coordinate.
+    ///     ConfigError: the controller plans on the exact map.
+    fn perceive(&mut self, py: Python<'_>, points: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+        let context = "Controller.perceive";
+        let points = parse_points(&points).map_err(|f| f.into_pyerr(py, context))?;
+        self.inner
+            .perceive(&points)
+            .map_err(|e| PyFailure::Core(e).into_pyerr(py, context))
+    }
+
+    /// The map the controller plans on at ``points`` (K, 2) [m, world xy]: heights (K,) [m]
+    /// and whether each rests on observations (K,) (always on the exact map).
+    fn map_query<'py>(
+        &self,
+        py: Python<'py>,
+        points: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<bool>>)> {
+        check_shape("points", points.shape(), &[None, Some(2)])
+            .map_err(|f| f.into_pyerr(py, "Controller.map_query"))?;
+        let xy = to_vec(&points);
+        let map = self.inner.terrain();
+        let heights: Vec<f64> = xy.chunks_exact(2).map(|p| map.height(p[0], p[1])).collect();
+        let known: Vec<bool> = xy
+            .chunks_exact(2)
+            .map(|p| map.is_known(p[0], p[1]))
+            .collect();
+        Ok((heights.into_pyarray(py), known.into_pyarray(py)))
+    }
+
+    /// Whether the controller plans on a perceived map.
+    #[getter]
+    fn perceived(&self) -> bool {
+        self.inner.terrain().is_perceived()
     }
 
     /// Enters landing mode (for a drop): legs held ready under the hips, each a stance leg from
