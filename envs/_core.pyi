@@ -112,6 +112,11 @@ class Controller:
         reach_for_ground: bool = True,
         mpc_backend: str = "condensed",
         latency_compensation_s: float = 0.0,
+        map: str = "exact",
+        map_resolution: float = 0.02,
+        map_sigma: float = 0.02,
+        map_process_noise: float = 0.01,
+        map_prior_height: float = 0.0,
     ) -> Controller: ...
     def step(
         self,
@@ -142,6 +147,12 @@ class Controller:
     def is_landing(self) -> bool: ...
     def setpoint(self) -> tuple[float, float, float] | None: ...
     def slope_ahead(self, distance: float = 0.6) -> float | None: ...
+    def perceive(self, points: NDArray[np.float64]) -> None: ...
+    def map_query(
+        self, points: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]: ...
+    @property
+    def perceived(self) -> bool: ...
 
 @final
 class BatchController:
@@ -169,6 +180,10 @@ class BatchController:
         fall_sensors: list[int] | None = None,
         fall_tilt_deg: float = 60.0,
         mpc_backend: str = "condensed",
+        map: str = "exact",
+        map_resolution: float = 0.02,
+        map_sigma: float = 0.02,
+        map_process_noise: float = 0.01,
     ) -> BatchController: ...
     @property
     def num_envs(self) -> int: ...
@@ -181,6 +196,7 @@ class BatchController:
         box_centers: NDArray[np.float64] | None = None,
         box_half_sizes: NDArray[np.float64] | None = None,
         gait: str = "trot",
+        map_prior_height: float = 0.0,
     ) -> None: ...
     def step(
         self,
@@ -203,6 +219,7 @@ class BatchController:
         com: NDArray[np.float64],
         time: NDArray[np.float64],
     ) -> NDArray[np.bool_]: ...
+    def perceive(self, i: int, points: NDArray[np.float64]) -> None: ...
     def ground_heights(self, points: NDArray[np.float64]) -> NDArray[np.float64]: ...
     def set_observation(self, gaits: Sequence[str], strip: Sequence[float]) -> None: ...
     @property

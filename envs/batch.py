@@ -36,8 +36,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs import _core
-from envs.controller import link_inertials
+from envs.controller import MAPS, link_inertials
 from envs.errors import ConfigError
+from envs.height_scan import HeightScanner, ScanConfig, fusion_settings
 from envs.robot_model import (
     DEFAULT_OPTIONS,
     FALL_GEOM_NAMES,
@@ -147,6 +148,12 @@ class BatchSim:
         nthread: threads of :meth:`physics_batch` (0: every core); the controller's own steps
             run on every core.
         options: physics options; their timestep is also the controller's step.
+        map: what the controllers plan on: ``"exact"`` (each robot's course) or ``"perceived"``
+            (maps built from height scans, :mod:`envs.height_scan`): each robot is scanned at
+            its reset and then every ``1 / scan.rate_hz`` s; :meth:`step` splits its steps at
+            the scans, so a decision period longer than the scan period is scanned within.
+        scan: the sensor model (None: :class:`ScanConfig`'s defaults).
+        scan_seed: seeds the scans' noise (robot i draws from its own child stream).
         controller_kwargs: passed to ``envs._core.BatchController`` (``mpc_hz``, ``reference``,
             ``stagger``…).
     """
@@ -157,10 +164,27 @@ class BatchSim:
         *,
         nthread: int = 0,
         options: SimOptions = DEFAULT_OPTIONS,
+        map: str = "exact",
+        scan: ScanConfig | None = None,
+        scan_seed: int = 0,
         **controller_kwargs: Any,
     ) -> None:
         if num_envs < 1:
             raise ConfigError(f"num_envs must be ≥ 1, got {num_envs}")
+        if map not in MAPS:
+            raise ConfigError(f"map must be one of {', '.join(MAPS)}, got {map!r}")
+        self.scan_config: ScanConfig | None = None
+        if map == "perceived":
+            self.scan_config = scan or ScanConfig()
+            controller_kwargs = {
+                "map": map,
+                **fusion_settings(self.scan_config),
+                **controller_kwargs,
+            }
+        self.scanners: list[HeightScanner | None] = [None] * num_envs
+        self.scan_rngs = [
+            np.random.default_rng(s) for s in np.random.SeedSequence(scan_seed).spawn(num_envs)
+        ]
         self.num_envs = num_envs
         self.nthread = nthread
         self.options = options
@@ -195,6 +219,12 @@ class BatchSim:
         self.commands = np.zeros((num_envs, 4))
         self.commands[:, 3] = 0.46
         self.ok = np.ones(num_envs, dtype=bool)
+        self.scan_every = (
+            max(1, round(1.0 / (self.scan_config.rate_hz * self.dt)))
+            if self.scan_config is not None
+            else 0
+        )
+        self._until_scan = self.scan_every
         for i in range(num_envs):
             self.reset(i, self.terrains[i])
 
@@ -226,14 +256,43 @@ class BatchSim:
             np.ascontiguousarray(t.box_centers, dtype=np.float64).reshape(-1, 3),
             np.ascontiguousarray(t.box_half_sizes, dtype=np.float64).reshape(-1, 3),
             gait=gait,
+            map_prior_height=float(terrain.height(data.qpos[None, :2], outside="clamp")[0]),
         )
         self.ok[i] = True
+        if self.scan_config is not None:
+            # A fresh scanner: this model, and the drift of a new episode starting at zero.
+            self.scanners[i] = HeightScanner(model, self.scan_config)
+            self.perceive(i)
+
+    def perceive(self, i: int) -> None:
+        """Scans robot ``i`` now and fuses the scan into its controller's perceived map."""
+        scanner = self.scanners[i]
+        if scanner is None:
+            raise ConfigError("this BatchSim plans on the exact map (map='exact'): nothing to scan")
+        self.controller.perceive(i, scanner.scan(self.datas[i], self.scan_rngs[i]))
 
     def step(self, steps: int = 1) -> NDArray[np.bool_]:
         """``steps`` physics steps of every robot under :attr:`commands` (each a controller
         step, then ``mj_step``); returns ``ok`` (N,): False for a robot whose controller has
         failed (its torques are zero). The controller also tallies each robot's work and
-        falls (:meth:`tallies`)."""
+        falls (:meth:`tallies`). With a perceived map, every robot is scanned each
+        ``scan_every`` steps, the steps split there (``advance`` runs in Rust and cannot call
+        the scanner)."""
+        if self.scan_config is None:
+            return self._advance(steps)
+        stepped = 0
+        while stepped < steps:
+            if self._until_scan <= 0:
+                for i in range(self.num_envs):
+                    self.perceive(i)
+                self._until_scan = self.scan_every
+            k = min(self._until_scan, steps - stepped)
+            self._advance(k)
+            stepped += k
+            self._until_scan -= k
+        return self.ok
+
+    def _advance(self, steps: int) -> NDArray[np.bool_]:
         self.ok = self.controller.advance(
             steps,
             self.commands,

@@ -65,6 +65,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from envs.batch import COURSE_X_MAX, BatchSim, batch_course, course_seed
 from envs.controller import GAIT_SPEEDS
 from envs.errors import ConfigError, ShapeError
+from envs.height_scan import map_scan
 from envs.profiles import Profile
 from envs.profiles import profile as named_profile
 from envs.robot_model import SimOptions
@@ -130,6 +131,15 @@ class GaitEnvConfig:
     mpc_tolerance: float = 1e-5
     """The MPC solver's tolerance. ``make_config(profile="fast")`` sets this field, the four
     above and ``decision_s`` to the fast profile (:mod:`envs.profiles`)."""
+    map: str = "exact"
+    """What the controllers plan on: ``exact`` (the course itself) or ``perceived`` (maps built
+    from height scans, :mod:`envs.height_scan`, scanned at every decision and at 10 Hz within)."""
+    map_noise: float = 0.02
+    """The height scan's range noise σ [m], in [0, 0.2] (``map="perceived"`` only)."""
+    map_dropout: float = 0.01
+    """Fraction of the scan's rays that return nothing, in [0, 0.9]."""
+    map_drift: float = 0.0
+    """Random walk of the scanner's position [m/√s], in [0, 0.1]."""
 
     def __post_init__(self) -> None:
         distinct = len(set(self.gaits)) == len(self.gaits)
@@ -163,6 +173,7 @@ class GaitEnvConfig:
         if not self.strip or any(not (0.0 < d <= 5.0) for d in self.strip):
             raise ConfigError(f"strip distances must be in (0, 5] m, got {self.strip!r}")
         self.sim_options()  # checks the rates (Profile) and the physics options
+        self.scan_kwargs()  # checks the map options
 
     @property
     def profile(self) -> Profile:
@@ -191,6 +202,13 @@ class GaitEnvConfig:
             "reach_for_ground": self.reach_for_ground,
             "mpc_backend": self.mpc_backend,
         }
+
+    def scan_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`envs.batch.BatchSim`: the map and its sensor."""
+        scan = map_scan(
+            self.map, self.map_noise, self.map_dropout, self.map_drift, owner="GaitEnvConfig"
+        )
+        return {"map": self.map, "scan": scan}
 
     @property
     def goal_x(self) -> float:
@@ -304,6 +322,8 @@ class GaitVecEnv(VecEnv):
             num_envs,
             nthread=nthread,
             options=cfg.sim_options(),
+            scan_seed=seed,
+            **cfg.scan_kwargs(),
             **cfg.controller_kwargs(),
         )
         self.substeps = round(cfg.decision_s / self.sim.dt)  # whole: the config checked it

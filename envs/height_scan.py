@@ -127,6 +127,32 @@ class ScanConfig:
         return np.concatenate(parts), np.concatenate(sizes)
 
 
+def map_scan(
+    map: str, noise: float, dropout: float, drift: float, *, owner: str = ""
+) -> ScanConfig | None:
+    """The sensor of the map options a user gives (``--map``, ``--map-noise``,
+    ``--map-dropout``, ``--map-drift``, or ``GaitEnvConfig``'s ``map*`` fields): None for
+    ``map="exact"``, else the default :class:`ScanConfig` with range noise ``noise`` [m],
+    ``dropout`` and position drift ``drift`` [m/√s].
+
+    Raises:
+        ConfigError: naming the option (prefixed by ``owner``) and its range.
+    """
+    prefix = f"{owner}." if owner else ""
+    if map not in ("exact", "perceived"):
+        raise ConfigError(f"{prefix}map must be 'exact' or 'perceived', got {map!r}")
+    for name, value, hi, unit in (
+        ("map_noise", noise, 0.2, "m"),
+        ("map_dropout", dropout, 0.9, ""),
+        ("map_drift", drift, 0.1, "m/√s"),
+    ):
+        if not (math.isfinite(value) and 0.0 <= value <= hi):
+            raise ConfigError(f"{prefix}{name} must be in [0, {hi:g}] {unit}, got {value}")
+    if map == "exact":
+        return None
+    return ScanConfig(range_sigma=noise, dropout=dropout, drift_position=drift)
+
+
 def fusion_settings(scan: ScanConfig) -> dict[str, float]:
     """The perceived map's fusion settings matching ``scan`` (``make_controller``'s
     ``map_sigma`` and ``map_process_noise``): the fusion assumes the sensor's range noise (at

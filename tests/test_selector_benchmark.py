@@ -113,6 +113,9 @@ def test_selector_names_resolve_and_bad_ones_are_refused() -> None:
     assert resolve("footholds:foothold_search_m=0.12", "mixed").overrides() == {
         "foothold_search": 0.12
     }
+    assert resolve("footholds:map=perceived", "mixed").overrides()["map"] == "perceived"
+    with pytest.raises(ConfigError, match="footholds map"):
+        resolve("footholds:map=guessed", "mixed")
     with pytest.raises(ConfigError, match="bound or trot"):
         resolve("footholds:gait=pace", "mixed")
     with pytest.raises(ConfigError, match="selector must be one of"):

@@ -81,6 +81,7 @@ class Arm:
             return {
                 **self.env_overrides,
                 "foothold_search": float(self.params["foothold_search_m"]),
+                **({"map": str(self.params["map"])} if "map" in self.params else {}),
             }
         return dict(self.env_overrides)
 
@@ -166,6 +167,13 @@ def resolve(spec: str, family_name: str) -> Arm:
         return Arm(name, "fixed", {"gait": name}, start_gait=name)
     if name == "footholds" and params.get("gait", "bound") not in ("bound", "trot"):
         raise ConfigError(f"footholds gait must be bound or trot, got {params['gait']!r}")
+    perceived: dict[str, Any] = {}
+    if name == "footholds" and "map" in params:
+        # The foothold search on the map a height scan builds (``envs.height_scan``) rather
+        # than on the course itself: ``footholds:map=perceived``.
+        if params["map"] not in ("exact", "perceived"):
+            raise ConfigError(f"footholds map must be exact or perceived, got {params['map']!r}")
+        perceived = {"map": params.pop("map")}
     if name in RULE_DEFAULTS:
         base = dict(RULE_DEFAULTS[name])
         base.update(tuned(name, fam.name) or {})
@@ -176,6 +184,7 @@ def resolve(spec: str, family_name: str) -> Arm:
                 f"got {', '.join(sorted(unknown))}"
             )
         base.update(params)
+        base.update(perceived)
         return Arm(name, name, base)
     if name == "oracle":
         return Arm(name, "oracle", {"table": oracle_table(fam)}, start_gait="bound")
