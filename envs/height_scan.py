@@ -172,7 +172,9 @@ def _rotation(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.eye(3)
     k = rotvec / angle
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+    rot: NDArray[np.float64] = np.eye(3) + math.sin(angle) * kx
+    rot += (1.0 - math.cos(angle)) * (kx @ kx)
+    return rot
 
 
 class HeightScanner:
@@ -263,6 +265,6 @@ def _multi_ray(
             model, data, origin, flat, TERRAIN_GEOM_GROUPS, 1, -1, geomid, dist, None, nray, cutoff
         )
     except TypeError:
-        mujoco.mj_multiRay(  # type: ignore[call-arg]
+        mujoco.mj_multiRay(
             model, data, origin, flat, TERRAIN_GEOM_GROUPS, 1, -1, geomid, dist, nray, cutoff
         )

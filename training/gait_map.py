@@ -11,7 +11,10 @@ Protocol:
   ``(speed, 0, 0, NOMINAL_HEIGHT)`` held for the whole run, no gait switches; the
   ``terrain_aware`` torso reference (the body follows the terrain height and the plane under the
   hips) for both; the controller's square friction pyramid and no foothold search unless
-  ``--friction-faces 8`` / ``--foothold-search R`` (``reports/gait_map_terrain_aware`` has both).
+  ``--friction-faces 8`` / ``--foothold-search R`` (``reports/gait_map_terrain_aware`` has both);
+  the controller plans on the course itself unless ``--map perceived`` (a map fused from a
+  simulated height scan, ``envs.height_scan``, with ``--map-noise``, ``--map-dropout``,
+  ``--map-drift``).
 - kinds: every segment kind of :data:`envs.terrain.SEGMENT_KINDS` except ``flat`` (``--kinds``);
   difficulties 0.25, 0.5 and 0.75 (``--levels``); seeds 0 … S-1 (``--seeds``, default 3).
 - one trial: the robot starts at rest at the origin of
@@ -52,6 +55,7 @@ from envs.executor import (
     run_trials,
     spec_from_args,
 )
+from envs.height_scan import ScanConfig, map_scan
 from envs.profiles import DEFAULT_PROFILE, Profile, add_profile_arguments, profile_from_args
 from envs.scenarios.common import (
     add_terrain_controller_arguments,
@@ -89,16 +93,35 @@ class GaitMapTrial:
     """Faces of the MPC's friction pyramid (4: the controller's default square, 8: the octagon)."""
     foothold_search: float = 0.0
     """Radius of the controller's foothold search [m] (0: off, the default)."""
+    map: str = "exact"
+    """What the controller plans on: ``exact`` (the course) or ``perceived`` (a height scan's
+    map, :mod:`envs.height_scan`)."""
+    map_noise: float = 0.02
+    """The height scan's range noise σ [m] (perceived map only)."""
+    map_dropout: float = 0.01
+    """Fraction of the scan's rays without a return."""
+    map_drift: float = 0.0
+    """Random walk of the scanner's position [m/√s]."""
+
+    def scan(self) -> ScanConfig | None:
+        """The height scan of a perceived map (None: the exact map)."""
+        return map_scan(self.map, self.map_noise, self.map_dropout, self.map_drift)
 
     def describe_controller(self) -> str:
-        """The friction pyramid and foothold search, in words."""
+        """The friction pyramid, foothold search and map, in words."""
         search = (
             f"foothold search {self.foothold_search:g} m"
             if self.foothold_search
             else "no foothold search"
         )
         pyramid = "octagonal" if self.friction_faces == 8 else "square"
-        return f"{pyramid} friction pyramid, {search}"
+        text = f"{pyramid} friction pyramid, {search}"
+        if self.map == "perceived":
+            text += (
+                f", perceived map (height scan: range σ {self.map_noise:g} m, "
+                f"{100 * self.map_dropout:g} % dropout, drift {self.map_drift:g} m/√s)"
+            )
+        return text
 
 
 def goal_x(ground: Terrain) -> float:
@@ -127,6 +150,9 @@ def trial(p: GaitMapTrial) -> dict[str, Any]:
         options=p.profile.sim_options(),
         friction_faces=p.friction_faces,
         foothold_search=p.foothold_search,
+        map=p.map,
+        scan=p.scan(),
+        scan_seed=p.seed,
         **p.profile.controller_kwargs(),
     )
     speed = GAIT_SPEEDS[p.gait]
@@ -172,10 +198,13 @@ def grid(
     profile: Profile = DEFAULT_PROFILE,
     friction_faces: int = 4,
     foothold_search: float = 0.0,
+    map_options: tuple[str, float, float, float] = ("exact", 0.02, 0.01, 0.0),
 ) -> list[GaitMapTrial]:
-    """Every kind, level, gait and seed."""
+    """Every kind, level, gait and seed (``map_options``: map, noise, dropout, drift)."""
     return [
-        GaitMapTrial(kind, float(level), gait, seed, profile, friction_faces, foothold_search)
+        GaitMapTrial(
+            kind, float(level), gait, seed, profile, friction_faces, foothold_search, *map_options
+        )
         for kind in kinds
         for level in levels
         for gait in GAITS
@@ -383,6 +412,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
         fam_out = Path(args.out or f"reports/selector/map/{args.family}")
         return family_map.main(args.family, fam_out, args.episodes, args.profile)
+    map_settings = (args.map, args.map_noise, args.map_dropout, args.map_drift)
+    map_scan(*map_settings)  # a ConfigError naming a bad option before any trial runs
     out = Path(args.out or "reports/gait_map")
     out.mkdir(parents=True, exist_ok=True)
     executor = spec_from_args(args)
@@ -397,6 +428,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             args.rates,
             args.friction_faces,
             args.foothold_search,
+            map_settings,
         ),
         executor=executor,
         desc="gait map",
@@ -413,6 +445,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "profile": asdict(args.rates),
             "friction_faces": args.friction_faces,
             "foothold_search_m": args.foothold_search,
+            "map": dict(
+                zip(("map", "noise_m", "dropout", "drift_m_per_sqrt_s"), map_settings, strict=True)
+            ),
             "seeds": args.seeds,
             "workers": "ray" if executor.uses_ray else workers,
             "wall_s": wall_s,
@@ -421,7 +456,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         },
     )
     controller = GaitMapTrial(
-        "flat", 0.0, "trot", 0, args.rates, args.friction_faces, args.foothold_search
+        "flat", 0.0, "trot", 0, args.rates, args.friction_faces, args.foothold_search, *map_settings
     ).describe_controller()
     write_readme(out / "README.md", summary, args.seeds, wall_s, args.rates, controller)
     plot(summary, out)

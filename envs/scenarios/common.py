@@ -16,8 +16,10 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from envs.controller import MAPS
 from envs.errors import NativeError
 from envs.executor import ExecutorSpec, run_trials, split_failed
+from envs.height_scan import ScanConfig, map_scan
 
 T = TypeVar("T")
 
@@ -182,7 +184,11 @@ def add_terrain_controller_arguments(
 ) -> None:
     """``--friction-faces`` (the MPC's friction pyramid: 4, the square, or 8, the octagon
     inscribed in the cone) and ``--foothold-search`` (the radius of the controller's foothold
-    search [m], 0: off), with the caller's defaults."""
+    search [m], 0: off), with the caller's defaults; and the map the controller plans on:
+    ``--map`` (``exact``, the simulated terrain, the default; ``perceived``, built from a height
+    scan, :mod:`envs.height_scan`) with the scan's ``--map-noise`` (range σ [m]),
+    ``--map-dropout`` (fraction of rays without a return) and ``--map-drift`` (random walk of
+    the sensor's position [m/√s]); :func:`map_options` reads them."""
     shape = {4: "the square", 8: "the octagon inscribed in the cone"}[friction_faces]
     parser.add_argument(
         "--friction-faces",
@@ -198,3 +204,38 @@ def add_terrain_controller_arguments(
         help=f"radius [m] of the controller's foothold search (default {foothold_search:g}; 0: "
         "off)",
     )
+    defaults = ScanConfig()
+    parser.add_argument(
+        "--map",
+        choices=MAPS,
+        default="exact",
+        help="what the controller plans on: the simulated terrain (exact, the default) or a map "
+        "fused from a simulated height scan (perceived)",
+    )
+    parser.add_argument(
+        "--map-noise",
+        type=float,
+        default=defaults.range_sigma,
+        help=f"height scan range noise σ [m] (default {defaults.range_sigma:g}: the RealSense "
+        "D400 datasheet's RMS error at 1 m)",
+    )
+    parser.add_argument(
+        "--map-dropout",
+        type=float,
+        default=defaults.dropout,
+        help=f"fraction of the scan's rays without a return (default {defaults.dropout:g}: the "
+        "datasheet's fill rate)",
+    )
+    parser.add_argument(
+        "--map-drift",
+        type=float,
+        default=defaults.drift_position,
+        help="random walk of the scanner's position [m/√s] (default 0: none)",
+    )
+
+
+def map_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``Sim`` keyword arguments of the ``--map*`` options (ConfigError for a value out of
+    range, naming the option): ``map`` and, for the perceived map, its ``scan``."""
+    scan = map_scan(args.map, args.map_noise, args.map_dropout, args.map_drift)
+    return {"map": args.map} if scan is None else {"map": args.map, "scan": scan}

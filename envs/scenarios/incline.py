@@ -13,6 +13,9 @@ end. The MPC uses the octagonal friction pyramid inscribed in the cone (``--fric
 the square one's corners reach √2 μ, more friction than the ground gives, and at 30° its plans
 slip: 0 of 20 climbs). ``--trot-duty``, ``--mu`` (the MPC's friction coefficient) and
 ``--foot-friction`` (the simulated feet's) vary the protocol for the 30° studies in the README.
+``--map perceived`` plans on a map fused from a simulated height scan (``envs.height_scan``;
+``--map-noise``, ``--map-dropout``, ``--map-drift``) instead of on the course itself;
+``--with-exact`` runs the same trials on the exact map too, for a paired comparison.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from envs.executor import spec_from_args
+from envs.height_scan import map_scan
 from envs.robot_model import SimOptions
 from envs.scenarios.common import (
     add_ablation_arguments,
@@ -66,6 +70,12 @@ class InclineTrial:
     """Radius of the foothold search [m]; it applies to the ``terrain_aware`` reference only."""
     swing_feedforward: bool = True
     reach_for_ground: bool = True
+    map: str = "exact"
+    """What the controller plans on: ``exact`` (the course) or ``perceived`` (a height scan's
+    map, :mod:`envs.height_scan`, scan noise seeded by the trial's seed)."""
+    map_noise: float = 0.02
+    map_dropout: float = 0.01
+    map_drift: float = 0.0
 
 
 def course(slope_deg: float, seed: int) -> Terrain:
@@ -97,6 +107,9 @@ def trial(p: InclineTrial) -> dict[str, Any]:
         swing_feedforward=p.swing_feedforward,
         reach_for_ground=p.reach_for_ground,
         options=options,
+        map=p.map,
+        scan=map_scan(p.map, p.map_noise, p.map_dropout, p.map_drift),
+        scan_seed=p.seed,
     )
     goal_x = 6.5
     fell = reached = False
@@ -131,8 +144,13 @@ def trial(p: InclineTrial) -> dict[str, Any]:
 
 
 def grid(args: argparse.Namespace) -> list[InclineTrial]:
-    """Every slope, up and down, both references, every seed."""
+    """Every slope, up and down, both references, every seed; on the ``--map``, and with
+    ``--with-exact`` also on the exact map (the same seeds: paired)."""
     slopes = sorted({s for v in args.slopes for s in (v, -v)}) if args.both_ways else args.slopes
+    map_scan(args.map, args.map_noise, args.map_dropout, args.map_drift)  # refuse bad options
+    maps = [args.map]
+    if args.with_exact and args.map != "exact":
+        maps = ["exact", args.map]
     return [
         InclineTrial(
             float(s),
@@ -145,7 +163,12 @@ def grid(args: argparse.Namespace) -> list[InclineTrial]:
             args.foothold_search,
             not args.no_swing_feedforward,
             not args.no_reach,
+            m,
+            args.map_noise,
+            args.map_dropout,
+            args.map_drift,
         )
+        for m in maps
         for s in slopes
         for ref in args.references
         for seed in range(args.seeds)
@@ -166,6 +189,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=5, help="seeds per cell (default 5)")
     add_terrain_controller_arguments(parser, friction_faces=8, foothold_search=FOOTHOLD_SEARCH)
     parser.add_argument(
+        "--with-exact",
+        action="store_true",
+        help="with --map perceived, also run every trial on the exact map (paired baseline)",
+    )
+    parser.add_argument(
         "--trot-duty", type=float, default=TROT_DUTY, help=f"trot duty factor (default {TROT_DUTY})"
     )
     parser.add_argument(
@@ -181,15 +209,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
-    """Success rate per (slope, reference); the steepest slope climbed (and descended) in ≥ 90 %
-    of trials per reference."""
+    """Success rate per (map, slope, reference); the steepest slope climbed (and descended) in
+    ≥ 90 % of trials per reference (on the exact map; ``steepest_perceived``: on the perceived
+    one)."""
     cells = []
-    for s in sorted({t["slope_deg"] for t in trials}):
+    maps = [m for m in ("exact", "perceived") if any(t.get("map", "exact") == m for t in trials)]
+    for m, s in ((m, s) for m in maps for s in sorted({t["slope_deg"] for t in trials})):
         for ref in REFERENCES:
-            ts = [t for t in trials if t["slope_deg"] == s and t["reference"] == ref]
+            ts = [
+                t
+                for t in trials
+                if t["slope_deg"] == s and t["reference"] == ref and t.get("map", "exact") == m
+            ]
             if ts:
                 cells.append(
                     {
+                        "map": m,
                         "slope_deg": s,
                         "reference": ref,
                         "trials": len(ts),
@@ -199,29 +234,33 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
                         ),
                     }
                 )
-    best: dict[str, Any] = {}
-    for ref in REFERENCES:
-        up = [
-            c["slope_deg"]
-            for c in cells
-            if c["reference"] == ref and c["slope_deg"] >= 0 and c["success_rate"] >= 0.9
-        ]
-        down = [
-            c["slope_deg"]
-            for c in cells
-            if c["reference"] == ref and c["slope_deg"] <= 0 and c["success_rate"] >= 0.9
-        ]
-        best[ref] = {
-            "steepest_up_90pct_deg": max(up) if up else None,
-            "steepest_down_90pct_deg": min(down) if down else None,
-        }
-    return {
+
+    def steepest(m: str) -> dict[str, Any]:
+        best: dict[str, Any] = {}
+        for ref in REFERENCES:
+            ok = [
+                c["slope_deg"]
+                for c in cells
+                if c["map"] == m and c["reference"] == ref and c["success_rate"] >= 0.9
+            ]
+            up, down = [v for v in ok if v >= 0], [v for v in ok if v <= 0]
+            best[ref] = {
+                "steepest_up_90pct_deg": max(up) if up else None,
+                "steepest_down_90pct_deg": min(down) if down else None,
+            }
+        return best
+
+    summary: dict[str, Any] = {
         "cells": cells,
-        "steepest": best,
+        "steepest": steepest("exact"),
         "target_30deg_up_met": any(
-            c["slope_deg"] == 30.0 and c["success_rate"] >= 0.9 for c in cells
+            c["map"] == "exact" and c["slope_deg"] == 30.0 and c["success_rate"] >= 0.9
+            for c in cells
         ),
     }
+    if "perceived" in maps:
+        summary["steepest_perceived"] = steepest("perceived")
+    return summary
 
 
 def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
@@ -229,16 +268,20 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     plt = pyplot()
     cells = summarize(trials)["cells"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for ref in REFERENCES:
-        sel = [c for c in cells if c["reference"] == ref]
+    for m, ref in ((m, ref) for m in ("exact", "perceived") for ref in REFERENCES):
+        sel = [c for c in cells if c["reference"] == ref and c["map"] == m]
+        if not sel:
+            continue
+        label = ref if m == "exact" else f"{ref}, perceived map"
+        style = "o-" if m == "exact" else "s--"
         axes[0].plot(
-            [c["slope_deg"] for c in sel], [c["success_rate"] for c in sel], "o-", label=ref
+            [c["slope_deg"] for c in sel], [c["success_rate"] for c in sel], style, label=label
         )
         axes[1].plot(
             [c["slope_deg"] for c in sel],
             [c["mean_pitch_on_slope_deg"] for c in sel],
-            "o-",
-            label=ref,
+            style,
+            label=label,
         )
     axes[1].plot([-30, 30], [30, -30], color="grey", ls=":", lw=1, label="−slope")
     axes[0].set_ylim(-0.05, 1.05)

@@ -29,6 +29,7 @@ import numpy as np
 from envs import _core
 from envs.controller import GAIT_SPEEDS
 from envs.executor import spec_from_args
+from envs.height_scan import map_scan
 from envs.scenarios.common import (
     add_terrain_controller_arguments,
     centered_mean,
@@ -62,6 +63,9 @@ class TransitionTrial:
     selector: str = "stall"
     friction_faces: int = 8
     foothold_search: float = FOOTHOLD_SEARCH
+    map_options: tuple[str, float, float, float] = ("exact", 0.02, 0.01, 0.0)
+    """The map the controller plans on, and its scan's noise, dropout and drift (``--map*``,
+    :func:`envs.height_scan.map_scan`)."""
 
 
 def course(slope_deg: float, seed: int) -> Terrain:
@@ -87,6 +91,9 @@ def trial(p: TransitionTrial) -> dict[str, Any]:
         reference=REFERENCE,
         friction_faces=p.friction_faces,
         foothold_search=p.foothold_search,
+        map=p.map_options[0],
+        scan=map_scan(*p.map_options),
+        scan_seed=p.seed,
     )
     timer = _core.StallTimer(p.window_s, p.epsilon_m)
     slope_selector = _core.SlopeSelector()
@@ -155,6 +162,8 @@ def trial(p: TransitionTrial) -> dict[str, Any]:
 def grid(args: argparse.Namespace) -> list[TransitionTrial]:
     """The slope sweep at (T, ε) = (window, epsilon), then with ``--timer-sweep`` the (T, ε)
     sweep on the 20° course."""
+    maps = (args.map, args.map_noise, args.map_dropout, args.map_drift)
+    map_scan(*maps)  # refuse bad options before any trial runs
     trials = [
         TransitionTrial(
             float(s),
@@ -164,6 +173,7 @@ def grid(args: argparse.Namespace) -> list[TransitionTrial]:
             selector,
             args.friction_faces,
             args.foothold_search,
+            maps,
         )
         for selector in args.selectors
         for s in args.slopes
@@ -171,7 +181,9 @@ def grid(args: argparse.Namespace) -> list[TransitionTrial]:
     ]
     if args.timer_sweep:
         trials += [
-            TransitionTrial(20.0, seed, w, e, "stall", args.friction_faces, args.foothold_search)
+            TransitionTrial(
+                20.0, seed, w, e, "stall", args.friction_faces, args.foothold_search, maps
+            )
             for w in (0.25, 0.5, 1.0, 2.0)
             for e in (0.01, 0.02, 0.05)
             if (w, e) != (args.window, args.epsilon)
