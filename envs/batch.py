@@ -182,6 +182,8 @@ class BatchSim:
                 **controller_kwargs,
             }
         self.scanners: list[HeightScanner | None] = [None] * num_envs
+        self.scans = 0
+        """Scans fused so far, all robots together."""
         self.scan_rngs = [
             np.random.default_rng(s) for s in np.random.SeedSequence(scan_seed).spawn(num_envs)
         ]
@@ -270,6 +272,7 @@ class BatchSim:
         if scanner is None:
             raise ConfigError("this BatchSim plans on the exact map (map='exact'): nothing to scan")
         self.controller.perceive(i, scanner.scan(self.datas[i], self.scan_rngs[i]))
+        self.scans += 1
 
     def step(self, steps: int = 1) -> NDArray[np.bool_]:
         """``steps`` physics steps of every robot under :attr:`commands` (each a controller

@@ -1,0 +1,201 @@
+"""The height scan (``envs.height_scan``) and the controller's perceived map
+(``quadgait::height_map``), on the real simulator: the scan hits the terrain, the map fused from
+it converges to the exact one where it has been seen, a gap's hidden bottom stays unknown, and a
+robot planning on it walks."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from envs.batch import BatchSim
+from envs.controller import make_controller
+from envs.errors import ConfigError, NonFiniteError, ShapeError
+from envs.gait_env import GaitEnvConfig
+from envs.height_scan import HeightScanner, ScanConfig, map_scan
+from envs.robot_model import build_model
+from envs.scene import place_robot
+from envs.sim import NOMINAL_HEIGHT, Sim
+from envs.terrain import (
+    Course,
+    FlatSegment,
+    GapsSegment,
+    InclineSegment,
+    StairsSegment,
+    Terrain,
+)
+
+
+def _walk_and_scan(sim: Sim, ground: Terrain, xs: np.ndarray, scans_per_stop: int = 3) -> None:
+    """Moves the robot (kinematically, in the home pose) to each x of ``xs`` and scans there."""
+    for x in xs:
+        place_robot(sim.model, sim.data, ground, float(x))
+        for _ in range(scans_per_stop):
+            sim.perceive()
+
+
+def _grid(x0: float, x1: float, y: float = 0.45, step: float = 0.013) -> np.ndarray:
+    xs = np.arange(x0, x1, step)
+    ys = np.arange(-y, y, step)
+    return np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+
+
+def test_a_noise_free_scan_lies_on_the_terrain() -> None:
+    ground = Course((InclineSegment(length=3.0, slope_deg=15.0, roughness=0.02),), seed=3).build()
+    model = build_model(ground)
+    data = mujoco.MjData(model)
+    place_robot(model, data, ground, 0.8)
+    scanner = HeightScanner(model, ScanConfig(range_sigma=0.0, dropout=0.0))
+    hits = scanner.scan(data, np.random.default_rng(0))
+    assert hits.shape == (scanner.num_rays, 3)
+    seen = ~np.isnan(hits[:, 0])
+    assert seen.mean() > 0.99
+    err = hits[seen, 2] - ground.height(hits[seen, :2], outside="clamp")
+    assert np.abs(err).max() < 1e-6
+    # On level ground: 0.5 m behind the hind feet to 1.2 m past the front feet, ±0.6 m.
+    flat = Course((FlatSegment(4.0),)).build()
+    flat_model = build_model(flat)
+    flat_data = mujoco.MjData(flat_model)
+    place_robot(flat_model, flat_data, flat, 0.5)
+    level = HeightScanner(flat_model, ScanConfig(range_sigma=0.0, dropout=0.0))
+    cover = level.scan(flat_data, np.random.default_rng(0))
+    assert not np.isnan(cover).any()
+    assert cover[:, 0].min() < 0.5 - 0.33 - 0.5 and cover[:, 0].max() > 0.5 + 0.27 + 1.2
+    assert np.abs(cover[:, 1]).max() > 0.58
+    # Noise and dropout as configured.
+    noisy = HeightScanner(model, ScanConfig(range_sigma=0.02, dropout=0.3))
+    hits = noisy.scan(data, np.random.default_rng(1))
+    assert 0.25 < np.isnan(hits[:, 0]).mean() < 0.35
+    seen = ~np.isnan(hits[:, 0])
+    err = hits[seen, 2] - ground.height(hits[seen, :2], outside="clamp")
+    assert 0.005 < np.std(err) < 0.03
+
+
+def test_the_perceived_map_converges_on_flat_ground() -> None:
+    ground = Course((FlatSegment(4.0),)).build()
+    sim = Sim(ground, map="perceived", scan=ScanConfig(range_sigma=0.02, dropout=0.05))
+    assert sim.controller.perceived
+    _walk_and_scan(sim, ground, np.arange(0.0, 1.0, 0.1))
+    points = _grid(-0.5, 2.0)
+    heights, known = sim.controller.map_query(points)
+    assert known.mean() > 0.95, known.mean()
+    err = np.abs(heights[known] - ground.height(points[known], outside="clamp"))
+    # The noise is σ = 2 cm along each ray; a vertex seen by a few rays averages them. Far
+    # ahead a vertex may have been hit once: the worst is a few σ·sin(elevation).
+    assert err.max() < 0.05, err.max()
+    assert np.percentile(err, 95) < 0.015
+    assert np.median(err) < 0.006
+    # Never scanned: unknown (at the prior, the start pose's ground).
+    far = np.array([[3.5, 0.0]])
+    h, k = sim.controller.map_query(far)
+    assert not k[0] and h[0] == 0.0
+
+
+def test_the_perceived_map_converges_on_stairs() -> None:
+    stairs = StairsSegment(rise=0.15, run=0.35, num_steps=3)
+    ground = Course((stairs,), end_pad=2.0).build()
+    sim = Sim(ground, map="perceived", scan=ScanConfig(range_sigma=0.02, dropout=0.05))
+    _walk_and_scan(sim, ground, np.arange(0.0, 2.4, 0.1))
+    points = _grid(0.5, 3.2)
+    # The treads, not the riser lines: a map triangle across a riser interpolates the step.
+    faces = np.concatenate(
+        [ground.box_centers[:, 0] - ground.box_half_sizes[:, 0], ground.box_centers[:, 0]]
+        + [ground.box_centers[:, 0] + ground.box_half_sizes[:, 0]]
+    )
+    off_edge = np.min(np.abs(points[:, :1] - faces[None, :]), axis=1) > 0.03
+    heights, known = sim.controller.map_query(points)
+    seen = known & off_edge
+    assert seen.sum() > 0.9 * off_edge.sum()
+    exact = ground.height(points, outside="clamp")
+    assert exact.max() - exact.min() > 0.4  # the flight is in the checked region
+    err = np.abs(heights[seen] - exact[seen])
+    assert err.max() < 0.06, err.max()
+    assert np.percentile(err, 95) < 0.02
+    assert np.median(err) < 0.008
+
+
+def test_a_gap_bottom_behind_its_edge_stays_unknown() -> None:
+    gap = GapsSegment(gap_width=0.3, num_gaps=1, spacing=1.5, depth=1.0)
+    ground = Course((gap,)).build()
+    model_x = Course().run_up + gap.spacing  # the gap's near edge
+    sim = Sim(ground, map="perceived", scan=ScanConfig(range_sigma=0.0, dropout=0.0))
+    # The robot stands with its front feet 0.5–0.9 m before the edge, scanning.
+    _walk_and_scan(sim, ground, np.array([model_x - 1.15, model_x - 0.95]), scans_per_stop=5)
+    inside = _grid(model_x + 0.04, model_x + 0.26, y=0.4)
+    assert (ground.height(inside, outside="clamp") < -0.9).all()
+    _, known = sim.controller.map_query(inside)
+    assert not known.any(), f"{known.sum()} of {len(known)} gap-bottom points known"
+    # The ground before the gap, in the dense part of the scan, is known and right.
+    before = _grid(model_x - 0.6, model_x - 0.3, y=0.4)
+    heights, known = sim.controller.map_query(before)
+    assert known.mean() > 0.95
+    assert np.abs(heights[known]).max() < 1e-3
+
+
+def test_a_trot_on_the_perceived_map_walks_two_metres() -> None:
+    ground = Course((FlatSegment(4.0),)).build()
+    sim = Sim(ground, gait="trot", map="perceived", scan_seed=4)
+    fell = sim.run(5.0, (0.5, 0.0, 0.0, NOMINAL_HEIGHT))
+    assert not fell
+    assert sim.data.qpos[0] > 2.0
+    assert sim.scans == 50  # before the first step, then at 10 Hz
+
+
+def test_map_options_out_of_range_are_refused_by_name() -> None:
+    with pytest.raises(ConfigError, match="ScanConfig.range_sigma"):
+        ScanConfig(range_sigma=0.3)
+    with pytest.raises(ConfigError, match="ScanConfig.dropout"):
+        ScanConfig(dropout=0.95)
+    with pytest.raises(ConfigError, match="ScanConfig.rate_hz"):
+        ScanConfig(rate_hz=0.0)
+    with pytest.raises(ConfigError, match="map_noise"):
+        map_scan("perceived", 0.5, 0.0, 0.0)
+    with pytest.raises(ConfigError, match="map_drift"):
+        map_scan("perceived", 0.02, 0.0, float("nan"))
+    with pytest.raises(ConfigError, match="GaitEnvConfig.map_dropout"):
+        GaitEnvConfig(map="perceived", map_dropout=1.0)
+    with pytest.raises(ConfigError, match="map"):
+        GaitEnvConfig(map="guessed")
+    ground = Course((FlatSegment(2.0),)).build()
+    model = build_model(ground)
+    with pytest.raises(ConfigError, match="perceived_map.resolution"):
+        make_controller(model, ground, map="perceived", map_resolution=0.5)
+    with pytest.raises(ConfigError, match="perceived_map.measurement_sigma"):
+        make_controller(model, ground, map="perceived", map_sigma=0.0)
+    with pytest.raises(ConfigError, match="map"):
+        make_controller(model, ground, map="guessed")
+    with pytest.raises(ConfigError, match="needs a terrain"):
+        make_controller(model, None, map="perceived")
+    with pytest.raises(ConfigError, match="needs a ground"):
+        Sim(None, map="perceived")
+
+
+def test_perceive_checks_its_points() -> None:
+    ground = Course((FlatSegment(2.0),)).build()
+    model = build_model(ground)
+    controller = make_controller(model, ground, map="perceived")
+    with pytest.raises(ShapeError, match=r"expected shape \(N, 3\)"):
+        controller.perceive(np.zeros((4, 2)))
+    with pytest.raises(NonFiniteError):
+        controller.perceive(np.array([[0.5, 0.0, np.inf]]))
+    controller.perceive(np.array([[0.5, 0.0, 0.1], [np.nan, np.nan, np.nan]]))
+    heights, known = controller.map_query(np.array([[0.5, 0.0], [0.9, 0.0]]))
+    assert not known.any()  # one vertex seen, no triangle complete
+    exact = make_controller(model, ground)
+    with pytest.raises(ConfigError, match="perceived_map"):
+        exact.perceive(np.zeros((1, 3)))
+    assert exact.map_query(np.array([[0.5, 0.0]]))[1].all()
+
+
+def test_the_batch_scans_within_a_long_decision_period() -> None:
+    sim = BatchSim(2, map="perceived", scan=ScanConfig(rate_hz=10.0), scan_seed=1)
+    assert sim.scans == 2  # each robot at its reset
+    sim.step(round(0.25 / sim.dt))  # a 0.25 s decision: scans at 0.1 s and 0.2 s within it
+    assert sim.scans == 2 + 2 * 2
+    assert sim.ok.all()
+    with pytest.raises(ShapeError):
+        sim.controller.perceive(0, np.zeros((3, 4)))
+    exact = BatchSim(1)
+    with pytest.raises(ConfigError):
+        exact.perceive(0)
