@@ -99,10 +99,8 @@ def test_the_perceived_map_converges_on_stairs() -> None:
     _walk_and_scan(sim, ground, np.arange(0.0, 2.4, 0.1))
     points = _grid(0.5, 3.2)
     # The treads, not the riser lines: a map triangle across a riser interpolates the step.
-    faces = np.concatenate(
-        [ground.box_centers[:, 0] - ground.box_half_sizes[:, 0], ground.box_centers[:, 0]]
-        + [ground.box_centers[:, 0] + ground.box_half_sizes[:, 0]]
-    )
+    cx, hx = ground.box_centers[:, 0], ground.box_half_sizes[:, 0]
+    faces = np.concatenate([cx - hx, cx + hx])
     off_edge = np.min(np.abs(points[:, :1] - faces[None, :]), axis=1) > 0.03
     heights, known = sim.controller.map_query(points)
     seen = known & off_edge
@@ -143,25 +141,25 @@ def test_a_trot_on_the_perceived_map_walks_two_metres() -> None:
 
 
 def test_map_options_out_of_range_are_refused_by_name() -> None:
-    with pytest.raises(ConfigError, match="ScanConfig.range_sigma"):
+    with pytest.raises(ConfigError, match=r"ScanConfig\.range_sigma"):
         ScanConfig(range_sigma=0.3)
-    with pytest.raises(ConfigError, match="ScanConfig.dropout"):
+    with pytest.raises(ConfigError, match=r"ScanConfig\.dropout"):
         ScanConfig(dropout=0.95)
-    with pytest.raises(ConfigError, match="ScanConfig.rate_hz"):
+    with pytest.raises(ConfigError, match=r"ScanConfig\.rate_hz"):
         ScanConfig(rate_hz=0.0)
     with pytest.raises(ConfigError, match="map_noise"):
         map_scan("perceived", 0.5, 0.0, 0.0)
     with pytest.raises(ConfigError, match="map_drift"):
         map_scan("perceived", 0.02, 0.0, float("nan"))
-    with pytest.raises(ConfigError, match="GaitEnvConfig.map_dropout"):
+    with pytest.raises(ConfigError, match=r"GaitEnvConfig\.map_dropout"):
         GaitEnvConfig(map="perceived", map_dropout=1.0)
     with pytest.raises(ConfigError, match="map"):
         GaitEnvConfig(map="guessed")
     ground = Course((FlatSegment(2.0),)).build()
     model = build_model(ground)
-    with pytest.raises(ConfigError, match="perceived_map.resolution"):
+    with pytest.raises(ConfigError, match=r"perceived_map\.resolution"):
         make_controller(model, ground, map="perceived", map_resolution=0.5)
-    with pytest.raises(ConfigError, match="perceived_map.measurement_sigma"):
+    with pytest.raises(ConfigError, match=r"perceived_map\.measurement_sigma"):
         make_controller(model, ground, map="perceived", map_sigma=0.0)
     with pytest.raises(ConfigError, match="map"):
         make_controller(model, ground, map="guessed")
@@ -180,7 +178,7 @@ def test_perceive_checks_its_points() -> None:
     with pytest.raises(NonFiniteError):
         controller.perceive(np.array([[0.5, 0.0, np.inf]]))
     controller.perceive(np.array([[0.5, 0.0, 0.1], [np.nan, np.nan, np.nan]]))
-    heights, known = controller.map_query(np.array([[0.5, 0.0], [0.9, 0.0]]))
+    _, known = controller.map_query(np.array([[0.5, 0.0], [0.9, 0.0]]))
     assert not known.any()  # one vertex seen, no triangle complete
     exact = make_controller(model, ground)
     with pytest.raises(ConfigError, match="perceived_map"):
