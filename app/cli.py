@@ -121,6 +121,12 @@ def _cmd_bench_env(args: argparse.Namespace) -> int:
     return bench_env.main(list(args.rest))
 
 
+def _cmd_bench_perception(args: argparse.Namespace) -> int:
+    from training import bench_perception
+
+    return bench_perception.main(list(args.rest))
+
+
 def _cmd_scenario(args: argparse.Namespace) -> int:
     import json
 
@@ -387,6 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub.add_parser(
         "env", help="throughput of the batched environment: physics only vs closed loop (JSON)"
     )
+    bench_sub.add_parser(
+        "perception", help="cost of one height scan and of its fusion into the perceived map"
+    )
     return parser
 
 
@@ -410,6 +419,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             args = argparse.Namespace(command="bench", func=_cmd_bench_controller, rest=argv[2:])
         elif argv[:2] == ["bench", "env"]:
             args = argparse.Namespace(command="bench", func=_cmd_bench_env, rest=argv[2:])
+        elif argv[:2] == ["bench", "perception"]:
+            args = argparse.Namespace(command="bench", func=_cmd_bench_perception, rest=argv[2:])
         elif argv[:1] == ["export"]:
             args = argparse.Namespace(command="export", func=_cmd_export, rest=argv[1:])
         else:

@@ -133,7 +133,8 @@ class GaitEnvConfig:
     above and ``decision_s`` to the fast profile (:mod:`envs.profiles`)."""
     map: str = "exact"
     """What the controllers plan on: ``exact`` (the course itself) or ``perceived`` (maps built
-    from height scans, :mod:`envs.height_scan`, scanned at every decision and at 10 Hz within)."""
+    from height scans, :mod:`envs.height_scan`, scanned at the scan rate, 5 Hz, the decision periods
+    split at the scans)."""
     map_noise: float = 0.02
     """The height scan's range noise σ [m], in [0, 0.2] (``map="perceived"`` only)."""
     map_dropout: float = 0.01

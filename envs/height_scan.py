@@ -74,8 +74,11 @@ class ScanConfig:
     """Random walk of the sensor's attitude offset [rad/√s], in [0, 0.1]."""
     max_range: float = 3.0
     """Rays longer than this return nothing [m], in [0.3, 20]."""
-    rate_hz: float = 10.0
-    """Scans per second [Hz], in [1, 100]."""
+    rate_hz: float = 5.0
+    """Scans per second [Hz], in [1, 100]. The camera gives 30–90 frames/s; 5 Hz, a scan every
+    0.2 s, keeps a scan's cost (20–50 ms of CPU, ``quadgait bench perception``) to a fraction
+    of a simulated second, and at the bound's 1 m/s the robot moves 0.2 m between scans, a
+    sixth of what each scan sees ahead of the feet."""
     mount: tuple[float, float, float] = (0.0, 0.0, 0.35)
     """The sensor's origin in the torso frame [m] (a mast above the torso's centre)."""
     behind: float = 0.85

@@ -6,6 +6,7 @@ built on it.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -174,13 +175,21 @@ class Sim:
             else 0
         )
         self.scans = 0
+        self.perception_times: list[tuple[float, float, int]] = []
+        """Per scan: its wall time and its fusion's [s], and its hits (for benchmarks)."""
 
     def perceive(self) -> None:
         """One height scan fused into the controller's perceived map."""
         if self.scanner is None:
             raise ConfigError("this Sim plans on the exact map (map='exact'): nothing to scan")
-        self.controller.perceive(self.scanner.scan(self.data, self.scan_rng))
+        t0 = time.perf_counter()
+        points = self.scanner.scan(self.data, self.scan_rng)
+        t1 = time.perf_counter()
+        self.controller.perceive(points)
+        t2 = time.perf_counter()
         self.scans += 1
+        hits = int(np.count_nonzero(~np.isnan(points[:, 0])))
+        self.perception_times.append((t1 - t0, t2 - t1, hits))
 
     def foot_contact_force(self) -> float:
         """Vertical ground reaction force on all four feet now [N] (the sensor gives the force

@@ -137,7 +137,7 @@ def test_a_trot_on_the_perceived_map_walks_two_metres() -> None:
     fell = sim.run(5.0, (0.5, 0.0, 0.0, NOMINAL_HEIGHT))
     assert not fell
     assert sim.data.qpos[0] > 2.0
-    assert sim.scans == 50  # before the first step, then at 10 Hz
+    assert sim.scans == 25  # before the first step, then at 5 Hz
 
 
 def test_map_options_out_of_range_are_refused_by_name() -> None:

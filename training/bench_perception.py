@@ -1,0 +1,108 @@
+"""Perception benchmark: the cost of one height scan (``envs.height_scan``, ``mj_multiRay``) and
+of fusing it into the controller's perceived map (``Controller.perceive``,
+``quadgait::height_map``), measured while the robot trots on a batch course.
+
+Protocol: the robot trots at 0.5 m/s on a seeded mixed batch course (28 m × 4 m, the grid of
+:func:`envs.batch.batch_course`, boxes included) with ``map="perceived"``; every scan of the
+run (5 Hz by default) is timed, and so is its fusion. The same run without a map (the exact
+one) gives the closed loop's cost without perception. Reported: medians and 90th percentiles
+[ms], rays and hits per scan, the cost per ray [µs], and the wall time per simulated second of
+both runs.
+
+Run: ``quadgait bench perception`` (or ``python -m training.bench_perception``; ``--out F``
+writes the JSON). Timings on shared machines are noisy: compare medians from the same run only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from envs.batch import batch_course
+from envs.height_scan import ScanConfig
+from envs.sim import NOMINAL_HEIGHT, Sim
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values) * 1e3
+    return {"median_ms": float(np.median(a)), "p90_ms": float(np.percentile(a, 90))}
+
+
+def run(seconds: float, level: float, seed: int, scan: ScanConfig) -> dict[str, Any]:
+    """Times the scans and fusions of a ``seconds`` trot (see the module docstring)."""
+    ground = batch_course(level, seed)
+    command = (0.5, 0.0, 0.0, NOMINAL_HEIGHT)
+    steps = round(seconds / 0.002)
+
+    exact = Sim(ground, gait="trot")
+    start = time.perf_counter()
+    for _ in range(steps):
+        if exact.step(command):
+            break
+    exact_wall = time.perf_counter() - start
+
+    sim = Sim(ground, gait="trot", map="perceived", scan=scan, scan_seed=seed)
+    assert sim.scanner is not None
+    start = time.perf_counter()
+    for _ in range(steps):
+        if sim.step(command):
+            break
+    perceived_wall = time.perf_counter() - start
+    scan_times = [t[0] for t in sim.perception_times]
+    fuse_times = [t[1] for t in sim.perception_times]
+    hits = [t[2] for t in sim.perception_times]
+    scanner = sim.scanner
+    simulated = sim.steps * sim.dt
+    scan_stats = _stats(scan_times)
+    return {
+        "course": f"batch_course({level:g}, {seed})",
+        "seconds_simulated": simulated,
+        "scans": len(scan_times),
+        "rays_per_scan": scanner.num_rays,
+        "hits_per_scan_median": float(np.median(hits)),
+        "scan": scan_stats,
+        "scan_us_per_ray": 1e3 * scan_stats["median_ms"] / scanner.num_rays,
+        "fusion": _stats(fuse_times),
+        "wall_s_per_sim_s": {
+            "exact": exact_wall / max(exact.steps * exact.dt, 1e-9),
+            "perceived": perceived_wall / max(simulated, 1e-9),
+        },
+        "scan_config": {
+            "range_sigma": scan.range_sigma,
+            "dropout": scan.dropout,
+            "rate_hz": scan.rate_hz,
+        },
+        "python": sys.version.split()[0],
+        "machine": platform.machine(),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the benchmark and prints (and with ``--out`` writes) its JSON."""
+    parser = argparse.ArgumentParser(
+        prog="quadgait bench perception", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("--seconds", type=float, default=4.0, help="simulated seconds (4)")
+    parser.add_argument("--level", type=float, default=0.5, help="course difficulty (0.5)")
+    parser.add_argument("--seed", type=int, default=0, help="course and scan seed (0)")
+    parser.add_argument("--out", type=Path, default=None, help="write the JSON here")
+    args = parser.parse_args(argv)
+    result = run(args.seconds, args.level, args.seed, ScanConfig())
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
