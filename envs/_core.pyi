@@ -115,7 +115,7 @@ class Controller:
         map: str = "exact",
         map_resolution: float = 0.02,
         map_sigma: float = 0.02,
-        map_process_noise: float = 0.01,
+        map_process_noise: float = 0.003,
         map_prior_height: float = 0.0,
     ) -> Controller: ...
     def step(
@@ -183,7 +183,7 @@ class BatchController:
         map: str = "exact",
         map_resolution: float = 0.02,
         map_sigma: float = 0.02,
-        map_process_noise: float = 0.01,
+        map_process_noise: float = 0.003,
     ) -> BatchController: ...
     @property
     def num_envs(self) -> int: ...

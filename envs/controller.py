@@ -93,7 +93,7 @@ def make_controller(
     map: str = "exact",
     map_resolution: float = 0.02,
     map_sigma: float = 0.02,
-    map_process_noise: float = 0.01,
+    map_process_noise: float = 0.003,
     map_prior_height: float = 0.0,
 ) -> _core.Controller:
     """A controller for ``model`` on ``terrain`` (None: flat ground at height 0).

@@ -160,11 +160,11 @@ def fusion_settings(scan: ScanConfig) -> dict[str, float]:
     """The perceived map's fusion settings matching ``scan`` (``make_controller``'s
     ``map_sigma`` and ``map_process_noise``): the fusion assumes the sensor's range noise (at
     least 5 mm, so that noise-free hits still average a riser's hits with the treads'), and lets
-    the map walk at the sensor's drift (at least 0.01 m/√s, so that early estimates keep giving
+    the map walk at the sensor's drift (at least 0.003 m/√s, so that early estimates keep giving
     way to later, closer views)."""
     return {
         "map_sigma": max(scan.range_sigma, 0.005),
-        "map_process_noise": max(scan.drift_position, 0.01),
+        "map_process_noise": max(scan.drift_position, 0.003),
     }
 
 

@@ -234,7 +234,7 @@ impl PyBatchController {
         trot_duty=0.6, foothold_search=0.0, swing_feedforward=true, reach_for_ground=true,
         fall_sensors=None,
         fall_tilt_deg=60.0, mpc_backend="condensed", map="exact", map_resolution=0.02,
-        map_sigma=0.02, map_process_noise=0.01
+        map_sigma=0.02, map_process_noise=0.003
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(

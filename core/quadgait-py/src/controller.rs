@@ -275,7 +275,7 @@ impl PyController {
         friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0,
         swing_feedforward=true, reach_for_ground=true, mpc_backend="condensed",
         latency_compensation_s=0.0, map="exact", map_resolution=0.02, map_sigma=0.02,
-        map_process_noise=0.01, map_prior_height=0.0
+        map_process_noise=0.003, map_prior_height=0.0
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(

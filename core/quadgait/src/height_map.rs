@@ -11,16 +11,28 @@
 //! estimates give way to new ones at the rate the drift makes them wrong rather than freezing.
 //! A vertex's first hit sets `h = z`, `P = σ²`.
 //!
-//! A hit updates the one vertex nearest to it, not a splat over its neighbours: a splat of
-//! radius r smears a step's or a gap's edge over r and, worse, marks the vertices just inside a
-//! gap as observed at the edge's height, which a foothold search would take for ground. With
-//! nearest-vertex updates a vertex is known only where a ray landed within half a cell of it,
-//! so a gap bottom hidden behind its edge stays unknown. The scan is dense enough (2–3 cm near
-//! the feet, the map's resolution 2 cm) and moves with the robot, so the ground it walks on fills
-//! in within a few scans.
+//! Only the vertex nearest a hit becomes *known*: a splat that marked its neighbours known would
+//! mark the vertices just inside a gap as observed at the edge's height, which a foothold search
+//! would take for ground. With nearest-vertex marking a vertex is known only where a ray landed
+//! within half a cell of it, so a gap bottom hidden behind its edge stays unknown. The scan (3 cm
+//! near the feet, 5 cm further, on the 2 cm map) moves with the robot and is jittered at every
+//! scan, so the ground the feet reach is known within a few scans.
+//!
+//! The heights, though, take a small splat, for two measured reasons (the rough 30° incline with
+//! σ = 2 cm: 0 of 10 climbs with nearest-vertex heights alone). A hit also updates its known
+//! neighbours of the 3 × 3 block around its vertex, with half the weight one cell off and a
+//! quarter diagonally: that halves the height noise (the stance logic takes a foot 8 mm above
+//! the map for one not down yet) at the price of a 2 cm blur of step edges. And a hit pulls
+//! the *fill* height of the unknown vertices within two cells toward it (weight 1/(1 + d²),
+//! d in cells), without marking them known: an unknown vertex among known ones then holds
+//! about its neighbours' height instead of the prior, which on a slope would be a spike into
+//! every triangle it belongs to. Vertices far from every hit keep the prior.
 
 use crate::error::{Error, Result};
 use crate::terrain::TerrainMap;
+
+#[cfg(test)]
+use nalgebra::Vector3;
 
 /// Settings of the perceived map's fusion (see each field for its unit and default).
 #[derive(Debug, Clone, PartialEq)]
@@ -32,8 +44,9 @@ pub struct PerceivedMapConfig {
     /// default 0.02 (the scanner's default range noise, `envs.height_scan`).
     pub measurement_sigma: f64,
     /// Random-walk intensity of the map relative to the robot [m/√s], in [0, 1]: a vertex's
-    /// variance grows by its square per second between observations; default 0.01 (the
-    /// scanner's default drift, `envs.height_scan`).
+    /// variance grows by its square per second between observations; default 0.003. It also
+    /// bounds how well a vertex seen over and over is known (about 3 mm at 5 scans/s and 2 cm
+    /// hit noise), so it should be the sensor's drift where there is one, and small otherwise.
     pub process_noise: f64,
     /// Height of the vertices not observed yet [m], |h| ≤ 1000; default 0. The controller's
     /// callers set it to the ground under the start pose (what the standing feet touch).
@@ -45,7 +58,7 @@ impl Default for PerceivedMapConfig {
         Self {
             resolution: 0.02,
             measurement_sigma: 0.02,
-            process_noise: 0.01,
+            process_noise: 0.003,
             prior_height: 0.0,
         }
     }
@@ -102,7 +115,15 @@ pub struct PerceivedMap {
     variance: Vec<f32>,
     /// Time of each vertex's last update [s].
     stamp: Vec<f32>,
+    /// Of each unknown vertex: the weight of the nearby hits its fill height averages.
+    fill_weight: Vec<f32>,
 }
+
+/// Radius [vertices] within which a hit fills the heights of unknown vertices.
+const FILL_RADIUS: usize = 2;
+/// The largest weight a fill height keeps, so that later hits still move it (the robot walks
+/// toward what it saw from afar).
+const FILL_WEIGHT_CAP: f64 = 4.0;
 
 impl PerceivedMap {
     /// An empty map over `exact`'s x/y extent: the fusion state and the grid it writes, every
@@ -119,6 +140,7 @@ impl PerceivedMap {
             config,
             variance: vec![f32::INFINITY; nrow * ncol],
             stamp: vec![0.0; nrow * ncol],
+            fill_weight: vec![0.0; nrow * ncol],
         };
         Ok((state, grid))
     }
@@ -127,6 +149,23 @@ impl PerceivedMap {
     #[must_use]
     pub fn config(&self) -> &PerceivedMapConfig {
         &self.config
+    }
+
+    /// One Kalman update of vertex `j` with a hit at height `z` [m] of variance `r` [m²].
+    fn update(&mut self, map: &mut TerrainMap, j: usize, z: f64, r: f64, q: f64, time: f64) {
+        let prior_var = f64::from(self.variance[j]);
+        let (h, var) = if prior_var.is_finite() {
+            let elapsed = (time - f64::from(self.stamp[j])).max(0.0);
+            let p_var = prior_var + q * elapsed;
+            let h = map.heights()[j];
+            ((r * h + p_var * z) / (r + p_var), r * p_var / (r + p_var))
+        } else {
+            (z, r)
+        };
+        map.set_vertex_height(j, h);
+        // Rounded to f32 for storage: a variance of (2 cm)² keeps 7 digits.
+        self.variance[j] = var as f32;
+        self.stamp[j] = time as f32;
     }
 
     /// Variance of vertex `index`'s height [m²] (infinite while unknown; None out of range).
@@ -180,22 +219,31 @@ impl PerceivedMap {
                 stats.outside += 1;
                 continue;
             };
-            let prior_var = f64::from(self.variance[index]);
-            let (h, var) = if prior_var.is_finite() {
-                let elapsed = (time - f64::from(self.stamp[index])).max(0.0);
-                let p_var = prior_var + q * elapsed;
-                let h = map.heights()[index];
-                (
-                    (r * h + p_var * p[2]) / (r + p_var),
-                    r * p_var / (r + p_var),
-                )
-            } else {
-                (p[2], r)
-            };
-            map.set_vertex_height(index, h);
-            // Rounded to f32 for storage: a variance of (2 cm)² keeps 7 digits.
-            self.variance[index] = var as f32;
-            self.stamp[index] = time as f32;
+            let (r0, c0) = (index / ncol, index % ncol);
+            let rows = r0.saturating_sub(FILL_RADIUS)..=(r0 + FILL_RADIUS).min(nrow - 1);
+            for rr in rows {
+                let cols = c0.saturating_sub(FILL_RADIUS)..=(c0 + FILL_RADIUS).min(ncol - 1);
+                for cc in cols {
+                    let j = rr * ncol + cc;
+                    let d2 = (rr.abs_diff(r0).pow(2) + cc.abs_diff(c0).pow(2)) as f64;
+                    let known = self.variance[j].is_finite();
+                    if j == index {
+                        self.update(map, j, p[2], r, q, time);
+                    } else if known && d2 <= 2.0 {
+                        // The 3 × 3 splat: a hit one cell off counts with half the weight
+                        // (twice the variance), one diagonal cell off with a quarter.
+                        self.update(map, j, p[2], r * 2.0 * d2, q, time);
+                    } else if !known {
+                        // Fill only: the height moves toward nearby hits, the vertex stays
+                        // unknown.
+                        let w = 1.0 / (1.0 + d2);
+                        let total = f64::from(self.fill_weight[j]);
+                        let h = map.heights()[j];
+                        map.fill_vertex_height(j, (total * h + w * p[2]) / (total + w));
+                        self.fill_weight[j] = (total + w).min(FILL_WEIGHT_CAP) as f32;
+                    }
+                }
+            }
             stats.fused += 1;
         }
         Ok(stats)
@@ -333,10 +381,41 @@ mod tests {
             assert!(!map.is_known(x, 0.5), "gap bottom at x = {x}");
             let i = map.nearest_vertex(x, 0.5).expect("inside");
             assert_eq!(state.variance(i), Some(f64::INFINITY));
-            assert_eq!(map.heights()[i], 0.3, "the prior");
         }
+        // Two cells from every hit: filled toward them (not known); further: the prior.
+        let near = map.nearest_vertex(1.02, 0.5).expect("inside");
+        assert!(
+            map.heights()[near].abs() < 0.05,
+            "filled toward the edge's height"
+        );
+        let far = map.nearest_vertex(1.1, 0.5).expect("inside");
+        assert_eq!(map.heights()[far], 0.3, "the prior");
         assert!(map.is_known(0.9, 0.5) && map.is_known(1.3, 0.5));
         assert!(!map.is_known(0.1, 0.5), "never scanned");
+    }
+
+    #[test]
+    fn normals_come_from_a_foot_sized_patch() {
+        // A 20° plane along x, hits with 2 cm noise.
+        let slope = 20f64.to_radians().tan();
+        let ground = move |x: f64| slope * x;
+        let config = PerceivedMapConfig::default();
+        let (mut state, mut map) = PerceivedMap::new(config, &extent()).expect("map");
+        let mut noise = Noise(5);
+        for k in 0..10 {
+            let points = scan(ground, 0.3, 1.7, &mut noise, 0.02);
+            state
+                .fuse(&mut map, &points, 0.2 * k as f64)
+                .expect("fused");
+        }
+        let truth = Vector3::new(-slope, 0.0, 1.0).normalize();
+        let mut worst: f64 = 0.0;
+        for i in 0..40 {
+            let (x, y) = (0.4 + 0.03 * i as f64, 0.3 + 0.01 * i as f64);
+            let (_, n) = map.height_and_normal(x, y);
+            worst = worst.max(n.angle(&truth).to_degrees());
+        }
+        assert!(worst < 4.0, "worst normal error {worst}°");
     }
 
     #[test]

@@ -194,6 +194,14 @@ impl TerrainMap {
         }
     }
 
+    /// Writes vertex `index`'s height [m] without marking it known: the fill height of an
+    /// unobserved vertex of a perceived map (an index out of range is ignored).
+    pub fn fill_vertex_height(&mut self, index: usize, height: f64) {
+        if let Some(h) = self.heights.get_mut(index) {
+            *h = height;
+        }
+    }
+
     /// Whether the height at `(x, y)` [m] rests on observations: always on an exact map; on a
     /// perceived map, when the three vertices of the triangle under `(x, y)` have been observed
     /// (never outside the grid, where an exact map clamps).
@@ -211,6 +219,42 @@ impl TerrainMap {
         let k = |rr: usize, cc: usize| known[rr * self.ncol + cc];
         let third = if fu >= fv { k(r, c + 1) } else { k(r + 1, c) };
         k(r, c) && k(r + 1, c + 1) && third
+    }
+
+    /// The normal of the least-squares plane through the known vertices of the 5 × 5 block
+    /// around the vertex nearest `(x, y)` (None with fewer than 6 of them).
+    ///
+    /// A perceived map's heights carry the sensor's noise, a few millimetres per vertex after
+    /// fusion, and one 2 cm triangle's normal would tilt by 10–20° with it: the friction cone
+    /// and the foothold search need the ground's tilt over a foot-sized patch (8 cm), where the
+    /// same noise tilts the plane by under 2°.
+    fn plane_normal(&self, known: &[bool], x: f64, y: f64) -> Option<Vector3<f64>> {
+        const RADIUS: usize = 2;
+        // In range after the clamp by the caller: the casts are exact.
+        let c0 = (((x - self.x_min) / self.dx).round() as usize).min(self.ncol - 1);
+        let r0 = (((y - self.y_min) / self.dy).round() as usize).min(self.nrow - 1);
+        let mut a = nalgebra::Matrix3::<f64>::zeros();
+        let mut b = Vector3::<f64>::zeros();
+        let mut count = 0;
+        for r in r0.saturating_sub(RADIUS)..=(r0 + RADIUS).min(self.nrow - 1) {
+            for c in c0.saturating_sub(RADIUS)..=(c0 + RADIUS).min(self.ncol - 1) {
+                let i = r * self.ncol + c;
+                if !known[i] {
+                    continue;
+                }
+                let u = (c as f64 - c0 as f64) * self.dx;
+                let v = (r as f64 - r0 as f64) * self.dy;
+                let row = Vector3::new(1.0, u, v);
+                a += row * row.transpose();
+                b += row * self.heights[i];
+                count += 1;
+            }
+        }
+        if count < 6 {
+            return None;
+        }
+        let coef = a.try_inverse()? * b;
+        Some(Vector3::new(-coef[1], -coef[2], 1.0).normalize())
     }
 
     /// The cell (row, column) holding the clamped `(x, y)` and the fractions across it.
@@ -239,6 +283,11 @@ impl TerrainMap {
         };
         let mut z = h00 + fu * sx + fv * sy;
         let mut normal = Vector3::new(-sx / self.dx, -sy / self.dy, 1.0).normalize();
+        if let Some(known) = &self.known {
+            if let Some(n) = self.plane_normal(known, x, y) {
+                normal = n;
+            }
+        }
         for (centre, half) in &self.boxes {
             let covers = (x - centre[0]).abs() <= half[0] && (y - centre[1]).abs() <= half[1];
             let top = centre[2] + half[2];
