@@ -134,7 +134,7 @@ class GaitEnvConfig:
     map: str = "exact"
     """What the controllers plan on: ``exact`` (the course itself) or ``perceived`` (maps built
     from height scans, :mod:`envs.height_scan`, scanned at the scan rate, 5 Hz, the decision periods
-    split at the scans)."""
+    split at the scans). The observation's terrain strip and the slope rule read the same map."""
     map_noise: float = 0.02
     """The height scan's range noise σ [m], in [0, 0.2] (``map="perceived"`` only)."""
     map_dropout: float = 0.01

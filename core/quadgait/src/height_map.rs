@@ -49,7 +49,8 @@ pub struct PerceivedMapConfig {
     /// hit noise), so it should be the sensor's drift where there is one, and small otherwise.
     pub process_noise: f64,
     /// Height of the vertices not observed yet [m], |h| ≤ 1000; default 0. The controller's
-    /// callers set it to the ground under the start pose (what the standing feet touch).
+    /// callers set it to the ground under the start pose (what the standing feet touch); from
+    /// the first scan on, the prior follows the median height of each scan's hits.
     pub prior_height: f64,
 }
 
@@ -117,7 +118,14 @@ pub struct PerceivedMap {
     stamp: Vec<f32>,
     /// Of each unknown vertex: the weight of the nearby hits its fill height averages.
     fill_weight: Vec<f32>,
+    /// The height of the vertices no hit has come near [m] ([`PerceivedMap::follow_ground`]).
+    prior: f64,
 }
+
+/// Fewest hits in a scan for its median to move the prior.
+const MIN_HITS_FOR_PRIOR: usize = 50;
+/// The prior is rewritten (every unseen vertex) only when the ground has moved this much [m].
+const PRIOR_STEP: f64 = 0.02;
 
 /// Radius [vertices] within which a hit fills the heights of unknown vertices.
 const FILL_RADIUS: usize = 2;
@@ -135,12 +143,14 @@ impl PerceivedMap {
     pub fn new(config: PerceivedMapConfig, exact: &TerrainMap) -> Result<(Self, TerrainMap)> {
         config.validate()?;
         let grid = exact.unknown_like(config.resolution, config.prior_height)?;
+        let prior = config.prior_height;
         let (nrow, ncol) = grid.shape();
         let state = Self {
             config,
             variance: vec![f32::INFINITY; nrow * ncol],
             stamp: vec![0.0; nrow * ncol],
             fill_weight: vec![0.0; nrow * ncol],
+            prior,
         };
         Ok((state, grid))
     }
@@ -149,6 +159,30 @@ impl PerceivedMap {
     #[must_use]
     pub fn config(&self) -> &PerceivedMapConfig {
         &self.config
+    }
+
+    /// Moves the prior, the height of the vertices no hit has come near, to the median of this
+    /// scan's hits (`heights`, reordered): the ground around the robot now.
+    ///
+    /// The start pose's ground would do on level courses, but the map's unseen parts are then
+    /// metres off once the robot has climbed: on the 30° incline the plateau beyond the crest,
+    /// seen only from the crest, sat 2.3 m below it until then, and the torso reference and
+    /// the foothold normals near the crest read that cliff (4 of 20 climbs fell there).
+    fn follow_ground(&mut self, map: &mut TerrainMap, heights: &mut [f64]) {
+        if heights.len() < MIN_HITS_FOR_PRIOR {
+            return;
+        }
+        let mid = heights.len() / 2;
+        let (_, &mut median, _) = heights.select_nth_unstable_by(mid, f64::total_cmp);
+        if (median - self.prior).abs() < PRIOR_STEP {
+            return;
+        }
+        self.prior = median;
+        for (j, (&var, &fill)) in self.variance.iter().zip(&self.fill_weight).enumerate() {
+            if var.is_infinite() && fill == 0.0 {
+                map.fill_vertex_height(j, median);
+            }
+        }
     }
 
     /// One Kalman update of vertex `j` with a hit at height `z` [m] of variance `r` [m²].
@@ -210,6 +244,7 @@ impl PerceivedMap {
         let r = self.config.measurement_sigma.powi(2);
         let q = self.config.process_noise.powi(2);
         let mut stats = FusionStats::default();
+        let mut heights_seen = Vec::with_capacity(points.len());
         for p in points {
             if p.iter().any(|v| v.is_nan()) {
                 stats.misses += 1;
@@ -245,7 +280,9 @@ impl PerceivedMap {
                 }
             }
             stats.fused += 1;
+            heights_seen.push(p[2]);
         }
+        self.follow_ground(map, &mut heights_seen);
         Ok(stats)
     }
 }
@@ -382,14 +419,20 @@ mod tests {
             let i = map.nearest_vertex(x, 0.5).expect("inside");
             assert_eq!(state.variance(i), Some(f64::INFINITY));
         }
-        // Two cells from every hit: filled toward them (not known); further: the prior.
+        // Two cells from every hit: filled toward them (not known); further: the prior, which
+        // has followed the hits' median from the start pose's 0.3 m.
         let near = map.nearest_vertex(1.02, 0.5).expect("inside");
         assert!(
             map.heights()[near].abs() < 0.05,
             "filled toward the edge's height"
         );
         let far = map.nearest_vertex(1.1, 0.5).expect("inside");
-        assert_eq!(map.heights()[far], 0.3, "the prior");
+        assert!(map.heights()[far].abs() < 0.005, "the prior now");
+        assert_eq!(
+            map.heights()[far],
+            map.height(0.1, 0.1),
+            "one prior for the unseen"
+        );
         assert!(map.is_known(0.9, 0.5) && map.is_known(1.3, 0.5));
         assert!(!map.is_known(0.1, 0.5), "never scanned");
     }
