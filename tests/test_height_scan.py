@@ -5,6 +5,8 @@ robot planning on it walks."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -12,7 +14,7 @@ import pytest
 from envs.batch import BatchSim
 from envs.controller import make_controller
 from envs.errors import ConfigError, NonFiniteError, ShapeError
-from envs.gait_env import GaitEnvConfig
+from envs.gait_env import GaitEnvConfig, GaitVecEnv
 from envs.height_scan import HeightScanner, ScanConfig, map_scan
 from envs.robot_model import build_model
 from envs.scene import place_robot
@@ -197,3 +199,18 @@ def test_the_batch_scans_within_a_long_decision_period() -> None:
     exact = BatchSim(1)
     with pytest.raises(ConfigError):
         exact.perceive(0)
+
+
+def test_the_foothold_arm_runs_on_the_perceived_map() -> None:
+    from training.arms import resolve
+
+    arm = resolve("footholds:map=perceived", "mixed")
+    config = dataclasses.replace(GaitEnvConfig(), **arm.overrides(), map_dropout=0.05)
+    env = GaitVecEnv(2, config, seed=3)
+    assert env.sim.scan_config is not None and env.sim.scan_config.dropout == 0.05
+    env.reset()
+    before = env.sim.scans
+    _, _, dones, _ = env.step(np.zeros(2, dtype=np.int64))
+    assert env.sim.scans >= before + 2  # every robot at least once per decision
+    assert not dones.any()
+    env.close()
