@@ -16,10 +16,8 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from envs.controller import MAPS
 from envs.errors import NativeError
 from envs.executor import ExecutorSpec, run_trials, split_failed
-from envs.height_scan import ScanConfig, map_scan
 
 T = TypeVar("T")
 
@@ -188,7 +186,7 @@ def add_terrain_controller_arguments(
     ``--map`` (``exact``, the simulated terrain, the default; ``perceived``, built from a height
     scan, :mod:`envs.height_scan`) with the scan's ``--map-noise`` (range σ [m]),
     ``--map-dropout`` (fraction of rays without a return) and ``--map-drift`` (random walk of
-    the sensor's position [m/√s]); :func:`map_options` reads them."""
+    the sensor's position [m/√s]); ``envs.height_scan.map_scan`` reads them."""
     shape = {4: "the square", 8: "the octagon inscribed in the cone"}[friction_faces]
     parser.add_argument(
         "--friction-faces",
@@ -204,6 +202,11 @@ def add_terrain_controller_arguments(
         help=f"radius [m] of the controller's foothold search (default {foothold_search:g}; 0: "
         "off)",
     )
+    # Imported here: this module is imported by the command line before MuJoCo has been loaded
+    # (and its GL backend checked), and the scan needs MuJoCo.
+    from envs.controller import MAPS
+    from envs.height_scan import ScanConfig
+
     defaults = ScanConfig()
     parser.add_argument(
         "--map",
@@ -232,10 +235,3 @@ def add_terrain_controller_arguments(
         default=defaults.drift_position,
         help="random walk of the scanner's position [m/√s] (default 0: none)",
     )
-
-
-def map_options(args: argparse.Namespace) -> dict[str, Any]:
-    """``Sim`` keyword arguments of the ``--map*`` options (ConfigError for a value out of
-    range, naming the option): ``map`` and, for the perceived map, its ``scan``."""
-    scan = map_scan(args.map, args.map_noise, args.map_dropout, args.map_drift)
-    return {"map": args.map} if scan is None else {"map": args.map, "scan": scan}
