@@ -173,6 +173,9 @@ pub(crate) struct ConfigArgs<'a> {
     pub(crate) map: MapArgs<'a>,
 }
 
+/// What `map_query` returns: heights (K,) and known (K,).
+type HeightsAndKnown<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<bool>>);
+
 /// The map settings a Python caller can give (``map``, ``map_resolution``…).
 #[derive(Clone, Copy)]
 pub(crate) struct MapArgs<'a> {
@@ -495,7 +498,7 @@ impl PyController {
         &self,
         py: Python<'py>,
         points: PyReadonlyArray2<'py, f64>,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<bool>>)> {
+    ) -> PyResult<HeightsAndKnown<'py>> {
         check_shape("points", points.shape(), &[None, Some(2)])
             .map_err(|f| f.into_pyerr(py, "Controller.map_query"))?;
         let xy = to_vec(&points);
