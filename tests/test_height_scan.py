@@ -214,3 +214,32 @@ def test_the_foothold_arm_runs_on_the_perceived_map() -> None:
     assert env.sim.scans >= before + 2  # every robot at least once per decision
     assert not dones.any()
     env.close()
+
+
+def test_the_fusion_matches_its_numpy_twin() -> None:
+    """Hits on isolated vertices (more than two cells apart, so no splat or fill reaches
+    another): each vertex's estimate is the scalar Kalman filter of its hits, which with one
+    noise σ and no elapsed time is their mean."""
+    ground = Course((FlatSegment(2.0),)).build()
+    model = build_model(ground)
+    controller = make_controller(model, ground, map="perceived", map_sigma=0.02)
+    rng = np.random.default_rng(5)
+    vertices = np.array([[0.2, -0.3], [0.6, 0.1], [1.0, 0.4], [1.4, -0.2]])
+    hits = np.concatenate(
+        [np.column_stack((np.repeat(v[None], 4, 0), rng.normal(0.1, 0.02, 4))) for v in vertices]
+    )
+    order = rng.permutation(len(hits))
+    for i in order:
+        controller.perceive(hits[i : i + 1])
+
+    def kalman(zs: np.ndarray, r: float = 0.02**2) -> float:
+        h, p = zs[0], r
+        for z in zs[1:]:
+            h, p = (r * h + p * z) / (r + p), r * p / (r + p)
+        return float(h)
+
+    heights, _ = controller.map_query(vertices)
+    for k in range(len(vertices)):
+        zs = hits[order][np.all(hits[order][:, :2] == vertices[k], axis=1), 2]
+        assert heights[k] == pytest.approx(kalman(zs), abs=1e-9)
+        assert heights[k] == pytest.approx(zs.mean(), abs=1e-9)
