@@ -7,7 +7,8 @@ Protocol: the robot trots at 0.5 m/s on a seeded mixed batch course (28 m × 4 m
 run (5 Hz by default) is timed, and so is its fusion. The same run without a map (the exact
 one) gives the closed loop's cost without perception. Reported: medians and 90th percentiles
 [ms], rays and hits per scan, the cost per ray [µs], and the wall time per simulated second of
-both runs.
+both runs. ``--batch N`` also times N robots in one :class:`envs.batch.BatchSim` for a
+simulated second, exact map against perceived (each robot scanned in turn, in Python).
 
 Run: ``quadgait bench perception`` (or ``python -m training.bench_perception``; ``--out F``
 writes the JSON). Timings on shared machines are noisy: compare medians from the same run only.
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from envs.batch import batch_course
+from envs.batch import BatchSim, batch_course
 from envs.height_scan import ScanConfig
 from envs.sim import NOMINAL_HEIGHT, Sim
 
@@ -85,6 +86,23 @@ def run(seconds: float, level: float, seed: int, scan: ScanConfig) -> dict[str, 
     }
 
 
+def run_batch(num_envs: int, seconds: float, level: float, scan: ScanConfig) -> dict[str, Any]:
+    """Wall time per simulated second of ``num_envs`` robots in one :class:`BatchSim` (each on
+    its own seeded course, trotting at 0.5 m/s), exact map against perceived."""
+    out: dict[str, Any] = {"num_envs": num_envs}
+    for map_kind in ("exact", "perceived"):
+        sim = BatchSim(num_envs, map=map_kind, scan=scan)
+        for i in range(num_envs):
+            sim.reset(i, batch_course(level, i))
+        sim.commands[:, 0] = 0.5
+        sim.step(round(0.25 / sim.dt))  # get going
+        steps = round(seconds / sim.dt)
+        start = time.perf_counter()
+        sim.step(steps)
+        out[f"{map_kind}_wall_s_per_sim_s"] = (time.perf_counter() - start) / (steps * sim.dt)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the benchmark and prints (and with ``--out`` writes) its JSON."""
     parser = argparse.ArgumentParser(
@@ -93,9 +111,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=4.0, help="simulated seconds (4)")
     parser.add_argument("--level", type=float, default=0.5, help="course difficulty (0.5)")
     parser.add_argument("--seed", type=int, default=0, help="course and scan seed (0)")
+    parser.add_argument(
+        "--batch", type=int, default=0, help="also time N robots in one BatchSim (0: off)"
+    )
     parser.add_argument("--out", type=Path, default=None, help="write the JSON here")
     args = parser.parse_args(argv)
     result = run(args.seconds, args.level, args.seed, ScanConfig())
+    if args.batch:
+        result["batch"] = run_batch(args.batch, min(args.seconds, 1.0), args.level, ScanConfig())
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:
