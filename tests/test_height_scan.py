@@ -6,6 +6,8 @@ robot planning on it walks."""
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -243,3 +245,13 @@ def test_the_fusion_matches_its_numpy_twin() -> None:
         zs = hits[order][np.all(hits[order][:, :2] == vertices[k], axis=1), 2]
         assert heights[k] == pytest.approx(kalman(zs), abs=1e-9)
         assert heights[k] == pytest.approx(zs.mean(), abs=1e-9)
+
+
+def test_the_perception_benchmark_runs(tmp_path: Path) -> None:
+    from training import bench_perception
+
+    out = tmp_path / "perception.json"
+    assert bench_perception.main(["--seconds", "0.4", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["scans"] == 2 and result["rays_per_scan"] > 2000
+    assert result["scan"]["median_ms"] > 0 and result["fusion"]["median_ms"] > 0
