@@ -25,6 +25,7 @@ use crate::error::{Error, Result};
 use crate::foothold::{nominal_hip_body, plan_foothold, FootholdConfig, FootholdQuery};
 use crate::foothold_search::{FootholdSearch, SearchQuery};
 use crate::gait::{Gait, GaitParams, GaitScheduler};
+use crate::height_map::{PerceivedMap, PerceivedMapConfig};
 use crate::holes::hole_ahead;
 use crate::inertia::MassProperties;
 use crate::kinematics::{foot_jacobian, foot_position};
@@ -156,6 +157,10 @@ pub struct ControllerConfig {
     /// measured rate; the joints move with their measured rates. Measured: see the README's
     /// robustness notes.
     pub latency_compensation_s: f64,
+    /// Plan on a map perceived by a height scan ([`crate::height_map`], fed by
+    /// [`Controller::perceive`]) over the given terrain's extent instead of on the terrain
+    /// itself; default None (the exact map).
+    pub perceived_map: Option<PerceivedMapConfig>,
 }
 
 /// Joint armature of the simulated motors [kg·m²] (`SimOptions.joint_armature` in the MJCF);
@@ -291,6 +296,7 @@ impl Default for ControllerConfig {
             swing_feedforward: true,
             reach_for_ground: true,
             latency_compensation_s: 0.0,
+            perceived_map: None,
         }
     }
 }
@@ -376,6 +382,9 @@ impl ControllerConfig {
         )?;
         self.reference.validate()?;
         self.foothold_search.validate()?;
+        if let Some(map) = &self.perceived_map {
+            map.validate()?;
+        }
         if self.mpc.dt() < self.sim_dt {
             return Err(Error::InvalidConfig {
                 field: "mpc.dt",
@@ -529,6 +538,8 @@ pub struct Controller {
     gap_check_in: usize,
     /// The gait the robot walked in before it stopped and stood at a gap.
     stood_from: Option<Gait>,
+    /// The fusion state of `terrain` when it is perceived ([`ControllerConfig::perceived_map`]).
+    perceived: Option<PerceivedMap>,
 }
 
 impl Controller {
@@ -561,6 +572,13 @@ impl Controller {
                 scheduler.advance(config.sim_dt + wait + 1e-9)?;
             }
         }
+        let (perceived, terrain) = match &config.perceived_map {
+            None => (None, terrain),
+            Some(map) => {
+                let (state, grid) = PerceivedMap::new(map.clone(), &terrain)?;
+                (Some(state), grid)
+            }
+        };
         let mpc = ConvexMpc::new(config.mpc.clone())?;
         // The MPC runs every k physics steps, k the nearest whole number to dt_mpc / dt_sim.
         let steps_per_solve = ((config.mpc.dt() / config.sim_dt).round() as usize).max(1);
@@ -597,8 +615,26 @@ impl Controller {
             gap_cap: None,
             gap_check_in: 0,
             stood_from: None,
+            perceived,
             config,
         })
+    }
+
+    /// Fuses a height scan's world-frame ray hits `points` [m] (NaN rows: rays without a hit)
+    /// into the perceived map, stamped with the controller's time.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] (`perceived_map`) when the controller plans on the exact map;
+    /// [`Error::NonFinite`] for an infinite coordinate (nothing is fused then).
+    pub fn perceive(&mut self, points: &[[f64; 3]]) -> Result<()> {
+        let Some(state) = self.perceived.as_mut() else {
+            return Err(Error::InvalidConfig {
+                field: "perceived_map",
+                reason: "is off: this controller plans on the exact map".to_owned(),
+            });
+        };
+        state.fuse(&mut self.terrain, points, self.time)?;
+        Ok(())
     }
 
     /// The configuration.

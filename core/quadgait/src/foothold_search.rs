@@ -331,12 +331,16 @@ impl FootholdSearch {
             + self.distance_weight * dist * dist
             + self.stick_weight * moved;
         let in_hole = h < ground - self.hole_depth;
-        let mut safe = tilt <= query.mu && residual <= self.edge_height && !in_hole;
+        let mut safe =
+            tilt <= query.mu && residual <= self.edge_height && !in_hole && map.is_known(c.x, c.y);
         if safe {
+            // The ring: clear of edges and holes, and seen (a perceived map does not know a
+            // gap's floor hidden behind its rim, nor what no ray reached).
             let r = self.footprint + self.margin;
             safe = RING.iter().all(|&[ux, uy]| {
-                let (x, y) = (r * ux, r * uy);
-                off_plane([x, y], map.height(c.x + x, c.y + y)) <= self.edge_height
+                let (x, y) = (c.x + r * ux, c.y + r * uy);
+                map.is_known(x, y)
+                    && off_plane([r * ux, r * uy], map.height(x, y)) <= self.edge_height
             });
         }
         Score {

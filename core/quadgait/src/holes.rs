@@ -86,8 +86,8 @@ const RIM_SAMPLES: usize = 4;
 /// `dir`, within `length` [m]; `None` when there is none.
 ///
 /// A drop starts where the ground falls more than `hole_depth` below the highest of the last
-/// few samples (a wall: the rim of a gap or a cliff), and lasts while it stays that far below
-/// the rim. Unlike the bridged height this needs no far rim within reach, so a gap of any width
+/// few samples (a wall: the rim of a gap or a cliff), or where the map has not seen it, and
+/// lasts while it stays that far below the rim or unseen. Unlike the bridged height this needs no far rim within reach, so a gap of any width
 /// and a cliff are drops; a stair going down is not, since each of its steps falls less than
 /// the depth.
 #[must_use]
@@ -106,14 +106,16 @@ pub fn hole_ahead(
         let s = k as f64 * RAY_STEP;
         let p = start + s * dir;
         let h = map.height(p.x, p.y);
+        // Unseen ground (a perceived map's gap floor behind its rim) is no ground to stand on.
+        let known = map.is_known(p.x, p.y);
         match drop {
             None => {
                 let rim = recent.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                if h < rim - hole_depth {
+                if !known || h < rim - hole_depth {
                     drop = Some((s - RAY_STEP, rim));
                 }
             }
-            Some((d, rim)) if h >= rim - hole_depth => {
+            Some((d, rim)) if known && h >= rim - hole_depth => {
                 return Some(HoleAhead {
                     distance: d,
                     width: s - d,
