@@ -202,6 +202,8 @@ const GAP_DECELERATION: f64 = 0.8;
 const GAP_STANDOFF: f64 = 0.2;
 /// Physics steps between two looks for a gap ahead (20 ms at 2 ms: the body moves 2 cm).
 const GAP_CHECK_STEPS: usize = 10;
+/// Looks in a row without a gap ahead before a robot standing at one walks on (0.5 s).
+const GAP_CLEAR_CHECKS: usize = 25;
 /// Below this speed [m/s], stopped before a gap, the robot stands (the trot steps in place
 /// otherwise).
 const STAND_SPEED: f64 = 0.1;
@@ -536,6 +538,8 @@ pub struct Controller {
     /// and the steps until the next look.
     gap_cap: Option<f64>,
     gap_check_in: usize,
+    /// Looks in a row that found no such gap.
+    gap_clear_checks: usize,
     /// The gait the robot walked in before it stopped and stood at a gap.
     stood_from: Option<Gait>,
     /// The fusion state of `terrain` when it is perceived ([`ControllerConfig::perceived_map`]).
@@ -614,6 +618,7 @@ impl Controller {
             pending: VecDeque::new(),
             gap_cap: None,
             gap_check_in: 0,
+            gap_clear_checks: 0,
             stood_from: None,
             perceived,
             config,
@@ -1511,12 +1516,20 @@ impl Controller {
         if self.gap_check_in == 0 {
             self.gap_cap = self.gap_speed_cap(state);
             self.gap_check_in = GAP_CHECK_STEPS;
+            self.gap_clear_checks = match self.gap_cap {
+                Some(_) => 0,
+                None => self.gap_clear_checks.saturating_add(1),
+            };
         }
         self.gap_check_in -= 1;
         let cap = match self.gap_cap {
             Some(cap) if command.vx > 0.0 => cap,
             _ => {
-                if let Some(gait) = self.stood_from {
+                // Walk on only once the way has been clear for a while: a map still filling in
+                // (a perceived one) may show the gap and hide it again from one look to the
+                // next, and each stand and start costs a gait switch.
+                let clear = self.gap_clear_checks >= GAP_CLEAR_CHECKS || command.vx <= 0.0;
+                if let Some(gait) = self.stood_from.filter(|_| clear) {
                     if self.can_switch_to(gait) {
                         self.request_gait(gait)?;
                         self.stood_from = None;

@@ -255,6 +255,14 @@ impl PerceivedMap {
                 continue;
             };
             let (r0, c0) = (index / ncol, index % ncol);
+            // The corners of the grid cell the hit lies in (the nearest vertex is one of them).
+            let (u, v) = map.cell_coordinates(p[0], p[1]);
+            let corner = |rr: usize, cc: usize| {
+                (rr as f64 - v.floor()).abs() <= 1.0
+                    && rr as f64 >= v.floor()
+                    && (cc as f64 - u.floor()).abs() <= 1.0
+                    && cc as f64 >= u.floor()
+            };
             let rows = r0.saturating_sub(FILL_RADIUS)..=(r0 + FILL_RADIUS).min(nrow - 1);
             for rr in rows {
                 let cols = c0.saturating_sub(FILL_RADIUS)..=(c0 + FILL_RADIUS).min(ncol - 1);
@@ -264,9 +272,16 @@ impl PerceivedMap {
                     let known = self.variance[j].is_finite();
                     if j == index {
                         self.update(map, j, p[2], r, q, time);
-                    } else if known && d2 <= 2.0 {
+                    } else if (known || corner(rr, cc)) && d2 <= 2.0 {
                         // The 3 × 3 splat: a hit one cell off counts with half the weight
-                        // (twice the variance), one diagonal cell off with a quarter.
+                        // (twice the variance), one diagonal cell off with a quarter. It also
+                        // makes the other corners of the hit's own cell known: with the rays
+                        // 3 cm apart and the vertices 2 cm, the nearest vertex alone left most
+                        // triangles with an unseen corner after a scan, and the foothold search
+                        // refuses unseen ground (a trot fell on flat ground at its first steps).
+                        // The hit is then at most a cell's diagonal (2.8 cm) from the vertex it
+                        // marks, so a hidden gap floor is marked known at most that far past
+                        // the rim, inside the foothold search's 4.5 cm margin.
                         self.update(map, j, p[2], r * 2.0 * d2, q, time);
                     } else if !known {
                         // Fill only: the height moves toward nearby hits, the vertex stays

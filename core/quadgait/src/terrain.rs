@@ -183,6 +183,12 @@ impl TerrainMap {
         inside.then(|| v as usize * self.ncol + u as usize)
     }
 
+    /// `(x, y)` [m] in grid units: column and row coordinates, vertex (r, c) at (c, r).
+    #[must_use]
+    pub fn cell_coordinates(&self, x: f64, y: f64) -> (f64, f64) {
+        ((x - self.x_min) / self.dx, (y - self.y_min) / self.dy)
+    }
+
     /// Writes vertex `index`'s height [m] and marks it known (perceived maps). An index out of
     /// range is ignored: callers take indices from [`TerrainMap::nearest_vertex`].
     pub fn set_vertex_height(&mut self, index: usize, height: f64) {
