@@ -150,7 +150,7 @@ class BatchSim:
         options: physics options; their timestep is also the controller's step.
         map: what the controllers plan on: ``"exact"`` (each robot's course) or ``"perceived"``
             (maps built from height scans, :mod:`envs.height_scan`): each robot is scanned at
-            its reset and then every ``1 / scan.rate_hz`` s; :meth:`step` splits its steps at
+            its reset (``scan.startup_scans`` times) and then every ``1 / scan.rate_hz`` s; :meth:`step` splits its steps at
             the scans, so a decision period longer than the scan period is scanned within.
         scan: the sensor model (None: :class:`ScanConfig`'s defaults).
         scan_seed: seeds the scans' noise (robot i draws from its own child stream).
@@ -264,7 +264,8 @@ class BatchSim:
         if self.scan_config is not None:
             # A fresh scanner: this model, and the drift of a new episode starting at zero.
             self.scanners[i] = HeightScanner(model, self.scan_config)
-            self.perceive(i)
+            for _ in range(self.scan_config.startup_scans):
+                self.perceive(i)
 
     def perceive(self, i: int) -> None:
         """Scans robot ``i`` now and fuses the scan into its controller's perceived map."""

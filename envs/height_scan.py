@@ -79,6 +79,12 @@ class ScanConfig:
     0.2 s, keeps a scan's cost (20–50 ms of CPU, ``quadgait bench perception``) to a fraction
     of a simulated second, and at the bound's 1 m/s the robot moves 0.2 m between scans, a
     sixth of what each scan sees ahead of the feet."""
+    startup_scans: int = 4
+    """Scans taken standing, before the first step, in [1, 20]. One scan leaves about a third
+    of the 2 cm map's triangles with an unseen corner (rays 3 cm apart); the foothold search
+    counts unseen ground as unsafe, and a trot whose first footholds all had to move (trot, gaps
+    at 0.25, seeds 5 and 6) sank onto its knees within 0.4 s. Each jittered scan fills in the
+    rest, as a robot looks around before it walks."""
     mount: tuple[float, float, float] = (0.0, 0.0, 0.35)
     """The sensor's origin in the torso frame [m] (a mast above the torso's centre)."""
     behind: float = 0.85
@@ -101,6 +107,14 @@ class ScanConfig:
         _check("drift_rotation", self.drift_rotation, 0.0, 0.1, "rad/√s")
         _check("max_range", self.max_range, 0.3, 20.0, "m")
         _check("rate_hz", self.rate_hz, 1.0, 100.0, "Hz")
+        if (
+            isinstance(self.startup_scans, bool)
+            or not isinstance(self.startup_scans, int)
+            or not 1 <= self.startup_scans <= 20
+        ):
+            raise ConfigError(
+                f"startup_scans must be an integer in [1, 20], got {self.startup_scans!r}"
+            )
         _check("behind", self.behind, 0.0, 3.0, "m")
         _check("ahead", self.ahead, 0.3, 5.0, "m")
         _check("lateral", self.lateral, 0.1, 2.0, "m")

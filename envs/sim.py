@@ -108,9 +108,9 @@ class Sim:
 
     ``map="perceived"`` makes the controller plan on a map built from height scans
     (:mod:`envs.height_scan`, sensor model ``scan``, default :class:`ScanConfig`) instead of on
-    ``ground`` itself: one scan before the first step, then one every ``1 / scan.rate_hz`` s,
-    drawn from the sim's own generator seeded by ``scan_seed``. It needs a ``ground`` (its
-    extent bounds the map).
+    ``ground`` itself: ``scan.startup_scans`` scans before the first step, then one every
+    ``1 / scan.rate_hz`` s, drawn from the sim's own generator seeded by ``scan_seed``. It needs
+    a ``ground`` (its extent bounds the map).
     """
 
     def __init__(
@@ -208,7 +208,8 @@ class Sim:
         data = self.data
         data.xfrc_applied[self.torso, :3] = push_world if push_world is not None else 0.0
         if self.scanner is not None and self.steps % self.scan_every == 0:
-            self.perceive()
+            for _ in range(self.scanner.config.startup_scans if self.steps == 0 else 1):
+                self.perceive()
         data.ctrl[:] = self.controller.step(data.qpos, data.qvel, command)
         mujoco.mj_step(self.model, data)
         self.steps += 1

@@ -1434,6 +1434,9 @@ impl Controller {
                         hip: (hip_world + v_cmd_world * query.time_to_touchdown).xy(),
                         previous: previous.map(|p| p.1),
                         mu: self.config.mpc.mu(),
+                        centre: (p_base + v_cmd_world * query.time_to_touchdown).xy(),
+                        left: Vector2::new(-s, c),
+                        side: leg.side_sign(),
                     };
                     let chosen = search.select(&query, &self.terrain);
                     self.searched[leg.index()] = Some((nominal, chosen.position.xy()));

@@ -18,7 +18,8 @@
 //! swing's tracking may miss by, so a safe foot lands clear of every edge and hole.
 //!
 //! **Cost.** Among the candidates on a world-fixed lattice within `reach` of the heuristic's
-//! foothold and `hip_reach` of the hip at touchdown:
+//! foothold (and `lateral_reach` of it across the heading), `hip_reach` of the hip at touchdown,
+//! and at least `min_half_width` from the body's centre line on the leg's own side:
 //!
 //! ```text
 //! cost = tan(tilt of the footprint's plane)          friction a vertical load needs there
@@ -60,6 +61,14 @@ pub struct FootholdSearch {
     /// default 0.35: Spot's leg (0.32 m thigh, 0.34 m shin) reaches 0.37 m out at the nominal
     /// 0.46 m body height.
     pub hip_reach: f64,
+    /// Farthest a choice may lie sideways (across the heading) from the heuristic's foothold
+    /// [m], in [0, 0.5]; default 0.2: a foot in the middle of a stone field's lanes (17.5 cm
+    /// at level 0.5, 23.75 cm at 0.75) gets out by half a lane plus the margin. Unlimited, the
+    /// search put a left foot under the right one on the stones (the trot fell, legs crossed).
+    pub lateral_reach: f64,
+    /// Least distance of a foot from the body's centre line on its own side [m], in [0, 0.3];
+    /// default 0.04: the feet never cross.
+    pub min_half_width: f64,
     /// Lattice spacing of the candidates [m], in [0.005, 0.1]; default 0.02.
     pub spacing: f64,
     /// Distance from a candidate to the four points of its footprint [m]; default 0.03 (the foot
@@ -93,6 +102,8 @@ impl Default for FootholdSearch {
             radius: 0.08,
             reach: 0.25,
             hip_reach: 0.35,
+            lateral_reach: 0.2,
+            min_half_width: 0.04,
             spacing: 0.02,
             footprint: 0.03,
             margin: 0.045,
@@ -130,12 +141,20 @@ pub struct SearchQuery {
     pub previous: Option<Vector2<f64>>,
     /// The friction coefficient the MPC's cone assumes: steeper footprints are not safe.
     pub mu: f64,
+    /// The body's centre (horizontal, world frame) [m].
+    pub centre: Vector2<f64>,
+    /// The unit vector to the body's left (horizontal, world frame).
+    pub left: Vector2<f64>,
+    /// The leg's side: +1 for a left leg, −1 for a right one.
+    pub side: f64,
 }
 
 /// A candidate's score.
 struct Score {
     cost: f64,
     safe: bool,
+    /// Seen, and no hole's floor.
+    solid: bool,
     height: f64,
 }
 
@@ -160,10 +179,22 @@ impl FootholdSearch {
     /// # Errors
     /// [`Error::InvalidConfig`] naming the first field out of range (`foothold_search.*`).
     pub fn validate(&self) -> Result<()> {
-        let checks: [(&'static str, f64, f64, f64); 12] = [
+        let checks: [(&'static str, f64, f64, f64); 14] = [
             ("foothold_search.radius", self.radius, 0.0, 0.2),
             ("foothold_search.reach", self.reach, 0.0, 0.5),
             ("foothold_search.hip_reach", self.hip_reach, 0.05, 0.6),
+            (
+                "foothold_search.lateral_reach",
+                self.lateral_reach,
+                0.0,
+                0.5,
+            ),
+            (
+                "foothold_search.min_half_width",
+                self.min_half_width,
+                0.0,
+                0.3,
+            ),
             ("foothold_search.spacing", self.spacing, 0.005, 0.1),
             ("foothold_search.footprint", self.footprint, 0.005, 0.1),
             ("foothold_search.margin", self.margin, 0.0, 0.2),
@@ -231,12 +262,14 @@ impl FootholdSearch {
         if let Some(choice) = self.cheapest_safe(&candidates, self.reach, query, ground, map) {
             return choice;
         }
-        // Nothing safe within reach: the cheapest spot within the radius, as without safety.
+        // Nothing safe within reach: the cheapest spot within the radius that the map has seen
+        // and that is no hole's floor (an edge or a steep facet beats a gap), else the cheapest.
+        let rank = |score: &Score| (!score.solid, score.cost);
         let mut best = (here, self.score(here, query, ground, map));
         for &(d, c) in candidates.iter().skip(1) {
             if d <= self.radius {
                 let score = self.score(c, query, ground, map);
-                if score.cost < best.1.cost {
+                if rank(&score) < rank(&best.1) {
                     best = (c, score);
                 }
             }
@@ -285,7 +318,13 @@ impl FootholdSearch {
             if best.as_ref().is_some_and(|(_, b)| b.cost <= distance_cost) {
                 break;
             }
-            if d > reach || (c - query.hip).norm() > self.hip_reach {
+            let sideways = (c - query.nominal.xy()).dot(&query.left);
+            let own_side = query.side * (c - query.centre).dot(&query.left);
+            if d > reach
+                || (c - query.hip).norm() > self.hip_reach
+                || sideways.abs() > self.lateral_reach
+                || own_side < self.min_half_width
+            {
                 continue;
             }
             let score = self.score(c, query, ground, map);
@@ -330,9 +369,8 @@ impl FootholdSearch {
             + self.edge_weight * residual / d
             + self.distance_weight * dist * dist
             + self.stick_weight * moved;
-        let in_hole = h < ground - self.hole_depth;
-        let mut safe =
-            tilt <= query.mu && residual <= self.edge_height && !in_hole && map.is_known(c.x, c.y);
+        let solid = h >= ground - self.hole_depth && map.is_known(c.x, c.y);
+        let mut safe = solid && tilt <= query.mu && residual <= self.edge_height;
         if safe {
             // The ring: clear of edges and holes, and seen (a perceived map does not know a
             // gap's floor hidden behind its rim, nor what no ray reached).
@@ -346,6 +384,7 @@ impl FootholdSearch {
         Score {
             cost,
             safe,
+            solid,
             height: h,
         }
     }
@@ -381,11 +420,15 @@ mod tests {
     use crate::holes::tests::{grid, trench};
 
     fn query(map: &TerrainMap, x: f64, y: f64) -> SearchQuery {
+        // A left leg of a body heading +x whose centre line runs 0.2 m to the right.
         SearchQuery {
             nominal: Vector3::new(x, y, map.height(x, y)),
             hip: Vector2::new(x, y),
             previous: None,
             mu: 0.7,
+            centre: Vector2::new(x, y - 0.2),
+            left: Vector2::y(),
+            side: 1.0,
         }
     }
 
@@ -491,6 +534,32 @@ mod tests {
             assert!(
                 inset >= search.footprint + search.margin - 1e-9,
                 "({x}, {y}): {inset}"
+            );
+        }
+    }
+
+    #[test]
+    fn unseen_ground_is_never_chosen() {
+        // A perceived map of level ground that has seen x < 1.0 only (a gap's floor hidden
+        // behind its rim reads the same): its unseen vertices hold the ground's own height, so
+        // only the known mask tells them apart.
+        let exact = grid(0.0, 2.0, |_, _| 0.0);
+        let mut seen = exact.unknown_like(0.02, 0.0).expect("a grid");
+        let (nrow, ncol) = seen.shape();
+        for index in 0..nrow * ncol {
+            if (index % ncol) as f64 * 0.02 < 1.0 {
+                seen.set_vertex_height(index, 0.0);
+            }
+        }
+        let search = FootholdSearch::default();
+        for k in 0..20 {
+            let x = 0.9 + 0.01 * f64::from(k);
+            let s = search.select(&query(&seen, x, 0.0), &seen);
+            assert!(s.safe, "x = {x}");
+            let clear = 1.0 - 0.02 - s.position.x;
+            assert!(
+                clear >= search.footprint + search.margin - 1e-9,
+                "x = {x}: {clear}"
             );
         }
     }

@@ -127,6 +127,10 @@ const MIN_HITS_FOR_PRIOR: usize = 50;
 /// The prior is rewritten (every unseen vertex) only when the ground has moved this much [m].
 const PRIOR_STEP: f64 = 0.02;
 
+/// Largest height difference [m] across which a hit spreads to a neighbouring vertex: five
+/// times the default range noise, far above a 30° slope's 1.6 cm over a cell's diagonal, far
+/// below a gap's or a stone's edge.
+const SPLAT_GATE: f64 = 0.1;
 /// Radius [vertices] within which a hit fills the heights of unknown vertices.
 const FILL_RADIUS: usize = 2;
 /// The largest weight a fill height keeps, so that later hits still move it (the robot walks
@@ -272,16 +276,23 @@ impl PerceivedMap {
                     let known = self.variance[j].is_finite();
                     if j == index {
                         self.update(map, j, p[2], r, q, time);
-                    } else if (known || corner(rr, cc)) && d2 <= 2.0 {
+                    } else if (known || corner(rr, cc))
+                        && d2 <= 2.0
+                        && (!known || (p[2] - map.heights()[j]).abs() <= SPLAT_GATE)
+                    {
                         // The 3 × 3 splat: a hit one cell off counts with half the weight
                         // (twice the variance), one diagonal cell off with a quarter. It also
                         // makes the other corners of the hit's own cell known: with the rays
-                        // 3 cm apart and the vertices 2 cm, the nearest vertex alone left most
-                        // triangles with an unseen corner after a scan, and the foothold search
-                        // refuses unseen ground (a trot fell on flat ground at its first steps).
-                        // The hit is then at most a cell's diagonal (2.8 cm) from the vertex it
-                        // marks, so a hidden gap floor is marked known at most that far past
-                        // the rim, inside the foothold search's 4.5 cm margin.
+                        // 3 cm apart and the vertices 2 cm, the nearest vertex alone left a
+                        // third of the triangles unseen after a scan, and the foothold search
+                        // refuses unseen ground (gaps at 0.5 on the perceived map: 60 % of 10
+                        // seeds for the trot and none for the bound with the nearest vertex
+                        // alone, 100 % for both with the corners). The price: a hit marks a
+                        // vertex up to a cell's diagonal (2.8 cm) away, so a slot narrower
+                        // than about three cells (a 7 cm gap between a landing and a stone)
+                        // can vanish from the map. A hit does not spread to a known neighbour
+                        // more than `SPLAT_GATE` off: that is an edge, and across it the splat
+                        // would pull a gap's floor up to its rim.
                         self.update(map, j, p[2], r * 2.0 * d2, q, time);
                     } else if !known {
                         // Fill only: the height moves toward nearby hits, the vertex stays
