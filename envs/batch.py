@@ -150,8 +150,9 @@ class BatchSim:
         options: physics options; their timestep is also the controller's step.
         map: what the controllers plan on: ``"exact"`` (each robot's course) or ``"perceived"``
             (maps built from height scans, :mod:`envs.height_scan`): each robot is scanned at
-            its reset (``scan.startup_scans`` times) and then every ``1 / scan.rate_hz`` s; :meth:`step` splits its steps at
-            the scans, so a decision period longer than the scan period is scanned within.
+            its reset (``scan.startup_scans`` times) and then every ``1 / scan.rate_hz`` s;
+            :meth:`step` splits its steps at the scans, so a decision period longer than the
+            scan period is scanned within.
         scan: the sensor model (None: :class:`ScanConfig`'s defaults).
         scan_seed: seeds the scans' noise (robot i draws from its own child stream).
         controller_kwargs: passed to ``envs._core.BatchController`` (``mpc_hz``, ``reference``,
