@@ -14,25 +14,28 @@ from training.gait_map import goal_x
 FEET = ("FL_foot", "FR_foot", "HL_foot", "HR_foot")
 
 
-def _sim(ground: object, gait: str) -> Sim:
+def _sim(ground: object, gait: str, map: str = "exact") -> Sim:
     return Sim(
         ground,  # type: ignore[arg-type]
         gait=gait,
         reference="terrain_aware",
         friction_faces=8,
         foothold_search=0.08,
+        map=map,
     )
 
 
-@pytest.mark.parametrize("gait", ["trot", "bound"])
-def test_a_gap_wider_than_the_reach_stops_the_robot_before_it_standing(gait: str) -> None:
+@pytest.mark.parametrize(
+    ("gait", "map"), [("trot", "exact"), ("bound", "exact"), ("trot", "perceived")]
+)
+def test_a_gap_wider_than_the_reach_stops_the_robot_before_it_standing(gait: str, map: str) -> None:
     # 70 cm across, a metre deep: wider than a foot can be moved on from either rim (0.45 m).
     run_up, spacing = 0.5, 1.0
     ground = Course(
         [GapsSegment(gap_width=0.7, num_gaps=1, spacing=spacing, depth=1.0)], run_up=run_up
     ).build()
     rim = run_up + spacing
-    sim = _sim(ground, gait)
+    sim = _sim(ground, gait, map)
     feet = [sim.model.geom(name).id for name in FEET]
     command = (GAIT_SPEEDS[gait], 0.0, 0.0, NOMINAL_HEIGHT)
     assert not sim.run(6.0, command)
@@ -47,10 +50,11 @@ def test_a_gap_wider_than_the_reach_stops_the_robot_before_it_standing(gait: str
     assert abs(float(data.qpos[2]) - NOMINAL_HEIGHT) < 0.05
 
 
-def test_the_trot_steps_over_gaps_it_can_cross() -> None:
+@pytest.mark.parametrize("map", ["exact", "perceived"])
+def test_the_trot_steps_over_gaps_it_can_cross(map: str) -> None:
     # Level 0.5: three gaps of 22.5 cm, 80 cm apart.
     ground = course_from_difficulty("gaps", 0.5, seed=0).build()
-    sim = _sim(ground, "trot")
+    sim = _sim(ground, "trot", map)
     goal = goal_x(ground)
     command = (GAIT_SPEEDS["trot"], 0.0, 0.0, NOMINAL_HEIGHT)
     com = sim.data.subtree_com[sim.torso]

@@ -151,6 +151,8 @@ def test_map_options_out_of_range_are_refused_by_name() -> None:
         ScanConfig(dropout=0.95)
     with pytest.raises(ConfigError, match=r"ScanConfig\.rate_hz"):
         ScanConfig(rate_hz=0.0)
+    with pytest.raises(ConfigError, match=r"ScanConfig\.startup_scans"):
+        ScanConfig(startup_scans=0)
     with pytest.raises(ConfigError, match="map_noise"):
         map_scan("perceived", 0.5, 0.0, 0.0)
     with pytest.raises(ConfigError, match="map_drift"):
