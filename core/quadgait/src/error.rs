@@ -98,3 +98,19 @@ pub fn check_finite(name: &'static str, values: &[f64]) -> Result<()> {
         }),
     }
 }
+
+/// Checks each `(field, value, lo, hi)`: `value` in `[lo, hi]` (NaN is not).
+///
+/// # Errors
+/// [`Error::InvalidConfig`] naming the first field out of its range.
+pub(crate) fn check_ranges(checks: &[(&'static str, f64, f64, f64)]) -> Result<()> {
+    for &(field, value, lo, hi) in checks {
+        if !(lo..=hi).contains(&value) {
+            return Err(Error::InvalidConfig {
+                field,
+                reason: format!("must be in [{lo}, {hi}], got {value}"),
+            });
+        }
+    }
+    Ok(())
+}

@@ -43,7 +43,7 @@
 
 use nalgebra::{Vector2, Vector3};
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::holes::{bridged_height, HOLE_DEPTH};
 use crate::reference::fit_plane;
 use crate::terrain::TerrainMap;
@@ -177,7 +177,8 @@ impl FootholdSearch {
     /// Checks every field's range.
     ///
     /// # Errors
-    /// [`Error::InvalidConfig`] naming the first field out of range (`foothold_search.*`).
+    /// [`Error::InvalidConfig`](crate::Error::InvalidConfig) naming the first field out of range
+    /// (`foothold_search.*`).
     pub fn validate(&self) -> Result<()> {
         let checks: [(&'static str, f64, f64, f64); 14] = [
             ("foothold_search.radius", self.radius, 0.0, 0.2),
@@ -215,15 +216,7 @@ impl FootholdSearch {
                 100.0,
             ),
         ];
-        for (field, value, lo, hi) in checks {
-            if !(lo..=hi).contains(&value) {
-                return Err(Error::InvalidConfig {
-                    field,
-                    reason: format!("must be in [{lo}, {hi}], got {value}"),
-                });
-            }
-        }
-        Ok(())
+        crate::error::check_ranges(&checks)
     }
 
     /// The cheapest safe candidate for `query` on `map` (module docs).
@@ -417,6 +410,7 @@ const RING: [[f64; 2]; 8] = [
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::Error;
     use crate::holes::tests::{grid, trench};
 
     fn query(map: &TerrainMap, x: f64, y: f64) -> SearchQuery {

@@ -82,16 +82,7 @@ impl PerceivedMapConfig {
             ("perceived_map.process_noise", self.process_noise, 0.0, 1.0),
             ("perceived_map.prior_height", self.prior_height, -1e3, 1e3),
         ];
-        for (field, value, lo, hi) in checks {
-            // NaN fails `contains`.
-            if !(lo..=hi).contains(&value) {
-                return Err(Error::InvalidConfig {
-                    field,
-                    reason: format!("must be in [{lo}, {hi}], got {value}"),
-                });
-            }
-        }
-        Ok(())
+        crate::error::check_ranges(&checks)
     }
 }
 
