@@ -113,7 +113,8 @@ class ScanConfig:
             or not 1 <= self.startup_scans <= 20
         ):
             raise ConfigError(
-                f"startup_scans must be an integer in [1, 20], got {self.startup_scans!r}"
+                "ScanConfig.startup_scans must be an integer in [1, 20], "
+                f"got {self.startup_scans!r}"
             )
         _check("behind", self.behind, 0.0, 3.0, "m")
         _check("ahead", self.ahead, 0.3, 5.0, "m")

@@ -141,7 +141,8 @@ def test_a_trot_on_the_perceived_map_walks_two_metres() -> None:
     fell = sim.run(5.0, (0.5, 0.0, 0.0, NOMINAL_HEIGHT))
     assert not fell
     assert sim.data.qpos[0] > 2.0
-    assert sim.scans == 25  # before the first step, then at 5 Hz
+    # The startup scans before the first step, then one at every 0.2 s of the 5 s.
+    assert sim.scans == ScanConfig().startup_scans + 24
 
 
 def test_map_options_out_of_range_are_refused_by_name() -> None:
@@ -184,8 +185,9 @@ def test_perceive_checks_its_points() -> None:
     with pytest.raises(NonFiniteError):
         controller.perceive(np.array([[0.5, 0.0, np.inf]]))
     controller.perceive(np.array([[0.5, 0.0, 0.1], [np.nan, np.nan, np.nan]]))
-    _, known = controller.map_query(np.array([[0.5, 0.0], [0.9, 0.0]]))
-    assert not known.any()  # one vertex seen, no triangle complete
+    # One hit makes the corners of its cell known (its two triangles), nothing a cell away.
+    _, known = controller.map_query(np.array([[0.5, 0.0], [0.55, 0.0], [0.9, 0.0]]))
+    assert known.tolist() == [True, False, False]
     exact = make_controller(model, ground)
     with pytest.raises(ConfigError, match="perceived_map"):
         exact.perceive(np.zeros((1, 3)))
@@ -193,10 +195,11 @@ def test_perceive_checks_its_points() -> None:
 
 
 def test_the_batch_scans_within_a_long_decision_period() -> None:
-    sim = BatchSim(2, map="perceived", scan=ScanConfig(rate_hz=10.0), scan_seed=1)
-    assert sim.scans == 2  # each robot at its reset
+    scan = ScanConfig(rate_hz=10.0)
+    sim = BatchSim(2, map="perceived", scan=scan, scan_seed=1)
+    assert sim.scans == 2 * scan.startup_scans  # each robot at its reset
     sim.step(round(0.25 / sim.dt))  # a 0.25 s decision: scans at 0.1 s and 0.2 s within it
-    assert sim.scans == 2 + 2 * 2
+    assert sim.scans == 2 * scan.startup_scans + 2 * 2
     assert sim.ok.all()
     with pytest.raises(ShapeError):
         sim.controller.perceive(0, np.zeros((3, 4)))
@@ -255,5 +258,6 @@ def test_the_perception_benchmark_runs(tmp_path: Path) -> None:
     out = tmp_path / "perception.json"
     assert bench_perception.main(["--seconds", "0.4", "--out", str(out)]) == 0
     result = json.loads(out.read_text())
-    assert result["scans"] == 2 and result["rays_per_scan"] > 2000
+    # The startup scans, then one at 0.2 s of the 0.4 s.
+    assert result["scans"] == ScanConfig().startup_scans + 1 and result["rays_per_scan"] > 2000
     assert result["scan"]["median_ms"] > 0 and result["fusion"]["median_ms"] > 0
