@@ -79,7 +79,10 @@ pub struct FootholdSearch {
     /// tracking error of 4 cm.
     pub margin: f64,
     /// Largest height off the footprint's plane within that ring [m], in [0.005, 0.5]; default
-    /// 0.05 (above the incline course's 4 cm roughness; below a 5 cm stair edge).
+    /// 0.03. On a perceived map a narrow slot reads as a shallow dip (rays hit its far wall a
+    /// few centimetres below the rim): against 0.05, 0.03 took the trot over the 0.5 stepping
+    /// stones in 7 of 10 seeds instead of 3, and up the 0.75 incline in 8 instead of 6; 0.02
+    /// lost stones again (6 of 10), the fused map's own noise then reading as edges.
     pub edge_height: f64,
     /// Depth below its rims from which a dip is a hole [m], in [0.05, 2]; default
     /// [`HOLE_DEPTH`].
@@ -107,7 +110,7 @@ impl Default for FootholdSearch {
             spacing: 0.02,
             footprint: 0.03,
             margin: 0.045,
-            edge_height: 0.05,
+            edge_height: 0.03,
             hole_depth: HOLE_DEPTH,
             max_gap: 0.45,
             edge_weight: 1.0,
@@ -475,7 +478,9 @@ mod tests {
         let s = search.select(&q, &bumpy);
         let tilt = |p: Vector3<f64>| bumpy.height_and_normal(p.x + 0.003, p.y).1.z.acos();
         assert!(tilt(s.position) < tilt(q.nominal) - 0.1);
-        assert!(s.safe && (s.position.xy() - q.nominal.xy()).norm() <= search.reach + 1e-12);
+        // Safe or not (the bump's 4 cm from crest to trough exceed the edge height within the
+        // ring), the cheapest spot is the flatter one.
+        assert!((s.position.xy() - q.nominal.xy()).norm() <= search.reach + 1e-12);
         // The choice is on the lattice, with the map's height.
         let on_lattice = |v: f64| ((v / search.spacing).round() * search.spacing - v).abs() < 1e-9;
         assert!(on_lattice(s.position.x) && on_lattice(s.position.y));
