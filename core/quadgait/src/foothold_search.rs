@@ -248,15 +248,15 @@ impl FootholdSearch {
         // stones of `stepping_stones` at 0.25, every seed).
         if let Some(previous) = query.previous {
             let near = self.lattice(previous, self.radius, here);
-            if let Some(choice) = self.cheapest_safe(&near, f64::INFINITY, query, ground, map) {
-                return choice;
+            if let Some((c, score)) = self.cheapest_safe(&near, f64::INFINITY, query, ground, map) {
+                return chosen(c, &score);
             }
         }
         // The nominal foothold first, then the lattice nearest first.
         let mut candidates = vec![(0.0, here)];
         candidates.extend(self.lattice(here, self.reach.max(self.radius), here));
-        if let Some(choice) = self.cheapest_safe(&candidates, self.reach, query, ground, map) {
-            return choice;
+        if let Some((c, score)) = self.cheapest_safe(&candidates, self.reach, query, ground, map) {
+            return chosen(c, &score);
         }
         // Nothing safe within reach: the cheapest spot within the radius that the map has seen
         // and that is no hole's floor (an edge or a steep facet beats a gap), else the cheapest.
@@ -299,7 +299,8 @@ impl FootholdSearch {
     }
 
     /// The cheapest safe candidate of `candidates` (distance from the nominal foothold, point;
-    /// nearest first) within `reach` of the nominal foothold and `hip_reach` of the hip, if any.
+    /// nearest first) within `reach` of the nominal foothold and `hip_reach` of the hip, with
+    /// its score, if any.
     fn cheapest_safe(
         &self,
         candidates: &[(f64, Vector2<f64>)],
@@ -307,7 +308,7 @@ impl FootholdSearch {
         query: &SearchQuery,
         ground: f64,
         map: &TerrainMap,
-    ) -> Option<SelectedFoothold> {
+    ) -> Option<(Vector2<f64>, Score)> {
         let mut best: Option<(Vector2<f64>, Score)> = None;
         for &(d, c) in candidates {
             let distance_cost = self.distance_weight * (d / self.radius).powi(2);
@@ -328,12 +329,7 @@ impl FootholdSearch {
                 best = Some((c, score));
             }
         }
-        best.map(|(c, score)| SelectedFoothold {
-            position: Vector3::new(c.x, c.y, score.height),
-            normal: map.height_and_normal(c.x, c.y).1,
-            cost: score.cost,
-            safe: true,
-        })
+        best
     }
 
     /// Candidate `c` scored for `query` (module docs); `ground` is the higher of the bridged

@@ -252,11 +252,9 @@ impl PerceivedMap {
             let (r0, c0) = (index / ncol, index % ncol);
             // The corners of the grid cell the hit lies in (the nearest vertex is one of them).
             let (u, v) = map.cell_coordinates(p[0], p[1]);
+            let (row0, col0) = (v.floor() as i64, u.floor() as i64);
             let corner = |rr: usize, cc: usize| {
-                (rr as f64 - v.floor()).abs() <= 1.0
-                    && rr as f64 >= v.floor()
-                    && (cc as f64 - u.floor()).abs() <= 1.0
-                    && cc as f64 >= u.floor()
+                (0..=1).contains(&(rr as i64 - row0)) && (0..=1).contains(&(cc as i64 - col0))
             };
             let rows = r0.saturating_sub(FILL_RADIUS)..=(r0 + FILL_RADIUS).min(nrow - 1);
             for rr in rows {

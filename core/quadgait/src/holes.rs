@@ -58,12 +58,6 @@ pub fn bridged_height(map: &TerrainMap, x: f64, y: f64, hole_depth: f64) -> (f64
     }
 }
 
-/// Whether `(x, y)` lies in a hole deeper than `hole_depth` [m].
-#[must_use]
-pub fn is_hole(map: &TerrainMap, x: f64, y: f64, hole_depth: f64) -> bool {
-    bridged_height(map, x, y, hole_depth).1
-}
-
 /// The first drop along a ray, as seen from its start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HoleAhead {
@@ -184,9 +178,9 @@ pub(crate) mod tests {
             |x, _| if (1.0..1.3).contains(&x) { -0.2 } else { 0.0 },
         );
         for x in (0..200).map(|k| -0.5 + 0.015 * f64::from(k)) {
-            assert!(!is_hole(&stairs, x, 0.0, 0.3), "stairs at {x}");
-            assert!(!is_hole(&sine, x, 0.0, 0.3), "sine at {x}");
-            assert!(!is_hole(&pit, x, 0.0, 0.3), "pit at {x}");
+            assert!(!bridged_height(&stairs, x, 0.0, 0.3).1, "stairs at {x}");
+            assert!(!bridged_height(&sine, x, 0.0, 0.3).1, "sine at {x}");
+            assert!(!bridged_height(&pit, x, 0.0, 0.3).1, "pit at {x}");
         }
     }
 

@@ -176,8 +176,8 @@ impl TerrainMap {
     /// than half a cell).
     #[must_use]
     pub fn nearest_vertex(&self, x: f64, y: f64) -> Option<usize> {
-        let u = ((x - self.x_min) / self.dx).round();
-        let v = ((y - self.y_min) / self.dy).round();
+        let (u, v) = self.cell_coordinates(x, y);
+        let (u, v) = (u.round(), v.round());
         let inside = (0.0..self.ncol as f64).contains(&u) && (0.0..self.nrow as f64).contains(&v);
         // In range after the check (and NaN fails it): the casts are exact.
         inside.then(|| v as usize * self.ncol + u as usize)
