@@ -71,17 +71,21 @@ def _closed_loop(
     terrain = []
     fall_geoms = {model.geom(name).id for name in FALL_GEOM_NAMES}
     fell = False
-    start = time.perf_counter()
+    wall = 0.0
     for k in range(steps):
         t0 = time.perf_counter()
         data.ctrl[:] = controller.step(data.qpos, data.qvel, command)
-        controller_time += time.perf_counter() - t0
-        terrain.append(float(controller.last_output()["terrain_s"]))
+        t1 = time.perf_counter()
         mujoco.mj_step(model, data)
+        wall += time.perf_counter() - t0
+        controller_time += t1 - t0
+        # Read out and checked outside the timed step: the readout builds a dict of arrays,
+        # which a closed loop does not need.
+        terrain.append(float(controller.last_output()["terrain_s"]))
         if k % 50 == 0 and fallen(model, data, fall_geoms):
             fell = True
             break
-    return _ClosedLoop(time.perf_counter() - start, controller_time, terrain, fell)
+    return _ClosedLoop(wall, controller_time, terrain, fell)
 
 
 def main(argv: list[str] | None = None) -> int:
