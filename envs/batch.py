@@ -273,7 +273,8 @@ class BatchSim:
         scanner = self.scanners[i]
         if scanner is None:
             raise ConfigError("this BatchSim plans on the exact map (map='exact'): nothing to scan")
-        self.controller.perceive(i, scanner.scan(self.datas[i], self.scan_rngs[i]))
+        points = scanner.scan(self.datas[i], self.scan_rngs[i])
+        self.controller.perceive(i, points, scanner.last_origin)
         self.scans += 1
 
     def step(self, steps: int = 1) -> NDArray[np.bool_]:

@@ -214,6 +214,10 @@ class HeightScanner:
         self._geomid = np.zeros(self.num_rays, dtype=np.int32)
         self._dist = np.zeros(self.num_rays)
         self._mount = np.array(self.config.mount, dtype=np.float64)
+        self.last_origin: NDArray[np.float64] | None = None
+        """The sensor's origin at the last scan (3,) [m, world frame], as the sensor has it
+        (with its drift): where every ray of that scan starts, for the free space the fusion
+        clears along it."""
 
     def origin(self, data: mujoco.MjData) -> NDArray[np.float64]:
         """The sensor's origin (3,) [m, world frame], without drift."""
@@ -259,6 +263,7 @@ class HeightScanner:
         hits = origin + dist[:, None] * vec
         if self._drift_p.any() or self._drift_r.any():
             hits = origin + (hits - origin) @ _rotation(self._drift_r).T + self._drift_p
+        self.last_origin = origin + self._drift_p
         hits[missed] = np.nan
         return hits
 

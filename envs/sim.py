@@ -185,7 +185,7 @@ class Sim:
         t0 = time.perf_counter()
         points = self.scanner.scan(self.data, self.scan_rng)
         t1 = time.perf_counter()
-        self.controller.perceive(points)
+        self.controller.perceive(points, self.scanner.last_origin)
         t2 = time.perf_counter()
         self.scans += 1
         hits = int(np.count_nonzero(~np.isnan(points[:, 0])))

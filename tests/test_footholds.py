@@ -4,6 +4,7 @@ stops the robot before it, standing; a gap it can step over is crossed."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from envs.controller import GAIT_SPEEDS
@@ -58,8 +59,22 @@ def test_the_trot_steps_over_gaps_it_can_cross(map: str) -> None:
     goal = goal_x(ground)
     command = (GAIT_SPEEDS["trot"], 0.0, 0.0, NOMINAL_HEIGHT)
     com = sim.data.subtree_com[sim.torso]
+    safe_targets = []
     for _ in range(round(14.0 / sim.dt)):
         assert not sim.step(command), f"fell at x = {com[0]:.2f} m"
+        out = sim.controller.last_output()
+        targets, safe = out["swing_targets"], out["foothold_safe"]
+        for leg, in_contact in enumerate(out["contact"]):
+            # A stance leg has no target; a swinging one has a target and a search verdict.
+            assert np.isnan(targets[leg]).all() == in_contact
+            assert (safe[leg] is None) == in_contact
+            if safe[leg]:
+                safe_targets.append(targets[leg, :2])
         if com[0] >= goal:
             break
     assert com[0] >= goal
+    # Every target the search called safe lies on the course's solid ground, not over a gap
+    # (the floor is a metre down; the ground is level at 0 elsewhere).
+    assert len(safe_targets) > 100
+    ground_under = ground.height(np.array(safe_targets))
+    assert ground_under.min() > -0.05, np.array(safe_targets)[ground_under.argmin()]

@@ -184,6 +184,10 @@ def test_perceive_checks_its_points() -> None:
         controller.perceive(np.zeros((4, 2)))
     with pytest.raises(NonFiniteError):
         controller.perceive(np.array([[0.5, 0.0, np.inf]]))
+    with pytest.raises(ShapeError, match="origin"):
+        controller.perceive(np.array([[0.5, 0.0, 0.1]]), np.zeros(2))
+    with pytest.raises(NonFiniteError, match="origin"):
+        controller.perceive(np.array([[0.5, 0.0, 0.1]]), np.array([0.0, np.nan, 1.0]))
     controller.perceive(np.array([[0.5, 0.0, 0.1], [np.nan, np.nan, np.nan]]))
     # One hit makes the corners of its cell known (its two triangles), nothing a cell away.
     _, known = controller.map_query(np.array([[0.5, 0.0], [0.55, 0.0], [0.9, 0.0]]))
@@ -203,6 +207,8 @@ def test_the_batch_scans_within_a_long_decision_period() -> None:
     assert sim.ok.all()
     with pytest.raises(ShapeError):
         sim.controller.perceive(0, np.zeros((3, 4)))
+    with pytest.raises(ShapeError, match="origin"):
+        sim.controller.perceive(0, np.zeros((3, 3)), np.zeros(4))
     exact = BatchSim(1)
     with pytest.raises(ConfigError):
         exact.perceive(0)

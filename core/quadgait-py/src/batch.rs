@@ -17,7 +17,7 @@ use quadgait::state::{Command, RobotState};
 
 use crate::arrays::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use crate::controller::{
-    controller_config, parse_mass, parse_points, terrain_or_flat, ConfigArgs, MapArgs,
+    controller_config, parse_mass, parse_origin, parse_points, terrain_or_flat, ConfigArgs, MapArgs,
 };
 use crate::mujoco_sim::{MjSim, MjStep};
 use crate::{check_shape, to_vec, PyFailure};
@@ -712,20 +712,24 @@ impl PyBatchController {
     }
 
     /// Fuses robot ``i``'s height scan ``points`` (K, 3) [m, world frame; NaN rows: no hit]
-    /// into its perceived map (``Controller.perceive``).
+    /// into its perceived map, with the free space from the sensor's ``origin`` (3,) [m,
+    /// world] when given (``Controller.perceive``).
     ///
     /// Raises:
     ///     ShapeError: a bad index or shape. NonFiniteError: an infinite coordinate.
     ///     ConfigError: the batch plans on the exact map.
+    #[pyo3(signature = (i, points, origin=None))]
     fn perceive(
         &mut self,
         py: Python<'_>,
         i: usize,
         points: PyReadonlyArray2<'_, f64>,
+        origin: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<()> {
         let context = "BatchController.perceive";
         let i = self.index(py, i, context)?;
         let points = parse_points(&points).map_err(|f| f.into_pyerr(py, context))?;
+        let origin = parse_origin(origin.as_ref()).map_err(|f| f.into_pyerr(py, context))?;
         let Some(controller) = self.envs[i].as_mut() else {
             return Err(
                 PyFailure::Shape(format!("environment {i} has not been reset yet"))
@@ -733,7 +737,7 @@ impl PyBatchController {
             );
         };
         controller
-            .perceive(&points)
+            .perceive(&points, origin)
             .map_err(|e| PyFailure::Core(e).into_pyerr(py, context))
     }
 

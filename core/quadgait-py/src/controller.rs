@@ -220,6 +220,18 @@ pub(crate) fn parse_points(points: &PyReadonlyArray2<'_, f64>) -> Result<Vec<[f6
         .collect())
 }
 
+/// The sensor origin of a height scan, (3,) [m, world] or None.
+pub(crate) fn parse_origin(
+    origin: Option<&PyReadonlyArray1<'_, f64>>,
+) -> Result<Option<[f64; 3]>, PyFailure> {
+    let Some(origin) = origin else {
+        return Ok(None);
+    };
+    check_shape("origin", origin.shape(), &[Some(3)])?;
+    let o = to_vec(origin);
+    Ok(Some([o[0], o[1], o[2]]))
+}
+
 /// The defaults with the caller's settings, validated.
 pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfig, PyFailure> {
     if !(args.mpc_hz.is_finite() && args.mpc_hz > 0.0) {
@@ -479,16 +491,25 @@ impl PyController {
     }
 
     /// Fuses a height scan's ray hits ``points`` (K, 3) [m, world frame; NaN rows: no hit]
-    /// into the perceived map (``map="perceived"``), stamped with the controller's time.
+    /// into the perceived map (``map="perceived"``), stamped with the controller's time. With
+    /// the sensor's ``origin`` (3,) [m, world] the free space along each ray is cleared too: a
+    /// vertex a ray passed well below is unknown again (a slot's floor no ray reached).
     ///
     /// Raises:
-    ///     ShapeError: ``points`` is not (K, 3). NonFiniteError: an infinite coordinate.
-    ///     ConfigError: the controller plans on the exact map.
-    fn perceive(&mut self, py: Python<'_>, points: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+    ///     ShapeError: ``points`` is not (K, 3) or ``origin`` not (3,). NonFiniteError: an
+    ///     infinite coordinate. ConfigError: the controller plans on the exact map.
+    #[pyo3(signature = (points, origin=None))]
+    fn perceive(
+        &mut self,
+        py: Python<'_>,
+        points: PyReadonlyArray2<'_, f64>,
+        origin: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<()> {
         let context = "Controller.perceive";
         let points = parse_points(&points).map_err(|f| f.into_pyerr(py, context))?;
+        let origin = parse_origin(origin.as_ref()).map_err(|f| f.into_pyerr(py, context))?;
         self.inner
-            .perceive(&points)
+            .perceive(&points, origin)
             .map_err(|e| PyFailure::Core(e).into_pyerr(py, context))
     }
 
@@ -572,8 +593,10 @@ impl PyController {
 
     /// The last step's commanded forces (4, 3) [N, world], planned contacts (4,), joint torques
     /// (12,) [N·m] after (`tau`) and before (`tau_requested`) saturation, the support margin
-    /// [m] and the time it spent on the terrain (`terrain_s` [s]: footholds, swing apexes, the
-    /// look for a gap ahead).
+    /// [m], the time it spent on the terrain (`terrain_s` [s]: footholds, swing apexes, the
+    /// look for a gap ahead), each swinging foot's touchdown target (`swing_targets` (4, 3)
+    /// [m, world], NaN rows in stance) and whether the foothold search found it safe
+    /// (`foothold_safe`: per leg True, False or None in stance or with the search off).
     fn last_output<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let out = self.inner.last_output();
         let d = PyDict::new(py);
@@ -584,6 +607,13 @@ impl PyController {
         d.set_item("tau_requested", out.tau_requested.to_vec().into_pyarray(py))?;
         d.set_item("support_margin", out.support_margin)?;
         d.set_item("terrain_s", out.terrain_s)?;
+        let targets: Vec<f64> = out
+            .swing_targets
+            .iter()
+            .flat_map(|t| t.unwrap_or([f64::NAN; 3]))
+            .collect();
+        d.set_item("swing_targets", targets.into_pyarray(py).reshape([4, 3])?)?;
+        d.set_item("foothold_safe", out.foothold_safe.to_vec())?;
         Ok(d)
     }
 }

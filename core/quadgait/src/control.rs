@@ -445,6 +445,21 @@ pub struct StepOutput {
     /// Time this step spent on the terrain [s]: the footholds and their search, the swing apex
     /// over obstacles and the look for a gap ahead (`quadgait bench controller` reports it).
     pub terrain_s: f64,
+    /// Touchdown target of each swinging leg's foot centre [m, world] (`None` in stance).
+    pub swing_targets: [Option<[f64; 3]>; 4],
+    /// Whether the foothold search found a safe spot for each swinging leg's target (`None` in
+    /// stance or with the search off): `false` means every candidate in reach failed the
+    /// safety test and the target is the search's fallback.
+    pub foothold_safe: [Option<bool>; 4],
+}
+
+/// A swinging leg's foothold search: the heuristic's foothold it ran for, the spot it chose and
+/// whether that spot passed the safety test.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Searched {
+    nominal: Vector2<f64>,
+    choice: Vector2<f64>,
+    safe: bool,
 }
 
 /// One step's command, kept for the latency prediction ([`Controller::predict_latency`]).
@@ -501,7 +516,7 @@ pub struct Controller {
     plan: Option<ForcePlan>,
     swing: [Option<SwingTrajectory>; 4],
     /// Per swinging leg: the heuristic's foothold at the last search and the spot chosen then.
-    searched: [Option<(Vector2<f64>, Vector2<f64>)>; 4],
+    searched: [Option<Searched>; 4],
     command: Command,
     time: f64,
     steps_since_solve: usize,
@@ -626,19 +641,21 @@ impl Controller {
     }
 
     /// Fuses a height scan's world-frame ray hits `points` [m] (NaN rows: rays without a hit)
-    /// into the perceived map, stamped with the controller's time.
+    /// into the perceived map, stamped with the controller's time; with the sensor's `origin`
+    /// [m, world], the free space along each ray is carved too ([`crate::height_map`]).
     ///
     /// # Errors
     /// [`Error::InvalidConfig`] (`perceived_map`) when the controller plans on the exact map;
-    /// [`Error::NonFinite`] for an infinite coordinate (nothing is fused then).
-    pub fn perceive(&mut self, points: &[[f64; 3]]) -> Result<()> {
+    /// [`Error::NonFinite`] for an infinite coordinate or a non-finite origin (nothing is fused
+    /// then).
+    pub fn perceive(&mut self, points: &[[f64; 3]], origin: Option<[f64; 3]>) -> Result<()> {
         let Some(state) = self.perceived.as_mut() else {
             return Err(Error::InvalidConfig {
                 field: "perceived_map",
                 reason: "is off: this controller plans on the exact map".to_owned(),
             });
         };
-        state.fuse(&mut self.terrain, points, self.time)?;
+        state.fuse(&mut self.terrain, points, origin, self.time)?;
         Ok(())
     }
 
@@ -912,12 +929,12 @@ impl Controller {
                 continue;
             }
             let leg_start = std::time::Instant::now();
-            let target = self.foothold(leg, state, &r_world_body)?;
-            let elapsed = self.swing_elapsed(leg);
             let start = match &self.swing[i] {
                 Some(traj) if !was_contact[i] => traj.start(),
                 _ => p_foot_world[i],
             };
+            let target = self.foothold(leg, state, &r_world_body, start)?;
+            let elapsed = self.swing_elapsed(leg);
             let apex = self.swing_apex(start, target);
             terrain_s += leg_start.elapsed().as_secs_f64();
             match &mut self.swing[i] {
@@ -1032,6 +1049,17 @@ impl Controller {
             contact,
             support_margin: support_margin(&stance_xy, [com_world.x, com_world.y]),
             terrain_s,
+            swing_targets: std::array::from_fn(|i| {
+                self.swing[i]
+                    .as_ref()
+                    .filter(|_| !contact[i])
+                    .map(|traj| traj.target().into())
+            }),
+            foothold_safe: std::array::from_fn(|i| {
+                self.searched[i]
+                    .filter(|_| !contact[i])
+                    .map(|done| done.safe)
+            }),
         };
         Ok(tau)
     }
@@ -1388,12 +1416,14 @@ impl Controller {
         }
     }
 
-    /// The touchdown point (foot-sphere centre) of `leg`'s current swing, world frame.
+    /// The touchdown point (foot-sphere centre) of `leg`'s current swing, world frame;
+    /// `lift_off` is the foot centre where that swing started.
     fn foothold(
         &mut self,
         leg: Leg,
         state: &RobotState,
         r_world_body: &Matrix3<f64>,
+        lift_off: Vector3<f64>,
     ) -> Result<Vector3<f64>> {
         let p_base = Vector3::from(state.p_base_world);
         let inset = Vector3::new(0.0, -leg.side_sign() * self.tuning.foothold_inset, 0.0);
@@ -1425,21 +1455,26 @@ impl Controller {
             let choice = match self.searched[leg.index()] {
                 // Late in the swing the choice stands: a jump to another spot then needs violent
                 // accelerations (swing torques asked for 3.6 times a hip's limit at 20°).
-                Some((_, choice)) if progress > SEARCH_UNTIL => choice,
+                Some(done) if progress > SEARCH_UNTIL => done.choice,
                 // The chosen spot stands until the heuristic's foothold has moved on.
-                Some((at, choice)) if (nominal - at).norm() < RESEARCH_DISTANCE => choice,
+                Some(done) if (nominal - done.nominal).norm() < RESEARCH_DISTANCE => done.choice,
                 previous => {
                     let query = SearchQuery {
                         nominal: foothold.position,
                         hip: (hip_world + v_cmd_world * query.time_to_touchdown).xy(),
-                        previous: previous.map(|p| p.1),
+                        previous: previous.map(|p| p.choice),
                         mu: self.config.mpc.mu(),
                         centre: (p_base + v_cmd_world * query.time_to_touchdown).xy(),
                         left: Vector2::new(-s, c),
                         side: leg.side_sign(),
+                        lift_off: Some(lift_off.xy()),
                     };
                     let chosen = search.select(&query, &self.terrain);
-                    self.searched[leg.index()] = Some((nominal, chosen.position.xy()));
+                    self.searched[leg.index()] = Some(Searched {
+                        nominal,
+                        choice: chosen.position.xy(),
+                        safe: chosen.safe,
+                    });
                     chosen.position.xy()
                 }
             };

@@ -13,9 +13,10 @@
 //! **Safe spots.** A candidate is safe when the map knows it, it is not in a hole (more than
 //! `hole_depth` below the bridged ground, [`crate::holes`], at the nominal foothold or under the
 //! hip: the floor of a gap is level, so only its depth gives it away), its footprint is no steeper than the friction cone holds (`tan tilt ≤ μ`), and no
-//! point of the footprint or of a ring `footprint + margin` around it lies more than
-//! `edge_height` off the footprint's plane: the ring is the foot sphere's size plus what the
-//! swing's tracking may miss by, so a safe foot lands clear of every edge and hole.
+//! point of the footprint or of the disc `footprint + margin` around it (sampled on two rings)
+//! is unseen or lies more than `edge_height` off the footprint's plane: the disc is the foot
+//! sphere's size plus what the swing's tracking may miss by, so a safe foot lands clear of every
+//! edge and hole.
 //!
 //! **Cost.** Among the candidates on a world-fixed lattice within `reach` of the heuristic's
 //! foothold (and `lateral_reach` of it across the heading), `hip_reach` of the hip at touchdown,
@@ -31,9 +32,11 @@
 //! the cheapest safe one wins. Candidates are scored nearest first, and the scan stops once the
 //! distance term alone reaches the best cost so far: on safe ground only the nominal foothold
 //! and the first ring are scored, and a first search keeps the nominal foothold exactly on flat
-//! ground. When no candidate is safe (a gap wider than the reach) the cheapest one within
-//! `radius` is taken, as without safety, and [`SelectedFoothold::safe`] says so; the controller
-//! then stops the body before such a gap ([`crate::control`]).
+//! ground. When no candidate within reach is safe, the foot steps back onto the safest spot
+//! within `radius` of where it lifted off, if one is safe (a shorter step); else (a gap wider than the reach) the
+//! cheapest candidate within `radius` is taken, as without safety, and
+//! [`SelectedFoothold::safe`] says so; the controller then stops the body before such a gap
+//! ([`crate::control`]).
 //!
 //! The footprint's plane is the least-squares plane through the height at the candidate and at
 //! four points `footprint` away (the foot sphere rests on a patch, not a point, and on a
@@ -150,6 +153,9 @@ pub struct SearchQuery {
     pub left: Vector2<f64>,
     /// The leg's side: +1 for a left leg, −1 for a right one.
     pub side: f64,
+    /// Where the swinging foot lifted off (horizontal, world frame) [m], if known: the spot to
+    /// step back onto when nothing safe lies within reach of the nominal foothold.
+    pub lift_off: Option<Vector2<f64>>,
 }
 
 /// A candidate's score.
@@ -258,6 +264,19 @@ impl FootholdSearch {
         if let Some((c, score)) = self.cheapest_safe(&candidates, self.reach, query, ground, map) {
             return chosen(c, &score);
         }
+        // Nothing safe within reach: a shorter step, back onto a safe spot near the one the
+        // foot lifted off from. Measured: a trot's hind foot before a 31 cm gap (gaps at
+        // 0.75), whose nominal foothold lay in the gap with both rims just beyond reach, went
+        // for the gap's floor until the nominal moved back within reach of the near rim, by
+        // then too late in the swing to return (5 of 20 seeds).
+        if let Some(lift_off) = query.lift_off {
+            // Within `radius` of it: the lift-off spot itself may have its disc on the rim.
+            let mut near = vec![(0.0, lift_off)];
+            near.extend(self.lattice(lift_off, self.radius, lift_off));
+            if let Some((c, score)) = self.cheapest_safe(&near, self.radius, query, ground, map) {
+                return chosen(c, &score);
+            }
+        }
         // Nothing safe within reach: the cheapest spot within the radius that the map has seen
         // and that is no hole's floor (an edge or a steep facet beats a gap), else the cheapest.
         let rank = |score: &Score| (!score.solid, score.cost);
@@ -364,14 +383,23 @@ impl FootholdSearch {
         let solid = h >= ground - self.hole_depth && map.is_known(c.x, c.y);
         let mut safe = solid && tilt <= query.mu && residual <= self.edge_height;
         if safe {
-            // The ring: clear of edges and holes, and seen (a perceived map does not know a
-            // gap's floor hidden behind its rim, nor what no ray reached).
-            let r = self.footprint + self.margin;
-            safe = RING.iter().all(|&[ux, uy]| {
-                let (x, y) = (c.x + r * ux, c.y + r * uy);
-                map.is_known(x, y)
-                    && off_plane([r * ux, r * uy], map.height(x, y)) <= self.edge_height
-            });
+            // The footprint and the disc around it: seen, and clear of edges and holes (a
+            // perceived map does not know a gap's floor hidden behind its rim, nor what no ray
+            // reached). The disc is sampled on rings at half the margin and at the whole of it:
+            // the outer ring alone stepped over the 3–6 cm unseen strip that a perceived map
+            // leaves between stepping stones, where the fusion blurs the rim into a 27° ramp
+            // the footprint's plane matches (measured: a trot's foot chosen 1 cm from a rim).
+            safe = samples[1..]
+                .iter()
+                .all(|&([dx, dy], _)| map.is_known(c.x + dx, c.y + dy))
+                && RING_RADII.iter().all(|&fraction| {
+                    let r = self.footprint + fraction * self.margin;
+                    RING.iter().all(|&[ux, uy]| {
+                        let (x, y) = (c.x + r * ux, c.y + r * uy);
+                        map.is_known(x, y)
+                            && off_plane([r * ux, r * uy], map.height(x, y)) <= self.edge_height
+                    })
+                });
         }
         Score {
             cost,
@@ -382,7 +410,12 @@ impl FootholdSearch {
     }
 }
 
-/// Eight unit directions: the ring around a footprint checked for edges and holes.
+/// Radii of the rings around a footprint checked for edges and holes, as fractions of the margin
+/// beyond the footprint (2.25 cm apart at the default margin: finer than the unseen strip the
+/// fusion leaves at a 2 cm grid's rim, which spans at least one cell).
+const RING_RADII: [f64; 2] = [0.5, 1.0];
+
+/// Eight unit directions: the rings around a footprint checked for edges and holes.
 const RING: [[f64; 2]; 8] = [
     [1.0, 0.0],
     [
@@ -422,6 +455,7 @@ mod tests {
             centre: Vector2::new(x, y - 0.2),
             left: Vector2::y(),
             side: 1.0,
+            lift_off: None,
         }
     }
 
@@ -557,6 +591,60 @@ mod tests {
                 "x = {x}: {clear}"
             );
         }
+    }
+
+    #[test]
+    fn a_narrow_unseen_strip_inside_the_disc_makes_a_spot_unsafe() {
+        // What a perceived map makes of the slot between two stepping stones: the fusion blurs
+        // the near rim and the far stone's face into one ramp (here 14°, which the friction
+        // cone holds, and on which every seen point lies on the footprint's plane), with one
+        // column of unseen vertices (x = 1.04) left where the rays went down the slot. Only
+        // the unseen strip, 1.5–4.5 cm from the spot, gives the slot away: the outer ring
+        // alone, at 7.5 cm, lies past it.
+        let exact = grid(0.0, 2.0, |_, _| 0.0);
+        let mut seen = exact.unknown_like(0.02, 0.0).expect("a grid");
+        let (nrow, ncol) = seen.shape();
+        for index in 0..nrow * ncol {
+            let x = (index % ncol) as f64 * 0.02;
+            if (x - 1.04).abs() > 1e-9 {
+                seen.set_vertex_height(index, 0.02 - 0.25 * (x - 0.9).max(0.0));
+            }
+        }
+        let search = FootholdSearch::default();
+        let q = query(&seen, 1.0, 0.0);
+        let ground = 0.02;
+        let at = |x: f64| search.score(Vector2::new(x, 0.0), &q, ground, &seen);
+        assert!(at(0.85).safe, "flat and seen");
+        assert!(at(0.94).safe, "on the ramp, the strip beyond the disc");
+        for x in [0.96, 0.98, 1.0, 1.015, 1.07, 1.1] {
+            assert!(
+                !at(x).safe,
+                "x = {x}: the unseen strip lies within the disc"
+            );
+        }
+    }
+
+    #[test]
+    fn with_both_rims_beyond_reach_the_foot_steps_back_where_it_lifted_off() {
+        // A 0.6 m trench with the nominal foothold in its middle: no rim within reach (0.25 m
+        // plus the disc), so the foot goes back to its lift-off spot, on the near side.
+        let map = trench(1.0, 1.6);
+        let search = FootholdSearch::default();
+        let lift_off = Vector2::new(0.85, 0.0);
+        let q = SearchQuery {
+            lift_off: Some(lift_off),
+            hip: Vector2::new(1.05, 0.0),
+            ..query(&map, 1.3, 0.0)
+        };
+        let s = search.select(&q, &map);
+        assert!(s.safe);
+        assert!((s.position.xy() - lift_off).norm() <= search.radius + 1e-12);
+        // A lift-off spot with nothing safe near it (in the trench) is no way out.
+        let q = SearchQuery {
+            lift_off: Some(Vector2::new(1.2, 0.0)),
+            ..q
+        };
+        assert!(!search.select(&q, &map).safe);
     }
 
     #[test]

@@ -27,6 +27,19 @@
 //! d in cells), without marking them known: an unknown vertex among known ones then holds
 //! about its neighbours' height instead of the prior, which on a slope would be a spike into
 //! every triangle it belongs to. Vertices far from every hit keep the prior.
+//!
+//! **Free space.** A ray also says where the ground is *not*: it passed above the ground along
+//! its whole way to the hit. Where it passed more than [`CARVE_TOLERANCE`] below a vertex's
+//! height, that height is wrong, and the vertex gets a *ceiling*: no later hit or splat above
+//! it is fused, and while its height is above it the vertex is unknown again, at the ray's
+//! height (Hornung et al., "OctoMap", Autonomous Robots 2013, clear free space along each beam;
+//! here in 2.5-D). This is what keeps a narrow slot on the map: a slot between two stepping
+//! stones is too narrow for a slanted ray to reach its floor, so its only hits are on the far
+//! stone's face, a few centimetres below the rim, and the splats of the rim's hits and those
+//! filled it in as ground 1–3 cm down (measured: the trot's first step onto the stones at
+//! level 0.5, chosen safe in that fill, was the fall of 3 of its 5 lost seeds in 20). The last
+//! `3 σ` of each ray before its hit is left out, where the range noise may have carried it
+//! under the surface.
 
 use crate::error::{Error, Result};
 use crate::terrain::TerrainMap;
@@ -111,6 +124,9 @@ pub struct PerceivedMap {
     fill_weight: Vec<f32>,
     /// The height of the vertices no hit has come near [m] ([`PerceivedMap::follow_ground`]).
     prior: f64,
+    /// Of each vertex: the highest its ground can be [m], from the rays that passed over it
+    /// (infinite until one passed low; module docs, free space).
+    ceiling: Vec<f32>,
 }
 
 /// Fewest hits in a scan for its median to move the prior.
@@ -122,6 +138,15 @@ const PRIOR_STEP: f64 = 0.02;
 /// times the default range noise, far above a 30° slope's 1.6 cm over a cell's diagonal, far
 /// below a gap's or a stone's edge.
 const SPLAT_GATE: f64 = 0.1;
+/// How far below a vertex's height [m] a ray must pass for the vertex to be wrong: above the
+/// fused heights' noise (a few millimetres), a 2 cm rough ground's bumps and a 30° slope's rise
+/// across the 1 cm between the ray's samples and the vertex, below a slot's fill (module docs).
+pub const CARVE_TOLERANCE: f64 = 0.02;
+/// Horizontal length of each ray [m], back from its hit, over which free space is carved: a
+/// stepping-stone slot or a gap's near part, not the whole way to the sensor (the ray is high
+/// above the ground there, and the cost grows with the length).
+const CARVE_LENGTH: f64 = 0.3;
+
 /// Radius [vertices] within which a hit fills the heights of unknown vertices.
 const FILL_RADIUS: usize = 2;
 /// The largest weight a fill height keeps, so that later hits still move it (the robot walks
@@ -146,6 +171,7 @@ impl PerceivedMap {
             stamp: vec![0.0; nrow * ncol],
             fill_weight: vec![0.0; nrow * ncol],
             prior,
+            ceiling: vec![f32::INFINITY; nrow * ncol],
         };
         Ok((state, grid))
     }
@@ -182,6 +208,10 @@ impl PerceivedMap {
 
     /// One Kalman update of vertex `j` with a hit at height `z` [m] of variance `r` [m²].
     fn update(&mut self, map: &mut TerrainMap, j: usize, z: f64, r: f64, q: f64, time: f64) {
+        if z > f64::from(self.ceiling[j]) {
+            // A ray passed below this: the hit (or the splat of one) belongs to an edge beside it.
+            return;
+        }
         let prior_var = f64::from(self.variance[j]);
         let (h, var) = if prior_var.is_finite() {
             let elapsed = (time - f64::from(self.stamp[j])).max(0.0);
@@ -205,7 +235,8 @@ impl PerceivedMap {
 
     /// Fuses world-frame ray hits `points` [m] taken at time `time` [s] into `map` (the grid
     /// [`PerceivedMap::new`] returned). A row with a NaN is a ray that hit nothing and is
-    /// skipped; hits outside the grid are skipped.
+    /// skipped; hits outside the grid are skipped. With the sensor's `origin` [m, world] the
+    /// free space along each ray is carved too (module docs).
     ///
     /// # Errors
     /// [`Error::NonFinite`] (`points`) for an infinite coordinate or a non-finite `time`;
@@ -214,9 +245,13 @@ impl PerceivedMap {
         &mut self,
         map: &mut TerrainMap,
         points: &[[f64; 3]],
+        origin: Option<[f64; 3]>,
         time: f64,
     ) -> Result<FusionStats> {
         crate::error::check_finite("perceive.time", &[time])?;
+        if let Some(o) = origin {
+            crate::error::check_finite("perceive.origin", &o)?;
+        }
         let (nrow, ncol) = map.shape();
         if nrow * ncol != self.variance.len() || !map.is_perceived() {
             return Err(Error::Shape {
@@ -289,7 +324,8 @@ impl PerceivedMap {
                         let w = 1.0 / (1.0 + d2);
                         let total = f64::from(self.fill_weight[j]);
                         let h = map.heights()[j];
-                        map.fill_vertex_height(j, (total * h + w * p[2]) / (total + w));
+                        let fill = (total * h + w * p[2]) / (total + w);
+                        map.fill_vertex_height(j, fill.min(f64::from(self.ceiling[j])));
                         self.fill_weight[j] = (total + w).min(FILL_WEIGHT_CAP) as f32;
                     }
                 }
@@ -297,8 +333,50 @@ impl PerceivedMap {
             stats.fused += 1;
             heights_seen.push(p[2]);
         }
+        if let Some(origin) = origin {
+            for p in points.iter().filter(|p| p.iter().all(|v| v.is_finite())) {
+                self.carve(map, origin, *p);
+            }
+        }
         self.follow_ground(map, &mut heights_seen);
         Ok(stats)
+    }
+
+    /// The free space along the ray from `origin` to its hit `hit` (module docs): every vertex
+    /// it passes within half a cell of, on its last [`CARVE_LENGTH`] but for the last `3 σ`
+    /// before the hit, is lowered to a ceiling [`CARVE_TOLERANCE`] above the ray.
+    fn carve(&mut self, map: &mut TerrainMap, origin: [f64; 3], hit: [f64; 3]) {
+        let d = [hit[0] - origin[0], hit[1] - origin[1], hit[2] - origin[2]];
+        let length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let horizontal = d[0].hypot(d[1]);
+        if length <= 0.0 || horizontal <= 0.0 {
+            return;
+        }
+        // Parameter t along the ray: 1 at the hit, 0 at the origin.
+        let t_last = 1.0 - 3.0 * self.config.measurement_sigma / length;
+        let t_first = 1.0 - CARVE_LENGTH / horizontal;
+        let step = 0.5 * self.config.resolution / horizontal;
+        let mut t = t_last;
+        while t >= t_first.max(0.0) {
+            let (x, y, z) = (
+                origin[0] + t * d[0],
+                origin[1] + t * d[1],
+                origin[2] + t * d[2],
+            );
+            t -= step;
+            let Some(j) = map.nearest_vertex(x, y) else {
+                continue;
+            };
+            let ceiling = z + CARVE_TOLERANCE;
+            if ceiling < f64::from(self.ceiling[j]) {
+                self.ceiling[j] = ceiling as f32;
+            }
+            if map.heights()[j] > ceiling {
+                map.forget_vertex(j, z);
+                self.variance[j] = f32::INFINITY;
+                self.fill_weight[j] = 0.0;
+            }
+        }
     }
 }
 
@@ -369,7 +447,7 @@ mod tests {
         for k in 0..scans {
             let points = scan(ground, 0.3, 1.7, &mut noise, sigma);
             state
-                .fuse(&mut map, &points, 0.1 * k as f64)
+                .fuse(&mut map, &points, None, 0.1 * k as f64)
                 .expect("fused");
         }
         // The worst error over the scanned vertices (their cells known), away from an edge.
@@ -427,7 +505,7 @@ mod tests {
         points.extend(scan(|_| 0.0, 1.21, 1.5, &mut noise, 0.01));
         points.push([f64::NAN, f64::NAN, f64::NAN]);
         points.push([5.0, 0.5, 0.0]);
-        let stats = state.fuse(&mut map, &points, 0.0).expect("fused");
+        let stats = state.fuse(&mut map, &points, None, 0.0).expect("fused");
         assert_eq!((stats.misses, stats.outside), (1, 1));
         for x in [1.04, 1.1, 1.16] {
             assert!(!map.is_known(x, 0.5), "gap bottom at x = {x}");
@@ -463,7 +541,7 @@ mod tests {
         for k in 0..10 {
             let points = scan(ground, 0.3, 1.7, &mut noise, 0.02);
             state
-                .fuse(&mut map, &points, 0.2 * k as f64)
+                .fuse(&mut map, &points, None, 0.2 * k as f64)
                 .expect("fused");
         }
         let truth = Vector3::new(-slope, 0.0, 1.0).normalize();
@@ -476,6 +554,107 @@ mod tests {
         assert!(worst < 4.0, "worst normal error {worst}°");
     }
 
+    /// Rays from `origin` to the points of `ground` at 1 cm over x in [x0, x1], y in
+    /// [0.3, 0.7], with range noise σ along each ray (a slanted ray's noise moves its hit
+    /// sideways as well as down).
+    fn rays(
+        ground: impl Fn(f64) -> f64,
+        origin: [f64; 3],
+        (x0, x1): (f64, f64),
+        noise: &mut Noise,
+        sigma: f64,
+    ) -> Vec<[f64; 3]> {
+        let mut points = Vec::new();
+        let mut x = x0;
+        while x <= x1 {
+            let mut y = 0.3;
+            while y <= 0.7 {
+                let p = [x, y, ground(x)];
+                let d = [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]];
+                let n = noise.normal(sigma) / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                points.push([p[0] + n * d[0], p[1] + n * d[1], p[2] + n * d[2]]);
+                y += 0.01;
+            }
+            x += 0.01;
+        }
+        points
+    }
+
+    #[test]
+    fn free_space_clears_a_slot_filled_in_as_ground() {
+        // A slot from x = 1.0 to 1.1 whose vertices were filled in 1.5 cm down (what the
+        // splats of its rims' and far wall's hits leave), then rays from a sensor 0.85 m up and
+        // 0.7 m back that enter it at its near rim and hit its far wall 12 cm down.
+        let (mut state, mut map) =
+            PerceivedMap::new(PerceivedMapConfig::default(), &extent()).expect("map");
+        let fill: Vec<[f64; 3]> = (0..=5)
+            .flat_map(|i| {
+                (0..=20)
+                    .map(move |j| [1.0 + 0.02 * f64::from(i), 0.4 + 0.01 * f64::from(j), -0.015])
+            })
+            .collect();
+        state.fuse(&mut map, &fill, None, 0.0).expect("fused");
+        assert!(map.is_known(1.05, 0.5));
+        let origin = [0.3, 0.5, 0.85];
+        let wall: Vec<[f64; 3]> = (0..=20)
+            .map(|j| {
+                let y = 0.4 + 0.01 * f64::from(j);
+                // The ray through the rim (1.0, y, 0) meets the wall x = 1.1 at z = -0.85/7.
+                [1.1, y, -0.85 / 7.0]
+            })
+            .collect();
+        let mut without = map.clone();
+        let mut state_without = state.clone();
+        state_without
+            .fuse(&mut without, &wall, None, 0.1)
+            .expect("fused");
+        assert!(without.is_known(1.05, 0.5), "no origin: nothing carved");
+        state
+            .fuse(&mut map, &wall, Some(origin), 0.1)
+            .expect("fused");
+        for x in [1.045, 1.055] {
+            for y in [0.45, 0.5, 0.55] {
+                assert!(
+                    !map.is_known(x, y),
+                    "({x}, {y}): a ray passed below its fill"
+                );
+            }
+        }
+        // Later splats and hits above the ray's ceiling are not fused back in.
+        state.fuse(&mut map, &fill, None, 0.2).expect("fused");
+        assert!(!map.is_known(1.05, 0.5));
+    }
+
+    #[test]
+    fn free_space_leaves_seen_ground_known() {
+        // Level ground and a 30° ramp, scanned with slanted rays and 2 cm range noise: no ray
+        // passes far enough below the fused heights to clear a vertex.
+        for (ground, name) in [
+            (Box::new(|_: f64| 0.0) as Box<dyn Fn(f64) -> f64>, "level"),
+            (Box::new(|x: f64| (x - 0.6).max(0.0) * 0.577), "30° ramp"),
+        ] {
+            let (mut state, mut map) =
+                PerceivedMap::new(PerceivedMapConfig::default(), &extent()).expect("map");
+            let mut noise = Noise(11);
+            for k in 0..20 {
+                let origin = [0.2 + 0.02 * f64::from(k), 0.5, 0.85];
+                let points = rays(&ground, origin, (0.6, 1.4), &mut noise, 0.02);
+                state
+                    .fuse(&mut map, &points, Some(origin), 0.2 * f64::from(k))
+                    .expect("fused");
+            }
+            let mut x = 0.62;
+            while x < 1.38 {
+                let mut y = 0.32;
+                while y < 0.68 {
+                    assert!(map.is_known(x, y), "{name}: ({x}, {y}) was scanned");
+                    y += 0.017;
+                }
+                x += 0.017;
+            }
+        }
+    }
+
     #[test]
     fn drift_lets_new_hits_replace_old_ones() {
         let config = PerceivedMapConfig {
@@ -485,12 +664,12 @@ mod tests {
         let (mut state, mut map) = PerceivedMap::new(config, &extent()).expect("map");
         for k in 0..20 {
             state
-                .fuse(&mut map, &[[1.0, 0.5, 0.0]], 0.01 * k as f64)
+                .fuse(&mut map, &[[1.0, 0.5, 0.0]], None, 0.01 * k as f64)
                 .expect("fused");
         }
         // After 10 s a new height carries most of the weight.
         state
-            .fuse(&mut map, &[[1.0, 0.5, 0.1]], 10.2)
+            .fuse(&mut map, &[[1.0, 0.5, 0.1]], None, 10.2)
             .expect("fused");
         assert!(map.height(1.0, 0.5) > 0.09);
     }
@@ -528,7 +707,12 @@ mod tests {
         let (mut state, mut map) =
             PerceivedMap::new(PerceivedMapConfig::default(), &extent()).expect("map");
         assert!(matches!(
-            state.fuse(&mut map, &[[0.5, 0.5, 0.0], [0.5, f64::INFINITY, 0.0]], 0.0),
+            state.fuse(
+                &mut map,
+                &[[0.5, 0.5, 0.0], [0.5, f64::INFINITY, 0.0]],
+                None,
+                0.0
+            ),
             Err(Error::NonFinite {
                 name: "points",
                 index: 4,
@@ -538,7 +722,7 @@ mod tests {
         assert!(!map.is_known(0.5, 0.5), "nothing fused on an error");
         let mut exact = extent();
         assert!(matches!(
-            state.fuse(&mut exact, &[[0.5, 0.5, 0.0]], 0.0),
+            state.fuse(&mut exact, &[[0.5, 0.5, 0.0]], None, 0.0),
             Err(Error::Shape { .. })
         ));
     }
@@ -569,7 +753,7 @@ mod tests {
         )
         .expect("controller");
         assert!(matches!(
-            exact.perceive(&[[0.5, 0.5, 0.0]]),
+            exact.perceive(&[[0.5, 0.5, 0.0]], None),
             Err(Error::InvalidConfig {
                 field: "perceived_map",
                 ..
@@ -593,13 +777,13 @@ mod tests {
         let mut c = Controller::new(perceived(prior), mass, extent(), Gait::Stand).expect("ok");
         assert_eq!(c.terrain().height(1.0, 0.5), 0.2);
         let mut noise = Noise(11);
-        c.perceive(&scan(|_| 0.05, 0.8, 1.2, &mut noise, 0.0))
+        c.perceive(&scan(|_| 0.05, 0.8, 1.2, &mut noise, 0.0), None)
             .expect("fused");
         assert!(c.terrain().is_known(1.0, 0.5));
         assert!((c.terrain().height(1.0, 0.5) - 0.05).abs() < 1e-12);
         assert!(!c.terrain().is_known(0.5, 0.5));
         assert!(matches!(
-            c.perceive(&[[f64::NEG_INFINITY, 0.0, 0.0]]),
+            c.perceive(&[[f64::NEG_INFINITY, 0.0, 0.0]], None),
             Err(Error::NonFinite { .. })
         ));
     }

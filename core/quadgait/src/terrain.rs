@@ -200,6 +200,15 @@ impl TerrainMap {
         }
     }
 
+    /// Marks vertex `index` of a perceived map unobserved again, at fill height `height` [m]
+    /// (ignored on an exact map or for an index out of range): a ray passed below what it held.
+    pub fn forget_vertex(&mut self, index: usize, height: f64) {
+        if let (Some(h), Some(known)) = (self.heights.get_mut(index), self.known.as_mut()) {
+            *h = height;
+            known[index] = false;
+        }
+    }
+
     /// Writes vertex `index`'s height [m] without marking it known: the fill height of an
     /// unobserved vertex of a perceived map (an index out of range is ignored).
     pub fn fill_vertex_height(&mut self, index: usize, height: f64) {
