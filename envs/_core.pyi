@@ -151,6 +151,9 @@ class Controller:
     def map_query(
         self, points: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]: ...
+    def map_height_and_normal(
+        self, points: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
     @property
     def perceived(self) -> bool: ...
 

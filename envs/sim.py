@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from envs import LEG_NAMES
 from envs.controller import MAPS, make_controller
-from envs.errors import ConfigError
+from envs.errors import ConfigError, NonFiniteError, ShapeError
 from envs.height_scan import HeightScanner, ScanConfig, fusion_settings
 from envs.robot_model import (
     DEFAULT_OPTIONS,
@@ -178,18 +178,50 @@ class Sim:
         self.perception_times: list[tuple[float, float, int]] = []
         """Per scan: its wall time and its fusion's [s], and its hits (for benchmarks)."""
 
-    def perceive(self) -> None:
-        """One height scan fused into the controller's perceived map."""
+    def perceive(self, frame_offset: NDArray[np.float64] | None = None) -> None:
+        """One height scan fused into the controller's perceived map.
+
+        The scan measures the ground relative to the sensor, so a robot places its hits at its
+        *believed* pose: ``frame_offset`` (3,) [m] is the believed torso position minus the true
+        one (a state estimate's error), and every hit is shifted by it before fusion. The map
+        then lives in the estimate's frame, as a real robot's does, and a drift of the estimate
+        moves the map with it instead of setting the two apart. None (or zeros): the true
+        frame.
+
+        Raises:
+            ConfigError: the Sim plans on the exact map.
+            ShapeError: ``frame_offset`` is not (3,). NonFiniteError: it is not finite.
+        """
         if self.scanner is None:
             raise ConfigError("this Sim plans on the exact map (map='exact'): nothing to scan")
+        offset = None
+        if frame_offset is not None:
+            offset = np.asarray(frame_offset, dtype=np.float64)
+            if offset.shape != (3,):
+                raise ShapeError(f"frame_offset must be (3,) [m], got shape {offset.shape}")
+            if not np.isfinite(offset).all():
+                raise NonFiniteError(f"frame_offset must be finite, got {offset}")
         t0 = time.perf_counter()
         points = self.scanner.scan(self.data, self.scan_rng)
+        if offset is not None:
+            points += offset  # NaN rows (no return) stay NaN
         t1 = time.perf_counter()
         self.controller.perceive(points)
         t2 = time.perf_counter()
         self.scans += 1
         hits = int(np.count_nonzero(~np.isnan(points[:, 0])))
         self.perception_times.append((t1 - t0, t2 - t1, hits))
+
+    def perceive_due(self, step: int, frame_offset: NDArray[np.float64] | None = None) -> None:
+        """The scans due before control step ``step`` (0 first), each fused as by
+        :meth:`perceive` with ``frame_offset``: ``scan.startup_scans`` before the first step,
+        then one every ``1 / scan.rate_hz`` s; none on the exact map. :meth:`step` calls it;
+        a loop that steps the controller itself (``envs.scenarios.robustness``) calls it with
+        its own step count."""
+        if self.scanner is None or step % self.scan_every:
+            return
+        for _ in range(self.scanner.config.startup_scans if step == 0 else 1):
+            self.perceive(frame_offset)
 
     def foot_contact_force(self) -> float:
         """Vertical ground reaction force on all four feet now [N] (the sensor gives the force
@@ -207,9 +239,7 @@ class Sim:
         on the torso's centre of mass [N, world frame]; returns whether the robot has fallen."""
         data = self.data
         data.xfrc_applied[self.torso, :3] = push_world if push_world is not None else 0.0
-        if self.scanner is not None and self.steps % self.scan_every == 0:
-            for _ in range(self.scanner.config.startup_scans if self.steps == 0 else 1):
-                self.perceive()
+        self.perceive_due(self.steps)
         data.ctrl[:] = self.controller.step(data.qpos, data.qvel, command)
         mujoco.mj_step(self.model, data)
         self.steps += 1

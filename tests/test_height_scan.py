@@ -261,3 +261,61 @@ def test_the_perception_benchmark_runs(tmp_path: Path) -> None:
     # The startup scans, then one at 0.2 s of the 0.4 s.
     assert result["scans"] == ScanConfig().startup_scans + 1 and result["rays_per_scan"] > 2000
     assert result["scan"]["median_ms"] > 0 and result["fusion"]["median_ms"] > 0
+
+
+def test_scans_fused_with_a_frame_offset_shift_the_map_by_it() -> None:
+    # A plane, so that the map shifted by any offset is the same plane shifted.
+    ground = Course(
+        (InclineSegment(length=3.0, slope_deg=15.0, roughness=0.0),), run_up=0.5
+    ).build()
+    scan = ScanConfig(range_sigma=0.0, dropout=0.0)
+    offset = np.array([-0.06, 0.04, 0.03])
+    maps = []
+    for frame_offset in (None, offset):
+        sim = Sim(ground, map="perceived", scan=scan, scan_seed=4, x0=1.0)
+        sim.perceive_due(0, frame_offset)  # the startup scans
+        assert sim.scans == scan.startup_scans
+        sim.perceive_due(1, frame_offset)  # not due: one every 1 / rate_hz
+        assert sim.scans == scan.startup_scans
+        maps.append(sim.controller)
+    plain, shifted = maps
+    points = _grid(0.7, 1.7, y=0.3)  # on the incline (from x = 0.5), shifted or not
+    h0, k0 = plain.map_query(points)
+    h1, k1 = shifted.map_query(points + offset[:2])
+    both = k0 & k1
+    assert both.mean() > 0.9
+    # Within the fusion's splat over a vertex and its neighbours: a fraction of a 2 cm cell's
+    # rise on the slope.
+    assert np.abs(h1[both] - h0[both] - offset[2]).max() < 6e-3
+    # Read at the same world point, the shifted map is off by the offset's height change along
+    # the slope: 3 cm up and tan 15° of 6 cm further up the incline, 4.6 cm in all (an offset
+    # dropped would read 0 here and 4.6 cm less above; one applied in height only, 1.6 cm less
+    # here and above).
+    h_same, k_same = shifted.map_query(points)
+    seen = k0 & k_same
+    dz = offset[2] - np.tan(np.radians(15.0)) * offset[0]
+    assert np.abs(h_same[seen] - h0[seen] - dz).max() < 6e-3
+    # The normals of the map the controller plans on are the plane's, wherever it was seen.
+    h, n = shifted.map_height_and_normal(points + offset[:2])
+    assert h.shape == (len(points),) and n.shape == (len(points), 3)
+    np.testing.assert_allclose(h, h1)
+    up = np.array([-np.sin(np.radians(15.0)), 0.0, np.cos(np.radians(15.0))])
+    assert np.abs(n[both] @ up - 1.0).max() < 1e-3
+
+
+def test_a_frame_offset_and_the_map_query_check_their_inputs() -> None:
+    ground = Course((FlatSegment(2.0),)).build()
+    sim = Sim(ground, map="perceived")
+    with pytest.raises(ShapeError, match="frame_offset"):
+        sim.perceive(np.zeros(2))
+    with pytest.raises(NonFiniteError, match="frame_offset"):
+        sim.perceive(np.array([0.0, np.nan, 0.0]))
+    assert sim.scans == 0
+    with pytest.raises(ShapeError):
+        sim.controller.map_height_and_normal(np.zeros((3, 3)))
+    with pytest.raises(NonFiniteError):
+        sim.controller.map_height_and_normal(np.array([[0.1, np.inf]]))
+    exact = Sim(ground)
+    with pytest.raises(ConfigError, match="exact map"):
+        exact.perceive(np.zeros(3))
+    exact.perceive_due(0)  # nothing to scan on the exact map: no error

@@ -299,6 +299,32 @@ def test_a_robustness_update_replaces_its_cells_and_keeps_the_others(tmp_path: P
         robustness.main(args)
 
 
+def test_the_robustness_map_and_held_out_seeds_reach_the_trials_and_the_cells() -> None:
+    from envs.scenarios import robustness
+
+    parser = argparse.ArgumentParser()
+    robustness.add_arguments(parser)
+    options = ["--courses", "paper", "--gaits", "trot", "--perturbations", "estimated_state"]
+    args = parser.parse_args([*options, "--map", "perceived", "--seeds", "2", "--first-seed", "10"])
+    trials = robustness.grid(args)
+    assert {(t.map, t.level, t.seed) for t in trials} == {
+        ("perceived", level, seed) for level in (0.0, 1.0) for seed in (10, 11)
+    }
+    assert trials[0].map_noise == 0.02 and trials[0].map_dropout == 0.01
+    with pytest.raises(ConfigError, match="map_noise"):
+        robustness.grid(parser.parse_args([*options, "--map", "perceived", "--map-noise", "-1"]))
+    # The same cell on the two maps stays two cells; a record from before the option is exact.
+    record = {"course": "paper", "gait": "trot", "perturbation": "nominal", "level": 0.0}
+    perceived = {**record, "map": "perceived", "success": True, "fell": False}
+    exact = {**record, "success": False, "fell": True}
+    summary = robustness.summarize([perceived, exact])
+    assert [(c["map"], c["success_rate"]) for c in summary["cells"]] == [
+        ("exact", 0.0),
+        ("perceived", 1.0),
+    ]
+    assert list(summary["below_90"]) == ["paper/trot/nominal"]
+
+
 def test_the_robustness_stall_timer_arm_switches_on_its_rule(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

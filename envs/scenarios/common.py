@@ -202,6 +202,14 @@ def add_terrain_controller_arguments(
         help=f"radius [m] of the controller's foothold search (default {foothold_search:g}; 0: "
         "off)",
     )
+    add_map_arguments(parser)
+
+
+def add_map_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--map`` (``exact``: the simulated terrain, the default; ``perceived``: a map fused from
+    a height scan, :mod:`envs.height_scan`) and the scan's ``--map-noise``, ``--map-dropout``
+    and ``--map-drift``, for a scenario that keeps its own controller settings
+    (``robustness``); ``envs.height_scan.map_scan`` reads them."""
     # Imported here: this module is imported by the command line before MuJoCo has been loaded
     # (and its GL backend checked), and the scan needs MuJoCo.
     from envs.controller import MAPS

@@ -35,6 +35,14 @@ perturbation changes the simulated robot after that, so the controller does not 
   2–4 s;
 - ``all``: :data:`ALL_TOGETHER`, every perturbation at once.
 
+The controller plans on the course itself unless ``--map perceived`` (a map fused from a
+simulated height scan, ``envs.height_scan``, with ``--map-noise``, ``--map-dropout``,
+``--map-drift``). Under ``estimated_state`` the scans are fused where the estimate puts the
+robot (each hit shifted by the estimate's position error, ``Sim.perceive``'s
+``frame_offset``), and the filter's ground is that map's: the controller's map and its
+position then drift together, as a robot's own map does, where the exact map stays in the
+world's frame however far the estimate drifts from it.
+
 Success: the centre of mass reaches the course's goal without a fall within the family's time
 limit. The summary gives each cell's success rate (10 seeds by default) and, per perturbation,
 the levels where it is below 90 %.
@@ -60,8 +68,9 @@ from envs.errors import ConfigError, QuadgaitError
 from envs.executor import spec_from_args
 from envs.families import family
 from envs.gait_env import centerline_yaw_rate
+from envs.height_scan import map_scan
 from envs.robot_model import FOOT_RADIUS, SimOptions
-from envs.scenarios.common import pyplot, rate, run_sweep, save_figure
+from envs.scenarios.common import add_map_arguments, pyplot, rate, run_sweep, save_figure
 from envs.sim import NOMINAL_HEIGHT, Sim, fallen
 
 COURSES: tuple[str, ...] = ("paper", "mixed")
@@ -122,6 +131,8 @@ MEMS IMU's white noise over the 250 Hz band of a 2 ms step)."""
 PAYLOAD_OFFSET_M = 0.10
 PUSH_DURATION_S = 0.1
 SUCCESS_TARGET = 0.9
+Cell = tuple[str, str, str, float, bool, str]
+"""A summary cell: course, gait, perturbation, level, latency compensation, map."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +146,13 @@ class RobustnessTrial:
     seed: int
     latency_compensation: bool = True
     """Whether the controller is told the trial's latency and predicts the state forward by it."""
+    map: str = "exact"
+    """What the controller plans on: ``exact`` (the course) or ``perceived`` (a height scan's
+    map, :mod:`envs.height_scan`, scan noise seeded by the trial's seed; under
+    ``estimated_state`` fused in the estimate's frame, :meth:`envs.sim.Sim.perceive`)."""
+    map_noise: float = 0.02
+    map_dropout: float = 0.01
+    map_drift: float = 0.0
 
 
 def settings(p: RobustnessTrial) -> dict[str, float]:
@@ -217,13 +235,19 @@ class EstimatedBase:
     """The torso position and velocity the controller reads under ``estimated_state``: a
     :class:`envs._core.StateEstimator` fed, each step, the noisy IMU (attitude, rate and the
     ``imu_accel`` sensor) and encoders, the contacts the controller planned and the ground height
-    under the estimated feet. Errors against MuJoCo's state are accumulated for the metrics."""
+    under the estimated feet. Errors against MuJoCo's state are accumulated for the metrics.
+
+    The ground comes from the map the controller plans on when that is a perceived one (fused
+    in the estimate's frame, ``Sim.perceive``'s ``frame_offset``): the estimate and the map
+    then share one frame, as on a robot whose only ground is the one it has seen. On the
+    exact map it is the course itself (the same grid the controller plans on)."""
 
     def __init__(self, sim: Sim, noise: float, rng: np.random.Generator) -> None:
         if sim.ground is None:
             raise ConfigError("estimated_state needs the course's terrain (got flat ground None)")
         self.sim, self.noise, self.rng = sim, noise, rng
         self.ground = sim.ground
+        self.perceived = sim.controller.perceived
         self.accel = sim.sensors["imu_accel"]
         self.estimator: _core.StateEstimator | None = None
         self.sq_position = self.sq_velocity = 0.0
@@ -251,7 +275,11 @@ class EstimatedBase:
         else:
             # A stance foot's centre sits one radius from the ground along its normal: r / n_z
             # above the ground under it.
-            h, n = self.ground.height_and_normal(self.estimator.feet[:, :2], outside="clamp")
+            feet_xy = np.ascontiguousarray(self.estimator.feet[:, :2])
+            if self.perceived:
+                h, n = self.sim.controller.map_height_and_normal(feet_xy)
+            else:
+                h, n = self.ground.height_and_normal(feet_xy, outside="clamp")
             ground_z = h + FOOT_RADIUS / n[:, 2]
             self.estimator.step(*readings, ground_z, self.sim.dt, ground_normal=n)
         qpos, qvel = qpos.copy(), qvel.copy()
@@ -311,6 +339,9 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         options=SimOptions(foot_friction=(mu, *defaults.foot_friction[1:])),
         log_every=10**9,
         latency_compensation_s=latency_s if p.latency_compensation else 0.0,
+        map=p.map,
+        scan=map_scan(p.map, p.map_noise, p.map_dropout, p.map_drift),
+        scan_seed=p.seed,
     )
     if policy_config is not None:
         sim.controller.set_policy(
@@ -350,6 +381,9 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         try:
             if estimated is not None:
                 qpos, qvel = estimated.read(qpos, qvel)
+            # The scans land where the controller believes the robot is (its estimate's error
+            # added), so that its map and its position share a frame.
+            sim.perceive_due(step, qpos[:3] - data.qpos[:3] if estimated is not None else None)
             if timer is not None and step % every == 0:
                 choice = timer.update(t, float(qpos[0]))
                 if choice != gait:
@@ -386,14 +420,20 @@ def grid(args: argparse.Namespace) -> list[RobustnessTrial]:
     """Every course, gait, perturbation level and seed."""
     levels = getattr(args, "levels", None)
     compensate = not getattr(args, "no_latency_compensation", False)
+    first = getattr(args, "first_seed", 0)
+    m = getattr(args, "map", "exact")
+    noise = getattr(args, "map_noise", RobustnessTrial.map_noise)
+    dropout = getattr(args, "map_dropout", RobustnessTrial.map_dropout)
+    drift = getattr(args, "map_drift", RobustnessTrial.map_drift)
+    map_scan(m, noise, dropout, drift)  # a ConfigError naming a bad option before any trial
     return [
-        RobustnessTrial(course, gait, name, level, seed, compensate)
+        RobustnessTrial(course, gait, name, level, seed, compensate, m, noise, dropout, drift)
         for course in args.courses
         for gait in args.gaits
         for name in args.perturbations
         for level in PERTURBATIONS[name]
         if levels is None or any(math.isclose(level, v) for v in levels)
-        for seed in range(args.seeds)
+        for seed in range(first, first + args.seeds)
     ]
 
 
@@ -413,6 +453,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seeds", type=int, default=10, help="seeds per cell (default 10)")
     parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="the cells' seeds are FIRST_SEED … FIRST_SEED + SEEDS - 1 (default 0; a held-out "
+        "set, e.g. 10 with --seeds 10, confirms what was chosen on seeds 0–9)",
+    )
+    parser.add_argument(
         "--levels",
         nargs="+",
         type=float,
@@ -429,32 +476,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="do not tell the controller the latency (it then acts on the delayed state as is)",
     )
+    add_map_arguments(parser)
 
 
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
-    """Success per cell; per course, gait and perturbation the levels below 90 %."""
-    cells: dict[tuple[str, str, str, float, bool], list[dict[str, Any]]] = {}
+    """Success per cell; per course, gait and perturbation the levels below 90 % (a cell on the
+    perceived map is named with `` (perceived map)``)."""
+    cells: dict[Cell, list[dict[str, Any]]] = {}
     for t in trials:
         cells.setdefault(cell(t), []).append(t)
     names = list(PERTURBATIONS)
 
-    def order(key: tuple[str, str, str, float, bool]) -> tuple[Any, ...]:
+    def order(key: Cell) -> tuple[Any, ...]:
         # The grid's order (course, gait, perturbation, level), whatever order the trials
-        # came in (an --update appends its cells); uncompensated cells after the others.
-        course, gait, name, level, compensated = key
+        # came in (an --update appends its cells); uncompensated cells after the others, the
+        # perceived map's after the exact one's.
+        course, gait, name, level, compensated, m = key
         rank = names.index(name) if name in names else len(names)
-        return (not compensated, COURSES.index(course), ARMS.index(gait), rank, level)
+        return (not compensated, m != "exact", COURSES.index(course), ARMS.index(gait), rank, level)
 
     table: list[dict[str, Any]] = []
     for key in sorted(cells, key=order):
         ts = cells[key]
-        c, g, name, level, compensated = key
+        c, g, name, level, compensated, m = key
         row: dict[str, Any] = {
             "course": c,
             "gait": g,
             "perturbation": name,
             "level": level,
             "latency_compensation": compensated,
+            "map": m,
             "trials": len(ts),
             "success_rate": rate([t["success"] for t in ts]),
             "fall_rate": rate([t["fell"] for t in ts]),
@@ -470,6 +521,8 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
             name = f"{row['course']}/{row['gait']}/{row['perturbation']}"
             if not row["latency_compensation"]:
                 name += " (uncompensated)"
+            if row["map"] != "exact":
+                name += f" ({row['map']} map)"
             below.setdefault(name, []).append(row["level"])
     return {"cells": table, "below_90": below, "target": SUCCESS_TARGET}
 
@@ -477,15 +530,16 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
 def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     """``robustness.png``: success per perturbation level (rows) and course × gait (columns)."""
     summary = summarize(trials)
-    # Cells run without latency compensation (a comparison) are left out of the picture.
+    # Cells run without latency compensation (a comparison) are left out of the picture; a
+    # perceived map's cells are columns of their own.
     summary["cells"] = [c for c in summary["cells"] if c["latency_compensation"]]
-    columns = sorted({(c["course"], c["gait"]) for c in summary["cells"]})
+    columns = sorted({(c["course"], c["gait"], c["map"]) for c in summary["cells"]})
     rows = [(name, level) for name, levels in PERTURBATIONS.items() for level in levels]
     rows = [r for r in rows if any((c["perturbation"], c["level"]) == r for c in summary["cells"])]
     grid_values = np.full((len(rows), len(columns)), np.nan)
     for c in summary["cells"]:
         i = rows.index((c["perturbation"], c["level"]))
-        j = columns.index((c["course"], c["gait"]))
+        j = columns.index((c["course"], c["gait"], c["map"]))
         grid_values[i, j] = c["success_rate"]
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(2.0 + 1.6 * len(columns), 1.0 + 0.32 * len(rows)))
@@ -496,17 +550,22 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
                 ax.text(
                     j, i, f"{100 * grid_values[i, j]:.0f}", ha="center", va="center", fontsize=7
                 )
-    ax.set_xticks(range(len(columns)), [f"{c}\n{g}" for c, g in columns])
+    ax.set_xticks(
+        range(len(columns)),
+        [f"{c}\n{g}" + ("" if m == "exact" else f"\n{m} map") for c, g, m in columns],
+    )
     ax.set_yticks(range(len(rows)), [f"{n} {lv:g}" for n, lv in rows], fontsize=7)
     ax.set_title("success rate [%] under one perturbation at a time")
     fig.colorbar(image, ax=ax, fraction=0.05)
     return [save_figure(fig, out / "robustness.png")]
 
 
-def cell(t: dict[str, Any]) -> tuple[str, str, str, float, bool]:
-    """The cell a trial record belongs to (course, gait, perturbation, level, compensation)."""
+def cell(t: dict[str, Any]) -> Cell:
+    """The cell a trial record belongs to (course, gait, perturbation, level, compensation,
+    map; records from before the map option are on the exact map)."""
     compensated = bool(t.get("latency_compensation", True))
-    return (t["course"], t["gait"], t["perturbation"], float(t["level"]), compensated)
+    m = str(t.get("map", "exact"))
+    return (t["course"], t["gait"], t["perturbation"], float(t["level"]), compensated, m)
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:

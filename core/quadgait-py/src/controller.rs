@@ -1,6 +1,6 @@
 //! `envs._core.Controller`: the Rust locomotion controller, one per simulated robot.
 
-use numpy::{IntoPyArray, PyArray1};
+use numpy::{IntoPyArray, PyArray1, PyArray2};
 use numpy::{PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -19,7 +19,7 @@ use quadgait::state::{Command, RobotState};
 use quadgait::terrain::TerrainMap;
 
 use crate::arrays::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
-use crate::{check_shape, to_vec, PyFailure};
+use crate::{check_finite_nd, check_shape, shaped, to_vec, PyFailure};
 
 /// The locomotion controller (gait scheduler, convex MPC, swing and stance control) of one robot.
 ///
@@ -175,6 +175,9 @@ pub(crate) struct ConfigArgs<'a> {
 
 /// What `map_query` returns: heights (K,) and known (K,).
 type HeightsAndKnown<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<bool>>);
+
+/// What `map_height_and_normal` returns: heights (K,) and unit normals (K, 3).
+type HeightsAndNormals<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
 
 /// The map settings a Python caller can give (``map``, ``map_resolution``…).
 #[derive(Clone, Copy)]
@@ -509,6 +512,40 @@ impl PyController {
             .map(|p| map.is_known(p[0], p[1]))
             .collect();
         Ok((heights.into_pyarray(py), known.into_pyarray(py)))
+    }
+
+    /// The ground the controller plans on at ``points`` (K, 2) [m, world xy]: heights (K,) [m]
+    /// and unit normals (K, 3) (``TerrainMap::height_and_normal``, the query the stance and
+    /// foothold logic make). A state estimator that takes its ground from here stays in the
+    /// frame of the controller's own map: on a perceived map fused in the estimate's frame, a
+    /// drifted estimate then reads the ground its feet stand on in that map rather than the
+    /// world's ground under a shifted foot.
+    ///
+    /// Raises:
+    ///     ShapeError: ``points`` is not (K, 2). NonFiniteError: a coordinate is not finite.
+    fn map_height_and_normal<'py>(
+        &self,
+        py: Python<'py>,
+        points: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<HeightsAndNormals<'py>> {
+        let context = "Controller.map_height_and_normal";
+        let fail = |f: PyFailure| f.into_pyerr(py, context);
+        check_shape("points", points.shape(), &[None, Some(2)]).map_err(fail)?;
+        let n = points.shape()[0];
+        let xy = to_vec(&points);
+        check_finite_nd("points", &xy, &[n, 2]).map_err(fail)?;
+        let map = self.inner.terrain();
+        let mut heights = Vec::with_capacity(n);
+        let mut normals = Vec::with_capacity(3 * n);
+        for p in xy.chunks_exact(2) {
+            let (h, normal) = map.height_and_normal(p[0], p[1]);
+            heights.push(h);
+            normals.extend_from_slice(normal.as_slice());
+        }
+        Ok((
+            heights.into_pyarray(py),
+            shaped(py, context, (n, 3), normals)?,
+        ))
     }
 
     /// Whether the controller plans on a perceived map.

@@ -365,7 +365,7 @@ fn geometry(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
 }
 
 /// `data` (row-major) as a numpy array of `shape`; a length mismatch is a bug in this module.
-fn shaped<'py, D: numpy::ndarray::Dimension>(
+pub(crate) fn shaped<'py, D: numpy::ndarray::Dimension>(
     py: Python<'py>,
     context: &str,
     shape: impl numpy::ndarray::ShapeBuilder<Dim = D>,
