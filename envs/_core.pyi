@@ -57,6 +57,7 @@ class StateEstimator:
         kinematics_sigma: float = 0.01,
         velocity_sigma: float = 0.1,
         height_sigma: float = 0.01,
+        slip_speed: float | None = None,
     ) -> StateEstimator: ...
     def step(
         self,

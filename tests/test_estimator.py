@@ -88,6 +88,8 @@ def test_bad_estimator_inputs_raise_typed_errors_and_leave_the_estimate() -> Non
         _core.StateEstimator(**{**r, "gyro_body": np.array([0.0, math.nan, 0.0])})
     with pytest.raises(ConfigError, match="velocity_sigma"):
         _core.StateEstimator(**r, velocity_sigma=0.0)
+    with pytest.raises(ConfigError, match="slip_speed"):
+        _core.StateEstimator(**r, slip_speed=0.0)
     est = _core.StateEstimator(**r)
     before = est.position.copy()
     args = [r[k] for k in ("quat_world_body", "gyro_body", "accel_body", "q", "qd")]

@@ -153,6 +153,10 @@ class RobustnessTrial:
     map_noise: float = 0.02
     map_dropout: float = 0.01
     map_drift: float = 0.0
+    slip_speed: float | None = None
+    """``estimated_state``'s slip rejection [m/s] (``StateEstimator``'s ``slip_speed``; None:
+    off): a stance leg whose odometry disagrees with the predicted velocity by more is left out
+    of the filter's update."""
 
 
 def settings(p: RobustnessTrial) -> dict[str, float]:
@@ -242,10 +246,17 @@ class EstimatedBase:
     then share one frame, as on a robot whose only ground is the one it has seen. On the
     exact map it is the course itself (the same grid the controller plans on)."""
 
-    def __init__(self, sim: Sim, noise: float, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        sim: Sim,
+        noise: float,
+        rng: np.random.Generator,
+        slip_speed: float | None = None,
+    ) -> None:
         if sim.ground is None:
             raise ConfigError("estimated_state needs the course's terrain (got flat ground None)")
         self.sim, self.noise, self.rng = sim, noise, rng
+        self.slip_speed = slip_speed
         self.ground = sim.ground
         self.perceived = sim.controller.perceived
         self.accel = sim.sensors["imu_accel"]
@@ -271,7 +282,9 @@ class EstimatedBase:
         readings = (qpos[3:7], qvel[3:6], self._accel(), qpos[7:], qvel[6:], contact)
         if self.estimator is None:
             # Started from the known pose at rest (the constructor reads no contacts or ground).
-            self.estimator = _core.StateEstimator(data.qpos[:3], *readings, np.zeros(4))
+            self.estimator = _core.StateEstimator(
+                data.qpos[:3], *readings, np.zeros(4), slip_speed=self.slip_speed
+            )
         else:
             # A stance foot's centre sits one radius from the ground along its normal: r / n_z
             # above the ground under it.
@@ -355,7 +368,7 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
     rng = np.random.default_rng([p.seed, 29])
     delay = round(latency_s / sim.dt)
     estimated = (
-        EstimatedBase(sim, s["estimated_state"], np.random.default_rng([p.seed, 31]))
+        EstimatedBase(sim, s["estimated_state"], np.random.default_rng([p.seed, 31]), p.slip_speed)
         if "estimated_state" in s
         else None
     )
@@ -426,8 +439,11 @@ def grid(args: argparse.Namespace) -> list[RobustnessTrial]:
     dropout = getattr(args, "map_dropout", RobustnessTrial.map_dropout)
     drift = getattr(args, "map_drift", RobustnessTrial.map_drift)
     map_scan(m, noise, dropout, drift)  # a ConfigError naming a bad option before any trial
+    slip = getattr(args, "slip_speed", None)
+    if slip is not None and not (math.isfinite(slip) and 1e-6 <= slip <= 1e3):
+        raise ConfigError(f"--slip-speed must be in [1e-6, 1e3] m/s, got {slip}")
     return [
-        RobustnessTrial(course, gait, name, level, seed, compensate, m, noise, dropout, drift)
+        RobustnessTrial(course, gait, name, level, seed, compensate, m, noise, dropout, drift, slip)
         for course in args.courses
         for gait in args.gaits
         for name in args.perturbations
@@ -477,6 +493,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="do not tell the controller the latency (it then acts on the delayed state as is)",
     )
     add_map_arguments(parser)
+    parser.add_argument(
+        "--slip-speed",
+        type=float,
+        default=None,
+        help="estimated_state: drop a stance leg from the filter's update when its odometry "
+        "differs from the predicted velocity by more than this [m/s] (default: off)",
+    )
 
 
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:

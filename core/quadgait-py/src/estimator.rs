@@ -27,6 +27,9 @@ use crate::{check_finite_nd, check_shape, to_vec, PyFailure};
 ///         the ground under it plus the foot radius along the normal (``h + r / n_z``).
 ///     accel_sigma … height_sigma: the filter's noise standard deviations (see
 ///         ``quadgait::estimator::EstimatorConfig``), each in [1e-6, 1e3].
+///     slip_speed: slip rejection [m/s] in [1e-6, 1e3] (None, the default: off): a stance
+///         leg whose odometry differs from the predicted torso velocity by more than this is
+///         left out of that step's update, unless every stance leg does.
 #[pyclass(name = "StateEstimator", module = "envs._core", unsendable)]
 pub(crate) struct PyStateEstimator {
     inner: StateEstimator,
@@ -92,7 +95,7 @@ impl PyStateEstimator {
     #[pyo3(signature = (
         p0, quat_world_body, gyro_body, accel_body, q, qd, contact, ground_z, *,
         ground_normal=None, accel_sigma=0.5, position_sigma=0.01, stance_foot_sigma=0.01, swing_foot_sigma=10.0,
-        kinematics_sigma=0.01, velocity_sigma=0.1, height_sigma=0.01
+        kinematics_sigma=0.01, velocity_sigma=0.1, height_sigma=0.01, slip_speed=None
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -113,6 +116,7 @@ impl PyStateEstimator {
         kinematics_sigma: f64,
         velocity_sigma: f64,
         height_sigma: f64,
+        slip_speed: Option<f64>,
     ) -> PyResult<Self> {
         let context = "StateEstimator";
         let fail = |f: PyFailure| f.into_pyerr(py, context);
@@ -136,6 +140,7 @@ impl PyStateEstimator {
             kinematics_sigma,
             velocity_sigma,
             height_sigma,
+            slip_speed,
         };
         let inner =
             StateEstimator::new(config, p0, &readings).map_err(|e| fail(PyFailure::Core(e)))?;

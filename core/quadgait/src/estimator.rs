@@ -45,6 +45,13 @@ pub struct EstimatorConfig {
     pub velocity_sigma: f64,
     /// Stance-foot height error [m].
     pub height_sigma: f64,
+    /// Slip rejection (None: off): a stance leg whose odometry velocity differs from the
+    /// predicted torso velocity by more than this [m/s] is taken to slip, and dropped from that
+    /// step's update as a swinging leg is (its odometry ignored, its foot free to move), unless
+    /// every stance leg differs (then the prediction is the odd one out and all are kept).
+    /// The odometry assumes a still contact point; a foot sliding down a slope breaks that,
+    /// and the filter would otherwise carry the torso along with the slide.
+    pub slip_speed: Option<f64>,
 }
 
 impl EstimatorConfig {
@@ -63,7 +70,8 @@ impl EstimatorConfig {
             ("velocity_sigma", self.velocity_sigma),
             ("height_sigma", self.height_sigma),
         ];
-        for (field, v) in fields {
+        let slip = self.slip_speed.map(|v| ("slip_speed", v));
+        for (field, v) in fields.into_iter().chain(slip) {
             if !(v.is_finite() && (1e-6..=1e3).contains(&v)) {
                 return Err(Error::InvalidConfig {
                     field,
@@ -85,6 +93,7 @@ impl Default for EstimatorConfig {
             kinematics_sigma: 0.01,
             velocity_sigma: 0.1,
             height_sigma: 0.01,
+            slip_speed: None,
         }
     }
 }
@@ -193,6 +202,16 @@ impl StateEstimator {
         let r = rotation(inputs);
         let accel = r * Vector3::from(inputs.accel_body) + Vector3::new(0.0, 0.0, -9.81);
         let rolling = Leg::ALL.map(|leg| self.rolling_velocity(&r, inputs, leg));
+        let omega = Vector3::from(inputs.gyro_body);
+        // The torso velocity each leg's odometry implies (meaningful for stance legs only).
+        let v_leg = Leg::ALL.map(|leg| {
+            let i = leg.index();
+            let r_foot = leg_foot(&self.geometry, leg, &inputs.q);
+            let j = foot_jacobian(&self.geometry, leg, leg_angles(&inputs.q, leg));
+            let qd = Vector3::new(inputs.qd[3 * i], inputs.qd[3 * i + 1], inputs.qd[3 * i + 2]);
+            rolling[i] - r * (j * qd + omega.cross(&r_foot))
+        });
+        let stance = self.anchored(inputs, &v_leg, dt, &accel);
 
         // Predict.
         let mut a = SMatrix::<f64, N, N>::identity();
@@ -204,7 +223,7 @@ impl StateEstimator {
             x[k] += 0.5 * dt * dt * accel[k];
             x[3 + k] += dt * accel[k];
         }
-        for leg in Leg::ALL.iter().filter(|leg| inputs.contact[leg.index()]) {
+        for leg in Leg::ALL.iter().filter(|leg| stance[leg.index()]) {
             for k in 0..3 {
                 x[6 + 3 * leg.index() + k] += dt * rolling[leg.index()][k];
             }
@@ -215,7 +234,7 @@ impl StateEstimator {
             q[(3 + k, 3 + k)] = (c.accel_sigma * dt).powi(2);
         }
         for leg in Leg::ALL {
-            let sigma = if inputs.contact[leg.index()] {
+            let sigma = if stance[leg.index()] {
                 c.stance_foot_sigma
             } else {
                 c.swing_foot_sigma
@@ -231,16 +250,13 @@ impl StateEstimator {
         let mut h = SMatrix::<f64, M, N>::zeros();
         let mut y = SVector::<f64, M>::zeros();
         let mut noise = SVector::<f64, M>::zeros();
-        let omega = Vector3::from(inputs.gyro_body);
         let big = 1e3;
         for leg in Leg::ALL {
             let i = leg.index();
-            let stance = inputs.contact[i];
-            let r_foot = leg_foot(&self.geometry, leg, &inputs.q);
-            let j = foot_jacobian(&self.geometry, leg, leg_angles(&inputs.q, leg));
-            let qd = Vector3::new(inputs.qd[3 * i], inputs.qd[3 * i + 1], inputs.qd[3 * i + 2]);
-            let rel = r * r_foot;
-            let v_leg = rolling[i] - r * (j * qd + omega.cross(&r_foot));
+            // A slipping stance foot is still on the ground: its height stays measured.
+            let on_ground = inputs.contact[i];
+            let stance = stance[i];
+            let rel = r * leg_foot(&self.geometry, leg, &inputs.q);
             for k in 0..3 {
                 // Foot relative to the torso.
                 h[(3 * i + k, k)] = -1.0;
@@ -249,13 +265,13 @@ impl StateEstimator {
                 noise[3 * i + k] = c.kinematics_sigma.powi(2) * if stance { 1.0 } else { big };
                 // The torso velocity the stance leg implies.
                 h[(12 + 3 * i + k, 3 + k)] = 1.0;
-                y[12 + 3 * i + k] = v_leg[k];
+                y[12 + 3 * i + k] = v_leg[i][k];
                 noise[12 + 3 * i + k] = c.velocity_sigma.powi(2) * if stance { 1.0 } else { big };
             }
             // A stance foot's height is the ground's.
             h[(24 + i, 6 + 3 * i + 2)] = 1.0;
             y[24 + i] = inputs.ground_z[i];
-            noise[24 + i] = c.height_sigma.powi(2) * if stance { 1.0 } else { big * big };
+            noise[24 + i] = c.height_sigma.powi(2) * if on_ground { 1.0 } else { big * big };
         }
         // The measurement noise is diagonal, so the measurements can be folded in one at a
         // time (scalar updates, no matrix inverse): the same posterior, O(M·N²) work.
@@ -281,6 +297,31 @@ impl StateEstimator {
 }
 
 impl StateEstimator {
+    /// Which legs anchor this step: the stance legs, less those slipping (see
+    /// [`EstimatorConfig::slip_speed`]) against the torso velocity predicted from the last
+    /// estimate and the accelerometer.
+    fn anchored(
+        &self,
+        inputs: &EstimatorInputs,
+        v_leg: &[Vector3<f64>; 4],
+        dt: f64,
+        accel: &Vector3<f64>,
+    ) -> [bool; 4] {
+        let Some(limit) = self.config.slip_speed else {
+            return inputs.contact;
+        };
+        let predicted = Vector3::new(self.x[3], self.x[4], self.x[5]) + dt * accel;
+        let mut anchored = inputs.contact;
+        for (i, a) in anchored.iter_mut().enumerate() {
+            *a = *a && (v_leg[i] - predicted).norm() <= limit;
+        }
+        if anchored.iter().any(|&a| a) {
+            anchored
+        } else {
+            inputs.contact
+        }
+    }
+
     /// The velocity [m/s, world] of `leg`'s foot centre rolling without slipping: its lower
     /// leg's angular velocity (the torso's, plus the hip roll about body x and hip pitch and
     /// knee about the rolled y axis) crossed with the radius along the ground's normal.
@@ -399,6 +440,54 @@ mod tests {
             est.step(&zero, 0.002),
             Err(Error::InvalidConfig {
                 field: "quat_world_body",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn a_slipping_stance_leg_is_dropped_and_a_common_motion_kept() {
+        // FL's hip pitch turns while the robot stands: its odometry says the torso moves at
+        // about 0.2 m/s, the other three legs and the accelerometer that it stands still.
+        let mut slipping = standing();
+        slipping.qd[1] = 0.5;
+        let foot_z = leg_foot(&SpotGeometry::default(), Leg::FL, &slipping.q).z;
+        let run = |config: EstimatorConfig, inputs: &EstimatorInputs| {
+            let mut est = StateEstimator::new(config, [0.0, 0.0, -foot_z], inputs)
+                .unwrap_or_else(|e| panic!("{e}"));
+            for _ in 0..100 {
+                est.step(inputs, 0.002).unwrap_or_else(|e| panic!("{e}"));
+            }
+            Vector3::from(est.velocity()).norm()
+        };
+        let off = EstimatorConfig::default();
+        let on = EstimatorConfig {
+            slip_speed: Some(0.1),
+            ..off
+        };
+        let v_leg = run(off, &slipping);
+        assert!(v_leg > 0.02, "without rejection the slip leaks in: {v_leg}");
+        // Dropped as a swinging leg is: its odometry weighted a thousandth.
+        let v = run(on, &slipping);
+        assert!(
+            v < 0.01 * v_leg,
+            "the slipping leg was kept: {v} (without: {v_leg})"
+        );
+        // Every leg reports the same motion: the prediction is the odd one out, and the legs
+        // are kept (the estimate moves as without rejection).
+        let mut all = standing();
+        for leg in 0..4 {
+            all.qd[3 * leg + 1] = 0.5;
+        }
+        assert!((run(on, &all) - run(off, &all)).abs() < 1e-12);
+        let bad = EstimatorConfig {
+            slip_speed: Some(f64::NAN),
+            ..off
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(Error::InvalidConfig {
+                field: "slip_speed",
                 ..
             })
         ));
