@@ -311,6 +311,11 @@ def test_the_robustness_map_and_held_out_seeds_reach_the_trials_and_the_cells() 
         ("perceived", level, seed) for level in (0.0, 1.0) for seed in (10, 11)
     }
     assert trials[0].map_noise == 0.02 and trials[0].map_dropout == 0.01
+    assert trials[0].slip_speed == robustness.SLIP_SPEED > 0.0
+    off = robustness.grid(parser.parse_args([*options, "--slip-speed", "0"]))
+    assert {t.slip_speed for t in off} == {0.0}
+    with pytest.raises(ConfigError, match="slip-speed"):
+        robustness.grid(parser.parse_args([*options, "--slip-speed", "-0.1"]))
     with pytest.raises(ConfigError, match="map_noise"):
         robustness.grid(parser.parse_args([*options, "--map", "perceived", "--map-noise", "-1"]))
     # The same cell on the two maps stays two cells; a record from before the option is exact.

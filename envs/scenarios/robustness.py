@@ -27,7 +27,8 @@ perturbation changes the simulated robot after that, so the controller does not 
   stance-leg odometry, the gait's planned contacts as stance flags) instead of MuJoCo's; the
   filter and the controller read the IMU's attitude and rate, the accelerometer (the torso's
   ``imu_accel`` sensor) and the joint encoders with the sensor noise of this level (0: exact
-  sensors);
+  sensors); a stance leg whose odometry is off the predicted velocity by more than
+  ``--slip-speed`` (:data:`SLIP_SPEED`) is left out of the update;
 - ``latency_ms``: the torque applied is the one computed from the state this long ago; the
   controller is told the nominal delay and predicts the state forward by it
   (``latency_compensation_s``) unless the trial turns that off;
@@ -128,6 +129,13 @@ NOISE_SIGMAS: dict[str, float] = {
 attitude), angular rate 0.02 rad/s, base velocity 0.05 m/s (a leg-odometry estimate), joint
 angle 1 mrad, joint rate 0.05 rad/s (encoders, differentiated), accelerometer 0.05 m/s² (a
 MEMS IMU's white noise over the 250 Hz band of a 2 ms step)."""
+SLIP_SPEED = 0.1
+"""``estimated_state``'s slip rejection threshold [m/s] (``--slip-speed``). The stance flags are
+the gait's planned contacts, so a leg planned down but still in the air, or sliding on the
+incline, reports the odometry of a moving foot; a leg more than this off the accelerometer's
+predicted velocity is left out of the update. Measured on ``paper`` (trot, seeds 0–9, exact
+map): without it 0 / 10 at either noise level, velocity RMSE 0.09–0.11 m/s; with 0.1 m/s
+10 / 10 at both, 0.003–0.005 m/s."""
 PAYLOAD_OFFSET_M = 0.10
 PUSH_DURATION_S = 0.1
 SUCCESS_TARGET = 0.9
@@ -153,8 +161,8 @@ class RobustnessTrial:
     map_noise: float = 0.02
     map_dropout: float = 0.01
     map_drift: float = 0.0
-    slip_speed: float | None = None
-    """``estimated_state``'s slip rejection [m/s] (``StateEstimator``'s ``slip_speed``; None:
+    slip_speed: float = SLIP_SPEED
+    """``estimated_state``'s slip rejection [m/s] (``StateEstimator``'s ``slip_speed``; 0:
     off): a stance leg whose odometry disagrees with the predicted velocity by more is left out
     of the filter's update."""
 
@@ -368,7 +376,9 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
     rng = np.random.default_rng([p.seed, 29])
     delay = round(latency_s / sim.dt)
     estimated = (
-        EstimatedBase(sim, s["estimated_state"], np.random.default_rng([p.seed, 31]), p.slip_speed)
+        EstimatedBase(
+            sim, s["estimated_state"], np.random.default_rng([p.seed, 31]), p.slip_speed or None
+        )
         if "estimated_state" in s
         else None
     )
@@ -439,9 +449,9 @@ def grid(args: argparse.Namespace) -> list[RobustnessTrial]:
     dropout = getattr(args, "map_dropout", RobustnessTrial.map_dropout)
     drift = getattr(args, "map_drift", RobustnessTrial.map_drift)
     map_scan(m, noise, dropout, drift)  # a ConfigError naming a bad option before any trial
-    slip = getattr(args, "slip_speed", None)
-    if slip is not None and not (math.isfinite(slip) and 1e-6 <= slip <= 1e3):
-        raise ConfigError(f"--slip-speed must be in [1e-6, 1e3] m/s, got {slip}")
+    slip = getattr(args, "slip_speed", SLIP_SPEED)
+    if not (math.isfinite(slip) and (slip == 0.0 or 1e-6 <= slip <= 1e3)):
+        raise ConfigError(f"--slip-speed must be 0 (off) or in [1e-6, 1e3] m/s, got {slip}")
     return [
         RobustnessTrial(course, gait, name, level, seed, compensate, m, noise, dropout, drift, slip)
         for course in args.courses
@@ -496,9 +506,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--slip-speed",
         type=float,
-        default=None,
+        default=SLIP_SPEED,
         help="estimated_state: drop a stance leg from the filter's update when its odometry "
-        "differs from the predicted velocity by more than this [m/s] (default: off)",
+        f"differs from the predicted velocity by more than this [m/s] (default {SLIP_SPEED:g}; "
+        "0: off)",
     )
 
 
