@@ -315,7 +315,10 @@ def _robustness_targets(rob: dict[str, Any]) -> list[tuple[str, bool | None]]:
     cells = {
         (c["perturbation"], c["level"]): c["success_rate"]
         for c in rob["cells"]
-        if c["course"] == "paper" and c["gait"] == "trot" and c.get("latency_compensation", True)
+        if c["course"] == "paper"
+        and c["gait"] == "trot"
+        and c.get("latency_compensation", True)
+        and c.get("map", "exact") == "exact"  # the targets are on the course's own map
     }
     out: list[tuple[str, bool | None]] = []
     for name, level, label in ROBUSTNESS_TARGETS:
@@ -337,6 +340,8 @@ def _robustness_table(rob: dict[str, Any]) -> list[str]:
         name = c["perturbation"]
         if not c.get("latency_compensation", True):
             name += " (uncompensated)"
+        if c.get("map", "exact") != "exact":
+            name += f" ({c['map']} map)"
         rows.setdefault((name, c["level"]), {})[(c["course"], c["gait"])] = c["success_rate"]
     head = "| perturbation | level | " + " | ".join(f"{c} {g}" for c, g in columns) + " |"
     lines = [head, "|---|---:|" + "---:|" * len(columns)]
@@ -349,7 +354,8 @@ def _robustness_table(rob: dict[str, Any]) -> list[str]:
         "forward by it (`latency_compensation_s`); rows marked *(uncompensated)* are the same "
         "cells run with `--no-latency-compensation`. `estimated_state`: the controller reads "
         "the torso position and velocity of the Kalman filter (`envs._core.StateEstimator`), "
-        "with exact (0) or level-1 noisy (1) sensors.",
+        "with exact (0) or level-1 noisy (1) sensors; a stance leg whose odometry is off the "
+        "predicted velocity by more than `--slip-speed` is left out of its update.",
     ]
     errors = [
         f"{c['course']} {c['gait']} level {c['level']:g}: "
