@@ -113,3 +113,28 @@ def test_latency_compensation_is_validated() -> None:
     for bad in (-0.001, 0.06, math.nan):
         with pytest.raises(ConfigError, match="latency_compensation_s"):
             make_controller(model, latency_compensation_s=bad)
+
+
+def test_on_a_perceived_map_the_estimate_stands_on_the_controllers_map(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """On a perceived map the filter's ground is the controller's map (in the estimate's
+    frame), never the course: a map raised by 3 cm raises the estimate with it."""
+    ground = preset_course("flat").build()
+    sim = Sim(ground, gait="trot", log_every=10**9, map="perceived")
+    lift = np.array([0.0, 0.0, 0.03])
+    sim.perceive_due(0, lift)  # the startup scans, placed 3 cm up
+    base = EstimatedBase(sim, 0.0, np.random.default_rng(1))
+
+    def exact_ground(*_: Any, **__: Any) -> None:
+        raise AssertionError("the estimator read the course, not the controller's map")
+
+    monkeypatch.setattr(type(ground), "height_and_normal", exact_ground)
+    rng = np.random.default_rng(0)
+    for _ in range(200):  # 0.4 s standing
+        qpos, qvel = base.read(*measured(sim.data, {}, rng))
+        sim.data.ctrl[:] = sim.controller.step(qpos, qvel, (0.0, 0.0, 0.0, NOMINAL_HEIGHT))
+        mujoco.mj_step(sim.model, sim.data)
+    assert base.estimator is not None
+    error = base.estimator.position - sim.data.qpos[:3]
+    assert abs(error[2] - lift[2]) < 0.01, error
