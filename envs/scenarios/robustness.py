@@ -133,9 +133,10 @@ SLIP_SPEED = 0.1
 """``estimated_state``'s slip rejection threshold [m/s] (``--slip-speed``). The stance flags are
 the gait's planned contacts, so a leg planned down but still in the air, or sliding on the
 incline, reports the odometry of a moving foot; a leg more than this off the accelerometer's
-predicted velocity is left out of the update. Measured on ``paper`` (trot, seeds 0–9, exact
-map): without it 0 / 10 at either noise level, velocity RMSE 0.09–0.11 m/s; with 0.1 m/s
-10 / 10 at both, 0.003–0.005 m/s."""
+predicted velocity is left out of the update. Measured on ``paper`` (trot, exact map, levels
+0 and 1): chosen on seeds 0–9, where it climbs 10 / 10 at both (0.05 m/s: 7 / 7, 0.2 m/s:
+9 / 9, off: 0 / 0, velocity RMSE 0.09–0.11 m/s off, 0.003–0.005 m/s at 0.1); the held-out
+seeds 10–19, 10 / 10 at both (off: 1 / 0)."""
 PAYLOAD_OFFSET_M = 0.10
 PUSH_DURATION_S = 0.1
 SUCCESS_TARGET = 0.9
@@ -252,7 +253,8 @@ class EstimatedBase:
     The ground comes from the map the controller plans on when that is a perceived one (fused
     in the estimate's frame, ``Sim.perceive``'s ``frame_offset``): the estimate and the map
     then share one frame, as on a robot whose only ground is the one it has seen. On the
-    exact map it is the course itself (the same grid the controller plans on)."""
+    exact map it is the course itself (the same grid the controller plans on). ``slip_speed``
+    is the filter's slip rejection [m/s] (``StateEstimator``'s; None: off)."""
 
     def __init__(
         self,
