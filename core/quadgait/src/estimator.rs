@@ -18,6 +18,13 @@
 //! 1 rad/s in stance, times 0.036 m), 0.37 m of position error in 9 s; on a 20° slope, taking
 //! the normal as world z instead of the ground's leaves a vertical bias of r ω sin 20°, about
 //! 0.01 m/s.
+//!
+//! The stance flags are usually the gait's plan, and a planned stance foot may still be in the
+//! air, or slide on a slope: its odometry then reports a moving foot as a still one. With
+//! [`EstimatorConfig::slip_speed`] set, a stance leg whose odometry is further than that from
+//! the accelerometer-predicted torso velocity is left out of the step's update as a swinging
+//! leg is (measured on the robustness scenario's `paper` course, its rough 20° incline: the trot
+//! on the estimate climbs 10 of 10 seeds with 0.1 m/s, 0 or 1 of 10 without).
 
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
