@@ -81,9 +81,10 @@ def test_controller_step_ends_in_torques_or_a_typed_error(
     q=arrays((12,)),
     ground=arrays((4,)),
     dt=st.sampled_from([0.002, 0.0, -1.0, 1e7, np.nan]),
+    slip_speed=st.sampled_from([None, 0.1]),
 )
 def test_state_estimator_step_ends_in_a_finite_estimate_or_a_typed_error(
-    quat: Any, accel: Any, q: Any, ground: Any, dt: float
+    quat: Any, accel: Any, q: Any, ground: Any, dt: float, slip_speed: float | None
 ) -> None:
     home = np.tile([0.0, 1.04, -1.8], 4)
     est = _core.StateEstimator(
@@ -95,6 +96,7 @@ def test_state_estimator_step_ends_in_a_finite_estimate_or_a_typed_error(
         np.zeros(12),
         [True] * 4,
         np.zeros(4),
+        slip_speed=slip_speed,
     )
     try:
         est.step(quat, np.zeros(3), accel, q, np.zeros(12), [True, False, True, False], ground, dt)
@@ -132,15 +134,16 @@ def test_the_batch_steps_and_observes_or_raises_a_typed_error(
 
 
 @FUZZ
-@given(q=arrays((3, 12)), p=arrays((3, 4, 3)), points=arrays((2, 3, 2)))
+@given(q=arrays((3, 12)), p=arrays((3, 4, 3)), points=arrays((2, 3, 2)), xy=arrays((3, 2)))
 def test_kinematics_and_terrain_queries_end_in_values_or_typed_errors(
-    batch: BatchSim, q: Any, p: Any, points: Any
+    batch: BatchSim, controller: Any, q: Any, p: Any, points: Any, xy: Any
 ) -> None:
     for call in (
         lambda: _core.forward_kinematics(q),
         lambda: _core.foot_jacobians(q),
         lambda: _core.inverse_kinematics(p),
         lambda: batch.controller.ground_heights(points),
+        lambda: controller.map_height_and_normal(xy)[1],
     ):
         try:
             out = call()
