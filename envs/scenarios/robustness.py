@@ -136,7 +136,7 @@ incline, reports the odometry of a moving foot; a leg more than this off the acc
 predicted velocity is left out of the update. Measured on ``paper`` (trot, exact map, levels
 0 and 1): chosen on seeds 0–9, where it climbs 10 / 10 at both (0.05 m/s: 7 / 7, 0.2 m/s:
 9 / 9, off: 0 / 0, velocity RMSE 0.09–0.11 m/s off, 0.003–0.005 m/s at 0.1); the held-out
-seeds 10–19, 10 / 10 at both (off: 1 / 0)."""
+seeds 10–19, 10 / 10 at both (off: 1 / 0), and 20–29, 8 / 10 at both (nominal: 10 / 10)."""
 PAYLOAD_OFFSET_M = 0.10
 PUSH_DURATION_S = 0.1
 SUCCESS_TARGET = 0.9
