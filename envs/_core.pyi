@@ -57,6 +57,7 @@ class StateEstimator:
         kinematics_sigma: float = 0.01,
         velocity_sigma: float = 0.1,
         height_sigma: float = 0.01,
+        slip_speed: float | None = None,
     ) -> StateEstimator: ...
     def step(
         self,
@@ -153,6 +154,9 @@ class Controller:
     def map_query(
         self, points: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]: ...
+    def map_height_and_normal(
+        self, points: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
     @property
     def perceived(self) -> bool: ...
 
