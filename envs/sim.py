@@ -203,10 +203,13 @@ class Sim:
                 raise NonFiniteError(f"frame_offset must be finite, got {offset}")
         t0 = time.perf_counter()
         points = self.scanner.scan(self.data, self.scan_rng)
+        origin = self.scanner.last_origin
         if offset is not None:
             points += offset  # NaN rows (no return) stay NaN
+            if origin is not None:
+                origin = origin + offset  # the rays start at the believed sensor too
         t1 = time.perf_counter()
-        self.controller.perceive(points, self.scanner.last_origin)
+        self.controller.perceive(points, origin)
         t2 = time.perf_counter()
         self.scans += 1
         hits = int(np.count_nonzero(~np.isnan(points[:, 0])))
