@@ -29,17 +29,19 @@
 //! every triangle it belongs to. Vertices far from every hit keep the prior.
 //!
 //! **Free space.** A ray also says where the ground is *not*: it passed above the ground along
-//! its whole way to the hit. Where it passed more than [`CARVE_TOLERANCE`] below a vertex's
-//! height, that height is wrong, and the vertex gets a *ceiling*: no later hit or splat above
-//! it is fused, and while its height is above it the vertex is unknown again, at the ray's
-//! height (Hornung et al., "OctoMap", Autonomous Robots 2013, clear free space along each beam;
-//! here in 2.5-D). This is what keeps a narrow slot on the map: a slot between two stepping
-//! stones is too narrow for a slanted ray to reach its floor, so its only hits are on the far
-//! stone's face, a few centimetres below the rim, and the splats of the rim's hits and those
-//! filled it in as ground 1–3 cm down (measured: the trot's first step onto the stones at
-//! level 0.5, chosen safe in that fill, was the fall of 3 of its 5 lost seeds in 20). The last
-//! `3 σ` of each ray before its hit is left out, where the range noise may have carried it
-//! under the surface.
+//! its whole way to the hit. Where it passed more than [`CARVE_TOLERANCE`] below a known
+//! vertex's height, that height is wrong, and the vertex is unknown again, at the ray's height
+//! (Hornung et al., "OctoMap", Autonomous Robots 2013, clear free space along each beam; here
+//! in 2.5-D). This is what keeps a narrow slot on the map: a slot between two stepping stones
+//! is too narrow for a slanted ray to reach its floor, so its only hits are on the far stone's
+//! face, a few centimetres below the rim, and the splats of the rim's hits and those filled it
+//! in as ground 1–3 cm down (measured: the trot's first step onto the stones at level 0.5,
+//! chosen safe in that fill, was the fall of 3 of its 5 lost seeds in 20). The last `3 σ` of
+//! each ray before its hit is left out, where the range noise may have carried it under the
+//! surface. A cleared vertex may be seen again: keeping each ray's height as a lasting ceiling
+//! that later hits could not rise above cost the bound a seed in several cells that passed
+//! before (rough inclines at 0.25–0.75, stairs at 0.25: 4 of 7 such seeds fell with the
+//! ceiling, none without; the cause was not isolated).
 
 use crate::error::{Error, Result};
 use crate::terrain::TerrainMap;
@@ -124,9 +126,6 @@ pub struct PerceivedMap {
     fill_weight: Vec<f32>,
     /// The height of the vertices no hit has come near [m] ([`PerceivedMap::follow_ground`]).
     prior: f64,
-    /// Of each vertex: the highest its ground can be [m], from the rays that passed over it
-    /// (infinite until one passed low; module docs, free space).
-    ceiling: Vec<f32>,
 }
 
 /// Fewest hits in a scan for its median to move the prior.
@@ -171,7 +170,6 @@ impl PerceivedMap {
             stamp: vec![0.0; nrow * ncol],
             fill_weight: vec![0.0; nrow * ncol],
             prior,
-            ceiling: vec![f32::INFINITY; nrow * ncol],
         };
         Ok((state, grid))
     }
@@ -208,10 +206,6 @@ impl PerceivedMap {
 
     /// One Kalman update of vertex `j` with a hit at height `z` [m] of variance `r` [m²].
     fn update(&mut self, map: &mut TerrainMap, j: usize, z: f64, r: f64, q: f64, time: f64) {
-        if z > f64::from(self.ceiling[j]) {
-            // A ray passed below this: the hit (or the splat of one) belongs to an edge beside it.
-            return;
-        }
         let prior_var = f64::from(self.variance[j]);
         let (h, var) = if prior_var.is_finite() {
             let elapsed = (time - f64::from(self.stamp[j])).max(0.0);
@@ -324,8 +318,7 @@ impl PerceivedMap {
                         let w = 1.0 / (1.0 + d2);
                         let total = f64::from(self.fill_weight[j]);
                         let h = map.heights()[j];
-                        let fill = (total * h + w * p[2]) / (total + w);
-                        map.fill_vertex_height(j, fill.min(f64::from(self.ceiling[j])));
+                        map.fill_vertex_height(j, (total * h + w * p[2]) / (total + w));
                         self.fill_weight[j] = (total + w).min(FILL_WEIGHT_CAP) as f32;
                     }
                 }
@@ -342,9 +335,10 @@ impl PerceivedMap {
         Ok(stats)
     }
 
-    /// The free space along the ray from `origin` to its hit `hit` (module docs): every vertex
-    /// it passes within half a cell of, on its last [`CARVE_LENGTH`] but for the last `3 σ`
-    /// before the hit, is lowered to a ceiling [`CARVE_TOLERANCE`] above the ray.
+    /// The free space along the ray from `origin` to its hit `hit` (module docs): every known
+    /// vertex it passes within half a cell of, on its last [`CARVE_LENGTH`] but for the last
+    /// `3 σ` before the hit, and more than [`CARVE_TOLERANCE`] below the height of, is unknown
+    /// again at the ray's height.
     fn carve(&mut self, map: &mut TerrainMap, origin: [f64; 3], hit: [f64; 3]) {
         let d = [hit[0] - origin[0], hit[1] - origin[1], hit[2] - origin[2]];
         let length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
@@ -367,11 +361,7 @@ impl PerceivedMap {
             let Some(j) = map.nearest_vertex(x, y) else {
                 continue;
             };
-            let ceiling = z + CARVE_TOLERANCE;
-            if ceiling < f64::from(self.ceiling[j]) {
-                self.ceiling[j] = ceiling as f32;
-            }
-            if map.heights()[j] > ceiling {
+            if self.variance[j].is_finite() && map.heights()[j] > z + CARVE_TOLERANCE {
                 map.forget_vertex(j, z);
                 self.variance[j] = f32::INFINITY;
                 self.fill_weight[j] = 0.0;
@@ -620,9 +610,6 @@ mod tests {
                 );
             }
         }
-        // Later splats and hits above the ray's ceiling are not fused back in.
-        state.fuse(&mut map, &fill, None, 0.2).expect("fused");
-        assert!(!map.is_known(1.05, 0.5));
     }
 
     #[test]
