@@ -29,8 +29,8 @@
 //! every triangle it belongs to. Vertices far from every hit keep the prior.
 //!
 //! **Free space.** A ray also says where the ground is *not*: it passed above the ground along
-//! its whole way to the hit. Where it passed more than [`CARVE_TOLERANCE`] below a known
-//! vertex's height, that height is wrong, and the vertex is unknown again, at the ray's height
+//! its whole way to the hit. Where it passed more than [`CARVE_TOLERANCE`] (or three standard
+//! deviations of the vertex's estimate) below a known vertex's height, that height is wrong, and the vertex is unknown again, at the ray's height
 //! (Hornung et al., "OctoMap", Autonomous Robots 2013, clear free space along each beam; here
 //! in 2.5-D). This is what keeps a narrow slot on the map: a slot between two stepping stones
 //! is too narrow for a slanted ray to reach its floor, so its only hits are on the far stone's
@@ -137,9 +137,12 @@ const PRIOR_STEP: f64 = 0.02;
 /// times the default range noise, far above a 30° slope's 1.6 cm over a cell's diagonal, far
 /// below a gap's or a stone's edge.
 const SPLAT_GATE: f64 = 0.1;
-/// How far below a vertex's height [m] a ray must pass for the vertex to be wrong: above the
-/// fused heights' noise (a few millimetres), a 2 cm rough ground's bumps and a 30° slope's rise
-/// across the 1 cm between the ray's samples and the vertex, below a slot's fill (module docs).
+/// How far below a vertex's height [m] a ray must pass for the vertex to be wrong, at least:
+/// above a well-seen vertex's noise (a few millimetres) and a 30° slope's rise across the 1 cm
+/// between the ray's samples and the vertex, below a slot's fill (module docs). A vertex seen
+/// less needs three standard deviations of its estimate: with 2 cm alone, vertices of the rough
+/// 30° incline seen once or twice were cleared, and the trot climbed it in 13 of 20 trials on
+/// the perceived map (σ 2 cm, 5 % dropout) against 17 without free space.
 pub const CARVE_TOLERANCE: f64 = 0.02;
 /// Horizontal length of each ray [m], back from its hit, over which free space is carved: a
 /// stepping-stone slot or a gap's near part, not the whole way to the sensor (the ray is high
@@ -361,7 +364,10 @@ impl PerceivedMap {
             let Some(j) = map.nearest_vertex(x, y) else {
                 continue;
             };
-            if self.variance[j].is_finite() && map.heights()[j] > z + CARVE_TOLERANCE {
+            // A vertex seen only a few times may sit centimetres off: a slanted ray's range
+            // noise moves its hit sideways, so on a slope it lands at another height.
+            let sigma = f64::from(self.variance[j]).sqrt();
+            if sigma.is_finite() && map.heights()[j] > z + CARVE_TOLERANCE.max(3.0 * sigma) {
                 map.forget_vertex(j, z);
                 self.variance[j] = f32::INFINITY;
                 self.fill_weight[j] = 0.0;
