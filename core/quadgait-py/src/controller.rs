@@ -177,7 +177,36 @@ pub(crate) struct ConfigArgs<'a> {
 type HeightsAndKnown<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<bool>>);
 
 /// What `map_height_and_normal` returns: heights (K,) and unit normals (K, 3).
-type HeightsAndNormals<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
+pub(crate) type HeightsAndNormals<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
+
+/// Heights (N,) [m] and unit normals (N, 3) of `map` at the points `xy` (N, 2) [m] named `name`
+/// (`TerrainMap::height_and_normal`); `context` names the caller in errors.
+///
+/// Raises `ShapeError` when `xy` is not (N, 2), `NonFiniteError` for a non-finite coordinate.
+pub(crate) fn heights_and_normals<'py>(
+    py: Python<'py>,
+    context: &str,
+    name: &str,
+    map: &TerrainMap,
+    xy: &PyReadonlyArray2<'py, f64>,
+) -> PyResult<HeightsAndNormals<'py>> {
+    let fail = |f: PyFailure| f.into_pyerr(py, context);
+    check_shape(name, xy.shape(), &[None, Some(2)]).map_err(fail)?;
+    let n = xy.shape()[0];
+    let points = to_vec(xy);
+    check_finite_nd(name, &points, &[n, 2]).map_err(fail)?;
+    let mut heights = Vec::with_capacity(n);
+    let mut normals = Vec::with_capacity(3 * n);
+    for p in points.chunks_exact(2) {
+        let (h, normal) = map.height_and_normal(p[0], p[1]);
+        heights.push(h);
+        normals.extend_from_slice(normal.as_slice());
+    }
+    Ok((
+        heights.into_pyarray(py),
+        shaped(py, context, (n, 3), normals)?,
+    ))
+}
 
 /// The map settings a Python caller can give (``map``, ``map_resolution``…).
 #[derive(Clone, Copy)]
@@ -549,24 +578,13 @@ impl PyController {
         py: Python<'py>,
         points: PyReadonlyArray2<'py, f64>,
     ) -> PyResult<HeightsAndNormals<'py>> {
-        let context = "Controller.map_height_and_normal";
-        let fail = |f: PyFailure| f.into_pyerr(py, context);
-        check_shape("points", points.shape(), &[None, Some(2)]).map_err(fail)?;
-        let n = points.shape()[0];
-        let xy = to_vec(&points);
-        check_finite_nd("points", &xy, &[n, 2]).map_err(fail)?;
-        let map = self.inner.terrain();
-        let mut heights = Vec::with_capacity(n);
-        let mut normals = Vec::with_capacity(3 * n);
-        for p in xy.chunks_exact(2) {
-            let (h, normal) = map.height_and_normal(p[0], p[1]);
-            heights.push(h);
-            normals.extend_from_slice(normal.as_slice());
-        }
-        Ok((
-            heights.into_pyarray(py),
-            shaped(py, context, (n, 3), normals)?,
-        ))
+        heights_and_normals(
+            py,
+            "Controller.map_height_and_normal",
+            "points",
+            self.inner.terrain(),
+            &points,
+        )
     }
 
     /// Whether the controller plans on a perceived map.

@@ -418,7 +418,6 @@ fn composite_body<'py>(
 /// points outside the grid to its edge).
 #[pyfunction]
 #[pyo3(signature = (heights, origin, spacing, box_centers, box_half_sizes, xy))]
-#[allow(clippy::type_complexity)] // reason: a plain Python tuple of arrays
 fn terrain_height_and_normal<'py>(
     py: Python<'py>,
     heights: PyReadonlyArray2<'py, f64>,
@@ -427,7 +426,7 @@ fn terrain_height_and_normal<'py>(
     box_centers: PyReadonlyArray2<'py, f64>,
     box_half_sizes: PyReadonlyArray2<'py, f64>,
     xy: PyReadonlyArray2<'py, f64>,
-) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+) -> PyResult<controller::HeightsAndNormals<'py>> {
     let context = "terrain_height_and_normal";
     let fail = |f: PyFailure| f.into_pyerr(py, context);
     let map = controller::parse_terrain(
@@ -438,18 +437,7 @@ fn terrain_height_and_normal<'py>(
         Some(&box_half_sizes),
     )
     .map_err(fail)?;
-    check_shape("xy", xy.shape(), &[None, Some(2)]).map_err(fail)?;
-    let n = xy.shape()[0];
-    let points = to_vec(&xy);
-    check_finite_nd("xy", &points, &[n, 2]).map_err(fail)?;
-    let mut z = Vec::with_capacity(n);
-    let mut normals = Vec::with_capacity(3 * n);
-    for p in points.chunks(2) {
-        let (h, nrm) = map.height_and_normal(p[0], p[1]);
-        z.push(h);
-        normals.extend_from_slice(nrm.as_slice());
-    }
-    Ok((z.into_pyarray(py), shaped(py, context, (n, 3), normals)?))
+    controller::heights_and_normals(py, context, "xy", &map, &xy)
 }
 
 /// The native core of quadgait (Rust). See the `quadgait` crate for the algorithms.

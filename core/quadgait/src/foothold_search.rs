@@ -459,6 +459,20 @@ mod tests {
         }
     }
 
+    /// A perceived map on a 2 cm grid over x in [0, 2] m whose vertices at x have been seen at
+    /// height `seen(x)`, and the others not (they hold the prior, 0).
+    fn perceived(seen: impl Fn(f64) -> Option<f64>) -> TerrainMap {
+        let exact = grid(0.0, 2.0, |_, _| 0.0);
+        let mut map = exact.unknown_like(0.02, 0.0).expect("a grid");
+        let (nrow, ncol) = map.shape();
+        for index in 0..nrow * ncol {
+            if let Some(h) = seen((index % ncol) as f64 * 0.02) {
+                map.set_vertex_height(index, h);
+            }
+        }
+        map
+    }
+
     /// Distance from `p` to the nearest point of the map whose height differs from `p`'s by
     /// more than 5 cm, searched on a 5 mm grid within 0.2 m.
     fn clearance(map: &TerrainMap, p: Vector3<f64>) -> f64 {
@@ -572,14 +586,7 @@ mod tests {
         // A perceived map of level ground that has seen x < 1.0 only (a gap's floor hidden
         // behind its rim reads the same): its unseen vertices hold the ground's own height, so
         // only the known mask tells them apart.
-        let exact = grid(0.0, 2.0, |_, _| 0.0);
-        let mut seen = exact.unknown_like(0.02, 0.0).expect("a grid");
-        let (nrow, ncol) = seen.shape();
-        for index in 0..nrow * ncol {
-            if (index % ncol) as f64 * 0.02 < 1.0 {
-                seen.set_vertex_height(index, 0.0);
-            }
-        }
+        let seen = perceived(|x| (x < 1.0).then_some(0.0));
         let search = FootholdSearch::default();
         for k in 0..20 {
             let x = 0.9 + 0.01 * f64::from(k);
@@ -601,15 +608,8 @@ mod tests {
         // column of unseen vertices (x = 1.04) left where the rays went down the slot. Only
         // the unseen strip, 1.5–4.5 cm from the spot, gives the slot away: the outer ring
         // alone, at 7.5 cm, lies past it.
-        let exact = grid(0.0, 2.0, |_, _| 0.0);
-        let mut seen = exact.unknown_like(0.02, 0.0).expect("a grid");
-        let (nrow, ncol) = seen.shape();
-        for index in 0..nrow * ncol {
-            let x = (index % ncol) as f64 * 0.02;
-            if (x - 1.04).abs() > 1e-9 {
-                seen.set_vertex_height(index, 0.02 - 0.25 * (x - 0.9).max(0.0));
-            }
-        }
+        let seen =
+            perceived(|x| ((x - 1.04).abs() > 1e-9).then(|| 0.02 - 0.25 * (x - 0.9).max(0.0)));
         let search = FootholdSearch::default();
         let q = query(&seen, 1.0, 0.0);
         let ground = 0.02;
