@@ -113,6 +113,7 @@ class Controller:
         reach_for_ground: bool = True,
         mpc_backend: str = "condensed",
         latency_compensation_s: float = 0.0,
+        friction_estimate: bool = False,
         map: str = "exact",
         map_resolution: float = 0.02,
         map_sigma: float = 0.02,

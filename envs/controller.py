@@ -90,6 +90,7 @@ def make_controller(
     reach_for_ground: bool = True,
     mpc_backend: str = "condensed",
     latency_compensation_s: float = 0.0,
+    friction_estimate: bool = False,
     map: str = "exact",
     map_resolution: float = 0.02,
     map_sigma: float = 0.02,
@@ -115,7 +116,9 @@ def make_controller(
     to clarabel when it does not converge, or ``"clarabel"``, the sparse reference; see
     ``mpc/mod.rs``); ``latency_compensation_s`` [s] is the known delay between the state the
     controller reads and its torque taking effect, which it predicts the state forward by (0:
-    none). ``map`` is what the controller plans on: ``"exact"`` (the default: ``terrain``'s grid
+    none). ``friction_estimate`` lowers the μ the MPC and the foothold search plan with, from
+    ``mu`` down, when loaded stance feet slide (``quadgait::friction``; off by default). ``map``
+    is what the controller plans on: ``"exact"`` (the default: ``terrain``'s grid
     and boxes, what the physics simulates) or ``"perceived"`` (a grid over ``terrain``'s extent,
     at most ``map_resolution`` [m] apart, built from the height scans given to the controller's
     ``perceive``, ``envs.height_scan``; each hit's height is fused with the noise ``map_sigma``
@@ -169,6 +172,7 @@ def make_controller(
         reach_for_ground=reach_for_ground,
         mpc_backend=mpc_backend,
         latency_compensation_s=latency_compensation_s,
+        friction_estimate=friction_estimate,
         map=map,
         map_resolution=map_resolution,
         map_sigma=map_sigma,

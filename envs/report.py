@@ -301,19 +301,21 @@ def render(
     return "\n".join(lines) + "\n"
 
 
-ROBUSTNESS_TARGETS: tuple[tuple[str, float, str], ...] = (
-    ("mass", 0.8, "mass −20 %"),
-    ("mass", 1.2, "mass +20 %"),
-    ("friction", 0.5, "μ = 0.5"),
-    ("latency_ms", 10.0, "10 ms latency"),
-    ("estimated_state", 1.0, "the estimated state"),
+ROBUSTNESS_TARGETS: tuple[tuple[str, float, bool, str], ...] = (
+    ("mass", 0.8, False, "mass −20 %"),
+    ("mass", 1.2, False, "mass +20 %"),
+    ("friction", 0.5, False, "μ = 0.5"),
+    ("friction", 0.5, True, "μ = 0.5, the controller estimating μ from slips"),
+    ("latency_ms", 10.0, False, "10 ms latency"),
+    ("estimated_state", 1.0, False, "the estimated state"),
 )
-"""The issue's targets on the trot over the paper's course: ≥ 90 % under each on its own."""
+"""The issue's targets on the trot over the paper's course: ≥ 90 % under each on its own
+(perturbation, level, whether the controller runs its friction estimate, label)."""
 
 
 def _robustness_targets(rob: dict[str, Any]) -> list[tuple[str, bool | None]]:
     cells = {
-        (c["perturbation"], c["level"]): c["success_rate"]
+        (c["perturbation"], c["level"], c.get("friction_estimate", False)): c["success_rate"]
         for c in rob["cells"]
         if c["course"] == "paper"
         and c["gait"] == "trot"
@@ -321,8 +323,8 @@ def _robustness_targets(rob: dict[str, Any]) -> list[tuple[str, bool | None]]:
         and c.get("map", "exact") == "exact"  # the targets are on the course's own map
     }
     out: list[tuple[str, bool | None]] = []
-    for name, level, label in ROBUSTNESS_TARGETS:
-        rate_ = cells.get((name, level))
+    for name, level, estimate, label in ROBUSTNESS_TARGETS:
+        rate_ = cells.get((name, level, estimate))
         out.append(
             (
                 f"robustness: the trot on the paper's course ≥ 90 % with {label}",
@@ -342,6 +344,8 @@ def _robustness_table(rob: dict[str, Any]) -> list[str]:
             name += " (uncompensated)"
         if c.get("map", "exact") != "exact":
             name += f" ({c['map']} map)"
+        if c.get("friction_estimate", False):
+            name += " (friction estimate)"
         rows.setdefault((name, c["level"]), {})[(c["course"], c["gait"])] = c["success_rate"]
     head = "| perturbation | level | " + " | ".join(f"{c} {g}" for c, g in columns) + " |"
     lines = [head, "|---|---:|" + "---:|" * len(columns)]
@@ -355,7 +359,9 @@ def _robustness_table(rob: dict[str, Any]) -> list[str]:
         "cells run with `--no-latency-compensation`. `estimated_state`: the controller reads "
         "the torso position and velocity of the Kalman filter (`envs._core.StateEstimator`), "
         "with exact (0) or level-1 noisy (1) sensors; a stance leg whose odometry is off the "
-        "predicted velocity by more than `--slip-speed` is left out of its update.",
+        "predicted velocity by more than `--slip-speed` is left out of its update. Rows marked "
+        "*(friction estimate)*: the controller lowers the μ it plans with (0.6) when loaded "
+        "stance feet slide (`--friction-estimate`, `quadgait::friction`).",
     ]
     errors = [
         f"{c['course']} {c['gait']} level {c['level']:g}: "

@@ -7,6 +7,7 @@ import argparse
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -328,6 +329,47 @@ def test_the_robustness_map_and_held_out_seeds_reach_the_trials_and_the_cells() 
         ("perceived", 1.0),
     ]
     assert list(summary["below_90"]) == ["paper/trot/nominal"]
+
+
+def test_the_robustness_friction_estimate_is_its_own_cell_and_lowers_mu_on_slippery_ground(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from envs.scenarios import robustness
+
+    parser = argparse.ArgumentParser()
+    robustness.add_arguments(parser)
+    options = ["--courses", "paper", "--gaits", "trot", "--perturbations", "friction"]
+    trials = robustness.grid(parser.parse_args([*options, "--friction-estimate", "--seeds", "1"]))
+    assert {t.friction_estimate for t in trials} == {True}
+    assert not any(t.friction_estimate for t in robustness.grid(parser.parse_args(options)))
+    record = {"course": "paper", "gait": "trot", "perturbation": "friction", "level": 0.5}
+    summary = robustness.summarize(
+        [
+            {**record, "success": False, "fell": True},
+            {**record, "friction_estimate": True, "success": True, "fell": False},
+        ]
+    )
+    assert [(c["friction_estimate"], c["success_rate"]) for c in summary["cells"]] == [
+        (False, 0.0),
+        (True, 1.0),
+    ]
+    # Paper course 3 climbs 30° on feet of μ 0.5: the planned μ 0.6 slides, the estimate drops
+    # below the feet's μ and stays within its floor.
+    made: list[Sim] = []
+    real_sim = robustness.Sim
+
+    def sim(*args: Any, **kwargs: Any) -> Sim:
+        made.append(real_sim(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(robustness, "Sim", sim)
+    slippery = robustness.RobustnessTrial(
+        "paper", "trot", "friction", 0.5, 3, friction_estimate=True
+    )
+    robustness.trial(slippery)
+    controller = made[-1].controller
+    assert controller.stats()["slips"] >= 1
+    assert 0.3 <= controller.last_output()["mu"] < 0.5
 
 
 def test_the_robustness_stall_timer_arm_switches_on_its_rule(

@@ -16,7 +16,9 @@ perturbation changes the simulated robot after that, so the controller does not 
 - ``mass`` (every link's mass and inertia scaled), ``payload`` (10 kg 10 cm ahead of the
   torso's centre of mass), ``com_offset`` (the torso's centre of mass moved along x [m]),
   ``inertia`` (the torso's inertia scaled);
-- ``friction``: the feet's sliding friction μ (the MPC still assumes its own μ = 0.6);
+- ``friction``: the feet's sliding friction μ (the MPC assumes its own μ = 0.6; with
+  ``--friction-estimate`` the controller lowers it when loaded stance feet slide, cells reported
+  apart);
 - ``motor``: every actuator's torque scaled (weaker motors); ``joint_damping`` [N·m·s/rad] and
   ``joint_friction`` [N·m] added to every leg joint;
 - ``sensor_noise``: Gaussian noise on what the controller reads, times :data:`NOISE_SIGMAS`
@@ -140,7 +142,7 @@ seeds 10–19, 10 / 10 at both (off: 1 / 0), and 20–29, 8 / 10 at both (nomina
 PAYLOAD_OFFSET_M = 0.10
 PUSH_DURATION_S = 0.1
 SUCCESS_TARGET = 0.9
-Cell = tuple[str, str, str, float, bool, str]
+Cell = tuple[str, str, str, float, bool, str, bool]
 """A summary cell: course, gait, perturbation, level, latency compensation, map."""
 
 
@@ -166,6 +168,9 @@ class RobustnessTrial:
     """``estimated_state``'s slip rejection [m/s] (``StateEstimator``'s ``slip_speed``; 0:
     off): a stance leg whose odometry disagrees with the predicted velocity by more is left out
     of the filter's update."""
+    friction_estimate: bool = False
+    """Whether the controller lowers the μ it plans with when loaded stance feet slide
+    (``make_controller``'s ``friction_estimate``, ``quadgait::friction``)."""
 
 
 def settings(p: RobustnessTrial) -> dict[str, float]:
@@ -362,6 +367,7 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         options=SimOptions(foot_friction=(mu, *defaults.foot_friction[1:])),
         log_every=10**9,
         latency_compensation_s=latency_s if p.latency_compensation else 0.0,
+        friction_estimate=p.friction_estimate,
         map=p.map,
         scan=map_scan(p.map, p.map_noise, p.map_dropout, p.map_drift),
         scan_seed=p.seed,
@@ -454,8 +460,11 @@ def grid(args: argparse.Namespace) -> list[RobustnessTrial]:
     slip = getattr(args, "slip_speed", SLIP_SPEED)
     if not (math.isfinite(slip) and (slip == 0.0 or 1e-6 <= slip <= 1e3)):
         raise ConfigError(f"--slip-speed must be 0 (off) or in [1e-6, 1e3] m/s, got {slip}")
+    estimate = getattr(args, "friction_estimate", False)
     return [
-        RobustnessTrial(course, gait, name, level, seed, compensate, m, noise, dropout, drift, slip)
+        RobustnessTrial(
+            course, gait, name, level, seed, compensate, m, noise, dropout, drift, slip, estimate
+        )
         for course in args.courses
         for gait in args.gaits
         for name in args.perturbations
@@ -513,6 +522,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"differs from the predicted velocity by more than this [m/s] (default {SLIP_SPEED:g}; "
         "0: off)",
     )
+    parser.add_argument(
+        "--friction-estimate",
+        action="store_true",
+        help="the controller lowers the μ it plans with when loaded stance feet slide (its "
+        "cells are reported apart, marked 'friction estimate')",
+    )
 
 
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
@@ -526,15 +541,23 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     def order(key: Cell) -> tuple[Any, ...]:
         # The grid's order (course, gait, perturbation, level), whatever order the trials
         # came in (an --update appends its cells); uncompensated cells after the others, the
-        # perceived map's after the exact one's.
-        course, gait, name, level, compensated, m = key
+        # perceived map's after the exact one's, the friction estimate's after those without.
+        course, gait, name, level, compensated, m, estimate = key
         rank = names.index(name) if name in names else len(names)
-        return (not compensated, m != "exact", COURSES.index(course), ARMS.index(gait), rank, level)
+        return (
+            not compensated,
+            m != "exact",
+            estimate,
+            COURSES.index(course),
+            ARMS.index(gait),
+            rank,
+            level,
+        )
 
     table: list[dict[str, Any]] = []
     for key in sorted(cells, key=order):
         ts = cells[key]
-        c, g, name, level, compensated, m = key
+        c, g, name, level, compensated, m, estimate = key
         row: dict[str, Any] = {
             "course": c,
             "gait": g,
@@ -542,6 +565,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
             "level": level,
             "latency_compensation": compensated,
             "map": m,
+            "friction_estimate": estimate,
             "trials": len(ts),
             "success_rate": rate([t["success"] for t in ts]),
             "fall_rate": rate([t["fell"] for t in ts]),
@@ -559,6 +583,8 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
                 name += " (uncompensated)"
             if row["map"] != "exact":
                 name += f" ({row['map']} map)"
+            if row["friction_estimate"]:
+                name += " (friction estimate)"
             below.setdefault(name, []).append(row["level"])
     return {"cells": table, "below_90": below, "target": SUCCESS_TARGET}
 
@@ -569,13 +595,15 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     # Cells run without latency compensation (a comparison) are left out of the picture; a
     # perceived map's cells are columns of their own.
     summary["cells"] = [c for c in summary["cells"] if c["latency_compensation"]]
-    columns = sorted({(c["course"], c["gait"], c["map"]) for c in summary["cells"]})
+    columns = sorted(
+        {(c["course"], c["gait"], c["map"], c["friction_estimate"]) for c in summary["cells"]}
+    )
     rows = [(name, level) for name, levels in PERTURBATIONS.items() for level in levels]
     rows = [r for r in rows if any((c["perturbation"], c["level"]) == r for c in summary["cells"])]
     grid_values = np.full((len(rows), len(columns)), np.nan)
     for c in summary["cells"]:
         i = rows.index((c["perturbation"], c["level"]))
-        j = columns.index((c["course"], c["gait"], c["map"]))
+        j = columns.index((c["course"], c["gait"], c["map"], c["friction_estimate"]))
         grid_values[i, j] = c["success_rate"]
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(2.0 + 1.6 * len(columns), 1.0 + 0.32 * len(rows)))
@@ -588,7 +616,10 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
                 )
     ax.set_xticks(
         range(len(columns)),
-        [f"{c}\n{g}" + ("" if m == "exact" else f"\n{m} map") for c, g, m in columns],
+        [
+            f"{c}\n{g}" + ("" if m == "exact" else f"\n{m} map") + ("\nμ estimate" if e else "")
+            for c, g, m, e in columns
+        ],
     )
     ax.set_yticks(range(len(rows)), [f"{n} {lv:g}" for n, lv in rows], fontsize=7)
     ax.set_title("success rate [%] under one perturbation at a time")
@@ -598,10 +629,12 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
 
 def cell(t: dict[str, Any]) -> Cell:
     """The cell a trial record belongs to (course, gait, perturbation, level, compensation,
-    map; records from before the map option are on the exact map)."""
+    map, friction estimate; records from before the map option are on the exact map, those
+    from before the friction estimate without it)."""
     compensated = bool(t.get("latency_compensation", True))
     m = str(t.get("map", "exact"))
-    return (t["course"], t["gait"], t["perturbation"], float(t["level"]), compensated, m)
+    estimate = bool(t.get("friction_estimate", False))
+    return (t["course"], t["gait"], t["perturbation"], float(t["level"]), compensated, m, estimate)
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:

@@ -306,6 +306,7 @@ impl PyBatchController {
             swing_feedforward,
             reach_for_ground,
             latency_compensation_s: 0.0,
+            friction_estimate: false,
             map: MapArgs {
                 kind: map,
                 resolution: map_resolution,

@@ -8,6 +8,7 @@ use pyo3::types::{PyBytes, PyDict};
 use quadgait::control::{Controller, ControllerConfig};
 use quadgait::decider::GaitDecider;
 use quadgait::foothold_search::FootholdSearch;
+use quadgait::friction::FrictionConfig;
 use quadgait::gait::Gait;
 use quadgait::height_map::PerceivedMapConfig;
 use quadgait::inertia::{LinkInertial, MassProperties};
@@ -48,6 +49,9 @@ use crate::{check_finite_nd, check_shape, shaped, to_vec, PyFailure};
 ///     latency_compensation_s: the known delay [s] between the state given to ``step`` and its
 ///         torque taking effect, in [0, 0.05]; the controller predicts the state forward by it
 ///         before planning (default 0: none).
+///     friction_estimate: lower the μ the MPC and the foothold search plan with when loaded
+///         stance feet slide, from ``mu`` down (``quadgait::friction``; default False: plan with
+///         ``mu`` throughout).
 ///     map: what the controller plans on: "exact" (the default: the terrain given) or
 ///         "perceived" (a map over the terrain's extent built from the height scans given to
 ///         ``perceive``; ``quadgait::height_map``).
@@ -170,6 +174,7 @@ pub(crate) struct ConfigArgs<'a> {
     pub(crate) swing_feedforward: bool,
     pub(crate) reach_for_ground: bool,
     pub(crate) latency_compensation_s: f64,
+    pub(crate) friction_estimate: bool,
     pub(crate) map: MapArgs<'a>,
 }
 
@@ -304,6 +309,7 @@ pub(crate) fn controller_config(args: &ConfigArgs<'_>) -> Result<ControllerConfi
         reach_for_ground: args.reach_for_ground,
         latency_compensation_s: args.latency_compensation_s,
         perceived_map: args.map.config()?,
+        friction_estimate: args.friction_estimate.then(FrictionConfig::default),
         ..defaults
     };
     config.validate()?;
@@ -321,8 +327,8 @@ impl PyController {
         track_position=false, transition_min_margin=0.02, transition_max_delay_s=1.0,
         friction_faces=4, mpc_tolerance=1e-5, trot_duty=0.6, foothold_search=0.0,
         swing_feedforward=true, reach_for_ground=true, mpc_backend="condensed",
-        latency_compensation_s=0.0, map="exact", map_resolution=0.02, map_sigma=0.02,
-        map_process_noise=0.003, map_prior_height=0.0
+        latency_compensation_s=0.0, friction_estimate=false, map="exact", map_resolution=0.02,
+        map_sigma=0.02, map_process_noise=0.003, map_prior_height=0.0
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -356,6 +362,7 @@ impl PyController {
         reach_for_ground: bool,
         mpc_backend: &str,
         latency_compensation_s: f64,
+        friction_estimate: bool,
         map: &str,
         map_resolution: f64,
         map_sigma: f64,
@@ -395,6 +402,7 @@ impl PyController {
             swing_feedforward,
             reach_for_ground,
             latency_compensation_s,
+            friction_estimate,
             map: MapArgs {
                 kind: map,
                 resolution: map_resolution,
@@ -621,7 +629,8 @@ impl PyController {
 
     /// Counters: mpc_solves, mpc_fallbacks, mpc_backend_fallbacks (solves the configured
     /// backend did not converge on, answered by clarabel), solve_times_s and solve_iterations
-    /// (arrays), max_torque_ratio.
+    /// (arrays), max_torque_ratio, gait_switches, forced_switches, deferred_switch_steps,
+    /// slips (stance-foot slips the friction estimate counted), switches ((n, 2): time, margin).
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
         let d = PyDict::new(py);
@@ -638,6 +647,7 @@ impl PyController {
         d.set_item("gait_switches", s.gait_switches)?;
         d.set_item("forced_switches", s.forced_switches)?;
         d.set_item("deferred_switch_steps", s.deferred_switch_steps)?;
+        d.set_item("slips", s.slips)?;
         let switches: Vec<f64> = s.switches.iter().flat_map(|&(t, m)| [t, m]).collect();
         d.set_item(
             "switches",
@@ -651,7 +661,8 @@ impl PyController {
     /// [m], the time it spent on the terrain (`terrain_s` [s]: footholds, swing apexes, the
     /// look for a gap ahead), each swinging foot's touchdown target (`swing_targets` (4, 3)
     /// [m, world], NaN rows in stance) and whether the foothold search found it safe
-    /// (`foothold_safe`: per leg True, False or None in stance or with the search off).
+    /// (`foothold_safe`: per leg True, False or None in stance or with the search off), and the
+    /// friction coefficient it plans with (`mu`: the online estimate, lowered by slips).
     fn last_output<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let out = self.inner.last_output();
         let d = PyDict::new(py);
@@ -669,6 +680,7 @@ impl PyController {
             .collect();
         d.set_item("swing_targets", targets.into_pyarray(py).reshape([4, 3])?)?;
         d.set_item("foothold_safe", out.foothold_safe.to_vec())?;
+        d.set_item("mu", out.mu)?;
         Ok(d)
     }
 }

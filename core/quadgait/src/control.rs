@@ -24,6 +24,7 @@ use crate::decider::{DecisionInputs, GaitDecider};
 use crate::error::{Error, Result};
 use crate::foothold::{nominal_hip_body, plan_foothold, FootholdConfig, FootholdQuery};
 use crate::foothold_search::{FootholdSearch, SearchQuery};
+use crate::friction::{FrictionConfig, FrictionEstimate, StanceFoot};
 use crate::gait::{Gait, GaitParams, GaitScheduler};
 use crate::height_map::{PerceivedMap, PerceivedMapConfig};
 use crate::holes::hole_ahead;
@@ -161,6 +162,9 @@ pub struct ControllerConfig {
     /// [`Controller::perceive`]) over the given terrain's extent instead of on the terrain
     /// itself; default None (the exact map).
     pub perceived_map: Option<PerceivedMapConfig>,
+    /// Lower the μ the MPC and the foothold search plan with when loaded stance feet slide
+    /// ([`crate::friction`]); default None: plan with `mpc.mu` throughout.
+    pub friction_estimate: Option<FrictionConfig>,
 }
 
 /// Joint armature of the simulated motors [kg·m²] (`SimOptions.joint_armature` in the MJCF);
@@ -299,6 +303,7 @@ impl Default for ControllerConfig {
             reach_for_ground: true,
             latency_compensation_s: 0.0,
             perceived_map: None,
+            friction_estimate: None,
         }
     }
 }
@@ -387,6 +392,9 @@ impl ControllerConfig {
         if let Some(map) = &self.perceived_map {
             map.validate()?;
         }
+        if let Some(friction) = &self.friction_estimate {
+            friction.validate()?;
+        }
         if self.mpc.dt() < self.sim_dt {
             return Err(Error::InvalidConfig {
                 field: "mpc.dt",
@@ -418,6 +426,8 @@ pub struct ControllerStats {
     pub deferred_switch_steps: u64,
     /// Time [s] and support margin [m] of each switch (most recent 1000).
     pub switches: Vec<(f64, f64)>,
+    /// Stance-foot slips the friction estimate counted ([`crate::friction`]).
+    pub slips: u64,
 }
 
 /// A force plan: world-frame ground reaction forces per leg per MPC step, from `t_start`.
@@ -451,6 +461,9 @@ pub struct StepOutput {
     /// stance or with the search off): `false` means every candidate in reach failed the
     /// safety test and the target is the search's fallback.
     pub foothold_safe: [Option<bool>; 4],
+    /// The friction coefficient the MPC and the foothold search plan with now (the online
+    /// estimate, [`ControllerConfig::friction_estimate`]).
+    pub mu: f64,
 }
 
 /// A swinging leg's foothold search: the heuristic's foothold it ran for, the spot it chose and
@@ -559,6 +572,8 @@ pub struct Controller {
     stood_from: Option<Gait>,
     /// The fusion state of `terrain` when it is perceived ([`ControllerConfig::perceived_map`]).
     perceived: Option<PerceivedMap>,
+    /// The ground's μ as the slips of stance feet tell it ([`ControllerConfig::friction_estimate`]).
+    friction: Option<FrictionEstimate>,
 }
 
 impl Controller {
@@ -599,6 +614,10 @@ impl Controller {
             }
         };
         let mpc = ConvexMpc::new(config.mpc.clone())?;
+        let friction = config
+            .friction_estimate
+            .map(|f| FrictionEstimate::new(f, config.mpc.mu()))
+            .transpose()?;
         // The MPC runs every k physics steps, k the nearest whole number to dt_mpc / dt_sim.
         let steps_per_solve = ((config.mpc.dt() / config.sim_dt).round() as usize).max(1);
         Ok(Self {
@@ -636,6 +655,7 @@ impl Controller {
             gap_clear_checks: 0,
             stood_from: None,
             perceived,
+            friction,
             config,
         })
     }
@@ -1029,6 +1049,7 @@ impl Controller {
             tau[3 * i..3 * i + 3].copy_from_slice(leg_tau.as_slice());
         }
         let tau_requested = tau;
+        self.estimate_friction(state, &p_foot_world, &jacobians, &contact, &forces)?;
         let project = contact.map(|c| c && self.config.stance_force_projection);
         let tau = self.saturate(tau, &state.q, &jacobians, project)?;
         self.time += self.config.sim_dt;
@@ -1055,6 +1076,7 @@ impl Controller {
                     .filter(|_| !contact[i])
                     .map(|traj| traj.target().into())
             }),
+            mu: self.mpc.config().mu(),
             foothold_safe: std::array::from_fn(|i| {
                 self.searched[i]
                     .filter(|_| !contact[i])
@@ -1463,7 +1485,7 @@ impl Controller {
                         nominal: foothold.position,
                         hip: (hip_world + v_cmd_world * query.time_to_touchdown).xy(),
                         previous: previous.map(|p| p.choice),
-                        mu: self.config.mpc.mu(),
+                        mu: self.mpc.config().mu(),
                         centre: (p_base + v_cmd_world * query.time_to_touchdown).xy(),
                         left: Vector2::new(-s, c),
                         side: leg.side_sign(),
@@ -1485,6 +1507,63 @@ impl Controller {
         };
         // The planner returns the ground point; the foot centre sits one radius along the normal.
         Ok(position + self.geometry.foot_radius * normal)
+    }
+
+    /// Feeds this step's stance feet to the friction estimate; when it drops, the MPC plans
+    /// with the new μ from its next solve (the foothold search reads the MPC's).
+    fn estimate_friction(
+        &mut self,
+        state: &RobotState,
+        p_foot_world: &[Vector3<f64>; 4],
+        jacobians: &[Matrix3<f64>; 4],
+        contact: &[bool; 4],
+        forces: &[[f64; 3]; 4],
+    ) -> Result<()> {
+        if self.friction.is_none() || self.landing.is_some() {
+            return Ok(());
+        }
+        let r_world_body = state.rotation();
+        let p_base = Vector3::from(state.p_base_world);
+        let v_base = Vector3::from(state.v_base_world);
+        let w_world = state.w_base_world();
+        let feet = std::array::from_fn(|i| {
+            let leg = Leg::ALL[i];
+            let p = p_foot_world[i];
+            if !contact[i] || self.ground_below(p).is_some() {
+                return StanceFoot {
+                    down: false,
+                    tangential_speed: 0.0,
+                    normal_force: 0.0,
+                    tangential_force: 0.0,
+                    lift_off_in: 0.0,
+                    against_force: 0.0,
+                };
+            }
+            let (_, n) = self.terrain.height_and_normal(p.x, p.y);
+            let qd = Vector3::from(leg_q(&state.qd, leg));
+            let v = v_base + w_world.cross(&(p - p_base)) + r_world_body * (jacobians[i] * qd);
+            let f = Vector3::from(forces[i]);
+            let f_n = f.dot(&n);
+            let v_t = v - v.dot(&n) * n;
+            let f_t = f - f_n * n;
+            StanceFoot {
+                down: true,
+                tangential_speed: v_t.norm(),
+                normal_force: f_n,
+                tangential_force: f_t.norm(),
+                lift_off_in: self.scheduler.time_to_liftoff(leg).unwrap_or(f64::INFINITY),
+                against_force: -v_t.dot(&f_t) / (v_t.norm() * f_t.norm()).max(1e-9),
+            }
+        });
+        let Some(friction) = &mut self.friction else {
+            return Ok(());
+        };
+        let slips = friction.slips();
+        if friction.update(&feet, self.config.sim_dt) {
+            self.mpc.set_mu(friction.mu())?;
+        }
+        self.stats.slips += friction.slips() - slips;
+        Ok(())
     }
 
     /// The swing's apex height above the higher of `p0` and `p1` (foot centres, world frame)

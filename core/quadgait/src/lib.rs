@@ -32,6 +32,7 @@ mod error;
 pub mod estimator;
 pub mod foothold;
 pub mod foothold_search;
+pub mod friction;
 pub mod gait;
 pub mod height_map;
 pub mod holes;

@@ -190,6 +190,43 @@ fn sloped_terrain_and_tight_friction_respect_the_rotated_pyramid() {
 }
 
 #[test]
+fn a_lowered_mu_holds_from_the_next_solve_on_for_both_backends() {
+    // The friction estimate lowers μ on a running MPC: its next plan must lie inside the
+    // narrower pyramid, with nothing cached from the wider one; a bad μ changes nothing.
+    for backend in [MpcBackend::Clarabel, MpcBackend::Condensed] {
+        let config = clarabel()
+            .backend(backend)
+            .f_max(200.0)
+            .build()
+            .expect("valid");
+        let mut scenario = Scenario::push(10);
+        let (s, c) = 15f64.to_radians().sin_cos();
+        scenario.normal = [[0.0, -s, c]; 4];
+        let mut mpc = ConvexMpc::new(config.clone()).expect("valid config");
+        mpc.solve(&scenario.problem()).expect("solves");
+        assert!(mpc.set_mu(f64::NAN).is_err() && mpc.set_mu(0.0).is_err());
+        assert_eq!(mpc.config().mu(), config.mu());
+        mpc.set_mu(0.3).expect("a valid mu");
+        let solution = mpc.solve(&scenario.problem()).expect("solves").clone();
+        let tight = clarabel()
+            .backend(backend)
+            .mu(0.3)
+            .f_max(200.0)
+            .build()
+            .expect("valid");
+        assert_feasible(&tight, &scenario, &solution, 1e-3);
+        // The same plan as an MPC built with μ 0.3 from the start.
+        let fresh = solve(tight, &scenario);
+        for (a, b) in solution.forces.iter().zip(&fresh.forces) {
+            for (fa, fb) in a.iter().zip(b) {
+                let d = (Vector3::from(*fa) - Vector3::from(*fb)).norm();
+                assert!(d < 1.0, "{backend:?}: {fa:?} against {fb:?}");
+            }
+        }
+    }
+}
+
+#[test]
 fn higher_reference_pushes_harder() {
     let mut scenario = Scenario::standing(10);
     for x in &mut scenario.x_ref {

@@ -874,6 +874,22 @@ impl ConvexMpc {
         &self.config
     }
 
+    /// Plans from the next solve on with friction coefficient `mu` (an online estimate of the
+    /// ground's, [`crate::friction`]). The pyramid's rows are rebuilt on every solve from the
+    /// feet's normals, so nothing cached depends on it.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for a `mu` outside (0, 5]; the MPC is left as it was.
+    pub fn set_mu(&mut self, mu: f64) -> Result<()> {
+        let config = MpcConfig {
+            mu,
+            ..self.config.clone()
+        };
+        config.validate()?;
+        self.config = config;
+        Ok(())
+    }
+
     /// How many clarabel solvers have been built: one per QP layout the schedules needed (5–10
     /// for any gait of the table over 10 s from rest, then none; at most eight
     /// packed ones and the all-legs one kept at a time, each with or without the force-bound
