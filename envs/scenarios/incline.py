@@ -2,8 +2,9 @@
 reference.
 
 Protocol (one trial): 2 m flat, 4 m of incline at ±slope with 2 cm seeded roughness, 2 m flat.
-Trot at 0.5 m/s for up to 30 s with the MPC friction coefficient 0.7 (the simulated feet have
-0.8; 30° needs tan 30° = 0.58). ``terrain_aware``: the reference height follows the terrain
+Trot at 0.5 m/s, steered back to the course's centre line (``--no-steer``: straight ahead), for
+up to 30 s with the MPC friction coefficient 0.7 (the simulated feet have 0.8; 30° needs
+tan 30° = 0.58). ``terrain_aware``: the reference height follows the terrain
 under each reference point and the body's pitch and roll follow the plane under the hips;
 ``terrain_height``: the same height, level attitude. Both put each foot's friction cone along
 the terrain normal under it. ``terrain_aware`` also searches each foothold on the terrain map
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from envs.executor import spec_from_args
+from envs.gait_env import centerline_yaw_rate
 from envs.height_scan import map_scan
 from envs.robot_model import SimOptions
 from envs.scenarios.common import (
@@ -44,6 +46,8 @@ from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
 REFERENCES = ("terrain_aware", "terrain_height")
 SPEED = 0.5
+STEER_EVERY = 25
+"""Physics steps between two steering commands (50 ms, the robustness scenario's)."""
 TIME_LIMIT_S = 30.0
 MU = 0.7
 """The MPC's friction coefficient."""
@@ -76,6 +80,10 @@ class InclineTrial:
     map_noise: float = 0.02
     map_dropout: float = 0.01
     map_drift: float = 0.0
+    steer: bool = True
+    """Steer back to the course's centre line (``centerline_yaw_rate``, as the benchmark and the
+    robustness scenario do); without it a straight command drifts sideways, and on the 4 m
+    wide course 3 of the 4 losses of the 30° perceived-map study were at its side edge."""
 
 
 def course(slope_deg: float, seed: int) -> Terrain:
@@ -114,7 +122,10 @@ def trial(p: InclineTrial) -> dict[str, Any]:
     goal_x = 6.5
     fell = reached = False
     command = (SPEED, 0.0, 0.0, NOMINAL_HEIGHT)
-    for _ in range(round(TIME_LIMIT_S / sim.dt)):
+    for step in range(round(TIME_LIMIT_S / sim.dt)):
+        if p.steer and step % STEER_EVERY == 0:
+            yaw_rate = float(centerline_yaw_rate(sim.data.qpos[None, :])[0])
+            command = (SPEED, 0.0, yaw_rate, NOMINAL_HEIGHT)
         if sim.step(command):
             fell = True
             break
@@ -167,6 +178,7 @@ def grid(args: argparse.Namespace) -> list[InclineTrial]:
             args.map_noise,
             args.map_dropout,
             args.map_drift,
+            not getattr(args, "no_steer", False),
         )
         for m in maps
         for s in slopes
@@ -204,6 +216,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=FOOT_FRICTION,
         help=f"the simulated feet's sliding friction (default {FOOT_FRICTION})",
+    )
+    parser.add_argument(
+        "--no-steer",
+        action="store_true",
+        help="walk straight ahead instead of steering back to the centre line (the protocol "
+        "before the steering; the robot then drifts sideways)",
     )
     add_ablation_arguments(parser)
 

@@ -332,6 +332,7 @@ impl PerceivedMap {
         if let Some(origin) = origin {
             for p in points.iter().filter(|p| p.iter().all(|v| v.is_finite())) {
                 self.carve(map, origin, *p);
+                sweep(map, origin, *p);
             }
         }
         self.follow_ground(map, &mut heights_seen);
@@ -372,6 +373,24 @@ impl PerceivedMap {
                 self.variance[j] = f32::INFINITY;
                 self.fill_weight[j] = 0.0;
             }
+        }
+    }
+}
+
+/// Marks every vertex the ray from `origin` to its hit `hit` passes over, and the hit's, as looked
+/// at ([`TerrainMap::is_swept`]): ground there that is still unknown was hidden (a hole's floor,
+/// a shadow), not out of the sensor's reach.
+fn sweep(map: &mut TerrainMap, origin: [f64; 3], hit: [f64; 3]) {
+    let (dx, dy) = (hit[0] - origin[0], hit[1] - origin[1]);
+    let (sx, sy) = map.spacing();
+    let steps = (dx.abs() / sx).max(dy.abs() / sy).ceil() * 2.0;
+    // At most half a cell per step along either axis, so no vertex the ray passes near is
+    // skipped; a ray straight down takes one step.
+    let steps = steps.clamp(1.0, 1e5) as usize;
+    for k in 0..=steps {
+        let t = k as f64 / steps as f64;
+        if let Some(j) = map.nearest_vertex(origin[0] + t * dx, origin[1] + t * dy) {
+            map.mark_swept(j);
         }
     }
 }

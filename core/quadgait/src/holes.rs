@@ -80,8 +80,9 @@ const RIM_SAMPLES: usize = 4;
 /// `dir`, within `length` [m]; `None` when there is none.
 ///
 /// A drop starts where the ground falls more than `hole_depth` below the highest of the last
-/// few samples (a wall: the rim of a gap or a cliff), or where the map has not seen it, and
-/// lasts while it stays that far below the rim or unseen. Unlike the bridged height this needs no far rim within reach, so a gap of any width
+/// few samples (a wall: the rim of a gap or a cliff), or where the map has looked but seen no
+/// ground ([`TerrainMap::is_swept`] and not [`TerrainMap::is_known`]), and lasts while it stays
+/// that far below the rim or unseen. Unlike the bridged height this needs no far rim within reach, so a gap of any width
 /// and a cliff are drops; a stair going down is not, since each of its steps falls less than
 /// the depth.
 #[must_use]
@@ -100,12 +101,16 @@ pub fn hole_ahead(
         let s = k as f64 * RAY_STEP;
         let p = start + s * dir;
         let h = map.height(p.x, p.y);
-        // Unseen ground (a perceived map's gap floor behind its rim) is no ground to stand on.
+        // Unseen ground the sensor looked at (a perceived map's gap floor behind its rim) is no
+        // ground to stand on. Ground it has not looked at yet is no drop: up a 30° slope the
+        // rays meet the ground 0.75 m ahead, and taking what lies beyond for a cliff stopped
+        // the trot on the slope (3 of the 20 climbs with σ 2 cm and 5 % dropout).
         let known = map.is_known(p.x, p.y);
+        let hidden = !known && map.is_swept(p.x, p.y);
         match drop {
             None => {
                 let rim = recent.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                if !known || h < rim - hole_depth {
+                if hidden || h < rim - hole_depth {
                     drop = Some((s - RAY_STEP, rim));
                 }
             }
@@ -215,5 +220,42 @@ pub(crate) mod tests {
         );
         let open = hole_ahead(&map, Vector2::new(0.2, 0.0), Vector2::x(), 0.9, 0.3);
         assert!(matches!(open, Some(HoleAhead { closed: false, .. })));
+    }
+
+    #[test]
+    fn on_a_perceived_map_unseen_ground_is_a_drop_only_where_the_sensor_looked() {
+        use crate::height_map::{PerceivedMap, PerceivedMapConfig};
+        let exact = grid(-1.0, 3.0, |_, _| 0.0);
+        let (mut state, mut map) =
+            PerceivedMap::new(PerceivedMapConfig::default(), &exact).expect("map");
+        let origin = [0.0, 0.0, 0.8];
+        // Level ground seen from 0 to 1 m, on a 1 cm lattice over |y| ≤ 0.3 m.
+        let seen = |x0: f64, x1: f64| -> Vec<[f64; 3]> {
+            let (nx, ny) = (((x1 - x0) / 0.01) as usize, 60);
+            (0..=nx)
+                .flat_map(|i| {
+                    (0..=ny).map(move |j| [x0 + 0.01 * i as f64, -0.3 + 0.01 * j as f64, 0.0])
+                })
+                .collect()
+        };
+        for k in 0..3 {
+            state
+                .fuse(&mut map, &seen(0.0, 1.0), Some(origin), f64::from(k))
+                .expect("fused");
+        }
+        // Beyond 1 m nothing was looked at (as up a slope the rays meet first): no drop.
+        assert!(!map.is_known(1.2, 0.0) && !map.is_swept(1.2, 0.0));
+        let start = Vector2::new(0.2, 0.0);
+        assert_eq!(hole_ahead(&map, start, Vector2::x(), 1.5, 0.3), None);
+        // Ground seen again at 1.4–1.6 m: its rays passed over 1.0–1.4 m and saw nothing there
+        // (a gap's floor hidden behind its rim): a drop from the rim, closed at 1.4 m.
+        state
+            .fuse(&mut map, &seen(1.4, 1.6), Some(origin), 3.0)
+            .expect("fused");
+        assert!(!map.is_known(1.2, 0.0) && map.is_swept(1.2, 0.0));
+        let ahead = hole_ahead(&map, start, Vector2::x(), 1.5, 0.3).expect("the gap is seen");
+        assert!((ahead.distance - 0.8).abs() <= 2.0 * RAY_STEP, "{ahead:?}");
+        assert!((ahead.width - 0.4).abs() <= 2.0 * RAY_STEP, "{ahead:?}");
+        assert!(ahead.closed);
     }
 }

@@ -29,6 +29,9 @@ pub struct TerrainMap {
     boxes: Vec<([f64; 3], [f64; 3])>,
     /// Per vertex (row-major, as `heights`): observed yet. None on an exact map (all known).
     known: Option<Vec<bool>>,
+    /// Per vertex: a ray has passed over it or landed at it (the sensor looked there, whether
+    /// or not it saw ground). None on an exact map.
+    swept: Option<Vec<bool>>,
 }
 
 /// The most vertices a perceived map may have: 4 M (about 70 MB of map and fusion state, the
@@ -49,6 +52,7 @@ impl TerrainMap {
             dy: 2000.0,
             boxes: Vec::new(),
             known: None,
+            swept: None,
         }
     }
 
@@ -108,6 +112,7 @@ impl TerrainMap {
             dy: spacing[1],
             boxes,
             known: None,
+            swept: None,
         })
     }
 
@@ -151,6 +156,7 @@ impl TerrainMap {
             dy: depth / cy,
             boxes: Vec::new(),
             known: Some(vec![false; nrow * ncol]),
+            swept: Some(vec![false; nrow * ncol]),
         })
     }
 
@@ -183,6 +189,12 @@ impl TerrainMap {
         inside.then(|| v as usize * self.ncol + u as usize)
     }
 
+    /// Vertex spacing (dx, dy) [m].
+    #[must_use]
+    pub fn spacing(&self) -> (f64, f64) {
+        (self.dx, self.dy)
+    }
+
     /// `(x, y)` [m] in grid units: column and row coordinates, vertex (r, c) at (c, r).
     #[must_use]
     pub fn cell_coordinates(&self, x: f64, y: f64) -> (f64, f64) {
@@ -207,6 +219,26 @@ impl TerrainMap {
             *h = height;
             known[index] = false;
         }
+    }
+
+    /// Marks vertex `index` of a perceived map as looked at: a ray passed over it or landed at it
+    /// (ignored on an exact map or for an index out of range).
+    pub fn mark_swept(&mut self, index: usize) {
+        if let Some(v) = self.swept.as_mut().and_then(|s| s.get_mut(index)) {
+            *v = true;
+        }
+    }
+
+    /// Whether the sensor has looked at `(x, y)` [m]: always on an exact map; on a perceived map,
+    /// when a ray passed over or landed at the vertex nearest it (never outside the grid). Ground
+    /// that is unknown but looked at is a hole's floor or a shadow; unknown and never looked at,
+    /// it lies beyond the scan's reach (up a slope that the rays met before it).
+    #[must_use]
+    pub fn is_swept(&self, x: f64, y: f64) -> bool {
+        let Some(swept) = &self.swept else {
+            return true;
+        };
+        self.nearest_vertex(x, y).is_some_and(|i| swept[i])
     }
 
     /// Writes vertex `index`'s height [m] without marking it known: the fill height of an
