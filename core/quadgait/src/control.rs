@@ -179,9 +179,20 @@ const FOOT_INERTIA_FLOOR: f64 = 0.1;
 /// incline (40 seeds, before the foothold freeze of [`SEARCH_UNTIL`]): 0.025 m climbs in 31,
 /// 0.015 m in 34, 0.008 m and 0.005 m in 38.
 const TOUCH_CLEARANCE: f64 = 0.008;
+/// On a perceived map, a stance foot is down within this many standard deviations of the map's
+/// height under it beyond [`TOUCH_CLEARANCE`] (each vertex's fusion variance, at most
+/// [`TOUCH_SIGMA_CAP`]; an unseen vertex's is infinite). Measured on the perceived per-gait map
+/// (20 seeds): with 0 the trot climbed the 0.75 incline in 16 and the bound crossed the 0.5
+/// stepping stones in 14; with 2, 20 and 20.
+const TOUCH_SIGMAS: f64 = 2.0;
+/// Largest map standard deviation counted in the touchdown test [m].
+const TOUCH_SIGMA_CAP: f64 = 0.01;
 /// How far into the ground a stance foot that is not down reaches [m] (0.01 m: 36 of the 40
 /// climbs above, against 38 at 0.02 m).
 const REACH_DEPTH: f64 = 0.02;
+/// A stance foot that is not down and is farther than this from its swing's target [m] reaches
+/// for the ground at the target instead of under itself.
+const REACH_TARGET_DISTANCE: f64 = 0.02;
 
 /// Fraction of a swing after which its foothold is no longer searched again. Measured on the
 /// rough 30° incline (40 seeds): 0.5 climbs in 35, 0.7 in 40; never freezing also climbs (38)
@@ -325,16 +336,7 @@ impl ControllerConfig {
     /// # Errors
     /// [`Error::InvalidConfig`] naming the field and its allowed range.
     pub fn validate(&self) -> Result<()> {
-        let range = |field: &'static str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && (lo..=hi).contains(&v) {
-                Ok(())
-            } else {
-                Err(Error::InvalidConfig {
-                    field,
-                    reason: format!("must be in [{lo}, {hi}], got {v}"),
-                })
-            }
-        };
+        let range = crate::error::check_range;
         range("sim_dt", self.sim_dt, 1e-4, 0.01)?;
         range("swing_height", self.swing_height, 0.0, 0.4)?;
         for v in self.swing_kp {
@@ -572,6 +574,8 @@ pub struct Controller {
     stood_from: Option<Gait>,
     /// The fusion state of `terrain` when it is perceived ([`ControllerConfig::perceived_map`]).
     perceived: Option<PerceivedMap>,
+    /// Per stance leg: the foot-centre target its last swing was aimed at [m, world].
+    touchdown_target: [Option<Vector3<f64>>; 4],
     /// The ground's μ as the slips of stance feet tell it ([`ControllerConfig::friction_estimate`]).
     friction: Option<FrictionEstimate>,
 }
@@ -656,6 +660,7 @@ impl Controller {
             stood_from: None,
             perceived,
             friction,
+            touchdown_target: [None; 4],
             config,
         })
     }
@@ -944,10 +949,13 @@ impl Controller {
                 continue;
             }
             if contact[i] {
-                self.swing[i] = None;
+                if let Some(traj) = self.swing[i].take() {
+                    self.touchdown_target[i] = Some(traj.target());
+                }
                 self.searched[i] = None;
                 continue;
             }
+            self.touchdown_target[i] = None;
             let leg_start = std::time::Instant::now();
             let start = match &self.swing[i] {
                 Some(traj) if !was_contact[i] => traj.start(),
@@ -1005,7 +1013,19 @@ impl Controller {
                 self.config.stance_damping
             };
             let reach = if contact[i] && self.config.reach_for_ground && self.landing.is_none() {
-                self.ground_below(p_foot_world[i])
+                self.ground_below(p_foot_world[i]).map(|below| {
+                    // A foot short of its target when its stance begins (a hind foot lagging
+                    // 12–14 cm behind its swing up a 20 cm stair) reaches on for the target,
+                    // not straight down onto the tread below or the riser's edge (measured:
+                    // the bound up the perceived 0.75 stairs, 13 of 20 against 10).
+                    match self.touchdown_target[i] {
+                        Some(t) if (t - p_foot_world[i]).xy().norm() > REACH_TARGET_DISTANCE => {
+                            let (_, n) = self.terrain.height_and_normal(t.x, t.y);
+                            t - REACH_DEPTH * n
+                        }
+                        _ => below,
+                    }
+                })
             } else {
                 None
             };
@@ -1213,13 +1233,27 @@ impl Controller {
     }
 
     /// Where a stance foot (centre at `p_foot`) clear of the terrain map by more than
-    /// [`TOUCH_CLEARANCE`] should reach to: [`REACH_DEPTH`] into the ground along its normal.
+    /// [`TOUCH_CLEARANCE`] (on a perceived map, plus [`TOUCH_SIGMAS`] standard deviations of the
+    /// map's height there) should reach to: [`REACH_DEPTH`] into the ground along its normal.
     /// None when the foot is down.
     fn ground_below(&self, p_foot: Vector3<f64>) -> Option<Vector3<f64>> {
         let (h, n) = self.terrain.height_and_normal(p_foot.x, p_foot.y);
         let clearance =
             (p_foot - Vector3::new(p_foot.x, p_foot.y, h)).dot(&n) - self.geometry.foot_radius;
-        (clearance > TOUCH_CLEARANCE).then(|| p_foot - (clearance + REACH_DEPTH) * n)
+        // On a perceived map the ground itself is known only to within its estimate's noise: a
+        // foot resting on ground the map holds 8 mm low read as not down and pushed with the
+        // reach's PD instead of its share of the weight.
+        let sigma = self
+            .perceived
+            .as_ref()
+            .and_then(|m| {
+                self.terrain
+                    .nearest_vertex(p_foot.x, p_foot.y)
+                    .and_then(|j| m.variance(j))
+            })
+            .map_or(0.0, |v| v.sqrt().min(TOUCH_SIGMA_CAP));
+        (clearance > TOUCH_CLEARANCE + TOUCH_SIGMAS * sigma)
+            .then(|| p_foot - (clearance + REACH_DEPTH) * n)
     }
 
     /// The swinging foot's apparent mass [kg], body axes: `Λ = (J M⁻¹ Jᵀ)⁻¹` for the leg's
@@ -1530,14 +1564,7 @@ impl Controller {
             let leg = Leg::ALL[i];
             let p = p_foot_world[i];
             if !contact[i] || self.ground_below(p).is_some() {
-                return StanceFoot {
-                    down: false,
-                    tangential_speed: 0.0,
-                    normal_force: 0.0,
-                    tangential_force: 0.0,
-                    lift_off_in: 0.0,
-                    against_force: 0.0,
-                };
+                return StanceFoot::AIR;
             }
             let (_, n) = self.terrain.height_and_normal(p.x, p.y);
             let qd = Vector3::from(leg_q(&state.qd, leg));
@@ -2218,6 +2245,69 @@ mod tests {
             let planned = Vector3::from(pushing.last_output().forces[leg.index()]);
             assert!((push + planned).norm() < 1e-6, "{push} vs {planned}");
         }
+
+        // A foot short of its swing's target (4 cm behind it, as a hind foot lagging up a stair)
+        // reaches for the ground at the target: 4 cm forward as well as down.
+        let mut late = Controller::new(
+            ControllerConfig::default(),
+            spot_like(),
+            TerrainMap::flat(),
+            Gait::Stand,
+        )?;
+        let foot = Vector3::from(state.p_base_world)
+            + foot_position(&late.geometry, Leg::FL, [0.0, 0.8, -1.6]);
+        late.touchdown_target[Leg::FL.index()] = Some(Vector3::new(foot.x + 0.04, foot.y, r));
+        let tau_late = late.step(&state, &command)?;
+        let jac = foot_jacobian(&late.geometry, Leg::FL, [0.0, 0.8, -1.6]);
+        let gravity = late.mass.leg_gravity_torques(
+            &late.geometry,
+            Leg::FL,
+            [0.0, 0.8, -1.6],
+            Vector3::new(0.0, 0.0, -GRAVITY),
+        );
+        let leg_tau = Vector3::new(tau_late[0], tau_late[1], tau_late[2]) - gravity;
+        let force = jac.transpose().try_inverse().map(|m| m * leg_tau);
+        assert!(
+            force.is_some_and(|f| (f - Vector3::new(60.0, 0.0, -150.0)).norm() < 1e-6),
+            "{force:?}"
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn on_a_perceived_map_a_foot_within_the_maps_noise_of_the_ground_is_down() -> Result<()> {
+        // A level 4 m × 4 m course, perceived: one hit at (1, 0) leaves its vertex 2 cm
+        // uncertain (the sensor's σ), a hundred leave it a few millimetres.
+        let course = TerrainMap::new(vec![0.0; 4], 2, 2, [-2.0, -2.0], [4.0, 4.0], vec![])?;
+        let config = ControllerConfig {
+            perceived_map: Some(PerceivedMapConfig::default()),
+            ..ControllerConfig::default()
+        };
+        let r = SpotGeometry::default().foot_radius;
+        let foot = Vector3::new(1.0, 0.0, r + 0.015);
+        let mut once = Controller::new(config.clone(), spot_like(), course.clone(), Gait::Stand)?;
+        once.perceive(&[[1.0, 0.0, 0.0]], None)?;
+        assert_eq!(
+            once.ground_below(foot),
+            None,
+            "1.5 cm up, within 2σ of a 2 cm map: down"
+        );
+        let mut often = Controller::new(config, spot_like(), course, Gait::Stand)?;
+        for _ in 0..100 {
+            often.perceive(&[[1.0, 0.0, 0.0]], None)?;
+        }
+        assert!(
+            often.ground_below(foot).is_some(),
+            "1.5 cm up on a well-seen map: not down"
+        );
+        // The exact map has no noise: 1.5 cm up is not down.
+        let exact = Controller::new(
+            ControllerConfig::default(),
+            spot_like(),
+            TerrainMap::flat(),
+            Gait::Stand,
+        )?;
+        assert!(exact.ground_below(foot).is_some());
         Ok(())
     }
 

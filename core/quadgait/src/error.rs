@@ -84,6 +84,21 @@ pub enum Error {
 /// The crate's result type.
 pub type Result<T> = std::result::Result<T, Error>;
 
+/// Checks that a setting `value` is finite and within `[lo, hi]`.
+///
+/// # Errors
+/// [`Error::InvalidConfig`] naming `field` and the range.
+pub(crate) fn check_range(field: &'static str, value: f64, lo: f64, hi: f64) -> Result<()> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::InvalidConfig {
+            field,
+            reason: format!("must be in [{lo}, {hi}], got {value}"),
+        })
+    }
+}
+
 /// Returns the first non-finite value of `values` as an [`Error::NonFinite`].
 ///
 /// # Errors

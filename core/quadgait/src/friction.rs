@@ -75,16 +75,7 @@ impl FrictionConfig {
     /// # Errors
     /// [`Error::InvalidConfig`] naming the field and its allowed range.
     pub fn validate(&self) -> Result<()> {
-        let range = |field: &'static str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && (lo..=hi).contains(&v) {
-                Ok(())
-            } else {
-                Err(Error::InvalidConfig {
-                    field,
-                    reason: format!("must be in [{lo}, {hi}], got {v}"),
-                })
-            }
-        };
+        let range = crate::error::check_range;
         range("friction.slip_speed", self.slip_speed, 1e-3, 10.0)?;
         range("friction.slip_s", self.slip_s, 0.0, 1.0)?;
         range("friction.settle_s", self.settle_s, 0.0, 1.0)?;
@@ -112,6 +103,18 @@ pub struct StanceFoot {
     /// Cosine of the angle between the foot's velocity along the ground and the opposite of the
     /// commanded tangential force (1: the foot gives way to the push) [-].
     pub against_force: f64,
+}
+
+impl StanceFoot {
+    /// A leg that is not down (in swing, or planned in stance but not on the ground yet).
+    pub const AIR: Self = Self {
+        down: false,
+        tangential_speed: 0.0,
+        normal_force: 0.0,
+        tangential_force: 0.0,
+        lift_off_in: 0.0,
+        against_force: 0.0,
+    };
 }
 
 /// Per leg: how long it has been down and sliding.
@@ -221,14 +224,7 @@ mod tests {
         }
     }
 
-    const AIR: StanceFoot = StanceFoot {
-        down: false,
-        tangential_speed: 0.0,
-        normal_force: 0.0,
-        tangential_force: 0.0,
-        lift_off_in: 0.0,
-        against_force: 0.0,
-    };
+    const AIR: StanceFoot = StanceFoot::AIR;
 
     fn run(est: &mut FrictionEstimate, feet: [StanceFoot; 4], steps: usize) {
         for _ in 0..steps {
