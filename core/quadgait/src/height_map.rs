@@ -30,8 +30,7 @@
 //!
 //! **Free space.** A ray also says where the ground is *not*: it passed above the ground along
 //! its whole way to the hit. Where it passed more than [`CARVE_TOLERANCE`] (or three standard
-//! deviations of the vertex's estimate) below a known vertex's height, that height is wrong,
-//! and the vertex is unknown again, at the ray's height
+//! deviations of the vertex's estimate) below a known vertex's height, that height is wrong, and the vertex is unknown again, at the ray's height
 //! (Hornung et al., "OctoMap", Autonomous Robots 2013, clear free space along each beam; here
 //! in 2.5-D). This is what keeps a narrow slot on the map: a slot between two stepping stones
 //! is too narrow for a slanted ray to reach its floor, so its only hits are on the far stone's
