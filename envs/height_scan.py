@@ -5,7 +5,7 @@ What the controller's perceived map (``quadgait::height_map``, ``map="perceived"
 from. The sensor sits on a mast above the torso: one origin stands for the several depth cameras
 a Spot-class robot carries around its body (front pair, sides, rear), which together see the
 ground all around it, including under and behind the feet, where one forward head camera would
-not. Seen from 0.35 m above the torso the rays reach the ground 1.5 m ahead at about 30° below
+not. Seen from 0.35 m above the torso the rays reach level ground 2 m ahead at about 22° below
 the horizon, so a deep gap's bottom beyond its near edge stays hidden, as it would for the real
 cameras. The rays pass through the robot's own geoms (only geom group 0, the terrain, is hit:
 ``envs.robot_model`` puts the robot's visual geoms in group 2 and its collision geoms in 3).
@@ -57,8 +57,8 @@ class ScanConfig:
     The pattern lies in the robot's yaw frame (x forward, y left, origin under the torso): from
     ``behind`` to ``ahead`` along x and ``±lateral`` along y, at ``near_spacing`` up to
     ``near_until`` ahead and ``far_spacing`` beyond. The feet stand at x ≈ -0.33 … +0.27, so the
-    defaults cover 0.5 m behind the hind feet, 1.3 m ahead of the front feet, and the ground
-    under the feet at 3 cm, 5 cm further ahead: 2 456 rays. Each scan jitters every ray within
+    defaults cover 0.5 m behind the hind feet, 1.7 m ahead of the front feet, and the ground
+    under the feet at 3 cm, 5 cm further ahead: 2 648 rays. Each scan jitters every ray within
     its cell, so within a few scans every vertex of the 2 cm map near the feet has been hit and
     a 5 cm gap's edge is placed to a vertex. Denser patterns cost in proportion: a ray costs
     about 8 µs (``python -m training.bench_perception``).
@@ -89,8 +89,12 @@ class ScanConfig:
     """The sensor's origin in the torso frame [m] (a mast above the torso's centre)."""
     behind: float = 0.85
     """How far behind the torso the pattern starts [m], in [0, 3]."""
-    ahead: float = 1.6
-    """How far ahead of the torso the pattern ends [m], in [0.3, 5]."""
+    ahead: float = 2.0
+    """How far ahead of the torso the pattern ends [m], in [0.3, 5]. The rays are aimed at the
+    level ground under the torso, so on ground that rises ahead they meet it much nearer: up the
+    0.75 stairs (20 cm risers) a pattern ending 1.6 m ahead saw only 0.6 m up the treads, and the
+    stair under the front feet's next step was still unseen at lift-off (the bound up them, 20
+    seeds each: 19 + 15 climbs of seeds 0–19 and 20–39 with 1.6 m, 20 + 19 with 2 m)."""
     lateral: float = 0.6
     """Half-width of the pattern [m], in [0.1, 2]."""
     near_until: float = 0.65

@@ -21,6 +21,20 @@ from envs.executor import ExecutorSpec, run_trials, split_failed
 
 T = TypeVar("T")
 
+STEER_EVERY = 25
+"""Physics steps between two steering commands of a scenario that steers back to the course's
+centre line (50 ms at the 2 ms step)."""
+
+
+def steer_yaw_rate(qpos: NDArray[np.float64]) -> float:
+    """The yaw-rate command [rad/s] that steers the robot of ``qpos`` (nq,) back to the course's
+    centre line (:func:`envs.gait_env.centerline_yaw_rate`, as the benchmark steers)."""
+    # Imported here: the CLI imports this module before it checks MUJOCO_GL, and the
+    # environment imports MuJoCo.
+    from envs.gait_env import centerline_yaw_rate
+
+    return float(centerline_yaw_rate(qpos[None, :])[0])
+
 
 def run_sweep(
     name: str,

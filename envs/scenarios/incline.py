@@ -30,24 +30,23 @@ from typing import Any
 import numpy as np
 
 from envs.executor import spec_from_args
-from envs.gait_env import centerline_yaw_rate
 from envs.height_scan import map_scan
 from envs.robot_model import SimOptions
 from envs.scenarios.common import (
+    STEER_EVERY,
     add_ablation_arguments,
     add_terrain_controller_arguments,
     pyplot,
     rate,
     run_sweep,
     save_figure,
+    steer_yaw_rate,
 )
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 
 REFERENCES = ("terrain_aware", "terrain_height")
 SPEED = 0.5
-STEER_EVERY = 25
-"""Physics steps between two steering commands (50 ms, the robustness scenario's)."""
 TIME_LIMIT_S = 30.0
 MU = 0.7
 """The MPC's friction coefficient."""
@@ -81,7 +80,7 @@ class InclineTrial:
     map_dropout: float = 0.01
     map_drift: float = 0.0
     steer: bool = True
-    """Steer back to the course's centre line (``centerline_yaw_rate``, as the benchmark and the
+    """Steer back to the course's centre line (``steer_yaw_rate``, as the benchmark and the
     robustness scenario do); without it a straight command drifts sideways, and on the 4 m
     wide course 3 of the 4 losses of the 30° perceived-map study were at its side edge."""
 
@@ -124,8 +123,7 @@ def trial(p: InclineTrial) -> dict[str, Any]:
     command = (SPEED, 0.0, 0.0, NOMINAL_HEIGHT)
     for step in range(round(TIME_LIMIT_S / sim.dt)):
         if p.steer and step % STEER_EVERY == 0:
-            yaw_rate = float(centerline_yaw_rate(sim.data.qpos[None, :])[0])
-            command = (SPEED, 0.0, yaw_rate, NOMINAL_HEIGHT)
+            command = (SPEED, 0.0, steer_yaw_rate(sim.data.qpos), NOMINAL_HEIGHT)
         if sim.step(command):
             fell = True
             break

@@ -70,10 +70,17 @@ from envs.controller import GAIT_SPEEDS
 from envs.errors import ConfigError, QuadgaitError
 from envs.executor import spec_from_args
 from envs.families import family
-from envs.gait_env import centerline_yaw_rate
 from envs.height_scan import map_scan
 from envs.robot_model import FOOT_RADIUS, SimOptions
-from envs.scenarios.common import add_map_arguments, pyplot, rate, run_sweep, save_figure
+from envs.scenarios.common import (
+    STEER_EVERY,
+    add_map_arguments,
+    pyplot,
+    rate,
+    run_sweep,
+    save_figure,
+    steer_yaw_rate,
+)
 from envs.sim import NOMINAL_HEIGHT, Sim, fallen
 
 COURSES: tuple[str, ...] = ("paper", "mixed")
@@ -401,8 +408,8 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
     fell = reached = failed = False
     for step in range(round(limit_s / sim.dt)):
         t = float(data.time)
-        if step % 25 == 0:
-            yaw_rate = float(centerline_yaw_rate(data.qpos[None, :])[0])
+        if step % STEER_EVERY == 0:
+            yaw_rate = steer_yaw_rate(data.qpos)
         if "pushes" in s and t >= push_at:
             heading = rng.uniform(0.0, 2.0 * math.pi)
             push_force = s["pushes"] * np.array([math.cos(heading), math.sin(heading), 0.0])

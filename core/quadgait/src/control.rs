@@ -181,12 +181,13 @@ const FOOT_INERTIA_FLOOR: f64 = 0.1;
 const TOUCH_CLEARANCE: f64 = 0.008;
 /// On a perceived map, a stance foot is down within this many standard deviations of the map's
 /// height under it beyond [`TOUCH_CLEARANCE`] (each vertex's fusion variance, at most
-/// [`TOUCH_SIGMA_CAP`]; an unseen vertex's is infinite). Measured on the perceived per-gait map
+/// [`MAP_SIGMA_CAP`]; an unseen vertex's is infinite). Measured on the perceived per-gait map
 /// (20 seeds): with 0 the trot climbed the 0.75 incline in 16 and the bound crossed the 0.5
 /// stepping stones in 14; with 2, 20 and 20.
 const TOUCH_SIGMAS: f64 = 2.0;
-/// Largest map standard deviation counted in the touchdown test [m].
-const TOUCH_SIGMA_CAP: f64 = 0.01;
+/// Largest map standard deviation counted in the touchdown test, the swing's obstacles and the
+/// foothold search's noise [m] (an unseen vertex's is infinite).
+const MAP_SIGMA_CAP: f64 = 0.01;
 /// How far into the ground a stance foot that is not down reaches [m] (0.01 m: 36 of the 40
 /// climbs above, against 38 at 0.02 m).
 const REACH_DEPTH: f64 = 0.02;
@@ -1232,6 +1233,19 @@ impl Controller {
         }
     }
 
+    /// Standard deviation of the perceived map's height at the vertex nearest (x, y) [m]; 0 on
+    /// an exact map, infinite where the map has not seen the ground.
+    fn map_sigma(&self, x: f64, y: f64) -> f64 {
+        self.perceived
+            .as_ref()
+            .and_then(|m| {
+                self.terrain
+                    .nearest_vertex(x, y)
+                    .and_then(|j| m.variance(j))
+            })
+            .map_or(0.0, f64::sqrt)
+    }
+
     /// Where a stance foot (centre at `p_foot`) clear of the terrain map by more than
     /// [`TOUCH_CLEARANCE`] (on a perceived map, plus [`TOUCH_SIGMAS`] standard deviations of the
     /// map's height there) should reach to: [`REACH_DEPTH`] into the ground along its normal.
@@ -1243,15 +1257,7 @@ impl Controller {
         // On a perceived map the ground itself is known only to within its estimate's noise: a
         // foot resting on ground the map holds 8 mm low read as not down and pushed with the
         // reach's PD instead of its share of the weight.
-        let sigma = self
-            .perceived
-            .as_ref()
-            .and_then(|m| {
-                self.terrain
-                    .nearest_vertex(p_foot.x, p_foot.y)
-                    .and_then(|j| m.variance(j))
-            })
-            .map_or(0.0, |v| v.sqrt().min(TOUCH_SIGMA_CAP));
+        let sigma = self.map_sigma(p_foot.x, p_foot.y).min(MAP_SIGMA_CAP);
         (clearance > TOUCH_CLEARANCE + TOUCH_SIGMAS * sigma)
             .then(|| p_foot - (clearance + REACH_DEPTH) * n)
     }
@@ -1520,6 +1526,7 @@ impl Controller {
                         hip: (hip_world + v_cmd_world * query.time_to_touchdown).xy(),
                         previous: previous.map(|p| p.choice),
                         mu: self.mpc.config().mu(),
+                        map_sigma: self.map_sigma(nominal.x, nominal.y).min(MAP_SIGMA_CAP),
                         centre: (p_base + v_cmd_world * query.time_to_touchdown).xy(),
                         left: Vector2::new(-s, c),
                         side: leg.side_sign(),
@@ -1619,7 +1626,11 @@ impl Controller {
             } else {
                 (p1.z, 1.0 - min_jerk(2.0 * tau - 1.0))
             };
-            (self.terrain.height(p.x, p.y), end, up)
+            // A perceived map's noise (TOUCH_SIGMAS standard deviations) is no obstacle: a
+            // tread's vertices a few millimetres above the touchdown's would raise the apex,
+            // which cost the bound the 0.75 stairs on the exact map when risers did.
+            let sigma = self.map_sigma(p.x, p.y).min(MAP_SIGMA_CAP);
+            (self.terrain.height(p.x, p.y), sigma, end, up)
         };
         let mut apex = nominal;
         let mut last = at(0.0);
@@ -1627,16 +1638,17 @@ impl Controller {
             let next = at(k as f64 / SWING_PATH_SAMPLES as f64);
             // Over each interval: the higher ground against the lower foot.
             let ground = last.0.max(next.0);
-            let (end, up) = if last.2 < next.2 {
-                (last.1, last.2)
+            let noise = TOUCH_SIGMAS * last.1.max(next.1);
+            let (end, up) = if last.3 < next.3 {
+                (last.2, last.3)
             } else {
-                (next.1, next.2)
+                (next.2, next.3)
             };
             last = next;
             if up < 0.05 {
                 continue; // at lift-off or touchdown, on the end point's own ground
             }
-            if ground <= top - self.geometry.foot_radius + SWING_OBSTACLE_CLEARANCE {
+            if ground <= top - self.geometry.foot_radius + SWING_OBSTACLE_CLEARANCE + noise {
                 // No higher than the higher end's ground: a stair's riser on the way up, which
                 // the configured apex above that end clears (raising there cost the bound the
                 // 0.75 stairs, every seed).
@@ -2308,6 +2320,46 @@ mod tests {
             Gait::Stand,
         )?;
         assert!(exact.ground_below(foot).is_some());
+        Ok(())
+    }
+
+    #[test]
+    fn a_swing_is_not_raised_over_a_perceived_maps_noise() -> Result<()> {
+        // Level ground perceived with a 4.5 cm bump just before the touchdown, where the foot
+        // is already low: 1.5 cm more than the obstacle clearance, within two of its standard
+        // deviations when seen once (capped at 1 cm), beyond them when seen a hundred times.
+        let course = TerrainMap::new(vec![0.0; 4], 2, 2, [-2.0, -2.0], [4.0, 4.0], vec![])?;
+        let config = ControllerConfig {
+            foothold_search: FootholdSearch::default(),
+            perceived_map: Some(PerceivedMapConfig::default()),
+            ..ControllerConfig::default()
+        };
+        let r = SpotGeometry::default().foot_radius;
+        let (p0, p1) = (Vector3::new(0.0, 0.0, r), Vector3::new(0.3, 0.0, r));
+        let bump: Vec<[f64; 3]> = (0..5)
+            .flat_map(|i| {
+                (0..5).map(move |j| {
+                    [
+                        0.22 + 0.02 * f64::from(i),
+                        -0.04 + 0.02 * f64::from(j),
+                        0.045,
+                    ]
+                })
+            })
+            .collect();
+        let mut once = Controller::new(config.clone(), spot_like(), course.clone(), Gait::Trot)?;
+        once.perceive(&bump, None)?;
+        let nominal = once.tuning.swing_height_scale * once.config.swing_height;
+        assert_eq!(
+            once.swing_apex(p0, p1),
+            nominal,
+            "within the noise: not raised"
+        );
+        let mut often = Controller::new(config, spot_like(), course, Gait::Trot)?;
+        for _ in 0..100 {
+            often.perceive(&bump, None)?;
+        }
+        assert!(often.swing_apex(p0, p1) > nominal, "well seen: raised");
         Ok(())
     }
 

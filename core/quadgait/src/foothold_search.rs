@@ -23,20 +23,22 @@
 //! and at least `min_half_width` from the body's centre line on the leg's own side:
 //!
 //! ```text
-//! cost = tan(tilt of the footprint's plane)          friction a vertical load needs there
-//!      + edge_weight · max |residual| / footprint     height off that plane: edges, bumps
-//!      + distance_weight · (|c − nominal| / radius)²  stay near the balance foothold
-//!      + stick_weight · |c − previous| / radius       do not hop between near-equal spots
+//! cost = (tan(tilt of the footprint's plane) − n/footprint)⁺  friction a vertical load needs
+//!      + edge_weight · (max |residual| − n)⁺ / footprint       height off that plane: edges
+//!      + distance_weight · (|c − nominal| / radius)²            stay near the balance foothold
+//!      + stick_weight · |c − previous| / radius                 do not hop between near-equal spots
 //! ```
 //!
-//! the cheapest safe one wins. Candidates are scored nearest first, and the scan stops once the
-//! distance term alone reaches the best cost so far: on safe ground only the nominal foothold
-//! and the first ring are scored, and a first search keeps the nominal foothold exactly on flat
-//! ground. When no candidate within reach is safe, the foot steps back onto the safest spot
-//! within `radius` of where it lifted off, if one is safe (a shorter step); else (a gap wider than the reach) the
-//! cheapest candidate within `radius` is taken, as without safety, and
-//! [`SelectedFoothold::safe`] says so; the controller then stops the body before such a gap
-//! ([`crate::control`]).
+//! where `n` is [`NOISE_SIGMAS`] standard deviations of the map's height at the nominal foothold
+//! ([`SearchQuery::map_sigma`], 0 on an exact map): tilt and residual that a perceived map's noise
+//! alone gives are no reason to move. The cheapest safe one wins. Candidates are scored nearest
+//! first, and the scan stops once the distance term alone reaches the best cost so far: on safe
+//! ground only the nominal foothold and the first ring are scored, and a first search keeps the
+//! nominal foothold exactly on flat ground. When no candidate within reach is safe, the foot steps
+//! back onto the safest spot within `radius` of where it lifted off, if one is safe (a shorter
+//! step); else (a gap wider than the reach) the cheapest candidate within `radius` is taken, as
+//! without safety, and [`SelectedFoothold::safe`] says so; the controller then stops the body
+//! before such a gap ([`crate::control`]).
 //!
 //! The footprint's plane is the least-squares plane through the height at the candidate and at
 //! four points `footprint` away (the foot sphere rests on a patch, not a point, and on a
@@ -147,6 +149,9 @@ pub struct SearchQuery {
     pub previous: Option<Vector2<f64>>,
     /// The friction coefficient the MPC's cone assumes: steeper footprints are not safe.
     pub mu: f64,
+    /// Standard deviation of the map's heights at the heuristic's foothold [m]; 0 on an exact
+    /// map. Tilt and residual within [`NOISE_SIGMAS`] of it cost nothing (module docs).
+    pub map_sigma: f64,
     /// The body's centre (horizontal, world frame) [m].
     pub centre: Vector2<f64>,
     /// The unit vector to the body's left (horizontal, world frame).
@@ -370,14 +375,17 @@ impl FootholdSearch {
             .map(|&(xy, z)| off_plane(xy, z))
             .fold(0.0, f64::max);
         let tilt = b.hypot(cy);
+        // What the map's own noise gives a flat footprint (a slope component is the difference
+        // of two heights `2 d` apart; the residual is one height's error) is no reason to move.
+        let noise = NOISE_SIGMAS * query.map_sigma;
         let (dist, moved) = if self.is_on() {
             let moved = query.previous.map_or(0.0, |p| (c - p).norm() / self.radius);
             ((c - query.nominal.xy()).norm() / self.radius, moved)
         } else {
             (0.0, 0.0)
         };
-        let cost = tilt
-            + self.edge_weight * residual / d
+        let cost = (tilt - noise / d).max(0.0)
+            + self.edge_weight * (residual - noise).max(0.0) / d
             + self.distance_weight * dist * dist
             + self.stick_weight * moved;
         let solid = h >= ground - self.hole_depth && map.is_known(c.x, c.y);
@@ -409,6 +417,12 @@ impl FootholdSearch {
         }
     }
 }
+
+/// Standard deviations of the map's height noise below which a footprint's tilt and residual
+/// are not counted in its cost: on a perceived map each fused vertex is off by 5–10 mm, which
+/// tilts a 3 cm footprint by 0.1–0.3 and costs as much as a move of 5–9 cm would, so the
+/// search moved the feet that far on level treads, scan after scan (stairs at 0.75, bound).
+const NOISE_SIGMAS: f64 = 2.0;
 
 /// Radii of the rings around a footprint checked for edges and holes, as fractions of the margin
 /// beyond the footprint (2.25 cm apart at the default margin: finer than the unseen strip the
@@ -452,6 +466,7 @@ mod tests {
             hip: Vector2::new(x, y),
             previous: None,
             mu: 0.7,
+            map_sigma: 0.0,
             centre: Vector2::new(x, y - 0.2),
             left: Vector2::y(),
             side: 1.0,
@@ -486,6 +501,39 @@ mod tests {
             }
         }
         nearest
+    }
+
+    #[test]
+    fn a_perceived_maps_noise_does_not_move_the_foot() {
+        // Level ground with 6 mm of height noise per vertex, as a fused map has it.
+        let mut state = 11u64;
+        let mut noise = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            0.012 * (((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5) * 3f64.sqrt()
+        };
+        let heights: Vec<f64> = (0..401 * 201).map(|_| noise()).collect();
+        let map = TerrainMap::new(heights, 201, 401, [-1.0, -1.0], [0.01, 0.01], vec![])
+            .expect("a valid grid");
+        let search = FootholdSearch::default();
+        let moved = |sigma: f64| {
+            let (mut total, mut n) = (0.0, 0.0);
+            for k in 0..20 {
+                let x = 0.5 + 0.037 * f64::from(k);
+                let q = SearchQuery {
+                    map_sigma: sigma,
+                    ..query(&map, x, 0.0)
+                };
+                total += (search.select(&q, &map).position.xy() - q.nominal.xy()).norm();
+                n += 1.0;
+            }
+            total / n
+        };
+        let (exact, perceived) = (moved(0.0), moved(0.006));
+        // Taken for real ground, the noise moved the foot 2.4 cm on average; within it, 0.5 mm.
+        assert!(exact > 0.015, "{exact}");
+        assert!(perceived < 0.2 * exact, "{perceived} against {exact}");
     }
 
     #[test]

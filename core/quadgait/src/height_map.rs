@@ -30,7 +30,8 @@
 //!
 //! **Free space.** A ray also says where the ground is *not*: it passed above the ground along
 //! its whole way to the hit. Where it passed more than [`CARVE_TOLERANCE`] (or three standard
-//! deviations of the vertex's estimate) below a known vertex's height, that height is wrong, and the vertex is unknown again, at the ray's height
+//! deviations of the vertex's estimate) below a known vertex's height, that height is wrong,
+//! and the vertex is unknown again, at the ray's height
 //! (Hornung et al., "OctoMap", Autonomous Robots 2013, clear free space along each beam; here
 //! in 2.5-D). This is what keeps a narrow slot on the map: a slot between two stepping stones
 //! is too narrow for a slanted ray to reach its floor, so its only hits are on the far stone's
@@ -42,6 +43,15 @@
 //! that later hits could not rise above cost the bound a seed in several cells that passed
 //! before (rough inclines at 0.25–0.75, stairs at 0.25: 4 of 7 such seeds fell with the
 //! ceiling, none without; the cause was not isolated).
+//!
+//! **Faces.** A hit on a surface steeper than [`FACE_SLOPE_DEG`] (a riser, a stone's side) is
+//! left out of the heights ([`face_hits`]: the normal of its neighbouring hits, as a depth
+//! camera's point cloud gives one); its ray still carves and sweeps. A height map holds no
+//! vertical face, and averaged into the vertices at a riser's foot and top a riser's hits read as
+//! a ramp there. **Pinholes.** A lone unknown vertex whose eight neighbours are known and
+//! level is made known at their mean ([`PerceivedMap::close_pinholes`]). Measured together on the
+//! stairs at level 0.75 (20 seeds, σ 2 cm): the bound 60 → 95 %, with the foothold search and
+//! the swing's apex discounting the map's noise ([`crate::foothold_search`], [`crate::control`]).
 
 use crate::error::{Error, Result};
 use crate::terrain::TerrainMap;
@@ -110,6 +120,9 @@ pub struct FusionStats {
     pub misses: usize,
     /// Hits outside the grid.
     pub outside: usize,
+    /// Hits on a face steeper than [`FACE_SLOPE_DEG`] (a riser, a stone's side), left out of
+    /// the heights ([`face_hits`]).
+    pub faces: usize,
 }
 
 /// The fusion state of a perceived [`TerrainMap`]: per vertex the variance of its height and
@@ -148,6 +161,87 @@ pub const CARVE_TOLERANCE: f64 = 0.02;
 /// stepping-stone slot or a gap's near part, not the whole way to the sensor (the ray is high
 /// above the ground there, and the cost grows with the length).
 const CARVE_LENGTH: f64 = 0.3;
+
+/// Steepest surface [deg] whose hits are fused: a height map holds no vertical face, and a
+/// riser's hits, all within a centimetre or two of its foot, averaged into the vertices at
+/// its foot and top read as a 4–10 cm ramp there, which the splat's gate and the carve then
+/// turn into unknown vertices: the foothold search lost the last 4–6 cm of every tread and
+/// the first of the next (stairs at level 0.75, noise-free scan). Steeper than the friction
+/// cone holds (31° at μ 0.6) and than any slope of the courses' inclines (30°) with the
+/// normal's noise on top.
+pub const FACE_SLOPE_DEG: f64 = 60.0;
+/// Radius [m] of the neighbourhood whose hits give a hit's surface normal: two of the scan's
+/// far spacings (5 cm), so that a face's hits, a few centimetres apart up the face, have
+/// neighbours, and under the range noise (2 cm) the normal of level ground stays within a
+/// few degrees of vertical.
+const FACE_NEIGHBOURHOOD: f64 = 0.08;
+/// Fewest hits (the hit itself included) to estimate a normal; a hit with fewer is fused.
+const FACE_MIN_HITS: usize = 5;
+
+/// Which of `points` lie on a face steeper than [`FACE_SLOPE_DEG`]: the normal of the hits
+/// within [`FACE_NEIGHBOURHOOD`] of each (the eigenvector of their covariance with the least
+/// spread, as a depth camera's point cloud gives normals) leans further than that from the
+/// vertical. Rows with a NaN (misses) are never faces.
+#[must_use]
+pub fn face_hits(points: &[[f64; 3]]) -> Vec<bool> {
+    use std::collections::HashMap;
+    let cell = |p: &[f64; 3]| {
+        (
+            (p[0] / FACE_NEIGHBOURHOOD).floor() as i64,
+            (p[1] / FACE_NEIGHBOURHOOD).floor() as i64,
+        )
+    };
+    let finite = |p: &[f64; 3]| p.iter().all(|v| v.is_finite());
+    let mut bins: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+    for (i, p) in points.iter().enumerate().filter(|(_, p)| finite(p)) {
+        bins.entry(cell(p)).or_default().push(i);
+    }
+    let cos_max = FACE_SLOPE_DEG.to_radians().cos();
+    let r2 = FACE_NEIGHBOURHOOD * FACE_NEIGHBOURHOOD;
+    let mut near = Vec::new();
+    points
+        .iter()
+        .map(|p| {
+            if !finite(p) {
+                return false;
+            }
+            let (cx, cy) = cell(p);
+            near.clear();
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    let Some(bin) = bins.get(&(cx + dx, cy + dy)) else {
+                        continue;
+                    };
+                    near.extend(
+                        bin.iter()
+                            .map(|&j| points[j])
+                            .filter(|q| (0..3).map(|k| (q[k] - p[k]).powi(2)).sum::<f64>() <= r2),
+                    );
+                }
+            }
+            if near.len() < FACE_MIN_HITS {
+                return false;
+            }
+            let n = near.len() as f64;
+            let mean = near
+                .iter()
+                .fold([0.0; 3], |m, q| [m[0] + q[0], m[1] + q[1], m[2] + q[2]]);
+            let mean = nalgebra::Vector3::new(mean[0] / n, mean[1] / n, mean[2] / n);
+            let cov = near.iter().fold(nalgebra::Matrix3::zeros(), |c, q| {
+                let d = nalgebra::Vector3::new(q[0], q[1], q[2]) - mean;
+                c + d * d.transpose()
+            });
+            let eigen = nalgebra::SymmetricEigen::new(cov);
+            let least = eigen.eigenvalues.imin();
+            eigen.eigenvectors.column(least)[2].abs() < cos_max
+        })
+        .collect()
+}
+
+/// Largest spread [m] of an unknown vertex's eight neighbours' heights for the vertex to be
+/// made known at their mean ([`PerceivedMap::close_pinholes`]): the foothold search's edge
+/// height (3 cm), so that it closes nothing the search would call an edge.
+const PINHOLE_SPREAD: f64 = 0.03;
 
 /// Radius [vertices] within which a hit fills the heights of unknown vertices.
 const FILL_RADIUS: usize = 2;
@@ -272,9 +366,15 @@ impl PerceivedMap {
         let q = self.config.process_noise.powi(2);
         let mut stats = FusionStats::default();
         let mut heights_seen = Vec::with_capacity(points.len());
-        for p in points {
+        let faces = face_hits(points);
+        for (p, &face) in points.iter().zip(&faces) {
             if p.iter().any(|v| v.is_nan()) {
                 stats.misses += 1;
+                continue;
+            }
+            if face {
+                // Its ray still carves and sweeps (below): it passed above the ground.
+                stats.faces += 1;
                 continue;
             }
             let Some(index) = map.nearest_vertex(p[0], p[1]) else {
@@ -335,8 +435,70 @@ impl PerceivedMap {
                 sweep(map, origin, *p);
             }
         }
+        self.close_pinholes(map, points);
         self.follow_ground(map, &mut heights_seen);
         Ok(stats)
+    }
+
+    /// Makes known every unknown vertex within this scan's hits whose eight neighbours are all
+    /// known and agree within [`PINHOLE_SPREAD`], at their mean height: one unseen vertex
+    /// among seen level ground is no hole a foot could fall into (a gap or a slot is at least
+    /// a line of them), but the foothold search refuses every spot whose 7.5 cm disc touches
+    /// one, and at 1–2 % of a tread's vertices that left a bound's front foot no safe spot on
+    /// a 29.5 cm stair tread (stairs at level 0.75).
+    fn close_pinholes(&mut self, map: &mut TerrainMap, points: &[[f64; 3]]) {
+        let finite = points.iter().filter(|p| p.iter().all(|v| v.is_finite()));
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in finite {
+            lo = [lo[0].min(p[0]), lo[1].min(p[1])];
+            hi = [hi[0].max(p[0]), hi[1].max(p[1])];
+        }
+        if lo[0] > hi[0] {
+            return;
+        }
+        let (nrow, ncol) = map.shape();
+        let (u0, v0) = map.cell_coordinates(lo[0], lo[1]);
+        let (u1, v1) = map.cell_coordinates(hi[0], hi[1]);
+        let clamp = |x: f64, n: usize| (x.max(1.0) as usize).min(n.saturating_sub(2));
+        let (c0, c1) = (clamp(u0.floor(), ncol), clamp(u1.ceil(), ncol));
+        let (r0, r1) = (clamp(v0.floor(), nrow), clamp(v1.ceil(), nrow));
+        for r in r0..=r1 {
+            for c in c0..=c1 {
+                let j = r * ncol + c;
+                if self.variance[j].is_finite() {
+                    continue;
+                }
+                let neighbours = [
+                    j - ncol - 1,
+                    j - ncol,
+                    j - ncol + 1,
+                    j - 1,
+                    j + 1,
+                    j + ncol - 1,
+                    j + ncol,
+                    j + ncol + 1,
+                ];
+                if neighbours.iter().any(|&k| self.variance[k].is_infinite()) {
+                    continue;
+                }
+                let heights = neighbours.map(|k| map.heights()[k]);
+                let (min, max) = heights
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &h| {
+                        (a.min(h), b.max(h))
+                    });
+                if max - min > PINHOLE_SPREAD {
+                    continue;
+                }
+                let variance = neighbours
+                    .iter()
+                    .map(|&k| self.variance[k])
+                    .fold(0.0_f32, f32::max);
+                map.set_vertex_height(j, heights.iter().sum::<f64>() / 8.0);
+                self.variance[j] = variance;
+                self.fill_weight[j] = 0.0;
+            }
+        }
     }
 
     /// The free space along the ray from `origin` to its hit `hit` (module docs): every known
@@ -593,6 +755,186 @@ mod tests {
             x += 0.01;
         }
         points
+    }
+
+    /// Rays from `origin` through the points of the level plane z = 0 `spacing` apart over x
+    /// in [x0, x1], y in [0.3, 0.7], each jittered within its cell as the scan's are, to where
+    /// they meet `ground` (a riser is met on its face), with range noise σ along each ray.
+    fn rays_onto(
+        ground: impl Fn(f64) -> f64,
+        origin: [f64; 3],
+        (x0, x1): (f64, f64),
+        spacing: f64,
+        noise: &mut Noise,
+        sigma: f64,
+    ) -> Vec<[f64; 3]> {
+        let mut points = Vec::new();
+        let at = |d: [f64; 3], t: f64| {
+            [
+                origin[0] + t * d[0],
+                origin[1] + t * d[1],
+                origin[2] + t * d[2],
+            ]
+        };
+        let mut x = x0;
+        while x <= x1 {
+            let mut y = 0.3;
+            while y <= 0.7 {
+                let (jx, jy) = (noise.uniform() - 0.5, noise.uniform() - 0.5);
+                let d = [
+                    x + spacing * jx - origin[0],
+                    y + spacing * jy - origin[1],
+                    -origin[2],
+                ];
+                // Bisect for the first t where the ray is under the ground (it is above at 0
+                // and under at 1 for ground at or above z = 0).
+                let (mut lo, mut hi) = (0.0, 1.0);
+                let mut t = 0.0;
+                while t < 1.0 {
+                    let p = at(d, t);
+                    if p[2] <= ground(p[0]) {
+                        break;
+                    }
+                    lo = t;
+                    t += 0.01;
+                }
+                hi = t.min(hi);
+                for _ in 0..40 {
+                    let mid = 0.5 * (lo + hi);
+                    let p = at(d, mid);
+                    if p[2] <= ground(p[0]) {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                let length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                points.push(at(d, hi + noise.normal(sigma) / length));
+                y += spacing;
+            }
+            x += spacing;
+        }
+        points
+    }
+
+    #[test]
+    fn a_risers_hits_are_left_out_of_the_heights() {
+        // A 20 cm riser at x = 1, seen from 0.8 m up and 0.8 m back, under 2 cm range noise.
+        let step = |x: f64| if x < 1.0 { 0.0 } else { 0.2 };
+        let origin = [0.2, 0.5, 0.8];
+        let mut noise = Noise(13);
+        let (mut state, mut map) =
+            PerceivedMap::new(PerceivedMapConfig::default(), &extent()).expect("map");
+        let (mut on_face, mut face_as_face, mut level, mut level_as_face) = (0, 0, 0, 0);
+        for k in 0..30 {
+            let points = rays_onto(step, origin, (0.5, 1.6), 0.05, &mut noise, 0.02);
+            let faces = face_hits(&points);
+            for (p, &face) in points.iter().zip(&faces) {
+                if (0.04..0.16).contains(&p[2]) && (p[0] - 1.0).abs() < 0.03 {
+                    on_face += 1;
+                    face_as_face += usize::from(face);
+                } else if (p[0] - 1.0).abs() > 0.1 {
+                    level += 1;
+                    level_as_face += usize::from(face);
+                }
+            }
+            state
+                .fuse(&mut map, &points, Some(origin), 0.2 * f64::from(k))
+                .expect("fused");
+        }
+        // Measured: 687 of 716 face hits found, 36 of 2 883 level ones taken for faces.
+        assert!(
+            face_as_face * 10 >= on_face * 9,
+            "{face_as_face} of {on_face} face hits"
+        );
+        assert!(
+            level_as_face * 50 <= level,
+            "{level_as_face} of {level} level hits"
+        );
+        // The treads read as treads up to a vertex from the riser (2 cm): no ramp before it
+        // (it read 2–6 cm with the riser's hits), no dip behind it beyond the splat's blur.
+        for i in 0..6 {
+            let (x, want) = (0.88 + 0.02 * f64::from(i), 0.0);
+            let h = map.height(x, 0.5);
+            assert!(
+                map.is_known(x, 0.5) && (h - want).abs() < 0.012,
+                "x {x}: {h}"
+            );
+        }
+        for i in 0..5 {
+            let (x, want) = (1.04 + 0.02 * f64::from(i), 0.2);
+            let h = map.height(x, 0.5);
+            assert!(
+                map.is_known(x, 0.5) && (h - want).abs() < 0.012,
+                "x {x}: {h}"
+            );
+        }
+    }
+
+    #[test]
+    fn faces_are_told_from_level_ground_and_slopes() {
+        // Noise-free points 3 cm apart: a vertical wall, a 30° slope, level ground.
+        let grid = |f: &dyn Fn(f64, f64) -> [f64; 3]| -> Vec<[f64; 3]> {
+            (0..8)
+                .flat_map(|i| (0..8).map(move |j| (0.03 * f64::from(i), 0.03 * f64::from(j))))
+                .map(|(a, b)| f(a, b))
+                .collect()
+        };
+        let slope = 30f64.to_radians().tan();
+        let wall = face_hits(&grid(&|a, b| [1.0, b, a]));
+        let incline = face_hits(&grid(&|a, b| [a, b, slope * a]));
+        let level = face_hits(&grid(&|a, b| [a, b, 0.1]));
+        assert!(wall.iter().all(|&f| f));
+        assert!(incline.iter().chain(&level).all(|&f| !f));
+        // Too few neighbours to tell, and misses, are never faces.
+        assert_eq!(
+            face_hits(&[[0.0, 0.0, 0.0], [0.0, 0.0, 0.05], [f64::NAN; 3]]),
+            [false; 3]
+        );
+    }
+
+    #[test]
+    fn a_lone_unseen_vertex_among_level_ground_is_closed_but_not_an_unseen_line() {
+        let (mut state, mut map) =
+            PerceivedMap::new(PerceivedMapConfig::default(), &extent()).expect("map");
+        let hits = |x0: f64, x1: f64| -> Vec<[f64; 3]> {
+            let n = ((x1 - x0) / 0.01).round() as i32;
+            (0..=n)
+                .flat_map(|i| {
+                    (0..=20)
+                        .map(move |j| [x0 + 0.01 * f64::from(i), 0.4 + 0.01 * f64::from(j), 0.05])
+                })
+                .collect()
+        };
+        state
+            .fuse(&mut map, &hits(0.9, 1.1), None, 0.0)
+            .expect("fused");
+        // Unseen again: the vertex at (1.0, 0.5), and the line x = 1.06 (as a carve leaves them).
+        let mut forget = |x: f64, y: f64| {
+            let j = map.nearest_vertex(x, y).expect("inside");
+            map.forget_vertex(j, 0.0);
+            state.variance[j] = f32::INFINITY;
+        };
+        forget(1.0, 0.5);
+        for j in 0..=10 {
+            forget(1.06, 0.4 + 0.02 * f64::from(j));
+        }
+        assert!(!map.is_known(1.0, 0.5) && !map.is_known(1.06, 0.5));
+        // A scan whose hits span both but touch neither.
+        let mut far = hits(0.9, 0.92);
+        far.extend(hits(1.1, 1.1));
+        state.fuse(&mut map, &far, None, 0.1).expect("fused");
+        let j = map.nearest_vertex(1.0, 0.5).expect("inside");
+        assert!(
+            state.variance(j).is_some_and(f64::is_finite),
+            "a pinhole is closed"
+        );
+        assert!((map.heights()[j] - 0.05).abs() < 1e-9);
+        let j = map.nearest_vertex(1.06, 0.5).expect("inside");
+        assert!(
+            state.variance(j).is_some_and(f64::is_infinite),
+            "a line stays unseen"
+        );
     }
 
     #[test]

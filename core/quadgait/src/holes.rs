@@ -82,9 +82,9 @@ const RIM_SAMPLES: usize = 4;
 /// A drop starts where the ground falls more than `hole_depth` below the highest of the last
 /// few samples (a wall: the rim of a gap or a cliff), or where the map has looked but seen no
 /// ground ([`TerrainMap::is_swept`] and not [`TerrainMap::is_known`]), and lasts while it stays
-/// that far below the rim or unseen. Unlike the bridged height this needs no far rim within reach, so a gap of any width
-/// and a cliff are drops; a stair going down is not, since each of its steps falls less than
-/// the depth.
+/// that far below the rim or unseen. Unlike the bridged height this needs no far rim within
+/// reach, so a gap of any width and a cliff are drops; a stair going down is not, since each of
+/// its steps falls less than the depth.
 #[must_use]
 pub fn hole_ahead(
     map: &TerrainMap,
