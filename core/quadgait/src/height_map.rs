@@ -852,17 +852,10 @@ mod tests {
             "{level_as_face} of {level} level hits"
         );
         // The treads read as treads up to a vertex from the riser (2 cm): no ramp before it
-        // (it read 2–6 cm with the riser's hits), no dip behind it beyond the splat's blur.
-        for i in 0..6 {
-            let (x, want) = (0.88 + 0.02 * f64::from(i), 0.0);
-            let h = map.height(x, 0.5);
-            assert!(
-                map.is_known(x, 0.5) && (h - want).abs() < 0.012,
-                "x {x}: {h}"
-            );
-        }
-        for i in 0..5 {
-            let (x, want) = (1.04 + 0.02 * f64::from(i), 0.2);
+        // (with the riser's hits fused, the vertex 2 cm before it read 5.9 cm), no dip behind it
+        // beyond the splat's blur.
+        let treads = (0..6).map(|i| (0.88 + 0.02 * f64::from(i), 0.0));
+        for (x, want) in treads.chain((0..5).map(|i| (1.04 + 0.02 * f64::from(i), 0.2))) {
             let h = map.height(x, 0.5);
             assert!(
                 map.is_known(x, 0.5) && (h - want).abs() < 0.012,
