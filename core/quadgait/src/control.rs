@@ -1626,9 +1626,9 @@ impl Controller {
             } else {
                 (p1.z, 1.0 - min_jerk(2.0 * tau - 1.0))
             };
-            // A perceived map's noise (TOUCH_SIGMAS standard deviations) is no obstacle: a
-            // tread's vertices a few millimetres above the touchdown's would raise the apex,
-            // which cost the bound the 0.75 stairs on the exact map when risers did.
+            // A perceived map's noise (TOUCH_SIGMAS standard deviations) is no obstacle:
+            // otherwise a tread's vertices a few millimetres above the touchdown's ground would
+            // raise the apex, as raising over risers did on the exact map (below).
             let sigma = self.map_sigma(p.x, p.y).min(MAP_SIGMA_CAP);
             (self.terrain.height(p.x, p.y), sigma, end, up)
         };
