@@ -1233,8 +1233,8 @@ impl Controller {
         }
     }
 
-    /// Standard deviation of the perceived map's height at the vertex nearest (x, y) [m]; 0 on
-    /// an exact map, infinite where the map has not seen the ground.
+    /// Standard deviation of the perceived map's height at the vertex nearest (x, y) [m], at
+    /// most [`MAP_SIGMA_CAP`] (which an unseen vertex gets); 0 on an exact map.
     fn map_sigma(&self, x: f64, y: f64) -> f64 {
         self.perceived
             .as_ref()
@@ -1243,7 +1243,7 @@ impl Controller {
                     .nearest_vertex(x, y)
                     .and_then(|j| m.variance(j))
             })
-            .map_or(0.0, f64::sqrt)
+            .map_or(0.0, |v| v.sqrt().min(MAP_SIGMA_CAP))
     }
 
     /// Where a stance foot (centre at `p_foot`) clear of the terrain map by more than
@@ -1257,7 +1257,7 @@ impl Controller {
         // On a perceived map the ground itself is known only to within its estimate's noise: a
         // foot resting on ground the map holds 8 mm low read as not down and pushed with the
         // reach's PD instead of its share of the weight.
-        let sigma = self.map_sigma(p_foot.x, p_foot.y).min(MAP_SIGMA_CAP);
+        let sigma = self.map_sigma(p_foot.x, p_foot.y);
         (clearance > TOUCH_CLEARANCE + TOUCH_SIGMAS * sigma)
             .then(|| p_foot - (clearance + REACH_DEPTH) * n)
     }
@@ -1526,7 +1526,7 @@ impl Controller {
                         hip: (hip_world + v_cmd_world * query.time_to_touchdown).xy(),
                         previous: previous.map(|p| p.choice),
                         mu: self.mpc.config().mu(),
-                        map_sigma: self.map_sigma(nominal.x, nominal.y).min(MAP_SIGMA_CAP),
+                        map_sigma: self.map_sigma(nominal.x, nominal.y),
                         centre: (p_base + v_cmd_world * query.time_to_touchdown).xy(),
                         left: Vector2::new(-s, c),
                         side: leg.side_sign(),
@@ -1629,8 +1629,12 @@ impl Controller {
             // A perceived map's noise (TOUCH_SIGMAS standard deviations) is no obstacle:
             // otherwise a tread's vertices a few millimetres above the touchdown's ground would
             // raise the apex, as raising over risers did on the exact map (below).
-            let sigma = self.map_sigma(p.x, p.y).min(MAP_SIGMA_CAP);
-            (self.terrain.height(p.x, p.y), sigma, end, up)
+            (
+                self.terrain.height(p.x, p.y),
+                self.map_sigma(p.x, p.y),
+                end,
+                up,
+            )
         };
         let mut apex = nominal;
         let mut last = at(0.0);
