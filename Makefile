@@ -9,21 +9,42 @@ export PYOPENGL_PLATFORM ?= $(MUJOCO_GL)
 OUT ?= out/demo
 
 .DEFAULT_GOAL := help
-.PHONY: help setup build gl-deps demo report test test-rust test-python lint lint-rust lint-python \
+.PHONY: help setup check-lock lock upgrade-lock build gl-deps demo report test test-rust test-python lint lint-rust lint-python \
         test-slow fuzz bench clean report-selector train-selector evaluate-selector
 
 help: ## List the targets with what they do
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
 		awk 'BEGIN {FS = ":.*## "}; {printf "  \033[36m%-12s\033[0m %s\n", $$1, $$2}'
 
-$(VENV)/.installed: pyproject.toml Cargo.toml Cargo.lock
-	@command -v cargo >/dev/null || { echo "error: cargo not found: install Rust (rustup) first" >&2; exit 1; }
+# The Python side is installed exactly from requirements.lock (every package pinned, with hashes,
+# for Linux x86-64 and Python 3.11), by uv, itself pinned in the lock. `make lock` refreshes it.
+LOCK := requirements.lock
+UV := $(VENV)/bin/uv
+LOCK_FLAGS := --all-extras --generate-hashes --python-version 3.11 \
+	--python-platform x86_64-unknown-linux-gnu --quiet
+
+check-lock: ## Fail in one line if pyproject.toml changed since requirements.lock was made
+	@$(PYTHON) .ci/lock.py check $(LOCK)
+
+$(UV):
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet "$$(grep -E '^uv==' $(LOCK) | cut -d' ' -f1)"
+
+$(VENV)/.installed: $(LOCK) pyproject.toml Cargo.toml Cargo.lock rust-toolchain.toml | check-lock $(UV)
+	@command -v cargo >/dev/null || { echo "error: cargo not found: install Rust (rustup) first" >&2; exit 1; }
+	$(UV) pip sync --quiet --require-hashes --python $(PY) $(LOCK)
+	$(UV) pip install --quiet --no-deps --no-build-isolation --python $(PY) -e .
 	touch $@
 
-setup: $(VENV)/.installed gl-deps ## Create .venv, install the Python deps and build the native module
+lock: $(UV) ## Re-resolve requirements.lock after a change of pyproject.toml (keeps the pins that still fit)
+	$(UV) pip compile pyproject.toml $(LOCK_FLAGS) -o $(LOCK)
+	$(PYTHON) .ci/lock.py stamp $(LOCK)
+
+upgrade-lock: $(UV) ## Move every pin of requirements.lock to the newest release (then rerun the reports: README)
+	$(UV) pip compile pyproject.toml $(LOCK_FLAGS) --upgrade -o $(LOCK)
+	$(PYTHON) .ci/lock.py stamp $(LOCK)
+
+setup: check-lock $(VENV)/.installed gl-deps ## Create .venv, install the Python deps and build the native module
 	@$(MAKE) --no-print-directory build
 
 build: $(VENV)/.installed ## Rebuild the native module (envs/_core) in place after Rust changes
@@ -58,13 +79,7 @@ test-rust:
 test-python:
 	$(PY) -m pytest -m "not slow" -q
 
-# The `ray` extra of pyproject.toml, installed for the tests marked `ray` (without it they skip);
-# installed directly: `pip install -e ".[ray]"` would rebuild the native module.
-$(VENV)/.ray-installed: $(VENV)/.installed
-	$(PY) -m pip install --quiet "ray>=2.40"
-	touch $@
-
-test: setup $(VENV)/.ray-installed ## Set up, then run every check and the default (fast) test suite
+test: check-lock setup ## Set up, then run every check and the default (fast) test suite
 	@$(MAKE) --no-print-directory lint test-rust test-python
 
 fuzz: setup ## The property tests at length (thousands of cases per entry point, Python and Rust)
@@ -72,7 +87,6 @@ fuzz: setup ## The property tests at length (thousands of cases per entry point,
 	PROPTEST_CASES=5000 cargo test --release -p quadgait --test fuzz
 
 test-slow: setup ## The slow tests (long simulations; the `onnx` feature's tract build, about 12 min), run on purpose
-	$(PY) -m pip install --quiet "ray[tune]>=2.40"  # the `tune` extra, for the Tune sweep's test
 	$(PY) -m pytest -m slow -q
 	cargo test --release -p quadgait --features onnx --test onnx_policy
 

@@ -8,6 +8,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __version__: str
+RUSTC_VERSION: str
+"""``rustc --version`` of the compiler that built this module."""
 MPC_RECORD_MAGIC: bytes
 MPC_BACKENDS: list[str]
 OBSERVATION_LAYOUT_VERSION: int
@@ -345,6 +347,7 @@ __all__ = [
     "MPC_BACKENDS",
     "MPC_RECORD_MAGIC",
     "OBSERVATION_LAYOUT_VERSION",
+    "RUSTC_VERSION",
     "BatchController",
     "Controller",
     "MlpPolicy",

@@ -18,7 +18,9 @@ from tqdm import tqdm
 from envs import LEG_NAMES
 from envs.controller import GAIT_SPEEDS, make_controller
 from envs.errors import ConfigError
+from envs.files import savefig_atomic
 from envs.gait_env import GaitEnvConfig, make_config
+from envs.provenance import write_result
 from envs.robot_model import (
     DEFAULT_OPTIONS,
     FALL_GEOM_NAMES,
@@ -26,7 +28,6 @@ from envs.robot_model import (
     build_model,
     sensor_slices,
 )
-from envs.scenarios.common import savefig_atomic, write_json
 from envs.scene import make_terrain, place_robot
 from envs.sim import NOMINAL_HEIGHT, fallen
 from envs.sim import euler as euler_angles
@@ -210,7 +211,7 @@ def run(spec: RunSpec, out: Path) -> dict[str, Any]:
             "time_share": {g: float(np.mean(gaits == g)) for g in sorted(set(gait_log))},
             "x_reached_m": float(qpos[-1, 0]) if len(qpos) else 0.0,
         }
-    write_json(out / "metrics.json", metrics)
+    write_result(out / "metrics.json", metrics)
     _plots(
         out,
         t,

@@ -1029,7 +1029,7 @@ class Terrain:
         for s in self.spans:
             ax_prof.axvline(s.x_start, color="0.7", lw=0.5)
         out = Path(path)
-        from envs.scenarios.common import savefig_atomic
+        from envs.files import savefig_atomic
 
         savefig_atomic(fig, Path(out), dpi=dpi)
         return out

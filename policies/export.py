@@ -43,7 +43,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs.errors import PolicyError, QuadgaitError
-from envs.scenarios.common import write_bytes_atomic, write_json
+from envs.files import write_bytes_atomic
+from envs.provenance import write_result
 from policies.loader import Policy, load_policy, load_rust_policy
 
 FORMAT = "quadgait-mlp-policy/1"
@@ -354,7 +355,7 @@ def export(
         and result["decisions_differing_onnx"] == 0
         and result.get("episode_parity", {}).get("episodes_differing", 0) == 0
     )
-    write_json(out / "export.json", result)
+    write_result(out / "export.json", result)
     return result
 
 

@@ -29,8 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs.errors import PolicyError
+from envs.files import write_json
 from envs.gait_env import GaitEnvConfig, observation_doc
-from envs.scenarios.common import write_json
 
 FORMAT = "quadgait-policy/1"
 REQUIRED = ("format", "algorithm", "obs_names", "gaits", "decision_s", "profile", "start_gait")

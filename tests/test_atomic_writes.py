@@ -17,7 +17,7 @@ WRITER = textwrap.dedent(
     """
     import sys
     from pathlib import Path
-    from envs.scenarios.common import write_json
+    from envs.files import write_json
 
     path = Path(sys.argv[1])
     k = 0
@@ -47,7 +47,7 @@ def test_a_writer_killed_at_random_moments_leaves_only_whole_files(tmp_path: Pat
 
 
 def test_a_write_replaces_the_file_by_rename_and_leaves_no_temporary(tmp_path: Path) -> None:
-    from envs.scenarios.common import write_bytes_atomic, write_json
+    from envs.files import write_bytes_atomic, write_json
 
     path = tmp_path / "summary.json"
     write_json(path, {"a": 1.0, "b": float("nan")})

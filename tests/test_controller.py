@@ -234,6 +234,7 @@ def test_the_terrain_aware_options_run_from_the_command_line(tmp_path: Path) -> 
     assert cli_main(aware) == 0
     searched = json.loads((tmp_path / "aware" / "metrics.json").read_text())
     assert not searched["fell"] and searched["spec"]["foothold_search"] == 0.08
+    assert searched["versions"]["mujoco"] and searched["versions"]["rustc"].startswith("rustc ")
     plain = [*aware[:-4], "--foothold-search", "0", "--out", str(tmp_path / "plain")]
     assert cli_main(plain) == 0
     unsearched = json.loads((tmp_path / "plain" / "metrics.json").read_text())

@@ -23,6 +23,7 @@ def test_bench_env_measures_the_chosen_backend(capsys: pytest.CaptureFixture[str
     assert loop["mpc_solves_timed"] > 0 and loop["mpc_solve_us_median"] > 0
     assert loop["mpc_fallbacks"] == 0
     assert "env" not in out
+    assert out["versions"]["mujoco"] and out["machine"]["cpu_model"]
     with pytest.raises(SystemExit):
         bench_env.main([*argv, "--mpc-backend", "qpoases"])
 

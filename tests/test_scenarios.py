@@ -223,7 +223,7 @@ def test_the_incline_ablation_switches_reach_the_trials() -> None:
 
 
 def test_metrics_are_written_as_strict_json_with_null_for_non_finite_values(tmp_path: Path) -> None:
-    from envs.scenarios.common import write_json
+    from envs.files import write_json
 
     path = tmp_path / "m.json"
     write_json(path, {"a": float("nan"), "b": np.array([1.0, np.inf]), "c": np.float64(2.5)})

@@ -187,7 +187,11 @@ def test_quadgait_evaluate_writes_strict_json(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     text = (out / "summary.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
-    s = json.loads(text)["families"][SHORT]
+    summary = json.loads(text)
+    versions = summary["versions"]
+    assert versions["mujoco"] == _installed("mujoco") and len(versions["git_commit"]) == 40
+    assert summary["machine"]["cores"] >= 1
+    s = summary["families"][SHORT]
     assert s["episodes"] == 2
     for key in (
         "success_rate",
@@ -301,3 +305,24 @@ def test_the_learned_selectors_win_is_judged_against_the_stated_bars() -> None:
     assert _win_rows(summaries(entry(0.77, 25.0, 1.0, 14.0)), ["mixed"])[-1].endswith("| no |")
     assert _win_rows(summaries(entry(0.9, 25.0, 1.0, 12.5)), ["mixed"])[-1].endswith("| no |")
     assert _win_rows(summaries(entry(0.9, 25.0, 1.0, 14.0)), [])[-1].startswith("|---")
+
+
+def _installed(name: str) -> str:
+    from importlib import metadata
+
+    return metadata.version(name)
+
+
+def test_learning_curves_plot_the_seeds_that_have_a_training_return(tmp_path: Path) -> None:
+    from training.selector_report import plot_learning_curves
+
+    group = tmp_path / "training" / "ppo-mixed"
+    group.mkdir(parents=True)
+    header = "decisions,return_mean,validation_return_mean\n"
+    # A short run: no training episode ended, only validation returns.
+    (group / "seed-0.csv").write_text(header + "16,,3.0\n32,,4.0\n")
+    assert plot_learning_curves(tmp_path / "training", tmp_path) is None
+    assert not (tmp_path / "learning_curves.png").exists()
+    (group / "seed-1.csv").write_text(header + "16,2.0,\n32,5.0,6.0\n")
+    path = plot_learning_curves(tmp_path / "training", tmp_path)
+    assert path is not None and path.stat().st_size > 0

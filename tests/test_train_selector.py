@@ -53,6 +53,7 @@ def test_a_short_run_writes_checkpoint_normalizer_and_metadata_that_reload(tmp_p
     run = json.loads((out / "run.json").read_text())
     assert run["gaits"] == ["trot", "bound"] and run["profile"] == "fast"
     assert len(run["obs_names"]) > 20 and run["git_commit"]
+    assert run["versions"]["torch"] and run["versions"]["sb3-contrib"] and run["machine"]
     assert json.loads((out / "config.json").read_text())["mpc_backend"] == "condensed"
     assert json.loads((out / "checkpoint" / "state.json").read_text())["decisions"] == 64
     assert (out / "checkpoint" / "vecnormalize.pkl").stat().st_size > 0

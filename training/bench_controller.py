@@ -19,7 +19,6 @@ both cases simulate a robot on its feet and the physics costs the same per step.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from dataclasses import dataclass
@@ -30,8 +29,8 @@ import mujoco
 
 from envs.controller import GAITS, make_controller
 from envs.errors import ConfigError
+from envs.provenance import emit_result
 from envs.robot_model import FALL_GEOM_NAMES, HOME_JOINT_POS, build_model, joint_pd
-from envs.scenarios.common import write_text_atomic
 from envs.scene import TERRAIN_NAMES, make_terrain, place_robot
 from envs.sim import fallen
 from envs.terrain import Terrain, course_from_difficulty
@@ -159,11 +158,7 @@ def main(argv: list[str] | None = None) -> int:
             sum(r.terrain_s) / r.wall_s for r in runs
         ),
     }
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(args.out, text + "\n")
+    emit_result(result, args.out)
     return 0
 
 

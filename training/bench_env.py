@@ -26,16 +26,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from envs.batch import BatchSim, batch_course
 from envs.profiles import DEFAULT_PROFILE, Profile, add_profile_arguments, profile_from_args
+from envs.provenance import emit_result
 from envs.robot_model import STAND_KD, STAND_KP, TORQUE_LIMITS
 
 
@@ -165,6 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     parser.add_argument("--seconds", type=float, default=10.0, help="wall time per measurement")
     parser.add_argument("--level", type=float, default=0.0, help="course difficulty in [0, 1]")
     parser.add_argument("--nthread", type=int, default=0, help="physics threads (0: all cores)")
@@ -199,7 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out[key] = measure(setting, stagger)
     if not args.skip_env:
         out["env"] = measure_env(setting)
-    print(json.dumps(out, indent=2))
+    emit_result(out, args.out)
     return 0
 
 

@@ -11,13 +11,14 @@ JSON: wall times and the overhead of each against the single batch.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from envs.executor import ExecutorSpec, default_workers
+from envs.provenance import emit_result
 from training.evaluate import evaluate, evaluate_on, resolve_arms
 
 
@@ -28,6 +29,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--profile", default="default")
     parser.add_argument("--chunk-episodes", type=int, default=10)
+    parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = parser.parse_args(argv)
     arms, policy = resolve_arms(args.selector, [args.family], args.profile)
     arm = arms[args.family]
@@ -81,8 +83,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "same_episodes": records == [e.record() for e in local] == [e.record() for e in on_ray],
         "core_s_per_episode": walls["one_batch_s"] * workers / args.episodes,
     }
-    print(json.dumps(result, indent=2))
-    return result
+    return emit_result(result, args.out)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ writes the JSON). Timings on shared machines are noisy: compare medians from the
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -29,6 +28,7 @@ import numpy as np
 
 from envs.batch import BatchSim, batch_course
 from envs.height_scan import ScanConfig
+from envs.provenance import emit_result
 from envs.sim import NOMINAL_HEIGHT, Sim
 
 
@@ -119,11 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = run(args.seconds, args.level, args.seed, ScanConfig())
     if args.batch:
         result["batch"] = run_batch(args.batch, min(args.seconds, 1.0), args.level, ScanConfig())
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    emit_result(result, args.out)
     return 0
 
 

@@ -40,6 +40,8 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from envs.files import strict, write_text_atomic
+from envs.provenance import stamp
 from envs.robot_model import (
     FALL_GEOM_NAMES,
     FOOT_RADIUS,
@@ -49,7 +51,6 @@ from envs.robot_model import (
     build_model,
     joint_pd,
 )
-from envs.scenarios.common import strict, write_text_atomic
 
 KP = 300.0
 """Joint PD stiffness of the scripted scenarios [N·m/rad]."""
@@ -604,8 +605,7 @@ def main(argv: list[str] | None = None) -> int:
             },
             "results": [{k: v for k, v in r.items() if k not in ("pos", "quat")} for r in rows],
         }
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(args.out, json.dumps(strict(payload), indent=1, allow_nan=False))
+        write_text_atomic(args.out, json.dumps(strict(stamp(payload)), indent=1, allow_nan=False))
     return 0
 
 

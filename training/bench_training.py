@@ -9,14 +9,15 @@ policy's forward passes, the gradient updates) rather than simulation.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from envs.gait_env import GaitVecEnv, make_config
+from envs.provenance import emit_result
 from training.train_selector import GAITS, load_config
 
 
@@ -71,10 +72,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--family", default="mixed")
     parser.add_argument("--decisions", type=int, default=8192)
     parser.add_argument("--profile", default="fast")
+    parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = parser.parse_args(argv)
     result = measure(args.family, args.decisions, args.profile)
-    print(json.dumps(result, indent=2))
-    return result
+    return emit_result(result, args.out)
 
 
 if __name__ == "__main__":

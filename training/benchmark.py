@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from envs.families import FAMILIES, TUNING_FAMILIES
-from envs.scenarios.common import write_text_atomic
+from envs.files import write_text_atomic
 from training import family_map, tune_rules
 from training.arms import BASELINES, MAP_DIR, REPORT_DIR, TUNED_PATH, resolve
 from training.evaluate import run
@@ -78,7 +78,12 @@ def merge_results(out: Path, fresh: Path) -> None:
     lines = (fresh / "episodes.jsonl").read_text().splitlines()
     if (out / "summary.json").exists():
         old = json.loads((out / "summary.json").read_text())
-        kept = {f: v for f, v in old["families"].items() if f not in new["families"]}
+        # A kept family keeps the versions it was made with (a report names the stale ones).
+        kept = {
+            f: {"versions": old.get("versions"), **v}
+            for f, v in old["families"].items()
+            if f not in new["families"]
+        }
         new["families"] = {**kept, **new["families"]}
         old_lines = (out / "episodes.jsonl").read_text().splitlines()
         lines = [ln for ln in old_lines if ln and json.loads(ln)["family"] in kept] + lines

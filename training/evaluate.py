@@ -35,8 +35,9 @@ from tqdm import tqdm
 from envs.errors import ConfigError
 from envs.executor import ExecutorSpec, all_succeeded, ray_session, run_trials
 from envs.families import family
+from envs.files import strict, write_text_atomic
 from envs.gait_env import GaitVecEnv, make_config
-from envs.scenarios.common import strict, write_text_atomic
+from envs.provenance import stamp
 from training.arms import SLOPE_LOOKAHEAD_M, Arm, make_selector, resolve
 
 BOOTSTRAP_RESAMPLES = 2000
@@ -357,7 +358,7 @@ def write_results(
             for name, eps in results.items()
         },
     }
-    summary = dict(strict(summary))
+    summary = dict(strict(stamp(summary)))
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
     lines = [
         json.dumps(

@@ -26,7 +26,8 @@ import numpy as np
 
 from envs.controller import GAIT_SPEEDS
 from envs.families import SegmentDraw, cell_name, family
-from envs.scenarios.common import pyplot, savefig_atomic, write_json, write_text_atomic
+from envs.files import pyplot, savefig_atomic, write_text_atomic
+from envs.provenance import write_result
 from training.arms import Arm
 from training.evaluate import evaluate, summarize
 
@@ -155,7 +156,7 @@ def main(family_name: str, out: Path, episodes: int, profile: str) -> dict[str, 
     summary = run_map(family_name, episodes, profile)
     wall = time.perf_counter() - start
     out.mkdir(parents=True, exist_ok=True)
-    write_json(
+    write_result(
         out / "metrics.json",
         {
             "scenario": "family_map",

@@ -55,16 +55,11 @@ from envs.executor import (
     run_trials,
     spec_from_args,
 )
+from envs.files import pyplot, savefig_atomic, write_text_atomic
 from envs.height_scan import ScanConfig, map_scan
 from envs.profiles import DEFAULT_PROFILE, Profile, add_profile_arguments, profile_from_args
-from envs.scenarios.common import (
-    add_terrain_controller_arguments,
-    pyplot,
-    rate,
-    savefig_atomic,
-    write_json,
-    write_text_atomic,
-)
+from envs.provenance import write_result
+from envs.scenarios.common import add_terrain_controller_arguments, rate
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import SEGMENT_KINDS, Terrain, course_from_difficulty
 
@@ -436,7 +431,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     wall_s = time.perf_counter() - start
     trials = all_succeeded(records, "gait map")
     summary = summarize(trials)
-    write_json(
+    write_result(
         out / "metrics.json",
         {
             "scenario": "gait_map",

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from envs.errors import ConfigError, PolicyError
 from envs.families import FAMILIES
-from envs.scenarios.common import write_text_atomic
+from envs.files import write_text_atomic
 from policies.loader import load_policy
 from training.arms import REPORT_DIR
 from training.evaluate import resolve_arms, run

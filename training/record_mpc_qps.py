@@ -28,8 +28,8 @@ import mujoco
 import numpy as np
 
 from envs import _core
+from envs.files import write_bytes_atomic
 from envs.robot_model import LEG_NAMES
-from envs.scenarios.common import write_bytes_atomic
 from envs.scenarios.incline import course as incline_course
 from envs.sim import Sim, quat_from_euler
 

@@ -17,8 +17,8 @@ from numpy.typing import NDArray
 
 from envs.batch import course_seed
 from envs.families import family
+from envs.files import pyplot, save_figure
 from envs.gait_env import GaitVecEnv, make_config
-from envs.scenarios.common import pyplot, save_figure
 from training.arms import Arm, make_selector, resolve
 from training.evaluate import GAITS, rule_actions
 

@@ -28,7 +28,7 @@ from typing import Any
 
 from envs.errors import ConfigError, QuadgaitError
 from envs.executor import ExecutorSpec, add_executor_arguments, ray_session, spec_from_args
-from envs.scenarios.common import write_json, write_text_atomic
+from envs.files import write_json, write_text_atomic
 from training.train_selector import SeedJob, load_config, train_seed
 
 

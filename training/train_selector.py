@@ -35,7 +35,6 @@ import dataclasses
 import json
 import os
 import shutil
-import subprocess
 import tempfile
 import time
 import tomllib
@@ -48,9 +47,10 @@ import numpy as np
 
 from envs.errors import ConfigError
 from envs.families import family
+from envs.files import write_json
 from envs.gait_env import GaitVecEnv, check_mpc_backend, make_config, observation_doc
 from envs.profiles import PROFILES
-from envs.scenarios.common import write_json
+from envs.provenance import COMPARED, git_commit, versions, write_result
 
 VALIDATION_OFFSET = 500_000
 """Training-split course indices from here on validate; training starts at 0 and never gets
@@ -193,25 +193,6 @@ def config_dict(config: TrainConfig) -> dict[str, Any]:
     return d
 
 
-def git_commit() -> str:
-    """The checkout's commit (``unknown`` outside git), with ``+dirty`` for local changes."""
-    root = Path(__file__).resolve().parent.parent
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("+dirty" if dirty else "")
-
-
 def _atomic_dir_write(target: Path, write: Any) -> None:
     """Calls ``write(tmp_dir)`` then renames the folder over ``target``."""
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -294,6 +275,11 @@ class Trainer:
                 # Recorded, so a result trained across code changes says so.
                 run.setdefault("resumed_at_commits", []).append(commit)
                 write_json(self.out / "run.json", run)
+            now = versions()
+            if any(run.get("versions", {}).get(k) != now[k] for k in COMPARED):
+                # Recorded too: a run resumed under other library versions says so.
+                run.setdefault("resumed_with_versions", []).append(now)
+                write_json(self.out / "run.json", run)
             state = self.out / "checkpoint" / "state.json"
             if not state.exists():
                 raise ConfigError(f"--resume: {self.out} has no checkpoint yet")
@@ -339,7 +325,7 @@ class Trainer:
             self.best = -np.inf if best is None else float(best)
         else:
             write_json(self.out / "config.json", config_dict(cfg))
-            write_json(self.out / "run.json", self.meta)
+            write_result(self.out / "run.json", self.meta)
             venv = self._make_env(0)
             tb = None
             try:

@@ -26,7 +26,7 @@ from envs.executor import (
     run_trials,
     spec_from_args,
 )
-from envs.scenarios.common import write_text_atomic
+from envs.provenance import write_result
 from training.arms import TUNED_PATH, resolve, with_overrides
 from training.evaluate import EvaluationChunk, chunk_episodes, summarize
 
@@ -125,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 )
                 result["profile"] = args.profile
                 result["wall_s"] = time.perf_counter() - start
-                write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
+                write_result(args.out, result)
     return result
 
 

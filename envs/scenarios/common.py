@@ -4,11 +4,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -18,6 +15,7 @@ from numpy.typing import NDArray
 
 from envs.errors import NativeError
 from envs.executor import ExecutorSpec, run_trials, split_failed
+from envs.provenance import write_result
 
 T = TypeVar("T")
 
@@ -69,48 +67,9 @@ def run_sweep(
     slim = [{k: v for k, v in t.items() if k != "trace"} for t in trials]
     payload = {"scenario": name, "summary": summary, "trials": slim}
     payload["failed_trials"] = [{k: v for k, v in f.items() if k != "traceback"} for f in failures]
-    write_json(out / "metrics.json", payload)
+    write_result(out / "metrics.json", payload)
     plot(trials, out)
     return summary
-
-
-def write_json(path: Path, payload: dict[str, Any]) -> None:
-    """Writes ``payload`` as JSON atomically (:func:`write_text_atomic`)."""
-    write_text_atomic(path, json.dumps(strict(payload), indent=2, allow_nan=False) + "\n")
-
-
-def strict(value: Any) -> Any:
-    """``value`` as plain JSON data (numpy scalars and arrays to Python numbers and lists)
-    with every non-finite float replaced by None (strict JSON)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: strict(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict(v) for v in value]
-    if isinstance(value, (np.generic, np.ndarray)):
-        return strict(value.tolist())
-    return value
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Writes ``text`` to ``path`` atomically (:func:`write_bytes_atomic`)."""
-    write_bytes_atomic(path, text.encode())
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Writes ``data`` to ``path`` through a temporary file renamed over it: a sweep killed
-    mid-write never leaves a truncated file behind."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide reports from the user's group
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def centered_mean(t: NDArray[np.float64], x: NDArray[np.float64], window: float) -> NDArray[Any]:
@@ -144,35 +103,6 @@ def settle_time(t: NDArray[np.float64], ok: NDArray[np.bool_], t_from: float) ->
 def rate(values: Sequence[bool]) -> float:
     """Fraction true (nan for none)."""
     return float(np.mean(values)) if len(values) else math.nan
-
-
-def pyplot() -> Any:
-    """matplotlib's pyplot on the Agg backend (no display needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def save_figure(fig: Any, path: Path) -> Path:
-    """Lays out ``fig``, writes it to ``path`` as a 100 dpi PNG and closes it; returns ``path``."""
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    savefig_atomic(fig, path, dpi=100)
-    plt.close(fig)
-    return path
-
-
-def savefig_atomic(fig: Any, path: Path, **kwargs: Any) -> None:
-    """``fig.savefig(path, **kwargs)`` through a temporary file renamed over ``path``."""
-    import io
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format=path.suffix.lstrip(".") or "png", **kwargs)
-    write_bytes_atomic(path, buffer.getvalue())
 
 
 def add_ablation_arguments(parser: argparse.ArgumentParser) -> None:

@@ -23,7 +23,8 @@ import numpy as np
 
 from envs import LEG_NAMES
 from envs.executor import spec_from_args
-from envs.scenarios.common import pyplot, rate, run_sweep, save_figure
+from envs.files import pyplot, save_figure
+from envs.scenarios.common import rate, run_sweep
 from envs.sim import NOMINAL_HEIGHT, Sim, quat_from_euler
 
 ORIENTATIONS: dict[str, tuple[float, float]] = {

@@ -30,16 +30,15 @@ from typing import Any
 import numpy as np
 
 from envs.executor import spec_from_args
+from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
 from envs.robot_model import SimOptions
 from envs.scenarios.common import (
     STEER_EVERY,
     add_ablation_arguments,
     add_terrain_controller_arguments,
-    pyplot,
     rate,
     run_sweep,
-    save_figure,
     steer_yaw_rate,
 )
 from envs.sim import NOMINAL_HEIGHT, Sim

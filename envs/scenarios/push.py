@@ -21,14 +21,8 @@ from typing import Any
 import numpy as np
 
 from envs.executor import spec_from_args
-from envs.scenarios.common import (
-    centered_mean,
-    pyplot,
-    rate,
-    run_sweep,
-    save_figure,
-    settle_time,
-)
+from envs.files import pyplot, save_figure
+from envs.scenarios.common import centered_mean, rate, run_sweep, settle_time
 from envs.sim import NOMINAL_HEIGHT, Sim
 
 DIRECTIONS: dict[str, tuple[float, float]] = {

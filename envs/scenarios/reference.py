@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from envs.executor import spec_from_args
-from envs.scenarios.common import pyplot, run_sweep, save_figure
+from envs.files import pyplot, save_figure
+from envs.scenarios.common import run_sweep
 from envs.scene import make_terrain
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Terrain

@@ -70,17 +70,10 @@ from envs.controller import GAIT_SPEEDS
 from envs.errors import ConfigError, QuadgaitError
 from envs.executor import spec_from_args
 from envs.families import family
+from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
 from envs.robot_model import FOOT_RADIUS, SimOptions
-from envs.scenarios.common import (
-    STEER_EVERY,
-    add_map_arguments,
-    pyplot,
-    rate,
-    run_sweep,
-    save_figure,
-    steer_yaw_rate,
-)
+from envs.scenarios.common import STEER_EVERY, add_map_arguments, rate, run_sweep, steer_yaw_rate
 from envs.sim import NOMINAL_HEIGHT, Sim, fallen
 
 COURSES: tuple[str, ...] = ("paper", "mixed")

@@ -29,15 +29,9 @@ import numpy as np
 from envs import _core
 from envs.controller import GAIT_SPEEDS
 from envs.executor import spec_from_args
+from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
-from envs.scenarios.common import (
-    add_terrain_controller_arguments,
-    centered_mean,
-    pyplot,
-    rate,
-    run_sweep,
-    save_figure,
-)
+from envs.scenarios.common import add_terrain_controller_arguments, centered_mean, rate, run_sweep
 from envs.scenarios.incline import FOOTHOLD_SEARCH
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain

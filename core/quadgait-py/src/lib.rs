@@ -491,5 +491,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         quadgait::mpc::MpcBackend::ALL.map(|b| b.name()).to_vec(),
     )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("RUSTC_VERSION", env!("QUADGAIT_RUSTC_VERSION"))?;
     Ok(())
 }

@@ -1,0 +1,165 @@
+"""What made a result: the project's commit, the pinned libraries, the compiler and the machine.
+
+Every result file (``metrics.json``, ``summary.json``, ``run.json``, ``export.json``, the bench
+JSONs) carries :func:`stamp`'s ``versions`` and ``machine`` blocks, so a number can always be
+traced to the physics engine and code that produced it, and a report can tell when its rows
+come from different versions (:func:`mixed_versions`)."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import platform
+import subprocess
+from collections.abc import Iterable, Mapping, Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from envs.files import strict, write_json, write_text_atomic
+
+ROOT = Path(__file__).resolve().parent.parent
+
+PACKAGES = ("mujoco", "torch", "stable-baselines3", "sb3-contrib", "numpy", "gymnasium")
+"""The Python distributions whose versions a result records."""
+
+COMPARED = ("mujoco", "torch", "stable-baselines3", "sb3-contrib", "numpy", "gymnasium", "rustc")
+"""The versions that must agree for two results to be comparable (the commit may differ: a
+report says which rows are stale by commit separately)."""
+
+
+def git_commit() -> str:
+    """The checkout's commit (``unknown`` outside git), with ``+dirty`` for local changes to
+    tracked files."""
+    try:
+        head = _git("rev-parse", "HEAD")
+        dirty = _git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(
+        ["git", *args], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.strip()
+
+
+def _distribution_version(name: str) -> str:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def _rustc_version() -> str:
+    try:
+        from envs import _core
+    except ImportError:
+        return "unknown (native module not built)"
+    return str(getattr(_core, "RUSTC_VERSION", "unknown"))
+
+
+def versions() -> dict[str, Any]:
+    """The commit (``git_commit`` without the ``+dirty`` suffix, ``git_dirty``), Python, the
+    pinned libraries of :data:`PACKAGES` and the Rust compiler that built ``envs._core``."""
+    commit = git_commit()
+    return {
+        "quadgait": _distribution_version("quadgait"),
+        "git_commit": commit.removesuffix("+dirty"),
+        "git_dirty": commit.endswith("+dirty"),
+        "python": platform.python_version(),
+        **{name: _distribution_version(name) for name in PACKAGES},
+        "rustc": _rustc_version(),
+    }
+
+
+@functools.cache
+def machine() -> dict[str, Any]:
+    """The CPU model, the cores this process may use and all the machine has, and the OS."""
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        model = platform.processor() or "unknown"
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        usable = os.cpu_count() or 1
+    return {
+        "cpu_model": model,
+        "cores": usable,
+        "cores_total": os.cpu_count() or 1,
+        "system": f"{platform.system()} {platform.release()}",
+        "arch": platform.machine(),
+    }
+
+
+def stamp(payload: Mapping[str, Any]) -> dict[str, Any]:
+    """``payload`` with ``versions`` (:func:`versions`) and ``machine`` (:func:`machine`)."""
+    return {**payload, "versions": versions(), "machine": machine()}
+
+
+def write_result(path: Path, payload: Mapping[str, Any]) -> None:
+    """Writes the result ``payload`` as strict JSON, atomically, stamped (:func:`stamp`)."""
+    write_json(path, stamp(payload))
+
+
+def mixed_versions(
+    stamps: Iterable[tuple[str, Mapping[str, Any] | None]],
+    reference: Mapping[str, Any] | None = None,
+) -> str | None:
+    """One line for the top of a report naming the results (``stamps``: a result's name with
+    its ``versions`` block, None for one written before results were stamped) that were not
+    made with the ``reference`` versions (by default this installation's, the pinned ones), or
+    None when every one was."""
+    ref = versions() if reference is None else reference
+    key = {k: ref.get(k) for k in COMPARED}
+    stale = [name for name, v in stamps if v is None or {k: v.get(k) for k in COMPARED} != key]
+    if not stale:
+        return None
+    return (
+        f"**Mixed versions**: {', '.join(stale)} {'was' if len(stale) == 1 else 'were'} not made "
+        f"with mujoco {key['mujoco']}, torch {key['torch']} and {key['rustc']} (the pinned "
+        "versions) or record no versions; rerun them before comparing."
+    )
+
+
+def emit_result(result: Mapping[str, Any], out: Path | None) -> dict[str, Any]:
+    """Stamps a benchmark's ``result``, prints it as JSON and, with ``out``, writes it there;
+    returns the stamped result."""
+    stamped = stamp(result)
+    text = json.dumps(strict(stamped), indent=2, allow_nan=False)
+    print(text)
+    if out is not None:
+        write_text_atomic(out, text + "\n")
+    return stamped
+
+
+def describe_versions(v: Mapping[str, Any]) -> str:
+    """One line naming the commit and versions of a ``versions`` block."""
+    dirty = " (uncommitted changes)" if v.get("git_dirty") else ""
+    libraries = ", ".join(f"{k} {v.get(k)}" for k in PACKAGES)
+    commit = str(v.get("git_commit", "unknown"))[:12]
+    return (
+        f"Made at commit `{commit}`{dirty} with {libraries}, Python {v.get('python')} and "
+        f"{v.get('rustc')}."
+    )
+
+
+def provenance_lines(stamps: Sequence[tuple[str, Mapping[str, Any] | None]]) -> list[str]:
+    """A report's lines on what made its rows: the mixed-versions warning naming the stale rows
+    (:func:`mixed_versions`), if any, then the versions of the first stamped
+    row."""
+    lines = []
+    warning = mixed_versions(stamps)
+    if warning:
+        lines.append(warning)
+    first = next((v for _, v in stamps if v), None)
+    if first is not None:
+        lines += ["", describe_versions(first)]
+    return lines
