@@ -12,10 +12,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from app.scenarios import SCENARIO_NAMES
+from envs.controller_options import add_ablation_arguments, add_terrain_controller_arguments
 from envs.errors import GL_HELP, ConfigError, QuadgaitError
 from envs.executor import add_executor_arguments, spec_from_args
-from envs.scenarios import SCENARIO_NAMES
-from envs.scenarios.common import add_ablation_arguments, add_terrain_controller_arguments
 
 
 def _add_terrain_args(parser: argparse.ArgumentParser) -> None:
@@ -61,11 +61,11 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from envs.demo import demo
+    from app.demo import demo
 
     for path in demo(Path(args.out), seed=args.seed, video=not args.no_video):
         print(f"wrote {path}")
-    from training.selector_demo import demo as selector_demo
+    from app.selector_demo import demo as selector_demo
 
     for path in selector_demo(Path(args.out) / "selectors_paper_course", video=not args.no_video):
         print(f"wrote {path}")
@@ -73,7 +73,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from envs.run import RunSpec, run
+    from app.run import RunSpec, run
 
     spec = RunSpec(
         gait=args.gait,
@@ -130,7 +130,7 @@ def _cmd_bench_perception(args: argparse.Namespace) -> int:
 def _cmd_scenario(args: argparse.Namespace) -> int:
     import json
 
-    from envs.scenarios import scenario
+    from app.scenarios import scenario
 
     summary = scenario(args.scenario).main(args)
     print(json.dumps(summary, indent=2, default=str)[:4000])
@@ -171,7 +171,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from policies import export
+    from training import export
 
     return export.main(list(args.rest))
 
@@ -191,7 +191,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         path = write_selector_report(Path(args.out or "reports/selector"))
         print(f"wrote {path}")
         return 0
-    from envs.report import write_report
+    from app.report import write_report
 
     only = tuple(args.only) if args.only is not None else None
     path = write_report(
@@ -205,7 +205,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _add_scenario_parsers(sub: argparse._SubParsersAction) -> None:
-    from envs.scenarios import SCENARIO_NAMES, scenario
+    from app.scenarios import SCENARIO_NAMES, scenario
 
     parser = sub.add_parser(
         "scenario",

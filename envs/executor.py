@@ -27,6 +27,7 @@ them where the command writes them without Ray.
 from __future__ import annotations
 
 import argparse
+import math
 import multiprocessing as mp
 import os
 import socket
@@ -293,3 +294,8 @@ __all__ = [
     "spec_from_args",
     "split_failed",
 ]
+
+
+def rate(values: Sequence[bool]) -> float:
+    """Fraction true (nan for none)."""
+    return sum(bool(v) for v in values) / len(values) if len(values) else math.nan

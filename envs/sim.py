@@ -1,5 +1,5 @@
 """One robot simulated closed loop: the MuJoCo model on a terrain, the Rust controller, an optional
-external push on the torso, and a log of what happened. The scenarios (``envs.scenarios``) are
+external push on the torso, and a log of what happened. The scenarios (``app.scenarios``) are
 built on it.
 """
 
@@ -219,7 +219,7 @@ class Sim:
         """The scans due before control step ``step`` (0 first), each fused as by
         :meth:`perceive` with ``frame_offset``: ``scan.startup_scans`` before the first step,
         then one every ``1 / scan.rate_hz`` s; none on the exact map. :meth:`step` calls it;
-        a loop that steps the controller itself (``envs.scenarios.robustness``) calls it with
+        a loop that steps the controller itself (``app.scenarios.robustness``) calls it with
         its own step count."""
         if self.scanner is None or step % self.scan_every:
             return

@@ -1,6 +1,6 @@
 """A trained gait-selection policy as a folder, and how it is loaded and checked.
 
-The folder holds (``python -m policies.export`` adds the last two):
+The folder holds (``python -m training.export`` adds the last two):
 
 - ``policy.json``: ``format`` (:data:`FORMAT`), ``algorithm`` (``MaskablePPO``), ``obs_names``
   (the observation layout, in order), ``gaits`` (the action set, in order), ``decision_s``,

@@ -40,7 +40,7 @@ def _digest(value: Any) -> str:
 
 
 def trot_on_the_paper_course() -> dict[str, Any]:
-    from envs.run import RunSpec, run
+    from app.run import RunSpec, run
 
     with tempfile.TemporaryDirectory() as tmp:
         metrics = run(RunSpec(gait="trot", speed=0.6, terrain="paper", duration=3.0), Path(tmp))

@@ -10,12 +10,12 @@ import mujoco
 import numpy as np
 import pytest
 
+from app.run import RunSpec, run
 from envs import _core
 from envs.controller import make_controller
 from envs.errors import ConfigError, NonFiniteError, QuadgaitError, ShapeError
 from envs.kinematics import torque_limits
 from envs.robot_model import build_model
-from envs.run import RunSpec, run
 from envs.scene import place_robot
 
 

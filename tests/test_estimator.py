@@ -10,11 +10,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from app.scenarios.robustness import EstimatedBase, measured
 from envs import _core
 from envs.controller import make_controller
 from envs.errors import ConfigError, NonFiniteError, ShapeError
 from envs.robot_model import build_model
-from envs.scenarios.robustness import EstimatedBase, measured
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import preset_course
 

@@ -15,9 +15,9 @@ from typing import Any
 
 import pytest
 
+from app.scenarios import reference
 from envs.errors import ConfigError, PolicyError
 from envs.executor import ExecutorSpec, failed, run_trials, split_failed
-from envs.scenarios import reference
 from training.arms import resolve
 from training.evaluate import evaluate, evaluate_on
 

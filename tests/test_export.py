@@ -1,4 +1,4 @@
-"""``python -m policies.export``: a policy exported to safetensors (the Rust runtime) and ONNX
+"""``python -m training.export``: a policy exported to safetensors (the Rust runtime) and ONNX
 gives torch's logits and decisions; the Rust-run policy is an arm of ``quadgait evaluate``; bad
 files are typed errors naming the problem."""
 
@@ -16,8 +16,9 @@ import torch
 from envs import _core
 from envs.errors import NonFiniteError, PolicyError, QuadgaitError, ShapeError
 from envs.gait_env import GaitVecEnv, make_config
-from policies import export
+from policies import export as formats
 from policies.loader import load_policy, load_rust_policy, save_policy
+from training import export
 from training.arms import resolve
 from training.evaluate import GAITS
 
@@ -66,12 +67,12 @@ def test_the_exported_files_give_torchs_logits_and_decisions(exported: Path) -> 
     # and both gaits are chosen, so the comparison can fail.
     rng = np.random.default_rng(1)
     obs = rng.normal(0.0, 2.0, (500, len(policy.meta["obs_names"]))).astype(np.float32)
-    want = export.torch_logits(policy, obs)
+    want = formats.torch_logits(policy, obs)
     got = rust.native.logits(obs.astype(np.float64))
     assert np.abs(want).max() > 1.0
     np.testing.assert_allclose(got, want, atol=1e-5)
     np.testing.assert_allclose(
-        export.onnx_logits((exported / "tiny.onnx").read_bytes(), obs), want, atol=1e-5
+        formats.onnx_logits((exported / "tiny.onnx").read_bytes(), obs), want, atol=1e-5
     )
     masks = np.ones((500, 2), dtype=bool)
     masks[::3, 1] = False
@@ -80,7 +81,7 @@ def test_the_exported_files_give_torchs_logits_and_decisions(exported: Path) -> 
     assert set(decided.tolist()) == {0, 1}
     assert not decided[::3].any(), "a masked gait is never chosen"
     meta = rust.meta
-    assert meta["format"] == export.FORMAT and json.loads(meta["gaits"]) == list(GAITS)
+    assert meta["format"] == formats.FORMAT and json.loads(meta["gaits"]) == list(GAITS)
     assert meta["observation_layout_version"] == str(_core.OBSERVATION_LAYOUT_VERSION)
     import onnx
 
@@ -171,7 +172,7 @@ def test_the_cli_refuses_a_corrupt_policy_file_with_status_2(
 
 
 def test_the_controller_runs_the_exported_policy_itself(exported: Path, tmp_path: Path) -> None:
-    from envs.run import RunSpec, run
+    from app.run import RunSpec, run
 
     metrics = run(
         RunSpec(selector=str(exported / "tiny.safetensors"), terrain="flat", duration=2.0),

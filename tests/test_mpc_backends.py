@@ -1,5 +1,5 @@
 """The MPC backend switch in the scripts: ``quadgait bench env --mpc-backend`` and the recorder
-of closed-loop QPs (``training/record_mpc_qps.py``), both with tiny budgets."""
+of closed-loop QPs (``app/record_mpc_qps.py``), both with tiny budgets."""
 
 from __future__ import annotations
 

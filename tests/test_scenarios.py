@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 from app.cli import main as cli_main
+from app.report import write_report
+from app.scenarios import drop, incline, push, reference, scenario, transition
+from app.scenarios.common import centered_mean, settle_time
 from envs import _core
 from envs.errors import ConfigError, NonFiniteError
 from envs.executor import ExecutorSpec
-from envs.report import write_report
-from envs.scenarios import drop, incline, push, reference, scenario, transition
-from envs.scenarios.common import centered_mean, settle_time
 from envs.sim import NOMINAL_HEIGHT, Sim
 
 
@@ -233,8 +233,8 @@ def test_metrics_are_written_as_strict_json_with_null_for_non_finite_values(tmp_
 
 
 def test_robustness_perturbs_the_simulated_robot_and_not_the_controller() -> None:
+    from app.scenarios import robustness
     from envs.robot_model import build_model
-    from envs.scenarios import robustness
 
     model = build_model(None)
     torso = model.body("body").id
@@ -278,7 +278,7 @@ def test_robustness_perturbs_the_simulated_robot_and_not_the_controller() -> Non
 
 
 def test_a_robustness_update_replaces_its_cells_and_keeps_the_others(tmp_path: Path) -> None:
-    from envs.scenarios import robustness
+    from app.scenarios import robustness
 
     parser = argparse.ArgumentParser()
     robustness.add_arguments(parser)
@@ -301,7 +301,7 @@ def test_a_robustness_update_replaces_its_cells_and_keeps_the_others(tmp_path: P
 
 
 def test_the_robustness_map_and_held_out_seeds_reach_the_trials_and_the_cells() -> None:
-    from envs.scenarios import robustness
+    from app.scenarios import robustness
 
     parser = argparse.ArgumentParser()
     robustness.add_arguments(parser)
@@ -334,7 +334,7 @@ def test_the_robustness_map_and_held_out_seeds_reach_the_trials_and_the_cells() 
 def test_the_robustness_friction_estimate_is_its_own_cell_and_lowers_mu_on_slippery_ground(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from envs.scenarios import robustness
+    from app.scenarios import robustness
 
     parser = argparse.ArgumentParser()
     robustness.add_arguments(parser)
@@ -375,7 +375,7 @@ def test_the_robustness_friction_estimate_is_its_own_cell_and_lowers_mu_on_slipp
 def test_the_robustness_stall_timer_arm_switches_on_its_rule(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from envs.scenarios import robustness
+    from app.scenarios import robustness
 
     # Its settings are the benchmark's tuned ones for both courses.
     repo = Path(__file__).resolve().parents[1]
@@ -396,7 +396,7 @@ def test_the_robustness_stall_timer_arm_switches_on_its_rule(
 
 
 def test_the_robustness_policy_arm_decides_in_the_controller() -> None:
-    from envs.scenarios import robustness
+    from app.scenarios import robustness
 
     trial = robustness.RobustnessTrial("paper", "mixed-ppo", "nominal", 0.0, 0)
     r = robustness.trial(trial)

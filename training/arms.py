@@ -15,7 +15,7 @@ Names (``quadgait evaluate --selector NAME``):
 - ``oracle``: per segment, the gait the family's per-gait map says is best there, switched
   :data:`ORACLE_LEAD_M` before the segment, knowing the course;
 - a path: a trained policy (a folder with ``policy.json``), run by torch; or its exported
-  ``NAME.safetensors`` (``python -m policies.export``), run by the Rust runtime (the arm is named
+  ``NAME.safetensors`` (``python -m training.export``), run by the Rust runtime (the arm is named
   ``NAME-rust``).
 
 ``NAME:key=value,…`` sets a rule's parameters (``stall_timer:window_s=1,epsilon_m=0.3``).

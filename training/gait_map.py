@@ -48,10 +48,12 @@ from typing import Any
 import numpy as np
 
 from envs.controller import GAIT_SPEEDS
+from envs.controller_options import add_terrain_controller_arguments
 from envs.executor import (
     add_executor_arguments,
     all_succeeded,
     default_workers,
+    rate,
     run_trials,
     spec_from_args,
 )
@@ -59,7 +61,6 @@ from envs.files import pyplot, savefig_atomic, write_text_atomic
 from envs.height_scan import ScanConfig, map_scan
 from envs.profiles import DEFAULT_PROFILE, Profile, add_profile_arguments, profile_from_args
 from envs.provenance import write_result
-from envs.scenarios.common import add_terrain_controller_arguments, rate
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import SEGMENT_KINDS, Terrain, course_from_difficulty
 

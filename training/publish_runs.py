@@ -56,7 +56,7 @@ def ship(
 ) -> Path:
     """Copies the run's final policy, config, run metadata, learning curve and evaluation
     (``evaluation``'s summary) into ``out``, and exports it for the Rust runtime
-    (:func:`policies.export.export`, its check on ``check_observations`` recorded observations
+    (:func:`training.export.export`, its check on ``check_observations`` recorded observations
     and ``parity_episodes`` evaluation courses)."""
     out.mkdir(parents=True, exist_ok=True)
     for f in SHIPPED_FILES:
@@ -69,7 +69,7 @@ def ship(
     if summary.exists():
         shutil.copy2(summary, out / "evaluation.json")
     load_policy(out)  # what a user will load: it must
-    from policies.export import export
+    from training.export import export
 
     record = export(
         out,
@@ -102,7 +102,7 @@ def _write_readme(out: Path, run_dir: Path, evaluation: Path) -> None:
         "`policies/loader.py`), `config.json`, `run.json`, `learning_curve.csv`, and "
         "`evaluation.json` (100 evaluation courses per family).",
         "",
-        f"For the Rust runtime (`python -m policies.export`): `{out.name}.safetensors` (what "
+        f"For the Rust runtime (`python -m training.export`): `{out.name}.safetensors` (what "
         f"`quadgait::policy::MlpPolicy` loads; `quadgait run --selector "
         f"policies/{out.name}/{out.name}.safetensors`), `{out.name}.onnx` (the same policy as "
         f"one ONNX graph), `{out.name}.sample_obs.npy` and `{out.name}.sample_logits.npy` "

@@ -293,7 +293,7 @@ impl PySelector {
 
 /// A trained gait-selection policy run in Rust (``quadgait::policy::MlpPolicy``): the actor and
 /// its observation normaliser, read from an exported ``NAME.safetensors``
-/// (``python -m policies.export``). Decides a whole batch per call.
+/// (``python -m training.export``). Decides a whole batch per call.
 #[pyclass(name = "MlpPolicy", module = "envs._core")]
 pub(crate) struct PyMlpPolicy {
     inner: MlpPolicy,

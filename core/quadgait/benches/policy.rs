@@ -4,7 +4,7 @@
 //! (`MlpPolicy::decide_index`: normalisation, 32 → 64 → 64 → 2 with tanh), at batch 1.
 //!
 //! Run: `cargo bench -p quadgait --bench policy -- --warm-up-time 1 --measurement-time 3`.
-//! Needs `policies/mixed-ppo/mixed-ppo.safetensors` (committed; `python -m policies.export`
+//! Needs `policies/mixed-ppo/mixed-ppo.safetensors` (committed; `python -m training.export`
 //! writes it).
 
 use std::hint::black_box;

@@ -8,7 +8,7 @@
 //! ```
 //!
 //! Prints how often each gait is chosen and the median time of one decision; given the logits
-//! torch computed for the same rows (written by `python -m policies.export`), also the largest
+//! torch computed for the same rows (written by `python -m training.export`), also the largest
 //! difference and the number of differing decisions, and exits with status 1 when the logits
 //! differ by more than 1e-5 or any decision differs. Bad files exit with status 2.
 

@@ -1,4 +1,4 @@
-//! Behind the `onnx` feature: any exported `NAME.onnx` (`python -m policies.export`) run by
+//! Behind the `onnx` feature: any exported `NAME.onnx` (`python -m training.export`) run by
 //! `tract-onnx` (pure Rust), as a [`GaitSelector`] like [`crate::policy::MlpPolicy`].
 //!
 //! The graph is normalisation → actor → `logits` with input `obs` [batch, n]; its

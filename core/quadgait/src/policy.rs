@@ -1,5 +1,5 @@
 //! A trained gait-selection policy run in Rust: [`MlpPolicy`] reads the exported
-//! `NAME.safetensors` (`python -m policies.export`) and decides the gait from the observation of
+//! `NAME.safetensors` (`python -m training.export`) and decides the gait from the observation of
 //! [`crate::observation`], as the Python policy (torch) does.
 //!
 //! The file holds, as safetensors tensors:

@@ -407,7 +407,7 @@ fn backend_names_parse_and_bad_settings_are_refused() {
     );
 }
 
-/// The checked-in sample of recorded closed-loop QPs (`training/record_mpc_qps.py --sample`).
+/// The checked-in sample of recorded closed-loop QPs (`app/record_mpc_qps.py --sample`).
 const SAMPLE: &[u8] = include_bytes!("data/recorded_qps_sample.bin");
 
 thread_local! {
@@ -453,13 +453,13 @@ fn recorded_qps_whole_sample_matches_clarabel() {
     check_recorded(&records, "whole recorded sample");
 }
 
-/// The whole recorded set (≥ 10 000 QPs): `python training/record_mpc_qps.py --out FILE`, then
+/// The whole recorded set (≥ 10 000 QPs): `python app/record_mpc_qps.py --out FILE`, then
 /// `QUADGAIT_RECORDED_QPS=FILE cargo test --release -p quadgait --test mpc_backends -- --ignored`.
 #[test]
-#[ignore = "slow: needs the recorded set from training/record_mpc_qps.py"]
+#[ignore = "slow: needs the recorded set from app/record_mpc_qps.py"]
 fn recorded_qps_full_set_matches_clarabel() {
     let path = std::env::var("QUADGAIT_RECORDED_QPS")
-        .expect("QUADGAIT_RECORDED_QPS names the file written by training/record_mpc_qps.py");
+        .expect("QUADGAIT_RECORDED_QPS names the file written by app/record_mpc_qps.py");
     let bytes = std::fs::read(&path).expect("the recorded set is readable");
     let records = decode_file(&bytes).expect("the recorded set decodes");
     assert!(records.len() >= 10_000, "{} records", records.len());

@@ -192,7 +192,7 @@ fn bad_inputs_and_files_are_typed_errors() {
     assert!(matches!(missing, Err(Error::Policy { .. })));
 }
 
-/// The shipped policy and the observations `python -m policies.export` recorded with it, and
+/// The shipped policy and the observations `python -m training.export` recorded with it, and
 /// torch's logits for them: the Rust runtime must give the same numbers.
 #[test]
 fn the_shipped_policy_gives_torchs_logits_on_recorded_observations() {

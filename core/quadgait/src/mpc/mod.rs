@@ -134,7 +134,7 @@
 //!   limit, loss of positive definiteness) is answered by clarabel and counted
 //!   ([`ConvexMpc::backend_fallbacks`], [`MpcSolution::backend`]); bad data is an error before
 //!   either runs. On 11 464 QPs recorded in closed loop (trot, bound, pace, pushes, ±30°
-//!   incline, drops; `training/record_mpc_qps.py`) its forces are within 0.21 N of clarabel's
+//!   incline, drops; `app/record_mpc_qps.py`) its forces are within 0.21 N of clarabel's
 //!   at tolerance 1e-8, with no fallback; the benchmark numbers are in the README.
 //!
 //! # Example

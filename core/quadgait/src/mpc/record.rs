@@ -1,6 +1,6 @@
 //! Recorded MPC problems: an owned copy of an [`MpcProblem`] and a compact binary file format,
 //! so QPs met in closed-loop runs can be replayed through both backends (the recorded-QP tests
-//! and `training/record_mpc_qps.py`).
+//! and `app/record_mpc_qps.py`).
 //!
 //! # File format
 //!

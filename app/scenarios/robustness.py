@@ -65,15 +65,16 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from app.scenarios.common import STEER_EVERY, run_sweep, steer_yaw_rate
 from envs import _core
 from envs.controller import GAIT_SPEEDS
+from envs.controller_options import add_map_arguments
 from envs.errors import ConfigError, QuadgaitError
-from envs.executor import spec_from_args
+from envs.executor import rate, spec_from_args
 from envs.families import family
 from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
 from envs.robot_model import FOOT_RADIUS, SimOptions
-from envs.scenarios.common import STEER_EVERY, add_map_arguments, rate, run_sweep, steer_yaw_rate
 from envs.sim import NOMINAL_HEIGHT, Sim, fallen
 
 COURSES: tuple[str, ...] = ("paper", "mixed")
@@ -348,7 +349,7 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
     )
     policy_config = None
     if p.gait == "mixed-ppo":
-        from envs.run import policy_setup
+        from app.run import policy_setup
 
         _, policy_config = policy_setup(SHIPPED_POLICY)
     gait = (

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from app.run import RunSpec, run
 from envs import terrain as terrain_lib
-from envs.run import RunSpec, run
 from envs.scene import render_robot_on_terrain
 
 

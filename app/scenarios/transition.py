@@ -26,13 +26,14 @@ from typing import Any
 
 import numpy as np
 
+from app.scenarios.common import centered_mean, run_sweep
+from app.scenarios.incline import FOOTHOLD_SEARCH
 from envs import _core
 from envs.controller import GAIT_SPEEDS
-from envs.executor import spec_from_args
+from envs.controller_options import add_terrain_controller_arguments
+from envs.executor import rate, spec_from_args
 from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
-from envs.scenarios.common import add_terrain_controller_arguments, centered_mean, rate, run_sweep
-from envs.scenarios.incline import FOOTHOLD_SEARCH
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 

@@ -30,4 +30,4 @@ def scenario(name: str) -> ModuleType:
 
     if name not in SCENARIO_NAMES:
         raise ConfigError(f"scenario must be one of {', '.join(SCENARIO_NAMES)}, got {name!r}")
-    return import_module(f"envs.scenarios.{name}")
+    return import_module(f"app.scenarios.{name}")

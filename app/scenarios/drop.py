@@ -21,10 +21,10 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from app.scenarios.common import run_sweep
 from envs import LEG_NAMES
-from envs.executor import spec_from_args
+from envs.executor import rate, spec_from_args
 from envs.files import pyplot, save_figure
-from envs.scenarios.common import rate, run_sweep
 from envs.sim import NOMINAL_HEIGHT, Sim, quat_from_euler
 
 ORIENTATIONS: dict[str, tuple[float, float]] = {

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from app.scenarios.common import run_sweep
 from envs.executor import spec_from_args
 from envs.files import pyplot, save_figure
-from envs.scenarios.common import run_sweep
 from envs.scene import make_terrain
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Terrain

@@ -12,7 +12,7 @@ little-endian f32 records, about 1.2 kB each at N = 10.
 checked in for the default ``cargo test``; the whole set is replayed by the ignored test
 ``recorded_qps_full_set``, ``QUADGAIT_RECORDED_QPS=<file> cargo test -- --ignored``).
 
-Run: ``python training/record_mpc_qps.py --out /tmp/recorded_qps.bin``
+Run: ``python app/record_mpc_qps.py --out /tmp/recorded_qps.bin``
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from app.scenarios.incline import course as incline_course
 from envs import _core
 from envs.files import write_bytes_atomic
 from envs.robot_model import LEG_NAMES
-from envs.scenarios.incline import course as incline_course
 from envs.sim import Sim, quat_from_euler
 
 NOMINAL_HEIGHT = 0.46

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from envs.executor import spec_from_args
+from app.scenarios.common import centered_mean, run_sweep, settle_time
+from envs.executor import rate, spec_from_args
 from envs.files import pyplot, save_figure
-from envs.scenarios.common import centered_mean, rate, run_sweep, settle_time
 from envs.sim import NOMINAL_HEIGHT, Sim
 
 DIRECTIONS: dict[str, tuple[float, float]] = {

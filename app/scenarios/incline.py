@@ -29,18 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from envs.executor import spec_from_args
+from app.scenarios.common import STEER_EVERY, run_sweep, steer_yaw_rate
+from envs.controller_options import add_ablation_arguments, add_terrain_controller_arguments
+from envs.executor import rate, spec_from_args
 from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
 from envs.robot_model import SimOptions
-from envs.scenarios.common import (
-    STEER_EVERY,
-    add_ablation_arguments,
-    add_terrain_controller_arguments,
-    rate,
-    run_sweep,
-    steer_yaw_rate,
-)
 from envs.sim import NOMINAL_HEIGHT, Sim
 from envs.terrain import Course, FlatSegment, InclineSegment, Terrain
 

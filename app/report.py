@@ -14,11 +14,11 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+from app.scenarios import SCENARIO_NAMES, scenario
 from envs.errors import ConfigError
 from envs.executor import ExecutorSpec, ray_session
 from envs.files import write_json, write_text_atomic
 from envs.provenance import provenance_lines
-from envs.scenarios import SCENARIO_NAMES, scenario
 
 FULL_OPTIONS: dict[str, list[str]] = {
     "transition": ["--timer-sweep"],
