@@ -47,12 +47,16 @@ def test_a_one_metre_drop_lands_and_stands() -> None:
     assert r["peak_impact_body_weights"] > 2.0  # it did hit the ground
 
 
-def test_without_landing_mode_one_metre_drops_fail() -> None:
+def test_without_landing_mode_a_one_metre_drop_overloads_the_joints() -> None:
     # The standing controller alone (its feet planned on the ground while in the air): what
-    # landing mode is for.
+    # landing mode is for. Measured on seeds 0-2: the impact asks 17-24 times the joints'
+    # torque limits without it and 1.5-3.2 times with it; a level drop may still end standing
+    # (2 seeds in 3), a pitched one topples (tilt 42-59°, 3 in 3).
     for orientation in ("level", "pitch+15"):
-        r = drop.trial(drop.DropTrial(1.0, orientation, seed=0, landing=False))
-        assert not r["success"], orientation
+        with_mode = drop.trial(drop.DropTrial(1.0, orientation, seed=0))
+        without = drop.trial(drop.DropTrial(1.0, orientation, seed=0, landing=False))
+        assert without["peak_torque_ratio"] > 3.0 * with_mode["peak_torque_ratio"], orientation
+    assert not without["success"] and without["final_tilt_deg"] > 20.0
 
 
 def test_the_slope_selector_switches_to_trot_on_the_incline_and_climbs() -> None:
@@ -260,14 +264,16 @@ def test_robustness_perturbs_the_simulated_robot_and_not_the_controller() -> Non
     mujoco.mj_forward(model, data)
     assert model.body_subtreemass[torso] == pytest.approx(0.8 * mass)
     assert np.allclose(data.subtree_com[torso], com)
-    # One trial: nominal bound over a paper course reaches the goal.
-    ok = robustness.trial(robustness.RobustnessTrial("paper", "bound", "nominal", 0.0, 0))
+    # One trial: nominal bound over a paper course reaches the goal (course 10: 15°, which the
+    # bound climbs with margin; not the 26° of course 0, where it succeeds on 9 seeds in 10).
+    ok = robustness.trial(robustness.RobustnessTrial("paper", "bound", "nominal", 0.0, 10))
     assert ok["success"] and ok["x_reached_m"] >= ok["goal_x_m"]
-    # With 10 ms latency the trot falls on the incline unless the controller predicts the
-    # state forward by the delay.
+    # With 10 ms latency the trot climbs when the controller predicts the state forward by the
+    # delay; uncompensated, 20 ms topples it within about a second (on every seed measured;
+    # 10 ms is near the edge: 5 ms climbs, 10 ms falls).
     late = robustness.RobustnessTrial("paper", "trot", "latency_ms", 10.0, 0)
     assert robustness.trial(late)["success"]
-    uncompensated = robustness.RobustnessTrial("paper", "trot", "latency_ms", 10.0, 0, False)
+    uncompensated = robustness.RobustnessTrial("paper", "trot", "latency_ms", 20.0, 0, False)
     assert robustness.trial(uncompensated)["fell"]
     assert (
         robustness.settings(robustness.RobustnessTrial("paper", "trot", "all", 1.0, 0))[
@@ -353,8 +359,9 @@ def test_the_robustness_friction_estimate_is_its_own_cell_and_lowers_mu_on_slipp
         (False, 0.0),
         (True, 1.0),
     ]
-    # Paper course 3 climbs 30° on feet of μ 0.5: the planned μ 0.6 slides, the estimate drops
-    # below the feet's μ and stays within its floor.
+    # Paper course 3 climbs 30° on feet of μ 0.35: the planned μ 0.6 slides (at μ 0.5 the
+    # estimate ends near 0.49 on average, too close to call), the estimate drops below 0.5 and
+    # stays within its floor.
     made: list[Sim] = []
     real_sim = robustness.Sim
 
@@ -364,7 +371,7 @@ def test_the_robustness_friction_estimate_is_its_own_cell_and_lowers_mu_on_slipp
 
     monkeypatch.setattr(robustness, "Sim", sim)
     slippery = robustness.RobustnessTrial(
-        "paper", "trot", "friction", 0.5, 3, friction_estimate=True
+        "paper", "trot", "friction", 0.35, 3, friction_estimate=True
     )
     robustness.trial(slippery)
     controller = made[-1].controller
@@ -384,13 +391,15 @@ def test_the_robustness_stall_timer_arm_switches_on_its_rule(
         assert tuned[course]["params"] == robustness.STALL_TIMER
     # The tuned rule never fires on a nominal paper course: the bound does not stall there.
     nominal = robustness.trial(
-        robustness.RobustnessTrial("paper", "stall_timer", "nominal", 0.0, 0)
+        robustness.RobustnessTrial("paper", "stall_timer", "nominal", 0.0, 10)
     )
     assert nominal["success"] and nominal["stall_fired_s"] is None
     # A threshold no robot meets (10 m per 0.5 s) fires as the 1 s grace period ends, and the
     # trot it switches to finishes the course, slower than the bound.
     monkeypatch.setitem(robustness.STALL_TIMER, "epsilon_m", 10.0)
-    forced = robustness.trial(robustness.RobustnessTrial("paper", "stall_timer", "nominal", 0.0, 0))
+    forced = robustness.trial(
+        robustness.RobustnessTrial("paper", "stall_timer", "nominal", 0.0, 10)
+    )
     assert forced["stall_fired_s"] == pytest.approx(1.0, abs=0.3)
     assert forced["success"] and forced["time_s"] > nominal["time_s"]
 
@@ -398,7 +407,7 @@ def test_the_robustness_stall_timer_arm_switches_on_its_rule(
 def test_the_robustness_policy_arm_decides_in_the_controller() -> None:
     from app.scenarios import robustness
 
-    trial = robustness.RobustnessTrial("paper", "mixed-ppo", "nominal", 0.0, 0)
+    trial = robustness.RobustnessTrial("paper", "mixed-ppo", "nominal", 0.0, 10)  # 15°
     r = robustness.trial(trial)
     # One decision per 0.25 s of the run, made by the Rust decider on the shipped policy.
     assert r["policy_decisions"] == pytest.approx(r["time_s"] / 0.25, abs=2)

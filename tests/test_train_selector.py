@@ -103,6 +103,7 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
         time.sleep(0.2)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    assert state.exists(), "the run wrote no checkpoint within 120 s"
     killed_at = json.loads(state.read_text())["decisions"]
     assert 16 <= killed_at < 160
     r = _train(out, "--resume", budget=160)

@@ -72,8 +72,20 @@ fn cases() -> u32 {
         .unwrap_or(64)
 }
 
+/// The default run draws the same cases on every machine and every run (a test that passes
+/// passes again); `make fuzz` (`PROPTEST_CASES`) or `PROPTEST_RNG_SEED` draws others.
+fn config() -> ProptestConfig {
+    let mut config = ProptestConfig::with_cases(cases());
+    if std::env::var_os("PROPTEST_RNG_SEED").is_none()
+        && std::env::var_os("PROPTEST_CASES").is_none()
+    {
+        config.rng_seed = proptest::test_runner::RngSeed::Fixed(0);
+    }
+    config
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(cases()))]
+    #![proptest_config(config())]
 
     #[test]
     fn a_control_step_gives_finite_torques_or_an_error(
