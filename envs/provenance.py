@@ -119,13 +119,19 @@ def mixed_versions(
     None when every one was."""
     ref = versions() if reference is None else reference
     key = {k: ref.get(k) for k in COMPARED}
-    stale = [name for name, v in stamps if v is None or {k: v.get(k) for k in COMPARED} != key]
+    items = list(stamps)
+    stale = [name for name, v in items if v is None or {k: v.get(k) for k in COMPARED} != key]
     if not stale:
         return None
+    pinned = f"mujoco {key['mujoco']}, torch {key['torch']} and {key['rustc']}"
+    if len(stale) == len(items):
+        return (
+            f"**Stale**: none of these {len(items)} results was made with the pinned versions "
+            f"({pinned}), or they record none; rerun them before comparing them with new ones."
+        )
     return (
         f"**Mixed versions**: {', '.join(stale)} {'was' if len(stale) == 1 else 'were'} not made "
-        f"with mujoco {key['mujoco']}, torch {key['torch']} and {key['rustc']} (the pinned "
-        "versions) or record no versions; rerun them before comparing."
+        f"with the pinned versions ({pinned}), or record none; rerun them before comparing."
     )
 
 

@@ -69,5 +69,7 @@ def test_a_report_names_the_rows_made_with_other_versions() -> None:
     line = mixed_versions([("a", now), ("b", older), ("c", None)])
     assert line is not None and "\n" not in line
     assert "b, c were not made with" in line and f"mujoco {now['mujoco']}" in line
+    every = mixed_versions([("b", older), ("c", None)])
+    assert every is not None and every.startswith("**Stale**: none of these 2 results")
     # Another commit alone is not another version (the rows say their commit separately).
     assert mixed_versions([("a", {**now, "git_commit": "0" * 40})]) is None
