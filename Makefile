@@ -64,6 +64,7 @@ demo: setup ## Set up, then render the robot on the demo course and simulate it 
 lint-rust:
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
+	RUSTDOCFLAGS="-D warnings" cargo doc --no-deps
 
 lint-python: $(VENV)/.installed
 	$(VENV)/bin/ruff check .

@@ -11,7 +11,9 @@
 
 use crate::error::{Error, Result};
 use crate::gait::Gait;
-use crate::observation::{BaseMeasurement, ObservationBuilder, ObservationLayout};
+use crate::observation::{
+    BaseMeasurement, ObservationBuilder, ObservationLayout, ObservedController,
+};
 use crate::selector::{GaitSelector, SelectorInput};
 
 /// How far ahead the slope given to the rules is read [m] (the benchmark's slope rule's).
@@ -23,6 +25,20 @@ const SLOPE_LOOKAHEAD_M: f64 = 1.0;
 pub(crate) struct DecisionInputs {
     pub(crate) base: BaseMeasurement,
     pub(crate) command: [f64; 3],
+}
+
+/// What a decision reads of the controller that runs it: what the observation reads, which
+/// gaits it could switch to now, and the slope ahead (for the rules).
+///
+/// [`crate::control::Controller`] implements it; the decider depends on this view, not on the
+/// controller that owns it.
+pub trait DecisionContext: ObservedController {
+    /// Whether the controller would accept a request for `gait` now (the gait running, or one
+    /// its scheduler can switch to at some phase-safe instant).
+    fn can_switch_to(&self, gait: Gait) -> bool;
+    /// Slope of the terrain ahead along the heading over `distance` \[m\] \[rad\] (positive
+    /// uphill); `None` before the first step.
+    fn slope_ahead(&self, distance: f64) -> Option<f64>;
 }
 
 /// A selector deciding the gait every `decision_steps` control steps.
@@ -141,9 +157,9 @@ impl GaitDecider {
     }
 
     /// One decision for `controller` at `inputs`: the gait to request (the selector's choice).
-    pub(crate) fn decide(
+    pub(crate) fn decide<C: DecisionContext + ?Sized>(
         &mut self,
-        controller: &crate::control::Controller,
+        controller: &C,
         inputs: &DecisionInputs,
     ) -> Result<Gait> {
         self.builder.observe_controller(

@@ -14,14 +14,14 @@ pub enum Error {
     Unreachable {
         /// The leg asked to reach.
         leg: Leg,
-        /// The requested foot centre in the body frame [m].
+        /// The requested foot centre in the body frame \[m\].
         target: [f64; 3],
-        /// Distance from the hip-pitch axis to the target in the leg plane [m] (0 when the
+        /// Distance from the hip-pitch axis to the target in the leg plane \[m\] (0 when the
         /// target lies inside the hip-offset cylinder).
         distance: f64,
-        /// Shortest reachable hip-pitch-to-foot distance [m].
+        /// Shortest reachable hip-pitch-to-foot distance \[m\].
         reach_min: f64,
-        /// Longest reachable hip-pitch-to-foot distance [m].
+        /// Longest reachable hip-pitch-to-foot distance \[m\].
         reach_max: f64,
         /// Which condition failed.
         reason: &'static str,

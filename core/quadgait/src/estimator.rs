@@ -40,17 +40,17 @@ const M: usize = 28;
 pub struct EstimatorConfig {
     /// Accelerometer noise [m/s²].
     pub accel_sigma: f64,
-    /// Random walk of the torso position per √s [m].
+    /// Random walk of the torso position per √s \[m\].
     pub position_sigma: f64,
-    /// Random walk of a stance foot per √s [m] (slip).
+    /// Random walk of a stance foot per √s \[m\] (slip).
     pub stance_foot_sigma: f64,
-    /// Random walk of a swinging foot per √s [m] (it moves).
+    /// Random walk of a swinging foot per √s \[m\] (it moves).
     pub swing_foot_sigma: f64,
-    /// Leg-kinematics foot position error [m].
+    /// Leg-kinematics foot position error \[m\].
     pub kinematics_sigma: f64,
     /// Leg-odometry velocity error [m/s].
     pub velocity_sigma: f64,
-    /// Stance-foot height error [m].
+    /// Stance-foot height error \[m\].
     pub height_sigma: f64,
     /// Slip rejection (None: off): a stance leg whose odometry velocity differs from the
     /// predicted torso velocity by more than this [m/s] is taken to slip, and dropped from that

@@ -76,7 +76,7 @@ impl FootholdConfig {
         }
     }
 
-    /// Largest horizontal distance from the hip's ground point at touchdown to the foothold [m].
+    /// Largest horizontal distance from the hip's ground point at touchdown to the foothold \[m\].
     #[must_use]
     pub fn workspace_radius(&self) -> f64 {
         self.workspace_radius
@@ -100,7 +100,7 @@ impl FootholdConfig {
         self.yaw_gain
     }
 
-    /// The capture-point gain `k_v = scale · sqrt(h / g)` [s] at body height `height` [m].
+    /// The capture-point gain `k_v = scale · sqrt(h / g)` \[s\] at body height `height` \[m\].
     #[must_use]
     pub fn capture_gain(&self, height: f64) -> f64 {
         self.capture_gain_scale * (height / self.gravity).sqrt()
@@ -160,7 +160,7 @@ pub struct FootholdConfigBuilder {
 }
 
 impl FootholdConfigBuilder {
-    /// Largest horizontal hip-to-foothold distance [m], in (0, 1]; default 0.25 (a little under
+    /// Largest horizontal hip-to-foothold distance \[m\], in (0, 1]; default 0.25 (a little under
     /// half of Spot's leg reach, so that the foot stays reachable at the body heights used).
     #[must_use]
     pub fn workspace_radius(mut self, value: f64) -> Self {
@@ -202,10 +202,10 @@ impl FootholdConfigBuilder {
 /// What the planner needs to know about one leg and the body; all vectors in the world frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FootholdQuery {
-    /// The leg's hip point now [m]: the point whose ground projection is the neutral foothold
+    /// The leg's hip point now \[m\]: the point whose ground projection is the neutral foothold
     /// (e.g. [`nominal_hip_body`] mapped to the world).
     pub p_hip_world: Vector3<f64>,
-    /// The point the body turns about now (torso origin or CoM) [m].
+    /// The point the body turns about now (torso origin or CoM) \[m\].
     pub p_base_world: Vector3<f64>,
     /// Measured body velocity [m/s]; its z is ignored.
     pub v_base_world: Vector3<f64>,
@@ -213,28 +213,28 @@ pub struct FootholdQuery {
     pub v_cmd_world: Vector3<f64>,
     /// Commanded yaw rate about world z [rad/s].
     pub yaw_rate_cmd: f64,
-    /// Time until the foot touches down [s] (≥ 0; [`crate::GaitScheduler::time_to_touchdown`]).
+    /// Time until the foot touches down \[s\] (≥ 0; [`crate::GaitScheduler::time_to_touchdown`]).
     pub time_to_touchdown: f64,
-    /// Stance duration of the gait [s] (≥ 0).
+    /// Stance duration of the gait \[s\] (≥ 0).
     pub stance_duration: f64,
-    /// Body height above the ground [m] (> 0): the `h` of `sqrt(h / g)`.
+    /// Body height above the ground \[m\] (> 0): the `h` of `sqrt(h / g)`.
     pub height: f64,
 }
 
 /// A planned foothold; vectors in the world frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Foothold {
-    /// Touchdown point on the terrain surface [m] (the contact point, not the foot centre).
+    /// Touchdown point on the terrain surface \[m\] (the contact point, not the foot centre).
     pub position: Vector3<f64>,
     /// Unit terrain normal at the foothold, pointing up (z > 0 after orientation).
     pub normal: Vector3<f64>,
-    /// The hip's predicted ground point at touchdown [m] (the neutral foothold).
+    /// The hip's predicted ground point at touchdown \[m\] (the neutral foothold).
     pub hip_ground: Vector3<f64>,
     /// Whether the workspace radius clamped the offset from the hip.
     pub clamped: bool,
 }
 
-/// The hip point of `leg` in the body frame [m]: the hip pitch joint at zero roll, i.e. the
+/// The hip point of `leg` in the body frame \[m\]: the hip pitch joint at zero roll, i.e. the
 /// hip roll joint shifted by the lateral hip offset. Below it lies the leg's neutral foothold.
 #[must_use]
 pub fn nominal_hip_body(geometry: &SpotGeometry, leg: Leg) -> Vector3<f64> {
@@ -261,7 +261,7 @@ fn rotate_z(p: Vector2<f64>, angle: f64) -> Vector2<f64> {
 }
 
 /// Plans the touchdown point of one leg (module docs), querying `terrain(x, y)` for the height
-/// [m] and surface normal (world frame, any length) of the ground at world `(x, y)`.
+/// \[m\] and surface normal (world frame, any length) of the ground at world `(x, y)`.
 ///
 /// # Errors
 /// [`Error::NonFinite`] naming the first non-finite input or a non-finite terrain answer

@@ -29,7 +29,7 @@
 //!      + stick_weight · |c − previous| / radius                 do not hop between near-equal spots
 //! ```
 //!
-//! where `n` is [`NOISE_SIGMAS`] standard deviations of the map's height at the nominal foothold
+//! where `n` is `NOISE_SIGMAS` (2) standard deviations of the map's height at the nominal foothold
 //! ([`SearchQuery::map_sigma`], 0 on an exact map): tilt and residual that a perceived map's noise
 //! alone gives are no reason to move. The cheapest safe one wins. Candidates are scored nearest
 //! first, and the scan stops once the distance term alone reaches the best cost so far: on safe
@@ -56,43 +56,43 @@ use crate::terrain::TerrainMap;
 /// Search settings; `radius` 0 turns the search off (the heuristic's foothold as it is).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FootholdSearch {
-    /// Scale of the distance cost, and the farthest an unsafe choice moves [m], in [0, 0.2];
+    /// Scale of the distance cost, and the farthest an unsafe choice moves \[m\], in [0, 0.2];
     /// default 0.08.
     pub radius: f64,
-    /// Farthest a safe choice may lie from the heuristic's foothold [m], in [0, 0.5]; default
+    /// Farthest a safe choice may lie from the heuristic's foothold \[m\], in [0, 0.5]; default
     /// 0.25 (a gap's half-width plus the margins: the widest gap of the `gaps` kind is 0.40 m).
     pub reach: f64,
-    /// Farthest a choice may lie from the hip at touchdown, horizontally [m], in [0.05, 0.6];
+    /// Farthest a choice may lie from the hip at touchdown, horizontally \[m\], in [0.05, 0.6];
     /// default 0.35: Spot's leg (0.32 m thigh, 0.34 m shin) reaches 0.37 m out at the nominal
     /// 0.46 m body height.
     pub hip_reach: f64,
     /// Farthest a choice may lie sideways (across the heading) from the heuristic's foothold
-    /// [m], in [0, 0.5]; default 0.2: a foot in the middle of a stone field's lanes (17.5 cm
+    /// \[m\], in [0, 0.5]; default 0.2: a foot in the middle of a stone field's lanes (17.5 cm
     /// at level 0.5, 23.75 cm at 0.75) gets out by half a lane plus the margin. Unlimited, the
     /// search put a left foot under the right one on the stones (the trot fell, legs crossed).
     pub lateral_reach: f64,
-    /// Least distance of a foot from the body's centre line on its own side [m], in [0, 0.3];
+    /// Least distance of a foot from the body's centre line on its own side \[m\], in [0, 0.3];
     /// default 0.04: the feet never cross.
     pub min_half_width: f64,
-    /// Lattice spacing of the candidates [m], in [0.005, 0.1]; default 0.02.
+    /// Lattice spacing of the candidates \[m\], in [0.005, 0.1]; default 0.02.
     pub spacing: f64,
-    /// Distance from a candidate to the four points of its footprint [m]; default 0.03 (the foot
+    /// Distance from a candidate to the four points of its footprint \[m\]; default 0.03 (the foot
     /// sphere's radius is 0.036 m, and it rests on the patch within about that).
     pub footprint: f64,
-    /// Clearance kept between the footprint and an edge or hole [m], in [0, 0.2]; default 0.045:
+    /// Clearance kept between the footprint and an edge or hole \[m\], in [0, 0.2]; default 0.045:
     /// the ring `footprint + margin` = 0.075 m is the foot sphere's 0.036 m radius plus a swing
     /// tracking error of 4 cm.
     pub margin: f64,
-    /// Largest height off the footprint's plane within that ring [m], in [0.005, 0.5]; default
+    /// Largest height off the footprint's plane within that ring \[m\], in [0.005, 0.5]; default
     /// 0.03. On a perceived map a narrow slot reads as a shallow dip (rays hit its far wall a
     /// few centimetres below the rim): against 0.05, 0.03 took the trot over the 0.5 stepping
     /// stones in 7 of 10 seeds instead of 3, and up the 0.75 incline in 8 instead of 6; 0.02
     /// lost stones again (6 of 10), the fused map's own noise then reading as edges.
     pub edge_height: f64,
-    /// Depth below its rims from which a dip is a hole [m], in [0.05, 2]; default
+    /// Depth below its rims from which a dip is a hole \[m\], in [0.05, 2]; default
     /// [`HOLE_DEPTH`].
     pub hole_depth: f64,
-    /// Widest hole the gait steps over [m], in [0, 1]; a wider one ahead stops the body before
+    /// Widest hole the gait steps over \[m\], in [0, 1]; a wider one ahead stops the body before
     /// it. Default 0.45: the farthest a foot can be moved on (`reach`) on either side of a gap,
     /// less the margins.
     pub max_gap: f64,
@@ -128,7 +128,7 @@ impl Default for FootholdSearch {
 /// A selected foothold.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SelectedFoothold {
-    /// The chosen ground point [m] (height from the map).
+    /// The chosen ground point \[m\] (height from the map).
     pub position: Vector3<f64>,
     /// The map's unit normal there (the MPC's friction cone axis).
     pub normal: Vector3<f64>,
@@ -141,24 +141,24 @@ pub struct SelectedFoothold {
 /// Where the foot should go and what it can reach, for one search.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SearchQuery {
-    /// The heuristic's foothold (a ground point, world frame) [m].
+    /// The heuristic's foothold (a ground point, world frame) \[m\].
     pub nominal: Vector3<f64>,
-    /// The hip's horizontal position at touchdown (world frame) [m].
+    /// The hip's horizontal position at touchdown (world frame) \[m\].
     pub hip: Vector2<f64>,
     /// The previous choice for this swing, if any.
     pub previous: Option<Vector2<f64>>,
     /// The friction coefficient the MPC's cone assumes: steeper footprints are not safe.
     pub mu: f64,
-    /// Standard deviation of the map's heights at the heuristic's foothold [m]; 0 on an exact
-    /// map. Tilt and residual within [`NOISE_SIGMAS`] of it cost nothing (module docs).
+    /// Standard deviation of the map's heights at the heuristic's foothold \[m\]; 0 on an exact
+    /// map. Tilt and residual within `NOISE_SIGMAS` (2) of it cost nothing (module docs).
     pub map_sigma: f64,
-    /// The body's centre (horizontal, world frame) [m].
+    /// The body's centre (horizontal, world frame) \[m\].
     pub centre: Vector2<f64>,
     /// The unit vector to the body's left (horizontal, world frame).
     pub left: Vector2<f64>,
     /// The leg's side: +1 for a left leg, −1 for a right one.
     pub side: f64,
-    /// Where the swinging foot lifted off (horizontal, world frame) [m], if known: the spot to
+    /// Where the swinging foot lifted off (horizontal, world frame) \[m\], if known: the spot to
     /// step back onto when nothing safe lies within reach of the nominal foothold.
     pub lift_off: Option<Vector2<f64>>,
 }

@@ -34,12 +34,12 @@ use crate::error::{Error, Result};
 pub struct FrictionConfig {
     /// Speed along the ground above which a loaded stance foot slides [m/s]; default 0.3.
     pub slip_speed: f64,
-    /// How long a foot must slide in a row to count [s]; default 0.02 (10 physics steps).
+    /// How long a foot must slide in a row to count \[s\]; default 0.02 (10 physics steps).
     pub slip_s: f64,
     /// Stance time after touchdown before sliding counts, and before lift-off after which it no
-    /// longer does [s]; default 0.05.
+    /// longer does \[s\]; default 0.05.
     pub settle_s: f64,
-    /// Least normal force for a foot to count as loaded [N]; default 40 (an eighth of the
+    /// Least normal force for a foot to count as loaded \[N\]; default 40 (an eighth of the
     /// robot's weight).
     pub min_load: f64,
     /// How far below the slipping ratio the estimate drops [-]; default 0.05.
@@ -94,11 +94,11 @@ pub struct StanceFoot {
     pub down: bool,
     /// The foot's speed along the ground [m/s].
     pub tangential_speed: f64,
-    /// The commanded force's component along the ground's normal [N].
+    /// The commanded force's component along the ground's normal \[N\].
     pub normal_force: f64,
-    /// The commanded force's component along the ground [N].
+    /// The commanded force's component along the ground \[N\].
     pub tangential_force: f64,
-    /// Time until the leg's planned lift-off [s].
+    /// Time until the leg's planned lift-off \[s\].
     pub lift_off_in: f64,
     /// Cosine of the angle between the foot's velocity along the ground and the opposite of the
     /// commanded tangential force (1: the foot gives way to the push) [-].
@@ -169,7 +169,7 @@ impl FrictionEstimate {
         self.slips
     }
 
-    /// Takes one step's readings (`dt` [s]); returns whether the estimate changed.
+    /// Takes one step's readings (`dt` \[s\]); returns whether the estimate changed.
     pub fn update(&mut self, feet: &[StanceFoot; 4], dt: f64) -> bool {
         let c = self.config;
         let before = self.estimate;

@@ -117,7 +117,7 @@ impl Gait {
 
     /// Default parameters for a 32.5 kg Spot-class robot.
     ///
-    /// | gait | period [s] | duty | offsets FL, FR, HL, HR (touchdown phase) |
+    /// | gait | period \[s\] | duty | offsets FL, FR, HL, HR (touchdown phase) |
     /// |---|---|---|---|
     /// | stand | 0.5 | 1.0 | 0, 0, 0, 0 |
     /// | walk | 1.0 | 0.8 | 0.25, 0.75, 0, 0.5 |
@@ -201,7 +201,7 @@ impl FromStr for Gait {
 /// [`GaitScheduler`] ([`GaitParams::validate`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GaitParams {
-    /// Gait cycle period [s], from [`GaitParams::PERIOD_MIN`] (0.1) to
+    /// Gait cycle period \[s\], from [`GaitParams::PERIOD_MIN`] (0.1) to
     /// [`GaitParams::PERIOD_MAX`] (4).
     pub period: f64,
     /// Duty factor: the stance fraction of the period, in (0, 1]; 1 means the legs never swing.
@@ -211,9 +211,9 @@ pub struct GaitParams {
 }
 
 impl GaitParams {
-    /// Shortest allowed gait period [s].
+    /// Shortest allowed gait period \[s\].
     pub const PERIOD_MIN: f64 = 0.1;
-    /// Longest allowed gait period [s].
+    /// Longest allowed gait period \[s\].
     pub const PERIOD_MAX: f64 = 4.0;
 
     /// The default parameters of `gait` (the table at [`Gait::default_params`]).
@@ -281,13 +281,13 @@ impl GaitParams {
         Ok(())
     }
 
-    /// Stance time of each leg per cycle [s].
+    /// Stance time of each leg per cycle \[s\].
     #[must_use]
     pub fn stance_duration(&self) -> f64 {
         self.duty * self.period
     }
 
-    /// Swing time of each leg per cycle [s] (0 for duty 1).
+    /// Swing time of each leg per cycle \[s\] (0 for duty 1).
     #[must_use]
     pub fn swing_duration(&self) -> f64 {
         (1.0 - self.duty) * self.period
@@ -463,13 +463,13 @@ impl GaitScheduler {
         Ok(())
     }
 
-    /// Stance time of each leg per cycle of the current gait [s].
+    /// Stance time of each leg per cycle of the current gait \[s\].
     #[must_use]
     pub fn stance_duration(&self) -> f64 {
         self.params.stance_duration()
     }
 
-    /// Swing time of each leg per cycle of the current gait [s] (0 when standing).
+    /// Swing time of each leg per cycle of the current gait \[s\] (0 when standing).
     #[must_use]
     pub fn swing_duration(&self) -> f64 {
         self.params.swing_duration()
@@ -551,7 +551,7 @@ impl GaitScheduler {
         }
     }
 
-    /// Time until the queued gait change takes effect [s], or `None` when nothing is queued.
+    /// Time until the queued gait change takes effect \[s\], or `None` when nothing is queued.
     #[must_use]
     pub fn time_to_switch(&self) -> Option<f64> {
         self.planned_switch().map(|(tau, _)| tau)
@@ -563,7 +563,7 @@ impl GaitScheduler {
         find_switch(&self.params, self.phase, &next.params)
     }
 
-    /// Advances the gait clock by `dt` [s], making a queued switch at its phase-safe instant
+    /// Advances the gait clock by `dt` \[s\], making a queued switch at its phase-safe instant
     /// inside the step and running the new gait for the rest of it.
     ///
     /// # Errors
@@ -592,7 +592,7 @@ impl GaitScheduler {
     }
 
     /// The planned contact of each leg (FL, FR, HL, HR) at the start of each of the next
-    /// `horizon` steps of `dt` [s]: entry 0 is now, entry k is after k·dt. A queued switch is
+    /// `horizon` steps of `dt` \[s\]: entry 0 is now, entry k is after k·dt. A queued switch is
     /// included: the result equals stepping a clone of the scheduler.
     ///
     /// # Errors
@@ -617,14 +617,14 @@ impl GaitScheduler {
         Ok(plan)
     }
 
-    /// Time until `leg` next touches down [s] (for a stance leg: after its coming swing),
+    /// Time until `leg` next touches down \[s\] (for a stance leg: after its coming swing),
     /// including a queued switch; `None` when it never will (the gait has no swing).
     #[must_use]
     pub fn time_to_touchdown(&self, leg: Leg) -> Option<f64> {
         self.time_to_event(leg, Event::Touchdown)
     }
 
-    /// Time until `leg` next lifts off [s] (for a swing leg: after its coming stance),
+    /// Time until `leg` next lifts off \[s\] (for a swing leg: after its coming stance),
     /// including a queued switch; `None` when it never will (the gait has no swing).
     #[must_use]
     pub fn time_to_liftoff(&self, leg: Leg) -> Option<f64> {

@@ -49,7 +49,7 @@
 //! camera's point cloud gives one); its ray still carves and sweeps. A height map holds no
 //! vertical face, and averaged into the vertices at a riser's foot and top a riser's hits read as
 //! a ramp there. **Pinholes.** A lone unknown vertex whose eight neighbours are known and
-//! level is made known at their mean ([`PerceivedMap::close_pinholes`]). Measured together on the
+//! level is made known at their mean (`PerceivedMap::close_pinholes`). Measured together on the
 //! stairs at level 0.75 (20 seeds, σ 2 cm): the bound 60 → 95 %, with the foothold search and
 //! the swing's apex discounting the map's noise ([`crate::foothold_search`], [`crate::control`]).
 
@@ -62,10 +62,10 @@ use nalgebra::Vector3;
 /// Settings of the perceived map's fusion (see each field for its unit and default).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PerceivedMapConfig {
-    /// Largest grid spacing [m], in [0.005, 0.2]; default 0.02 (the scan's spacing near the
+    /// Largest grid spacing \[m\], in [0.005, 0.2]; default 0.02 (the scan's spacing near the
     /// feet, fine enough to place a 5 cm gap's edge within a centimetre).
     pub resolution: f64,
-    /// Standard deviation of one hit's height that the fusion assumes [m], in [1e-4, 0.5];
+    /// Standard deviation of one hit's height that the fusion assumes \[m\], in [1e-4, 0.5];
     /// default 0.02 (the scanner's default range noise, `envs.height_scan`).
     pub measurement_sigma: f64,
     /// Random-walk intensity of the map relative to the robot [m/√s], in [0, 1]: a vertex's
@@ -73,7 +73,7 @@ pub struct PerceivedMapConfig {
     /// bounds how well a vertex seen over and over is known (about 3 mm at 5 scans/s and 2 cm
     /// hit noise), so it should be the sensor's drift where there is one, and small otherwise.
     pub process_noise: f64,
-    /// Height of the vertices not observed yet [m], |h| ≤ 1000; default 0. The controller's
+    /// Height of the vertices not observed yet \[m\], |h| ≤ 1000; default 0. The controller's
     /// callers set it to the ground under the start pose (what the standing feet touch); from
     /// the first scan on, the prior follows the median height of each scan's hits.
     pub prior_height: f64,
@@ -150,7 +150,7 @@ const PRIOR_STEP: f64 = 0.02;
 /// times the default range noise, far above a 30° slope's 1.6 cm over a cell's diagonal, far
 /// below a gap's or a stone's edge.
 const SPLAT_GATE: f64 = 0.1;
-/// How far below a vertex's height [m] a ray must pass for the vertex to be wrong, at least:
+/// How far below a vertex's height \[m\] a ray must pass for the vertex to be wrong, at least:
 /// above a well-seen vertex's noise (a few millimetres) and a 30° slope's rise across the 1 cm
 /// between the ray's samples and the vertex, below a slot's fill (module docs). A vertex seen
 /// less needs three standard deviations of its estimate: with 2 cm alone, vertices of the rough
@@ -162,7 +162,7 @@ pub const CARVE_TOLERANCE: f64 = 0.02;
 /// above the ground there, and the cost grows with the length).
 const CARVE_LENGTH: f64 = 0.3;
 
-/// Steepest surface [deg] whose hits are fused: a height map holds no vertical face, and a
+/// Steepest surface \[deg\] whose hits are fused: a height map holds no vertical face, and a
 /// riser's hits, all within a centimetre or two of its foot, averaged into the vertices at
 /// its foot and top read as a 4–10 cm ramp there, which the splat's gate and the carve then
 /// turn into unknown vertices: the foothold search lost the last 4–6 cm of every tread and
@@ -179,7 +179,7 @@ const FACE_NEIGHBOURHOOD: f64 = 0.08;
 const FACE_MIN_HITS: usize = 5;
 
 /// Which of `points` lie on a face steeper than [`FACE_SLOPE_DEG`]: the normal of the hits
-/// within [`FACE_NEIGHBOURHOOD`] of each (the eigenvector of their covariance with the least
+/// within `FACE_NEIGHBOURHOOD` (0.08 m) of each (the eigenvector of their covariance with the least
 /// spread, as a depth camera's point cloud gives normals) leans further than that from the
 /// vertical. Rows with a NaN (misses) are never faces.
 #[must_use]
@@ -318,13 +318,13 @@ impl PerceivedMap {
         self.stamp[j] = time as f32;
     }
 
-    /// Variance of vertex `index`'s height [m²] (infinite while unknown; None out of range).
+    /// Variance of vertex `index`'s height \[m²\] (infinite while unknown; None out of range).
     #[must_use]
     pub fn variance(&self, index: usize) -> Option<f64> {
         self.variance.get(index).map(|&v| f64::from(v))
     }
 
-    /// Fuses world-frame ray hits `points` [m] taken at time `time` [s] into `map` (the grid
+    /// Fuses world-frame ray hits `points` \[m\] taken at time `time` \[s\] into `map` (the grid
     /// [`PerceivedMap::new`] returned). A row with a NaN is a ray that hit nothing and is
     /// skipped; hits outside the grid are skipped. With the sensor's `origin` [m, world] the
     /// free space along each ray is carved too (module docs).

@@ -17,11 +17,11 @@ use nalgebra::Vector2;
 
 use crate::terrain::TerrainMap;
 
-/// Depth below its rims from which a dip counts as a hole [m] (module docs: between the deepest
+/// Depth below its rims from which a dip counts as a hole \[m\] (module docs: between the deepest
 /// terrain undulation, 0.24 m, and the metre-deep gaps).
 pub const HOLE_DEPTH: f64 = 0.3;
 
-/// Half-lengths of the point pairs that bridge a hole [m] (module docs).
+/// Half-lengths of the point pairs that bridge a hole \[m\] (module docs).
 pub const BRIDGE_RADII: [f64; 4] = [0.1, 0.2, 0.3, 0.45];
 
 /// Unit directions of the bridging pairs: along x, y and both diagonals.
@@ -38,7 +38,7 @@ const DIRECTIONS: [[f64; 2]; 4] = [
     ],
 ];
 
-/// The map's height at `(x, y)` with holes deeper than `hole_depth` [m] bridged (module docs),
+/// The map's height at `(x, y)` with holes deeper than `hole_depth` \[m\] bridged (module docs),
 /// and whether the point is in such a hole.
 #[must_use]
 pub fn bridged_height(map: &TerrainMap, x: f64, y: f64, hole_depth: f64) -> (f64, bool) {
@@ -61,23 +61,23 @@ pub fn bridged_height(map: &TerrainMap, x: f64, y: f64, hole_depth: f64) -> (f64
 /// The first drop along a ray, as seen from its start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HoleAhead {
-    /// Distance from the ray's start to the drop's near rim [m].
+    /// Distance from the ray's start to the drop's near rim \[m\].
     pub distance: f64,
-    /// Its width along the ray [m]; the look-ahead's remainder when it runs on past it.
+    /// Its width along the ray \[m\]; the look-ahead's remainder when it runs on past it.
     pub width: f64,
     /// Whether ground at the rim's level was seen again beyond it within the look-ahead.
     pub closed: bool,
 }
 
-/// Spacing of the samples along a ray [m]: finer than the narrowest gap a foot fits into.
+/// Spacing of the samples along a ray \[m\]: finer than the narrowest gap a foot fits into.
 pub const RAY_STEP: f64 = 0.02;
 
 /// Samples behind a point that its rim is taken from: a wall on a heightfield spans a grid cell
 /// (5 cm on the default grid), not one sample.
 const RIM_SAMPLES: usize = 4;
 
-/// The first drop deeper than `hole_depth` [m] along the ray from `start` in the unit direction
-/// `dir`, within `length` [m]; `None` when there is none.
+/// The first drop deeper than `hole_depth` \[m\] along the ray from `start` in the unit direction
+/// `dir`, within `length` \[m\]; `None` when there is none.
 ///
 /// A drop starts where the ground falls more than `hole_depth` below the highest of the last
 /// few samples (a wall: the rim of a gap or a cliff), or where the map has looked but seen no

@@ -13,9 +13,9 @@ use crate::robot::{Leg, SpotGeometry};
 /// One rigid link's inertial properties, in its own frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkInertial {
-    /// Mass [kg], > 0.
+    /// Mass \[kg\], > 0.
     pub mass: f64,
-    /// Centre of mass in the link frame [m].
+    /// Centre of mass in the link frame \[m\].
     pub com: [f64; 3],
     /// Inertia about the centre of mass, in the link frame's axes [kg·m²] (symmetric).
     pub inertia: [[f64; 3]; 3],
@@ -72,9 +72,9 @@ pub struct MassProperties {
 /// The robot as one rigid body at a joint configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CompositeBody {
-    /// Total mass [kg].
+    /// Total mass \[kg\].
     pub mass: f64,
-    /// Centre of mass in the body frame [m].
+    /// Centre of mass in the body frame \[m\].
     pub com_body: Vector3<f64>,
     /// Inertia about the centre of mass, body-frame axes [kg·m²].
     pub inertia_body: Matrix3<f64>,
@@ -101,7 +101,7 @@ impl MassProperties {
         Ok(self)
     }
 
-    /// Total mass [kg].
+    /// Total mass \[kg\].
     #[must_use]
     pub fn total_mass(&self) -> f64 {
         self.torso.mass + self.legs.iter().flatten().map(|l| l.mass).sum::<f64>()
@@ -111,6 +111,13 @@ impl MassProperties {
     /// total mass, centre of mass and the inertia about it (parallel-axis theorem over links).
     #[must_use]
     pub fn composite(&self, geometry: &SpotGeometry, q: &[f64; 12]) -> CompositeBody {
+        self.composite_of(&self.all_leg_links(geometry, q))
+    }
+
+    /// [`composite`](Self::composite) from the legs' links already placed at a configuration
+    /// (see [`crate::robot_data::RobotData`]).
+    #[must_use]
+    pub fn composite_of(&self, legs: &[LegLinks; 4]) -> CompositeBody {
         // (mass, com in body frame, inertia about own com in body axes) of every link.
         let mut parts: Vec<(f64, Vector3<f64>, Matrix3<f64>)> = Vec::with_capacity(13);
         parts.push((
@@ -118,12 +125,9 @@ impl MassProperties {
             Vector3::from(self.torso.com),
             self.torso.inertia_matrix(),
         ));
-        for leg in Leg::ALL {
-            let i = 3 * leg.index();
-            let poses = link_poses(geometry, leg, [q[i], q[i + 1], q[i + 2]]);
-            for (link, (r, p)) in self.legs[leg.index()].iter().zip(poses) {
-                let com = p + r * Vector3::from(link.com);
-                parts.push((link.mass, com, r * link.inertia_matrix() * r.transpose()));
+        for leg in legs {
+            for link in &leg.links {
+                parts.push((link.mass, link.com, link.inertia));
             }
         }
         let mass: f64 = parts.iter().map(|(m, _, _)| m).sum();
@@ -140,6 +144,30 @@ impl MassProperties {
             com_body,
             inertia_body,
         }
+    }
+
+    /// `leg`'s three links (hip, upper, lower leg) at joint angles `q` \[rad\]: their poses,
+    /// centres of mass, inertias and centre-of-mass Jacobians, body frame.
+    #[must_use]
+    pub fn leg_links(&self, geometry: &SpotGeometry, leg: Leg, q: [f64; 3]) -> LegLinks {
+        let [hip, upper, lower] = &self.legs[leg.index()];
+        let [hip_frame, upper_frame, lower_frame] = link_jacobians(geometry, leg, q);
+        LegLinks {
+            links: [
+                hip_frame.at(hip),
+                upper_frame.at(upper),
+                lower_frame.at(lower),
+            ],
+        }
+    }
+
+    /// [`leg_links`](Self::leg_links) of every leg at joint angles `q` (12).
+    #[must_use]
+    pub fn all_leg_links(&self, geometry: &SpotGeometry, q: &[f64; 12]) -> [LegLinks; 4] {
+        Leg::ALL.map(|leg| {
+            let i = 3 * leg.index();
+            self.leg_links(geometry, leg, [q[i], q[i + 1], q[i + 2]])
+        })
     }
 }
 
@@ -161,6 +189,18 @@ impl MassProperties {
         stance: &[bool; 4],
         body: &CompositeBody,
     ) -> Matrix3<f64> {
+        self.planning_inertia_of(&self.all_leg_links(geometry, q), stance, body)
+    }
+
+    /// [`planning_inertia`](Self::planning_inertia) from the legs' links already placed at a
+    /// configuration (see [`crate::robot_data::RobotData`]).
+    #[must_use]
+    pub fn planning_inertia_of(
+        &self,
+        legs: &[LegLinks; 4],
+        stance: &[bool; 4],
+        body: &CompositeBody,
+    ) -> Matrix3<f64> {
         let add = |acc: Matrix3<f64>, mass: f64, com: Vector3<f64>, inertia: Matrix3<f64>| {
             let d = com - body.com_body;
             acc + inertia + mass * (Matrix3::identity() * d.norm_squared() - d * d.transpose())
@@ -171,20 +211,12 @@ impl MassProperties {
             Vector3::from(self.torso.com),
             self.torso.inertia_matrix(),
         );
-        for leg in Leg::ALL {
-            if stance[leg.index()] {
+        for (leg, &down) in legs.iter().zip(stance) {
+            if down {
                 continue;
             }
-            let i = 3 * leg.index();
-            let poses = link_poses(geometry, leg, [q[i], q[i + 1], q[i + 2]]);
-            for (link, (r, p)) in self.legs[leg.index()].iter().zip(poses) {
-                let com = p + r * Vector3::from(link.com);
-                total = add(
-                    total,
-                    link.mass,
-                    com,
-                    r * link.inertia_matrix() * r.transpose(),
-                );
+            for link in &leg.links {
+                total = add(total, link.mass, link.com, link.inertia);
             }
         }
         total
@@ -203,15 +235,7 @@ impl MassProperties {
         q: [f64; 3],
         g_body: Vector3<f64>,
     ) -> Vector3<f64> {
-        let mut tau = Vector3::zeros();
-        for (link, frame) in self.legs[leg.index()]
-            .iter()
-            .zip(link_jacobians(geometry, leg, q))
-        {
-            let (_, jv, _) = frame.at(link);
-            tau -= jv.transpose() * (link.mass * g_body);
-        }
-        tau
+        self.leg_links(geometry, leg, q).gravity_torques(g_body)
     }
 
     /// The joint-space mass matrix [kg·m²] of `leg`'s three links (hip, upper, lower leg) at
@@ -225,13 +249,60 @@ impl MassProperties {
         q: [f64; 3],
         armature: f64,
     ) -> Matrix3<f64> {
+        self.leg_links(geometry, leg, q).mass_matrix(armature)
+    }
+}
+
+/// One leg link at a joint configuration, body frame: pose, centre of mass, inertia and the
+/// Jacobians of its centre of mass.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkState {
+    /// Mass \[kg\] (the link inertial's).
+    pub mass: f64,
+    /// `R_body_link`.
+    pub rotation: Matrix3<f64>,
+    /// Link frame origin [m, body].
+    pub origin: Vector3<f64>,
+    /// Centre of mass [m, body].
+    pub com: Vector3<f64>,
+    /// Inertia about the centre of mass, body axes [kg·m²].
+    pub inertia: Matrix3<f64>,
+    /// Linear Jacobian of the centre of mass, `∂com/∂q` over the leg's (hx, hy, kn) [m/rad];
+    /// columns past the link's own joint are zero.
+    pub jv: Matrix3<f64>,
+    /// Angular Jacobian (body frame) over the leg's joints (dimensionless); columns past the
+    /// link's own joint are zero.
+    pub jw: Matrix3<f64>,
+}
+
+/// One leg's three links (hip, upper leg, lower leg) at a joint configuration
+/// ([`MassProperties::leg_links`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LegLinks {
+    /// Hip, upper leg, lower leg.
+    pub links: [LinkState; 3],
+}
+
+impl LegLinks {
+    /// [`MassProperties::leg_gravity_torques`] at this configuration [N·m], for the gravity
+    /// vector `g_body` [m/s², body frame].
+    #[must_use]
+    pub fn gravity_torques(&self, g_body: Vector3<f64>) -> Vector3<f64> {
+        let mut tau = Vector3::zeros();
+        for link in &self.links {
+            tau -= link.jv.transpose() * (link.mass * g_body);
+        }
+        tau
+    }
+
+    /// [`MassProperties::leg_mass_matrix`] at this configuration [kg·m²], with `armature`
+    /// [kg·m²] on each joint.
+    #[must_use]
+    pub fn mass_matrix(&self, armature: f64) -> Matrix3<f64> {
         let mut m = Matrix3::from_diagonal_element(armature);
-        for (link, frame) in self.legs[leg.index()]
-            .iter()
-            .zip(link_jacobians(geometry, leg, q))
-        {
-            let (inertia, jv, jw) = frame.at(link);
-            m += link.mass * jv.transpose() * jv + jw.transpose() * inertia * jw;
+        for link in &self.links {
+            m += link.mass * link.jv.transpose() * link.jv
+                + link.jw.transpose() * link.inertia * link.jw;
         }
         m
     }
@@ -249,9 +320,9 @@ struct LinkFrame {
 }
 
 impl LinkFrame {
-    /// The link's inertia about its centre of mass (body axes) and the linear and angular
+    /// The link's centre of mass and inertia about it (body axes) and the linear and angular
     /// Jacobians of that centre of mass.
-    fn at(&self, link: &LinkInertial) -> (Matrix3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    fn at(&self, link: &LinkInertial) -> LinkState {
         let com = self.origin + self.rotation * Vector3::from(link.com);
         let inertia = self.rotation * link.inertia_matrix() * self.rotation.transpose();
         let mut jv = Matrix3::zeros();
@@ -260,7 +331,15 @@ impl LinkFrame {
             jv.set_column(k, &self.axes[k].cross(&(com - self.anchors[k])));
             jw.set_column(k, &self.axes[k]);
         }
-        (inertia, jv, jw)
+        LinkState {
+            mass: link.mass,
+            rotation: self.rotation,
+            origin: self.origin,
+            com,
+            inertia,
+            jv,
+            jw,
+        }
     }
 }
 

@@ -6,7 +6,7 @@
 //! equations have typos (`a_1`/`a_l`, `C_I`/`C_1`, an `atan(Y/X)` hip roll); everything here is
 //! derived afresh and checked against MuJoCo in the Python tests.
 //!
-//! All positions are foot-sphere centres in the body frame [m]; joint angles [rad] are ordered
+//! All positions are foot-sphere centres in the body frame \[m\]; joint angles \[rad\] are ordered
 //! (hx, hy, kn).
 //!
 //! Derivation. Write `Rx`, `Ry` for rotations about x and y, `h` for the hip roll joint's
@@ -30,7 +30,7 @@ use std::f64::consts::PI;
 use crate::error::{Error, Result};
 use crate::robot::{Leg, SpotGeometry};
 
-/// Joint angles of one leg (hx, hy, kn) [rad].
+/// Joint angles of one leg (hx, hy, kn) \[rad\].
 pub type LegAngles = [f64; 3];
 
 /// Rotates `(x, z)` about the y axis by `angle`: `Ry(angle) · (x, 0, z)`.
@@ -94,13 +94,13 @@ pub fn link_poses(
     [(r_hip, p_hip), (r_uleg, p_uleg), (r_lleg, p_lleg)]
 }
 
-/// Foot-centre position of `leg` in the body frame [m] for joint angles `q` [rad].
+/// Foot-centre position of `leg` in the body frame \[m\] for joint angles `q` \[rad\].
 #[must_use]
 pub fn foot_position(geometry: &SpotGeometry, leg: Leg, q: LegAngles) -> Vector3<f64> {
     leg_chain(geometry, leg, q).foot
 }
 
-/// Knee-axis position of `leg` in the body frame [m] for joint angles `q` [rad].
+/// Knee-axis position of `leg` in the body frame \[m\] for joint angles `q` \[rad\].
 #[must_use]
 pub fn knee_position(geometry: &SpotGeometry, leg: Leg, q: LegAngles) -> Vector3<f64> {
     leg_chain(geometry, leg, q).knee
@@ -110,7 +110,21 @@ pub fn knee_position(geometry: &SpotGeometry, leg: Leg, q: LegAngles) -> Vector3
 /// `q`. Each column is the joint axis crossed with the joint-to-foot vector.
 #[must_use]
 pub fn foot_jacobian(geometry: &SpotGeometry, leg: Leg, q: LegAngles) -> Matrix3<f64> {
+    chain_jacobian(geometry, leg, &leg_chain(geometry, leg, q))
+}
+
+/// [`foot_position`] and [`foot_jacobian`] of `leg` at `q` from one pass down the chain.
+#[must_use]
+pub fn foot_position_and_jacobian(
+    geometry: &SpotGeometry,
+    leg: Leg,
+    q: LegAngles,
+) -> (Vector3<f64>, Matrix3<f64>) {
     let chain = leg_chain(geometry, leg, q);
+    (chain.foot, chain_jacobian(geometry, leg, &chain))
+}
+
+fn chain_jacobian(geometry: &SpotGeometry, leg: Leg, chain: &LegChain) -> Matrix3<f64> {
     let hip = Vector3::from(geometry.hip_position(leg));
     let col_hx = Vector3::x().cross(&(chain.foot - hip));
     let col_hy = chain.pitch_axis.cross(&(chain.foot - chain.hip_pitch));
@@ -128,8 +142,8 @@ fn wrap_angle(a: f64) -> f64 {
     }
 }
 
-/// Closed-form inverse kinematics of `leg`: joint angles (hx, hy, kn) [rad] that put the foot
-/// centre at `p_foot_body` [m].
+/// Closed-form inverse kinematics of `leg`: joint angles (hx, hy, kn) \[rad\] that put the foot
+/// centre at `p_foot_body` \[m\].
 ///
 /// Takes the branch with the foot below the hip (hip-frame `z < 0`) and the knee pointing
 /// backward (`q_kn < 0`), Spot's only configuration. For any `q` in the joint ranges with the

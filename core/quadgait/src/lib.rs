@@ -46,6 +46,7 @@ pub mod onnx;
 pub mod policy;
 pub mod reference;
 pub mod robot;
+pub mod robot_data;
 pub mod selector;
 pub mod state;
 pub mod support;

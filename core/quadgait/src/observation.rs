@@ -7,7 +7,7 @@
 //! The layout ([`ObservationLayout`]) is versioned ([`OBSERVATION_LAYOUT_VERSION`]); a policy
 //! file names the version and the entries it was trained on, and is refused by a controller
 //! whose layout differs. With K gaits and S strip distances the observation has 20 + K + S
-//! float32 entries ([`ObservationLayout::groups`] lists them with units and frames).
+//! float32 entries ([`OBSERVATION_GROUPS`] lists them with units and frames).
 //!
 //! Version 1 is the layout the shipped policies were trained on, with one quirk kept so that
 //! they stay valid: `time_since_switch` restarts at the decision *after* the one that saw the
@@ -16,20 +16,20 @@
 
 use std::collections::VecDeque;
 
-use crate::control::Controller;
 use crate::error::{Error, Result};
 use crate::gait::Gait;
+use crate::terrain::TerrainMap;
 
 /// Version of the observation layout; bumped whenever an entry's meaning, order or unit changes.
 pub const OBSERVATION_LAYOUT_VERSION: u32 = 1;
 
-/// Windows of the progress signals [s] (the stall timer's signal, over three spans).
+/// Windows of the progress signals \[s\] (the stall timer's signal, over three spans).
 pub const HISTORY_WINDOWS_S: [f64; 3] = [0.5, 1.0, 2.0];
 
 /// Names of the progress entries, one per [`HISTORY_WINDOWS_S`].
 const HISTORY_NAMES: [&str; 3] = ["progress_0.5s", "progress_1s", "progress_2s"];
 
-/// Clip of `time_since_switch` [s].
+/// Clip of `time_since_switch` \[s\].
 pub const MAX_TIME_SINCE_SWITCH_S: f64 = 5.0;
 
 /// Progress samples kept (at a 0.25 s decision period, 16 s: far more than the 2 s window).
@@ -171,7 +171,7 @@ impl ObservationLayout {
         &self.gaits
     }
 
-    /// The strip distances ahead of the torso [m].
+    /// The strip distances ahead of the torso \[m\].
     #[must_use]
     pub fn strip_m(&self) -> &[f64] {
         &self.strip_m
@@ -236,9 +236,9 @@ pub struct ObservationInputs<'a> {
     /// The floating base's `qvel` head: linear velocity, world frame (3), and angular velocity,
     /// body frame (3).
     pub base_qvel: [f64; 6],
-    /// The whole robot's centre of mass along the course (world x) [m].
+    /// The whole robot's centre of mass along the course (world x) \[m\].
     pub com_x: f64,
-    /// Time [s] (any origin; it only has to increase).
+    /// Time \[s\] (any origin; it only has to increase).
     pub time_s: f64,
     /// The command: vx, vy [m/s] (heading frame) and yaw rate [rad/s].
     pub command: [f64; 3],
@@ -252,12 +252,12 @@ pub struct ObservationInputs<'a> {
     pub mpc_cost: f64,
     /// Gait switches made since the controller started.
     pub gait_switches: u64,
-    /// Ground heights [m]: under the torso, then at every strip distance ahead along the
+    /// Ground heights \[m\]: under the torso, then at every strip distance ahead along the
     /// heading (see [`strip_points`]).
     pub ground: &'a [f64],
 }
 
-/// Roll, pitch, yaw [rad] (ZYX) of the quaternion (w, x, y, z), with MuJoCo's and the
+/// Roll, pitch, yaw \[rad\] (ZYX) of the quaternion (w, x, y, z), with MuJoCo's and the
 /// environment's formulas (pitch clamped at ±90°).
 #[must_use]
 pub fn euler_zyx(q: [f64; 4]) -> [f64; 3] {
@@ -438,9 +438,9 @@ impl ObservationBuilder {
     ///
     /// # Errors
     /// As [`observe`](Self::observe).
-    pub fn observe_controller(
+    pub fn observe_controller<C: ObservedController + ?Sized>(
         &mut self,
-        controller: &Controller,
+        controller: &C,
         base: &BaseMeasurement,
         command: [f64; 3],
         out: &mut [f32],
@@ -452,7 +452,6 @@ impl ObservationBuilder {
             .iter()
             .map(|[x, y]| terrain.height(*x, *y))
             .collect();
-        let stats = controller.stats();
         let inputs = ObservationInputs {
             base_qpos: base.qpos,
             base_qvel: base.qvel,
@@ -461,13 +460,33 @@ impl ObservationBuilder {
             command,
             gait: controller.gait(),
             phase: controller.gait_phase(),
-            mpc_fallbacks: stats.mpc_fallbacks,
+            mpc_fallbacks: controller.mpc_fallbacks(),
             mpc_cost: controller.last_mpc_cost(),
-            gait_switches: stats.gait_switches,
+            gait_switches: controller.gait_switches(),
             ground: &ground,
         };
         self.observe(&inputs, out)
     }
+}
+
+/// What [`ObservationBuilder::observe_controller`] reads of a running controller: the
+/// observation's entries that the controller, not the measurement, knows.
+///
+/// [`crate::control::Controller`] implements it; the observation depends on this view, not on
+/// the controller, so that the controller can own a decider that builds observations.
+pub trait ObservedController {
+    /// The gait running.
+    fn gait(&self) -> Gait;
+    /// The gait clock's cycle phase in [0, 1).
+    fn gait_phase(&self) -> f64;
+    /// MPC solves that fell back (no solution) since the controller started.
+    fn mpc_fallbacks(&self) -> u64;
+    /// Gait switches made since the controller started.
+    fn gait_switches(&self) -> u64;
+    /// The objective of the last successful MPC solve (0 before any).
+    fn last_mpc_cost(&self) -> f64;
+    /// The terrain map the controller plans on.
+    fn terrain(&self) -> &TerrainMap;
 }
 
 /// The floating base as measured at a decision (what [`ObservationInputs`] takes from outside
@@ -478,9 +497,9 @@ pub struct BaseMeasurement {
     pub qpos: [f64; 7],
     /// MuJoCo `qvel[0..6]`: linear velocity (world), angular velocity (body).
     pub qvel: [f64; 6],
-    /// The whole robot's centre of mass, world x [m].
+    /// The whole robot's centre of mass, world x \[m\].
     pub com_x: f64,
-    /// Time [s].
+    /// Time \[s\].
     pub time_s: f64,
 }
 

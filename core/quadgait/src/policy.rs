@@ -89,7 +89,7 @@ pub struct PolicyMetadata {
     pub gaits: Vec<Gait>,
     /// The observation layout version.
     pub layout_version: u32,
-    /// Decision period [s].
+    /// Decision period \[s\].
     pub decision_s: f64,
     /// The gait an episode starts in.
     pub start_gait: Gait,

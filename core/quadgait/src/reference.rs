@@ -23,11 +23,11 @@ pub enum ReferenceModel {
     /// phase)`; level attitude. The paper's model for sine-uneven terrain (give it the terrain's
     /// own amplitude, wavelength and phase).
     Sine {
-        /// Amplitude [m].
+        /// Amplitude \[m\].
         amplitude: f64,
-        /// Wavelength along x [m].
+        /// Wavelength along x \[m\].
         wavelength: f64,
-        /// Phase at x = 0 [rad].
+        /// Phase at x = 0 \[rad\].
         phase: f64,
     },
     /// Height above the terrain map under each reference point, holes bridged
@@ -100,8 +100,8 @@ impl ReferenceModel {
         Ok(())
     }
 
-    /// The reference ground height under (x, y) [m] and the level-or-terrain roll and pitch
-    /// [rad] for a body with yaw `yaw`.
+    /// The reference ground height under (x, y) \[m\] and the level-or-terrain roll and pitch
+    /// \[rad\] for a body with yaw `yaw`.
     ///
     /// `start_ground` is the ground height under the start position; `stance_plane` is the
     /// plane `z = a + b x + c y` through the ground under the stance feet (for the ramp);

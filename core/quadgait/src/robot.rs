@@ -88,17 +88,17 @@ pub const JOINT_NAMES: [&str; 3] = ["hx", "hy", "kn"];
 /// rotation on both sides.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SpotGeometry {
-    /// Fore-aft distance of the hip roll axes from the body origin [m].
+    /// Fore-aft distance of the hip roll axes from the body origin \[m\].
     pub hip_x: f64,
-    /// Lateral distance of the hip roll joints from the body's mid-plane [m].
+    /// Lateral distance of the hip roll joints from the body's mid-plane \[m\].
     pub hip_y: f64,
-    /// Lateral offset from the hip roll joint to the hip pitch joint [m].
+    /// Lateral offset from the hip roll joint to the hip pitch joint \[m\].
     pub hip_to_pitch_y: f64,
-    /// Hip pitch axis to knee axis, in the upper-leg frame (x, z) [m].
+    /// Hip pitch axis to knee axis, in the upper-leg frame (x, z) \[m\].
     pub upper_leg: [f64; 2],
-    /// Knee axis to foot centre, in the lower-leg frame (x, z) [m].
+    /// Knee axis to foot centre, in the lower-leg frame (x, z) \[m\].
     pub lower_leg: [f64; 2],
-    /// Foot sphere radius [m].
+    /// Foot sphere radius \[m\].
     pub foot_radius: f64,
 }
 
@@ -117,7 +117,7 @@ impl Default for SpotGeometry {
 }
 
 impl SpotGeometry {
-    /// Position of the leg's hip roll joint in the body frame [m].
+    /// Position of the leg's hip roll joint in the body frame \[m\].
     #[must_use]
     pub fn hip_position(&self, leg: Leg) -> [f64; 3] {
         [
@@ -127,25 +127,25 @@ impl SpotGeometry {
         ]
     }
 
-    /// Signed lateral offset from the hip roll joint to the hip pitch joint [m].
+    /// Signed lateral offset from the hip roll joint to the hip pitch joint \[m\].
     #[must_use]
     pub fn pitch_offset_y(&self, leg: Leg) -> f64 {
         leg.side_sign() * self.hip_to_pitch_y
     }
 
-    /// Length of the upper leg (pitch axis to knee axis) [m].
+    /// Length of the upper leg (pitch axis to knee axis) \[m\].
     #[must_use]
     pub fn upper_leg_length(&self) -> f64 {
         self.upper_leg[0].hypot(self.upper_leg[1])
     }
 
-    /// Length of the lower leg (knee axis to foot centre) [m].
+    /// Length of the lower leg (knee axis to foot centre) \[m\].
     #[must_use]
     pub fn lower_leg_length(&self) -> f64 {
         self.lower_leg[0].hypot(self.lower_leg[1])
     }
 
-    /// The reachable range of hip-pitch-axis-to-foot-centre distances `(min, max)` [m], from the
+    /// The reachable range of hip-pitch-axis-to-foot-centre distances `(min, max)` \[m\], from the
     /// link lengths alone (joint ranges narrow it further).
     #[must_use]
     pub fn reach(&self) -> (f64, f64) {
@@ -154,7 +154,7 @@ impl SpotGeometry {
     }
 }
 
-/// Joint position range `(min, max)` [rad] of joint `joint` (0 = hx, 1 = hy, 2 = kn) of `leg`
+/// Joint position range `(min, max)` \[rad\] of joint `joint` (0 = hx, 1 = hy, 2 = kn) of `leg`
 /// (spot_facts §2, the URDF's ranges).
 #[must_use]
 pub const fn joint_range(leg: Leg, joint: usize) -> (f64, f64) {
@@ -194,7 +194,7 @@ const KNEE_TORQUE_TABLE: [(f64, f64); 13] = [
     (-0.247, 30.6),
 ];
 
-/// The knee's torque limit at knee angle `q_knee` [rad] in N·m: linear interpolation in the SDK
+/// The knee's torque limit at knee angle `q_knee` \[rad\] in N·m: linear interpolation in the SDK
 /// table, held constant beyond its ends. The limit varies because the knee's ball-screw and
 /// push-rod transmission ratio changes with angle.
 #[must_use]
@@ -217,7 +217,7 @@ pub fn knee_torque_limit(q_knee: f64) -> f64 {
     t0 + (t1 - t0) * (q_knee - q0) / (q1 - q0)
 }
 
-/// Torque limits [N·m] of one leg's three joints at knee angle `q_knee` [rad].
+/// Torque limits [N·m] of one leg's three joints at knee angle `q_knee` \[rad\].
 #[must_use]
 pub fn leg_torque_limits(q_knee: f64) -> [f64; 3] {
     [

@@ -20,11 +20,11 @@ use crate::gait::Gait;
 /// Settings of the [`StallTimer`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StallTimerConfig {
-    /// The window T over which displacement is measured [s], in (0, 60]; default 0.5.
+    /// The window T over which displacement is measured \[s\], in (0, 60]; default 0.5.
     pub window_s: f64,
-    /// The stall threshold ε on the displacement over the window [m], in [0, 10]; default 0.02.
+    /// The stall threshold ε on the displacement over the window \[m\], in [0, 10]; default 0.02.
     pub epsilon_m: f64,
-    /// Time after start before the rule may fire [s], in [0, 600]; default 1.0. From rest the
+    /// Time after start before the rule may fire \[s\], in [0, 600]; default 1.0. From rest the
     /// displacement over the first window is small however well the gait runs (the command
     /// ramps up): without a grace time the rule fires at once.
     pub grace_s: f64,
@@ -88,7 +88,7 @@ impl DisplacementHistory {
         }
     }
 
-    /// Records `progress` [m] at time `t` [s] (times must not decrease; an earlier time clears
+    /// Records `progress` \[m\] at time `t` \[s\] (times must not decrease; an earlier time clears
     /// the history, as after a reset).
     pub fn push(&mut self, t: f64, progress: f64) {
         if self.samples.back().is_some_and(|&(last, _)| t < last) {
@@ -101,7 +101,7 @@ impl DisplacementHistory {
         }
     }
 
-    /// Progress over the last `window_s` seconds [m]: now minus the latest sample at or before
+    /// Progress over the last `window_s` seconds \[m\]: now minus the latest sample at or before
     /// `now − window_s`; `None` until the history spans the window.
     #[must_use]
     pub fn displacement(&self, window_s: f64) -> Option<f64> {
@@ -151,7 +151,7 @@ impl StallTimer {
         &self.config
     }
 
-    /// Records the torso's `progress` along the course [m] at time `t` [s] and returns the
+    /// Records the torso's `progress` along the course \[m\] at time `t` \[s\] and returns the
     /// gait to run: `from` until a stall, `to` from then on.
     ///
     /// # Errors
@@ -180,7 +180,7 @@ impl StallTimer {
         }
     }
 
-    /// When the rule fired [s], if it has.
+    /// When the rule fired \[s\], if it has.
     #[must_use]
     pub fn fired_at(&self) -> Option<f64> {
         self.fired_at
@@ -196,13 +196,13 @@ impl StallTimer {
 /// Settings of the [`SlopeSelector`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SlopeSelectorConfig {
-    /// Slope of the ground ahead above which the slow gait runs [rad], in (0, π/2); default
+    /// Slope of the ground ahead above which the slow gait runs \[rad\], in (0, π/2); default
     /// 10° (0.1745).
     pub threshold_rad: f64,
-    /// Hysteresis: the fast gait comes back only below `threshold_rad − hysteresis_rad` [rad],
+    /// Hysteresis: the fast gait comes back only below `threshold_rad − hysteresis_rad` \[rad\],
     /// in [0, threshold]; default 5° (0.0873).
     pub hysteresis_rad: f64,
-    /// Time the slope must stay below the lower threshold before switching back [s], in
+    /// Time the slope must stay below the lower threshold before switching back \[s\], in
     /// [0, 60]; default 1.0.
     pub hold_s: f64,
     /// The fast gait (flat ground); default bound.
@@ -274,8 +274,8 @@ impl SlopeSelector {
         })
     }
 
-    /// Records the slope of the ground ahead [rad] (its magnitude counts: up or down) at time
-    /// `t` [s]; returns the gait to run.
+    /// Records the slope of the ground ahead \[rad\] (its magnitude counts: up or down) at time
+    /// `t` \[s\]; returns the gait to run.
     ///
     /// # Errors
     /// [`Error::NonFinite`] for a NaN/inf input; the selector is then unchanged.
@@ -310,11 +310,11 @@ impl SlopeSelector {
 /// What a selector sees at a decision.
 #[derive(Debug, Clone, Copy)]
 pub struct SelectorInput<'a> {
-    /// Time since the episode started [s].
+    /// Time since the episode started \[s\].
     pub t: f64,
-    /// The torso's (CoM's) position along the course [m].
+    /// The torso's (CoM's) position along the course \[m\].
     pub x: f64,
-    /// Slope of the terrain map ahead of the robot [rad] (positive uphill).
+    /// Slope of the terrain map ahead of the robot \[rad\] (positive uphill).
     pub slope_ahead_rad: f64,
     /// The environment's observation (its layout is the environment's).
     pub observation: &'a [f64],

@@ -7,7 +7,7 @@ use crate::error::{check_finite, Result};
 /// The measured robot state (from the simulator or an estimator).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotState {
-    /// Torso origin, world frame [m].
+    /// Torso origin, world frame \[m\].
     pub p_base_world: [f64; 3],
     /// Torso orientation, body → world, as a quaternion (w, x, y, z).
     pub quat_world_body: [f64; 4],
@@ -15,7 +15,7 @@ pub struct RobotState {
     pub v_base_world: [f64; 3],
     /// Torso angular velocity, body frame [rad/s].
     pub w_base_body: [f64; 3],
-    /// Joint angles (FL, FR, HL, HR × hx, hy, kn) [rad].
+    /// Joint angles (FL, FR, HL, HR × hx, hy, kn) \[rad\].
     pub q: [f64; 12],
     /// Joint rates [rad/s].
     pub qd: [f64; 12],
@@ -80,7 +80,7 @@ impl RobotState {
             .into_inner()
     }
 
-    /// Roll, pitch, yaw (ZYX Euler angles) [rad] of the torso.
+    /// Roll, pitch, yaw (ZYX Euler angles) \[rad\] of the torso.
     #[must_use]
     pub fn euler(&self) -> [f64; 3] {
         let [w, x, y, z] = self.quat_world_body;
@@ -105,7 +105,7 @@ pub struct Command {
     pub vy: f64,
     /// Yaw rate [rad/s].
     pub yaw_rate: f64,
-    /// Torso height above the ground under it [m].
+    /// Torso height above the ground under it \[m\].
     pub height: f64,
 }
 
@@ -121,7 +121,7 @@ impl Default for Command {
     }
 }
 
-/// Nominal torso-origin height above the ground [m]: the home pose (spot_facts §5) with the foot
+/// Nominal torso-origin height above the ground \[m\]: the home pose (spot_facts §5) with the foot
 /// sphere resting on the ground.
 pub const NOMINAL_HEIGHT: f64 = 0.46;
 

@@ -9,7 +9,7 @@
 //! quadrilateral, and the controller defers a switch whose margin would be below its threshold
 //! (see [`crate::control::ControllerConfig::transition_min_margin`]).
 
-/// Signed distance [m] from `p` to the boundary of the convex hull of `points` (positive
+/// Signed distance \[m\] from `p` to the boundary of the convex hull of `points` (positive
 /// inside), or `None` for no points.
 #[must_use]
 pub fn support_margin(points: &[[f64; 2]], p: [f64; 2]) -> Option<f64> {

@@ -35,11 +35,11 @@ use nalgebra::Vector3;
 
 use crate::error::{check_finite, Error, Result};
 
-/// Shortest allowed swing duration [s].
+/// Shortest allowed swing duration \[s\].
 pub const SWING_DURATION_MIN: f64 = 0.01;
-/// Longest allowed swing duration [s].
+/// Longest allowed swing duration \[s\].
 pub const SWING_DURATION_MAX: f64 = 10.0;
-/// Highest allowed apex height above the higher end point [m].
+/// Highest allowed apex height above the higher end point \[m\].
 pub const SWING_APEX_MAX: f64 = 1.0;
 
 /// Pieces shorter than this [s] are not planned: their coefficients would grow as 1/D⁵.
@@ -104,10 +104,10 @@ impl Quintic {
     }
 }
 
-/// A swing-foot path from lift-off point `p0` to touchdown point `p1` (world frame [m]) over
-/// `duration` [s], clearing `apex_height` [m] above the higher end point at mid-swing.
+/// A swing-foot path from lift-off point `p0` to touchdown point `p1` (world frame \[m\]) over
+/// `duration` \[s\], clearing `apex_height` \[m\] above the higher end point at mid-swing.
 ///
-/// Time `t` is measured from lift-off [s]. See the module docs for the curve.
+/// Time `t` is measured from lift-off \[s\]. See the module docs for the curve.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SwingTrajectory {
     p0: Vector3<f64>,
@@ -123,8 +123,8 @@ pub struct SwingTrajectory {
 }
 
 impl SwingTrajectory {
-    /// A swing from `p0` to `p1` (world frame [m]) with apex `apex_height` [m] above the higher
-    /// of the two, lasting `duration` [s]; the foot starts and ends at rest.
+    /// A swing from `p0` to `p1` (world frame \[m\]) with apex `apex_height` \[m\] above the higher
+    /// of the two, lasting `duration` \[s\]; the foot starts and ends at rest.
     ///
     /// # Errors
     /// [`Error::NonFinite`] naming `p0` or `p1`; [`Error::InvalidConfig`] naming `apex_height`
@@ -164,31 +164,31 @@ impl SwingTrajectory {
         Ok(swing)
     }
 
-    /// Lift-off point, world frame [m].
+    /// Lift-off point, world frame \[m\].
     #[must_use]
     pub fn start(&self) -> Vector3<f64> {
         self.p0
     }
 
-    /// Touchdown point, world frame [m].
+    /// Touchdown point, world frame \[m\].
     #[must_use]
     pub fn target(&self) -> Vector3<f64> {
         self.p1
     }
 
-    /// Swing duration [s].
+    /// Swing duration \[s\].
     #[must_use]
     pub fn duration(&self) -> f64 {
         self.duration
     }
 
-    /// Apex height above the higher end point [m].
+    /// Apex height above the higher end point \[m\].
     #[must_use]
     pub fn apex_height(&self) -> f64 {
         self.apex_height
     }
 
-    /// Sets the apex height above the higher end point [m] for the next (re)plan
+    /// Sets the apex height above the higher end point \[m\] for the next (re)plan
     /// ([`Self::set_target`]).
     ///
     /// # Errors
@@ -204,13 +204,13 @@ impl SwingTrajectory {
         Ok(())
     }
 
-    /// Height of the apex, world frame [m]: `apex_height` above the higher end point.
+    /// Height of the apex, world frame \[m\]: `apex_height` above the higher end point.
     #[must_use]
     pub fn apex_z(&self) -> f64 {
         self.p0.z.max(self.p1.z) + self.apex_height
     }
 
-    /// Position [m], velocity [m/s] and acceleration [m/s²] (world frame) at `t` [s] after
+    /// Position \[m\], velocity [m/s] and acceleration [m/s²] (world frame) at `t` \[s\] after
     /// lift-off. `t` is clamped to [t_r, duration], where t_r is the last retarget time (0
     /// before any): the part before a retarget is not kept. NaN reads as t_r.
     #[must_use]
@@ -235,7 +235,7 @@ impl SwingTrajectory {
         )
     }
 
-    /// Moves the touchdown point to `p1` (world frame [m]) at time `t` [s] after lift-off,
+    /// Moves the touchdown point to `p1` (world frame \[m\]) at time `t` \[s\] after lift-off,
     /// re-planning from the current position, velocity and acceleration so that the path stays
     /// C². Until 10 % of the duration before mid-swing the apex is re-planned too
     /// (`apex_height` above the higher of the lift-off point and the new target, at mid-swing);

@@ -15,7 +15,7 @@ use nalgebra::Vector3;
 
 use crate::error::{Error, Result};
 
-/// A height grid with boxes, world frame [m].
+/// A height grid with boxes, world frame \[m\].
 #[derive(Debug, Clone, PartialEq)]
 pub struct TerrainMap {
     heights: Vec<f64>,
@@ -116,8 +116,8 @@ impl TerrainMap {
         })
     }
 
-    /// A perceived map over this map's x/y extent: a grid of spacing at most `resolution` [m]
-    /// (the extent divided evenly), no boxes, every vertex unknown at height `prior` [m].
+    /// A perceived map over this map's x/y extent: a grid of spacing at most `resolution` \[m\]
+    /// (the extent divided evenly), no boxes, every vertex unknown at height `prior` \[m\].
     ///
     /// # Errors
     /// [`Error::InvalidConfig`] (`perceived_map.resolution`) for a non-positive resolution or
@@ -166,7 +166,7 @@ impl TerrainMap {
         (self.nrow, self.ncol)
     }
 
-    /// Vertex heights [m], row-major.
+    /// Vertex heights \[m\], row-major.
     #[must_use]
     pub fn heights(&self) -> &[f64] {
         &self.heights
@@ -178,7 +178,7 @@ impl TerrainMap {
         self.known.is_some()
     }
 
-    /// The row-major index of the vertex nearest `(x, y)` [m]; None outside the grid (by more
+    /// The row-major index of the vertex nearest `(x, y)` \[m\]; None outside the grid (by more
     /// than half a cell).
     #[must_use]
     pub fn nearest_vertex(&self, x: f64, y: f64) -> Option<usize> {
@@ -189,19 +189,19 @@ impl TerrainMap {
         inside.then(|| v as usize * self.ncol + u as usize)
     }
 
-    /// Vertex spacing (dx, dy) [m].
+    /// Vertex spacing (dx, dy) \[m\].
     #[must_use]
     pub fn spacing(&self) -> (f64, f64) {
         (self.dx, self.dy)
     }
 
-    /// `(x, y)` [m] in grid units: column and row coordinates, vertex (r, c) at (c, r).
+    /// `(x, y)` \[m\] in grid units: column and row coordinates, vertex (r, c) at (c, r).
     #[must_use]
     pub fn cell_coordinates(&self, x: f64, y: f64) -> (f64, f64) {
         ((x - self.x_min) / self.dx, (y - self.y_min) / self.dy)
     }
 
-    /// Writes vertex `index`'s height [m] and marks it known (perceived maps). An index out of
+    /// Writes vertex `index`'s height \[m\] and marks it known (perceived maps). An index out of
     /// range is ignored: callers take indices from [`TerrainMap::nearest_vertex`].
     pub fn set_vertex_height(&mut self, index: usize, height: f64) {
         if let Some(h) = self.heights.get_mut(index) {
@@ -212,7 +212,7 @@ impl TerrainMap {
         }
     }
 
-    /// Marks vertex `index` of a perceived map unobserved again, at fill height `height` [m]
+    /// Marks vertex `index` of a perceived map unobserved again, at fill height `height` \[m\]
     /// (ignored on an exact map or for an index out of range): a ray passed below what it held.
     pub fn forget_vertex(&mut self, index: usize, height: f64) {
         if let (Some(h), Some(known)) = (self.heights.get_mut(index), self.known.as_mut()) {
@@ -229,7 +229,7 @@ impl TerrainMap {
         }
     }
 
-    /// Whether the sensor has looked at `(x, y)` [m]: always on an exact map; on a perceived map,
+    /// Whether the sensor has looked at `(x, y)` \[m\]: always on an exact map; on a perceived map,
     /// when a ray passed over or landed at the vertex nearest it (never outside the grid). Ground
     /// that is unknown but looked at is a hole's floor or a shadow; unknown and never looked at,
     /// it lies beyond the scan's reach (up a slope that the rays met before it).
@@ -241,7 +241,7 @@ impl TerrainMap {
         self.nearest_vertex(x, y).is_some_and(|i| swept[i])
     }
 
-    /// Writes vertex `index`'s height [m] without marking it known: the fill height of an
+    /// Writes vertex `index`'s height \[m\] without marking it known: the fill height of an
     /// unobserved vertex of a perceived map (an index out of range is ignored).
     pub fn fill_vertex_height(&mut self, index: usize, height: f64) {
         if let Some(h) = self.heights.get_mut(index) {
@@ -249,7 +249,7 @@ impl TerrainMap {
         }
     }
 
-    /// Whether the height at `(x, y)` [m] rests on observations: always on an exact map; on a
+    /// Whether the height at `(x, y)` \[m\] rests on observations: always on an exact map; on a
     /// perceived map, when the three vertices of the triangle under `(x, y)` have been observed
     /// (never outside the grid, where an exact map clamps).
     #[must_use]
@@ -315,7 +315,7 @@ impl TerrainMap {
         (r, c, u - c as f64, v - r as f64)
     }
 
-    /// Ground height [m] and unit surface normal (world frame, z > 0) at `(x, y)` [m].
+    /// Ground height \[m\] and unit surface normal (world frame, z > 0) at `(x, y)` \[m\].
     #[must_use]
     pub fn height_and_normal(&self, x: f64, y: f64) -> (f64, Vector3<f64>) {
         let x_max = self.x_min + self.dx * (self.ncol - 1) as f64;
@@ -347,7 +347,7 @@ impl TerrainMap {
         (z, normal)
     }
 
-    /// Ground height [m] at `(x, y)` [m].
+    /// Ground height \[m\] at `(x, y)` \[m\].
     #[must_use]
     pub fn height(&self, x: f64, y: f64) -> f64 {
         self.height_and_normal(x, y).0

@@ -311,7 +311,7 @@ impl MpcConfig {
         self.horizon
     }
 
-    /// MPC step [s].
+    /// MPC step \[s\].
     #[must_use]
     pub fn dt(&self) -> f64 {
         self.dt
@@ -329,7 +329,7 @@ impl MpcConfig {
         self.friction_faces
     }
 
-    /// Largest normal force per leg [N].
+    /// Largest normal force per leg \[N\].
     #[must_use]
     pub fn f_max(&self) -> f64 {
         self.f_max
@@ -366,7 +366,7 @@ impl MpcConfig {
         self.tolerance
     }
 
-    /// The force unit of the QP's variables [N].
+    /// The force unit of the QP's variables \[N\].
     #[must_use]
     pub fn force_scale(&self) -> f64 {
         self.force_scale
@@ -493,7 +493,7 @@ impl MpcConfigBuilder {
         self
     }
 
-    /// MPC step [s], in `(0, 1]`; default 1/30 s.
+    /// MPC step \[s\], in `(0, 1]`; default 1/30 s.
     #[must_use]
     pub fn dt(mut self, dt: f64) -> Self {
         self.config.dt = dt;
@@ -508,7 +508,7 @@ impl MpcConfigBuilder {
         self
     }
 
-    /// Largest normal force per leg [N], in `(0, 1e5]`; default 600 N (about twice Spot's
+    /// Largest normal force per leg \[N\], in `(0, 1e5]`; default 600 N (about twice Spot's
     /// weight on one leg).
     #[must_use]
     pub fn f_max(mut self, f_max: f64) -> Self {
@@ -567,7 +567,7 @@ impl MpcConfigBuilder {
         self
     }
 
-    /// The force unit of the QP's variables [N], in `[1e-3, 1e5]`; default 400 N, which makes
+    /// The force unit of the QP's variables \[N\], in `[1e-3, 1e5]`; default 400 N, which makes
     /// the forces O(1) like the states. On the N = 10 benchmarks 400 N needs fewer interior-point
     /// iterations than 100 N (push 7.9 → 7.1; 250 N and below, or 1600 N, need more). The
     /// tolerance applies in these units (see [`MpcConfigBuilder::tolerance`]).
@@ -640,7 +640,7 @@ impl MpcConfigBuilder {
 /// One MPC cycle's inputs. Vectors are in the world frame, legs ordered FL, FR, HL, HR.
 #[derive(Debug, Clone, Copy)]
 pub struct MpcProblem<'a> {
-    /// Current state: roll, pitch, yaw [rad]; CoM position [m]; angular velocity [rad/s];
+    /// Current state: roll, pitch, yaw \[rad\]; CoM position \[m\]; angular velocity [rad/s];
     /// CoM velocity [m/s]; gravity state (−9.81 m/s²).
     pub x0: [f64; 13],
     /// Reference states for steps `k = 1..=N` (length `N`), laid out like `x0`. The gravity
@@ -652,11 +652,11 @@ pub struct MpcProblem<'a> {
     pub r_foot: &'a [[[f64; 3]; 4]],
     /// Terrain normal under each foot (world; normalised here, must be nonzero).
     pub normal: [[f64; 3]; 4],
-    /// Total mass [kg], > 0.
+    /// Total mass \[kg\], > 0.
     pub mass: f64,
     /// Composite inertia about the CoM [kg·m², body frame], symmetric positive definite.
     pub inertia_body: [[f64; 3]; 3],
-    /// Yaw the dynamics are linearised about [rad] (e.g. the mean reference yaw).
+    /// Yaw the dynamics are linearised about \[rad\] (e.g. the mean reference yaw).
     pub yaw: f64,
 }
 
@@ -693,7 +693,7 @@ pub struct MpcSolution {
     /// Interior-point iterations of the cycle: both solves' when the plan first exceeded
     /// `f_max` and was solved again with the bound rows (module docs, "Force limit").
     pub iterations: u32,
-    /// Wall time of the whole cycle (checks, discretisation, assembly, update and solve) [s].
+    /// Wall time of the whole cycle (checks, discretisation, assembly, update and solve) \[s\].
     pub solve_time_s: f64,
     /// The QP's objective at the returned plan (the cost in the module docs, without the
     /// clarabel scaling).

@@ -26,7 +26,7 @@ pub const MAGIC: &[u8; 8] = b"QGMPC01\n";
 /// An owned [`MpcProblem`] with the MPC settings it was solved with.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MpcRecord {
-    /// [`MpcConfig::dt`] [s].
+    /// [`MpcConfig::dt`] \[s\].
     pub dt: f64,
     /// [`MpcConfig::mu`].
     pub mu: f64,

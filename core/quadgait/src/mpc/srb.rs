@@ -63,7 +63,7 @@ pub const NUM_STATES: usize = 13;
 /// Number of inputs: three force components for each of the four legs.
 pub const NUM_INPUTS: usize = 12;
 
-/// Index of roll in the state; pitch and yaw follow [rad].
+/// Index of roll in the state; pitch and yaw follow \[rad\].
 pub const IDX_THETA: usize = 0;
 /// Index of the CoM position's x in the state; y and z follow [m, world].
 pub const IDX_POS: usize = 3;
@@ -94,7 +94,7 @@ pub fn world_inertia(inertia_body: &Matrix3<f64>, yaw: f64) -> Matrix3<f64> {
     r * inertia_body * r.transpose()
 }
 
-/// The continuous state matrix `A(ψ)` linearised about the yaw `yaw` [rad] (module docs).
+/// The continuous state matrix `A(ψ)` linearised about the yaw `yaw` \[rad\] (module docs).
 #[must_use]
 pub fn state_matrix(yaw: f64) -> StateMatrix {
     let mut a = StateMatrix::zeros();
@@ -112,7 +112,7 @@ pub fn skew(r: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -r.z, r.y, r.z, 0.0, -r.x, -r.y, r.x, 0.0)
 }
 
-/// The continuous input matrix `B` (module docs) for mass `mass` [kg], the inverse world-frame
+/// The continuous input matrix `B` (module docs) for mass `mass` \[kg\], the inverse world-frame
 /// inertia `inertia_world_inv` [1/(kg·m²)] and the feet relative to the CoM `r_foot` [m, world,
 /// legs FL, FR, HL, HR]. Legs with `contact[i] == false` get zero columns: a foot in the air
 /// exerts no force.
@@ -142,12 +142,12 @@ pub fn input_matrix(
 pub struct ZeroOrderHold {
     /// `A_d = exp(A dt)`.
     pub a_d: StateMatrix,
-    /// `Γ = ∫₀^dt exp(A τ) dτ` [s]; the discrete input matrix is `Γ B`.
+    /// `Γ = ∫₀^dt exp(A τ) dτ` \[s\]; the discrete input matrix is `Γ B`.
     pub gamma: StateMatrix,
 }
 
 impl ZeroOrderHold {
-    /// Discretises the state matrix `a` over `dt` [s] with one matrix exponential of the block
+    /// Discretises the state matrix `a` over `dt` \[s\] with one matrix exponential of the block
     /// matrix `[[A, I], [0, 0]] dt` (module docs).
     #[must_use]
     pub fn new(a: &StateMatrix, dt: f64) -> Self {
