@@ -46,6 +46,10 @@ def _git(*args: str) -> str:
     ).stdout.strip()
 
 
+_COMMIT_AT_START = git_commit()
+"""The commit when the process started (the first import of this module)."""
+
+
 def _distribution_version(name: str) -> str:
     try:
         return metadata.version(name)
@@ -63,8 +67,10 @@ def _rustc_version() -> str:
 
 def versions() -> dict[str, Any]:
     """The commit (``git_commit`` without the ``+dirty`` suffix, ``git_dirty``), Python, the
-    pinned libraries of :data:`PACKAGES` and the Rust compiler that built ``envs._core``."""
-    commit = git_commit()
+    pinned libraries of :data:`PACKAGES` and the Rust compiler that built ``envs._core``, as
+    they were when this process first imported the module (:data:`_COMMIT_AT_START`): the code
+    that is running, even when the checkout moves on under a long job."""
+    commit = _COMMIT_AT_START
     return {
         "quadgait": _distribution_version("quadgait"),
         "git_commit": commit.removesuffix("+dirty"),
