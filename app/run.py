@@ -98,6 +98,7 @@ def policy_setup(path: Path) -> tuple[Any, GaitEnvConfig]:
         family=None if family in (None, "None") else family,
         gaits=policy.gaits,
         start_gait=policy.start_gait,
+        observation_version=policy.layout_version,
     )
     policy.check(config)
     return policy, config

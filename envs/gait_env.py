@@ -17,8 +17,14 @@ calls).
 Observation (float32): built in Rust (``quadgait::observation``, through
 ``BatchController.observe``), the same builder a policy run in the Rust runtime reads, so training
 and deployment see the same numbers. :func:`observation_doc` names each entry; the layout is
-versioned (``envs._core.OBSERVATION_LAYOUT_VERSION``) and this table is the Rust layout's own
-(:func:`observation_table`, tested):
+versioned (:attr:`GaitEnvConfig.observation_version`; ``envs._core.OBSERVATION_LAYOUT_VERSION`` is
+the newest). Version 2, the default, is perceptive: the command the controller tracks, the
+pending switch, the time since the decision that asked for a switch, the slope rule's signal and
+a summary of the map 3 m ahead in 0.5 m bins (bin b from 0.5 b m ahead) on three lines
+(``quadgait::terrain_features``).
+Version 1 (a gait one-hot and raw heights every 0.2 m to 2 m, ``strip``) is still built for the
+policies trained on it (their ``observation_layout_version`` chooses it). This table is the Rust
+layout's own (:func:`observation_table`, tested), with K gaits:
 
 | index | meaning | unit | frame |
 |---|---|---|---|
@@ -26,14 +32,19 @@ versioned (``envs._core.OBSERVATION_LAYOUT_VERSION``) and this table is the Rust
 | 3–5 | base angular velocity | rad/s | body |
 | 6–7 | roll, pitch | rad | ZYX Euler |
 | 8 | torso height above the ground under it | m | world z |
-| 9–11 | command: vx, vy, yaw rate | m/s, m/s, rad/s | heading |
-| 12 … 12+K−1 | current gait, one-hot | – | – |
-| 12+K, 13+K | gait phase as (sin, cos) of 2π ψ | – | – |
-| 14+K | time since the last gait switch (clipped at 5 s) | s | – |
-| 15+K … 17+K | CoM progress along the course over the last 0.5, 1, 2 s | m | world x |
-| 18+K | MPC fallbacks in the last decision period | count | – |
-| 19+K | log(1 + last MPC objective) | – | – |
-| 20+K … | terrain height ahead minus ground under the torso, per `strip` distance | m | z |
+| 9–11 | tracked command (ramped): vx, vy, yaw rate | m/s, m/s, rad/s | heading |
+| 12 … 11+K | current gait, one-hot | – | – |
+| 12+K … 11+2K | pending switch's target, one-hot (0: none) | – | – |
+| 12+2K | a switch is pending (1) or not (0) | – | – |
+| 13+2K, 14+2K | gait phase as (sin, cos) of 2π ψ | – | – |
+| 15+2K | time since the decision that asked for a switch (≤ 5 s) | s | – |
+| 16+2K … 18+2K | CoM progress along the course over the last 0.5, 1, 2 s | m | world x |
+| 19+2K | MPC fallbacks in the last decision period | count | – |
+| 20+2K | log(1 + last MPC objective) | – | – |
+| 21+2K | slope over 1 m ahead (the slope rule's signal) | rad | heading |
+| 22+2K+11b … +3 | bin b, centre line: height, slope, riser, roughness | m, rad, m, m | heading |
+| +4 … +9 | bin b, left then right line (±0.2 m): slope, riser, roughness | rad, m, m | heading |
+| +10 | bin b: fraction of it the map has seen | – | – |
 
 Reward per decision, as named terms (each logged in ``info["reward_terms"]``):
 ``progress`` = w_p · Δx of the CoM along the course [m]; ``time`` = −w_t · the decision period
@@ -150,6 +161,10 @@ class GaitEnvConfig:
     """Fraction of the scan's rays that return nothing, in [0, 0.9]."""
     map_drift: float = 0.0
     """Random walk of the scanner's position [m/√s], in [0, 0.1]."""
+    observation_version: int = 2
+    """The observation layout (``quadgait::observation``): 2, the perceptive one (the module
+    docstring's table), or 1, the first (a gait one-hot and ``strip`` heights), which the
+    policies trained on it still get."""
     min_dwell_s: float = 0.0
     """After a decision that asks for a switch (or cancels one), the other gaits are masked for
     this long [s], in [0, 10]: a config can forbid blips. 0 (the default): off."""
@@ -179,6 +194,10 @@ class GaitEnvConfig:
         weights = (self.w_progress, self.w_time, self.w_fall, self.w_energy, self.w_switch)
         if not all(math.isfinite(w) and w >= 0.0 for w in weights):
             raise ConfigError(f"reward weights must be finite and ≥ 0, got {weights}")
+        if self.observation_version not in (1, 2):
+            raise ConfigError(
+                f"observation_version must be 1 or 2, got {self.observation_version!r}"
+            )
         if not (math.isfinite(self.min_dwell_s) and 0.0 <= self.min_dwell_s <= 10.0):
             raise ConfigError(f"min_dwell_s must be in [0, 10] s, got {self.min_dwell_s}")
         if not (0.0 <= self.level <= 1.0):
@@ -245,7 +264,9 @@ class GaitEnvConfig:
     @property
     def obs_size(self) -> int:
         """Length of the observation."""
-        return 20 + len(self.gaits) + len(self.strip)
+        if self.observation_version == 1:
+            return 20 + len(self.gaits) + len(self.strip)
+        return len(observation_doc(self))
 
 
 def check_mpc_backend(name: str) -> None:
@@ -287,16 +308,18 @@ def observation_doc(config: GaitEnvConfig) -> list[str]:
     """The name of each observation entry (index order), from the Rust layout."""
     from envs import _core
 
-    return list(_core.observation_names(list(config.gaits), list(config.strip)))
+    return list(
+        _core.observation_names(list(config.gaits), list(config.strip), config.observation_version)
+    )
 
 
-def observation_table() -> str:
-    """The observation's entries as the module docstring's markdown table, from the Rust
-    layout (``envs._core.observation_groups``)."""
+def observation_table(version: int = 2) -> str:
+    """The observation's entries of layout ``version`` as the module docstring's markdown
+    table, from the Rust layout (``envs._core.observation_groups``)."""
     from envs import _core
 
     rows = ["| index | meaning | unit | frame |", "|---|---|---|---|"]
-    rows += [f"| {' | '.join(group)} |" for group in _core.observation_groups()]
+    rows += [f"| {' | '.join(group)} |" for group in _core.observation_groups(version)]
     return "\n".join(rows)
 
 
@@ -348,7 +371,9 @@ class GaitVecEnv(VecEnv):
             **cfg.controller_kwargs(),
         )
         self.substeps = round(cfg.decision_s / self.sim.dt)  # whole: the config checked it
-        self.sim.controller.set_observation(list(cfg.gaits), list(cfg.strip))
+        self.sim.controller.set_observation(
+            list(cfg.gaits), list(cfg.strip), cfg.observation_version
+        )
         observation_space = gym.spaces.Box(-np.inf, np.inf, (cfg.obs_size,), np.float32)
         action_space = gym.spaces.Discrete(len(cfg.gaits))
         self.render_mode = render_mode  # read by VecEnv.__init__
@@ -405,6 +430,7 @@ class GaitVecEnv(VecEnv):
         ]
         for i in starting:
             self._reset_env(i, cfg.gaits[int(self._actions[i])], sim.terrains[i])
+            self._observe_one(i)  # its builder sees the start again, as at the reset
         if starting:
             status = sim.controller.status()
         switch_requested = np.zeros(n, dtype=bool)

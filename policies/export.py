@@ -69,13 +69,12 @@ def config_hash(meta: dict[str, Any]) -> str:
 
 def metadata(policy: Policy, activation: str, hidden: int) -> dict[str, str]:
     """The string metadata of both exported files."""
-    from envs import _core
 
     meta = policy.meta
     _, _, epsilon, clip = normaliser(policy)
     return {
         "format": FORMAT,
-        "observation_layout_version": str(_core.OBSERVATION_LAYOUT_VERSION),
+        "observation_layout_version": str(policy.layout_version),
         "obs_names": json.dumps(list(meta["obs_names"])),
         "gaits": json.dumps(list(meta["gaits"])),
         "activation": activation,

@@ -56,6 +56,12 @@ class Policy:
     def start_gait(self) -> str:
         return str(self.meta["start_gait"])
 
+    @property
+    def layout_version(self) -> int:
+        """The observation layout it was trained on (a policy written before layouts were
+        versioned in ``policy.json``: 1)."""
+        return int(self.meta.get("observation_layout_version", 1))
+
     def check(self, config: GaitEnvConfig) -> None:
         """PolicyError unless ``config``'s observation layout, gaits and decision period are
         the policy's."""
@@ -118,10 +124,15 @@ class RustPolicy:
     def start_gait(self) -> str:
         return str(self.meta["start_gait"])
 
+    @property
+    def layout_version(self) -> int:
+        """The observation layout it was trained on."""
+        return int(self.meta["observation_layout_version"])
+
     def check(self, config: GaitEnvConfig) -> None:
         """PolicyError unless ``config``'s observation layout (checked in Rust, with its
         version), gaits and decision period are the policy's."""
-        self.native.check_layout(list(config.gaits), list(config.strip))
+        self.native.check_layout(list(config.gaits), list(config.strip), config.observation_version)
         _check_decision_period(self.path, float(self.meta["decision_s"]), config)
 
     def act(self, obs: NDArray[np.float32], masks: NDArray[np.bool_]) -> NDArray[np.int64]:
@@ -246,6 +257,7 @@ def save_policy(
         "algorithm": "MaskablePPO",
         "obs_names": observation_doc(config),
         "gaits": list(config.gaits),
+        "observation_layout_version": config.observation_version,
         "decision_s": config.decision_s,
         "profile": profile,
         "family": config.family,

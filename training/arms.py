@@ -157,6 +157,8 @@ def resolve(spec: str, family_name: str) -> Arm:
             f"{Path(spec).stem}-rust",
             "policy",
             {"path": spec, "runtime": "rust"},
+            # What the policy sees, not the controller: the layout it was trained on.
+            env_overrides={"observation_version": rust.layout_version},
             start_gait=rust.start_gait,
         )
     if "/" in spec or spec.endswith(".json") or Path(spec).is_dir():
@@ -164,7 +166,11 @@ def resolve(spec: str, family_name: str) -> Arm:
 
         policy = load_policy(Path(spec))
         return Arm(
-            Path(spec).name, "policy", {"path": str(Path(spec))}, start_gait=policy.start_gait
+            Path(spec).name,
+            "policy",
+            {"path": str(Path(spec))},
+            env_overrides={"observation_version": policy.layout_version},
+            start_gait=policy.start_gait,
         )
     name, params = _parse(spec)
     if name in ("trot", "bound"):

@@ -215,7 +215,7 @@ def resolve_arms(
         return arms, None
     loaded = _load_policy(first)
     for f in families:
-        loaded.check(make_config(profile, family=f, gaits=GAITS))
+        loaded.check(make_config(profile, family=f, gaits=GAITS, **arms[f].overrides()))
     return arms, loaded.act
 
 

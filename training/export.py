@@ -74,7 +74,12 @@ def record(
 
     family = policy.meta.get("family") or "mixed"
     config = make_config(
-        profile, family=family, gaits=policy.gaits, start_gait=policy.start_gait, split="train"
+        profile,
+        family=family,
+        gaits=policy.gaits,
+        start_gait=policy.start_gait,
+        split="train",
+        observation_version=policy.layout_version,
     )
     env = GaitVecEnv(min(16, count), config, seed=0)
     observations: list[NDArray[np.float32]] = []

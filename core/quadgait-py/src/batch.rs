@@ -86,11 +86,13 @@ pub(crate) struct PyBatchController {
     observers: Vec<ObservationBuilder>,
 }
 
-/// The observation layout of `gaits` (names) and `strip` [m], errors raised for `context`.
+/// The observation layout of `version` over `gaits` (names) and (version 1) `strip` [m],
+/// errors raised for `context`.
 pub(crate) fn observation_layout(
     py: Python<'_>,
     gaits: &[String],
     strip: Vec<f64>,
+    version: u32,
     context: &str,
 ) -> PyResult<ObservationLayout> {
     let fail = |e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, context);
@@ -99,7 +101,7 @@ pub(crate) fn observation_layout(
         .map(|g| g.parse())
         .collect::<Result<Vec<Gait>, _>>()
         .map_err(fail)?;
-    ObservationLayout::new(gaits, strip).map_err(fail)
+    ObservationLayout::for_version(version, gaits, strip).map_err(fail)
 }
 
 /// The threads `BatchController.step` runs on: the first caller's thread (Python's main
@@ -385,16 +387,20 @@ impl PyBatchController {
         Ok(())
     }
 
-    /// Sets the gait selector's observation (``quadgait::observation``): the one-hot over
-    /// ``gaits`` (the action set, in order) and the terrain sampled ``strip`` [m] ahead of the
-    /// torso. Every robot's builder starts afresh (as at a reset).
+    /// Sets the gait selector's observation (``quadgait::observation``) of layout ``version``:
+    /// the one-hot over ``gaits`` (the action set, in order) and, in version 1, the terrain
+    /// sampled ``strip`` [m] ahead of the torso (version 2 summarises the map 3 m ahead
+    /// instead). Every robot's builder starts afresh (as at a reset).
+    #[pyo3(signature = (gaits, strip, version=1))]
     fn set_observation(
         &mut self,
         py: Python<'_>,
         gaits: Vec<String>,
         strip: Vec<f64>,
+        version: u32,
     ) -> PyResult<()> {
-        let layout = observation_layout(py, &gaits, strip, "BatchController.set_observation")?;
+        let context = "BatchController.set_observation";
+        let layout = observation_layout(py, &gaits, strip, version, context)?;
         self.observers = (0..self.envs.len())
             .map(|_| ObservationBuilder::new(layout.clone()))
             .collect();

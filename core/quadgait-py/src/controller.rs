@@ -469,7 +469,9 @@ impl PyController {
         let context = "Controller.set_policy";
         let fail = |e: quadgait::Error| PyFailure::Core(e).into_pyerr(py, context);
         let policy = MlpPolicy::load(&path).map_err(fail)?;
-        let layout = ObservationLayout::new(policy.gaits().to_vec(), strip).map_err(fail)?;
+        let version = policy.metadata().layout_version;
+        let layout = ObservationLayout::for_version(version, policy.gaits().to_vec(), strip)
+            .map_err(fail)?;
         policy.check_layout(&layout).map_err(fail)?;
         let dt = self.inner.config().sim_dt;
         if !(decision_s.is_finite() && decision_s >= dt) {

@@ -441,21 +441,45 @@ fn terrain_height_and_normal<'py>(
 }
 
 /// The native core of quadgait (Rust). See the `quadgait` crate for the algorithms.
-/// The observation entries' names (index order) for the action set ``gaits`` and the terrain
-/// ``strip`` distances [m] (``quadgait::observation::ObservationLayout``).
+/// The observation entries' names (index order) of layout ``version`` for the action set
+/// ``gaits`` and (version 1) the terrain ``strip`` distances [m]
+/// (``quadgait::observation::ObservationLayout``).
 #[pyfunction]
-fn observation_names(py: Python<'_>, gaits: Vec<String>, strip: Vec<f64>) -> PyResult<Vec<String>> {
-    Ok(batch::observation_layout(py, &gaits, strip, "observation_names")?.names())
+#[pyo3(signature = (gaits, strip, version=1))]
+fn observation_names(
+    py: Python<'_>,
+    gaits: Vec<String>,
+    strip: Vec<f64>,
+    version: u32,
+) -> PyResult<Vec<String>> {
+    Ok(batch::observation_layout(py, &gaits, strip, version, "observation_names")?.names())
 }
 
-/// The observation's groups of entries, in index order: ``(index, meaning, unit, frame)`` with
-/// the indices written for K gaits (the docstring table of ``envs.gait_env``).
+/// The observation's groups of entries of layout ``version``, in index order: ``(index,
+/// meaning, unit, frame)`` with the indices written for K gaits (the docstring table of
+/// ``envs.gait_env``).
 #[pyfunction]
-fn observation_groups() -> Vec<(&'static str, &'static str, &'static str, &'static str)> {
-    quadgait::observation::OBSERVATION_GROUPS
+#[pyo3(signature = (version=1))]
+fn observation_groups(
+    py: Python<'_>,
+    version: u32,
+) -> PyResult<Vec<(&'static str, &'static str, &'static str, &'static str)>> {
+    use quadgait::observation::{OBSERVATION_GROUPS, OBSERVATION_GROUPS_V2};
+    let groups: &[quadgait::observation::ObservationGroup] = match version {
+        1 => &OBSERVATION_GROUPS,
+        2 => &OBSERVATION_GROUPS_V2,
+        _ => {
+            let e = quadgait::Error::InvalidConfig {
+                field: "observation_version",
+                reason: format!("layout version {version} is not one this build knows (1, 2)"),
+            };
+            return Err(PyFailure::Core(e).into_pyerr(py, "observation_groups"));
+        }
+    };
+    Ok(groups
         .iter()
         .map(|g| (g.index, g.meaning, g.unit, g.frame))
-        .collect()
+        .collect())
 }
 
 #[pymodule]

@@ -338,16 +338,23 @@ impl PyMlpPolicy {
         Ok(d)
     }
 
-    /// PolicyError unless the observation layout of ``gaits`` and ``strip`` (as
+    /// PolicyError unless the observation layout ``version`` of ``gaits`` and ``strip`` (as
     /// ``BatchController.set_observation``) is the policy's.
-    fn check_layout(&self, py: Python<'_>, gaits: Vec<String>, strip: Vec<f64>) -> PyResult<()> {
+    #[pyo3(signature = (gaits, strip, version=1))]
+    fn check_layout(
+        &self,
+        py: Python<'_>,
+        gaits: Vec<String>,
+        strip: Vec<f64>,
+        version: u32,
+    ) -> PyResult<()> {
         let fail = selector_error(py, "MlpPolicy.check_layout");
         let gaits = gaits
             .iter()
             .map(|g| g.parse())
             .collect::<Result<Vec<Gait>, _>>()
             .map_err(&fail)?;
-        let layout = ObservationLayout::new(gaits, strip).map_err(&fail)?;
+        let layout = ObservationLayout::for_version(version, gaits, strip).map_err(&fail)?;
         self.inner.check_layout(&layout).map_err(&fail)
     }
 

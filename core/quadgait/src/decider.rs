@@ -36,9 +36,6 @@ pub trait DecisionContext: ObservedController {
     /// Whether the controller would accept a request for `gait` now (the gait running, or one
     /// its scheduler can switch to at some phase-safe instant).
     fn can_switch_to(&self, gait: Gait) -> bool;
-    /// Slope of the terrain ahead along the heading over `distance` \[m\] \[rad\] (positive
-    /// uphill); `None` before the first step.
-    fn slope_ahead(&self, distance: f64) -> Option<f64>;
 }
 
 /// A selector deciding the gait every `decision_steps` control steps.

@@ -52,6 +52,7 @@ pub mod state;
 pub mod support;
 pub mod swing;
 pub mod terrain;
+pub mod terrain_features;
 
 pub use error::{check_finite, Error, Result};
 pub use foothold::{plan_foothold, Foothold, FootholdConfig, FootholdQuery};

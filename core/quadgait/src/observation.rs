@@ -13,15 +13,33 @@
 //! they stay valid: `time_since_switch` restarts at the decision *after* the one that saw the
 //! switch counter rise (the Python environment updated its switch time after building the
 //! observation), so right after a switch it still shows the time since the previous one.
+//!
+//! Version 2 ([`ObservationLayout::v2`], [`OBSERVATION_GROUPS_V2`]) is what a selector needs to
+//! choose well: the command the controller tracks (not the last request), whether a switch is
+//! pending and to which gait, the time since the decision that asked for the last switch, the
+//! slope rule's own signal, and instead of ten raw heights a perceptive summary of the ground
+//! 3 m ahead on three lines ([`crate::terrain_features`]). Both versions are built; a policy
+//! gets the layout of the version it names.
 
 use std::collections::VecDeque;
 
 use crate::error::{Error, Result};
 use crate::gait::Gait;
 use crate::terrain::TerrainMap;
+use crate::terrain_features;
 
-/// Version of the observation layout; bumped whenever an entry's meaning, order or unit changes.
-pub const OBSERVATION_LAYOUT_VERSION: u32 = 1;
+/// Version of the newest observation layout; bumped whenever an entry's meaning, order or unit
+/// changes.
+pub const OBSERVATION_LAYOUT_VERSION: u32 = 2;
+
+/// The layout versions this crate builds (a policy of another version is refused).
+pub const SUPPORTED_LAYOUT_VERSIONS: [u32; 2] = [1, 2];
+
+/// How far ahead version 2's slope entry reads the map \[m\] (the slope rule's distance).
+pub const SLOPE_AHEAD_M: f64 = 1.0;
+
+/// Entries of version 2 between the two one-hots and the terrain summary.
+const V2_MIDDLE: usize = 10;
 
 /// Windows of the progress signals \[s\] (the stall timer's signal, over three spans).
 pub const HISTORY_WINDOWS_S: [f64; 3] = [0.5, 1.0, 2.0];
@@ -127,10 +145,83 @@ const fn group(
     }
 }
 
-/// What an observation holds: the gaits of the one-hot (the policy's action set, in order) and
-/// the distances ahead of the torso at which the terrain is sampled.
+/// The groups of version 2's layout, in index order (K gaits).
+pub const OBSERVATION_GROUPS_V2: [ObservationGroup; 17] = [
+    group(
+        "0–2",
+        "base linear velocity",
+        "m/s",
+        "heading (yaw-only) frame",
+    ),
+    group("3–5", "base angular velocity", "rad/s", "body"),
+    group("6–7", "roll, pitch", "rad", "ZYX Euler"),
+    group(
+        "8",
+        "torso height above the ground under it",
+        "m",
+        "world z",
+    ),
+    group(
+        "9–11",
+        "tracked command (ramped): vx, vy, yaw rate",
+        "m/s, m/s, rad/s",
+        "heading",
+    ),
+    group("12 … 11+K", "current gait, one-hot", "–", "–"),
+    group(
+        "12+K … 11+2K",
+        "pending switch's target, one-hot (0: none)",
+        "–",
+        "–",
+    ),
+    group("12+2K", "a switch is pending (1) or not (0)", "–", "–"),
+    group("13+2K, 14+2K", "gait phase as (sin, cos) of 2π ψ", "–", "–"),
+    group(
+        "15+2K",
+        "time since the decision that asked for a switch (≤ 5 s)",
+        "s",
+        "–",
+    ),
+    group(
+        "16+2K … 18+2K",
+        "CoM progress along the course over the last 0.5, 1, 2 s",
+        "m",
+        "world x",
+    ),
+    group(
+        "19+2K",
+        "MPC fallbacks in the last decision period",
+        "count",
+        "–",
+    ),
+    group("20+2K", "log(1 + last MPC objective)", "–", "–"),
+    group(
+        "21+2K",
+        "slope over 1 m ahead (the slope rule's signal)",
+        "rad",
+        "heading",
+    ),
+    group(
+        "22+2K+11b … +3",
+        "bin b, centre line: height, slope, riser, roughness",
+        "m, rad, m, m",
+        "heading",
+    ),
+    group(
+        "+4 … +9",
+        "bin b, left then right line (±0.2 m): slope, riser, roughness",
+        "rad, m, m",
+        "heading",
+    ),
+    group("+10", "bin b: fraction of it the map has seen", "–", "–"),
+];
+
+/// What an observation holds: its version, the gaits of the one-hot (the policy's action set,
+/// in order) and, in version 1, the distances ahead of the torso at which the terrain is
+/// sampled.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObservationLayout {
+    version: u32,
     gaits: Vec<Gait>,
     strip_m: Vec<f64>,
 }
@@ -162,7 +253,48 @@ impl ObservationLayout {
                 reason: format!("distances must be in (0, {MAX_STRIP_M}] m, got {strip_m:?}"),
             });
         }
-        Ok(Self { gaits, strip_m })
+        Ok(Self {
+            version: 1,
+            gaits,
+            strip_m,
+        })
+    }
+
+    /// A version-2 layout over `gaits` (at least two, distinct): see the module docs.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for bad gaits.
+    pub fn v2(gaits: Vec<Gait>) -> Result<Self> {
+        let layout = Self::new(gaits, vec![1.0])?;
+        Ok(Self {
+            version: 2,
+            strip_m: Vec::new(),
+            ..layout
+        })
+    }
+
+    /// The layout of `version` (1 with the terrain `strip_m`, 2 without one).
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for an unsupported version, bad gaits or a bad strip.
+    pub fn for_version(version: u32, gaits: Vec<Gait>, strip_m: Vec<f64>) -> Result<Self> {
+        match version {
+            1 => Self::new(gaits, strip_m),
+            2 => Self::v2(gaits),
+            _ => Err(Error::InvalidConfig {
+                field: "observation_version",
+                reason: format!(
+                    "layout version {version} is not one this build knows \
+                     ({SUPPORTED_LAYOUT_VERSIONS:?})"
+                ),
+            }),
+        }
+    }
+
+    /// The layout's version.
+    #[must_use]
+    pub fn version(&self) -> u32 {
+        self.version
     }
 
     /// The gaits of the one-hot, in order.
@@ -177,10 +309,13 @@ impl ObservationLayout {
         &self.strip_m
     }
 
-    /// Number of entries: 20 + K + S.
+    /// Number of entries: 20 + K + S (version 1), 22 + 2K + 66 (version 2).
     #[must_use]
     pub fn len(&self) -> usize {
-        HEAD + self.gaits.len() + 8 + self.strip_m.len()
+        match self.version {
+            1 => HEAD + self.gaits.len() + 8 + self.strip_m.len(),
+            _ => HEAD + 2 * self.gaits.len() + V2_MIDDLE + terrain_features::LEN,
+        }
     }
 
     /// Always false: a layout has at least 23 entries.
@@ -192,6 +327,9 @@ impl ObservationLayout {
     /// The name of every entry, in index order.
     #[must_use]
     pub fn names(&self) -> Vec<String> {
+        if self.version == 2 {
+            return self.names_v2();
+        }
         let mut names: Vec<String> = [
             "v_x",
             "v_y",
@@ -223,6 +361,46 @@ impl ObservationLayout {
                 .iter()
                 .map(|d| format!("terrain_ahead_{d:.2}m")),
         );
+        names
+    }
+}
+
+impl ObservationLayout {
+    fn names_v2(&self) -> Vec<String> {
+        let mut names: Vec<String> = [
+            "v_x",
+            "v_y",
+            "v_z",
+            "w_x",
+            "w_y",
+            "w_z",
+            "roll",
+            "pitch",
+            "height",
+            "tracked_vx",
+            "tracked_vy",
+            "tracked_yaw_rate",
+        ]
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+        names.extend(self.gaits.iter().map(|g| format!("gait_{}", g.name())));
+        names.extend(self.gaits.iter().map(|g| format!("pending_{}", g.name())));
+        names.extend(
+            [
+                "switch_pending",
+                "phase_sin",
+                "phase_cos",
+                "time_since_switch_decision",
+            ]
+            .iter()
+            .map(|s| (*s).to_owned()),
+        );
+        names.extend(HISTORY_NAMES.iter().map(|s| (*s).to_owned()));
+        names.push("mpc_fallbacks".to_owned());
+        names.push("log1p_mpc_cost".to_owned());
+        names.push("slope_ahead_1m".to_owned());
+        names.extend(terrain_features::names());
         names
     }
 }
@@ -289,6 +467,12 @@ pub struct ObservationBuilder {
     last_switch_s: Option<f64>,
     switches_seen: u64,
     fallbacks_seen: u64,
+    /// Version 2: the pending switch's target at the last observation.
+    pending_seen: Option<Gait>,
+    /// Version 2: the time of the last observation (a decision).
+    last_observation_s: Option<f64>,
+    /// Version 2: the time of the decision that asked for the last switch.
+    switch_decision_s: Option<f64>,
 }
 
 impl ObservationBuilder {
@@ -301,6 +485,9 @@ impl ObservationBuilder {
             last_switch_s: None,
             switches_seen: 0,
             fallbacks_seen: 0,
+            pending_seen: None,
+            last_observation_s: None,
+            switch_decision_s: None,
         }
     }
 
@@ -316,6 +503,30 @@ impl ObservationBuilder {
         self.last_switch_s = None;
         self.switches_seen = 0;
         self.fallbacks_seen = 0;
+        self.pending_seen = None;
+        self.last_observation_s = None;
+        self.switch_decision_s = None;
+    }
+
+    /// Records the CoM at `now` in `history` and returns its progress over each
+    /// [`HISTORY_WINDOWS_S`].
+    fn record_progress(history: &mut VecDeque<(f64, f64)>, now: f64, com_x: f64) -> [f64; 3] {
+        if history
+            .back()
+            .is_none_or(|&(t_last, _)| now > t_last + 1e-9)
+        {
+            if history.len() == HISTORY_CAPACITY {
+                history.pop_front();
+            }
+            history.push_back((now, com_x));
+        }
+        HISTORY_WINDOWS_S.map(|window| {
+            history
+                .iter()
+                .rev()
+                .find(|&&(t, _)| t <= now - window + 1e-9)
+                .map_or(0.0, |&(_, x)| com_x - x)
+        })
     }
 
     /// Writes the observation of `inputs` into `out` (length [`ObservationLayout::len`]) and
@@ -348,23 +559,7 @@ impl ObservationBuilder {
         let (s, c) = yaw.sin_cos();
         let now = inputs.time_s;
         let last_switch = *self.last_switch_s.get_or_insert(now);
-        if self
-            .history
-            .back()
-            .is_none_or(|&(t_last, _)| now > t_last + 1e-9)
-        {
-            if self.history.len() == HISTORY_CAPACITY {
-                self.history.pop_front();
-            }
-            self.history.push_back((now, inputs.com_x));
-        }
-        let progress = HISTORY_WINDOWS_S.map(|window| {
-            self.history
-                .iter()
-                .rev()
-                .find(|&&(t, _)| t <= now - window + 1e-9)
-                .map_or(0.0, |&(_, x)| inputs.com_x - x)
-        });
+        let progress = Self::record_progress(&mut self.history, now, inputs.com_x);
         let fallbacks = inputs.mpc_fallbacks.saturating_sub(self.fallbacks_seen) as f64;
         self.fallbacks_seen = inputs.mpc_fallbacks;
         let phase = if inputs.phase.is_finite() {
@@ -445,6 +640,9 @@ impl ObservationBuilder {
         command: [f64; 3],
         out: &mut [f32],
     ) -> Result<()> {
+        if self.layout.version == 2 {
+            return self.observe_v2(controller, base, out);
+        }
         let q = &base.qpos;
         let [_, _, yaw] = euler_zyx([q[3], q[4], q[5], q[6]]);
         let terrain = controller.terrain();
@@ -469,6 +667,115 @@ impl ObservationBuilder {
     }
 }
 
+impl ObservationBuilder {
+    /// Version 2's observation of `controller` at `base` (the module docs; the command entry is
+    /// the controller's own tracked command).
+    fn observe_v2<C: ObservedController + ?Sized>(
+        &mut self,
+        controller: &C,
+        base: &BaseMeasurement,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let layout = &self.layout;
+        if out.len() != layout.len() {
+            return Err(Error::Shape {
+                name: "observation",
+                expected: layout.len(),
+                got: out.len(),
+            });
+        }
+        let k = layout.gaits.len();
+        let q = &base.qpos;
+        let qd = &base.qvel;
+        let [roll, pitch, yaw] = euler_zyx([q[3], q[4], q[5], q[6]]);
+        let (s, c) = yaw.sin_cos();
+        let now = base.time_s;
+        let terrain = controller.terrain();
+        let ground = terrain.height(q[0], q[1]);
+        // The decision that asked for a switch is the last one before the observation that
+        // first sees its target pending (or, for a switch made within one period, its count).
+        let pending = controller.pending_gait();
+        let switches = controller.gait_switches();
+        let asked = (pending.is_some() && pending != self.pending_seen)
+            || (switches > self.switches_seen && self.pending_seen.is_none());
+        let previous = self.last_observation_s.unwrap_or(now);
+        if asked || self.switch_decision_s.is_none() {
+            self.switch_decision_s = Some(previous);
+        }
+        let since = now - self.switch_decision_s.unwrap_or(now);
+        self.pending_seen = pending;
+        self.switches_seen = switches;
+        self.last_observation_s = Some(now);
+        let progress = Self::record_progress(&mut self.history, now, base.com_x);
+        let fallbacks = controller
+            .mpc_fallbacks()
+            .saturating_sub(self.fallbacks_seen) as f64;
+        self.fallbacks_seen = controller.mpc_fallbacks();
+        let phase = controller.gait_phase();
+        let phase = if phase.is_finite() { phase } else { 0.0 };
+        let cost = controller.last_mpc_cost();
+        let cost = if cost.is_finite() {
+            cost.max(0.0).ln_1p()
+        } else {
+            0.0
+        };
+        let tracked = controller.tracked_command();
+        let angle = 2.0 * std::f64::consts::PI * phase;
+        let slope = controller
+            .slope_ahead(SLOPE_AHEAD_M)
+            .filter(|v| v.is_finite())
+            .unwrap_or(0.0);
+        let mut features = [0.0f64; terrain_features::LEN];
+        terrain_features::summarize(terrain, q[0], q[1], yaw, ground, &mut features);
+        let gait = controller.gait();
+        let mut values: Vec<f64> = Vec::with_capacity(layout.len());
+        values.extend_from_slice(&[
+            c * qd[0] + s * qd[1],
+            -s * qd[0] + c * qd[1],
+            qd[2],
+            qd[3],
+            qd[4],
+            qd[5],
+            roll,
+            pitch,
+            q[2] - ground,
+            tracked[0],
+            tracked[1],
+            tracked[2],
+        ]);
+        values.extend(layout.gaits.iter().map(|g| f64::from(u8::from(*g == gait))));
+        values.extend(
+            layout
+                .gaits
+                .iter()
+                .map(|g| f64::from(u8::from(Some(*g) == pending))),
+        );
+        values.extend_from_slice(&[
+            f64::from(u8::from(pending.is_some())),
+            angle.sin(),
+            angle.cos(),
+            since.min(MAX_TIME_SINCE_SWITCH_S),
+            progress[0],
+            progress[1],
+            progress[2],
+            fallbacks,
+            cost,
+            slope,
+        ]);
+        values.extend_from_slice(&features);
+        debug_assert_eq!(values.len(), out.len());
+        debug_assert_eq!(
+            values.len(),
+            HEAD + 2 * k + V2_MIDDLE + terrain_features::LEN
+        );
+        for (o, v) in out.iter_mut().zip(&values) {
+            let v = *v as f32;
+            *o = if v.is_finite() { v } else { 0.0 };
+        }
+        Ok(())
+    }
+}
+
 /// What [`ObservationBuilder::observe_controller`] reads of a running controller: the
 /// observation's entries that the controller, not the measurement, knows.
 ///
@@ -487,6 +794,14 @@ pub trait ObservedController {
     fn last_mpc_cost(&self) -> f64;
     /// The terrain map the controller plans on.
     fn terrain(&self) -> &TerrainMap;
+    /// The target of the pending gait switch (None: none pending).
+    fn pending_gait(&self) -> Option<Gait>;
+    /// The command the controller tracks now: vx, vy [m/s] (heading frame), yaw rate [rad/s]
+    /// (ramped towards the request, with the position correction).
+    fn tracked_command(&self) -> [f64; 3];
+    /// Slope of the terrain ahead along the heading over `distance` \[m\] \[rad\] (positive
+    /// uphill); `None` before the first step.
+    fn slope_ahead(&self, distance: f64) -> Option<f64>;
 }
 
 /// The floating base as measured at a decision (what [`ObservationInputs`] takes from outside

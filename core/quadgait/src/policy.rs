@@ -28,7 +28,7 @@ use safetensors::{Dtype, SafeTensors};
 
 use crate::error::{Error, Result};
 use crate::gait::Gait;
-use crate::observation::{ObservationLayout, OBSERVATION_LAYOUT_VERSION};
+use crate::observation::{ObservationLayout, SUPPORTED_LAYOUT_VERSIONS};
 use crate::selector::{GaitSelector, SelectorInput};
 
 /// The `format` the metadata of a policy file names.
@@ -144,10 +144,12 @@ impl PolicyMetadata {
     /// [`Error::Policy`] naming the first difference.
     pub fn check_layout(&self, layout: &ObservationLayout) -> Result<()> {
         let fail = |reason: String| policy_error("check", reason);
-        if self.layout_version != OBSERVATION_LAYOUT_VERSION {
+        if self.layout_version != layout.version() {
             return Err(fail(format!(
-                "observation layout version {} differs from the controller's {}",
-                self.layout_version, OBSERVATION_LAYOUT_VERSION
+                "observation layout version {} differs from the controller's {} (this build \
+                 knows versions {SUPPORTED_LAYOUT_VERSIONS:?})",
+                self.layout_version,
+                layout.version()
             )));
         }
         if layout.gaits() != self.gaits.as_slice() {

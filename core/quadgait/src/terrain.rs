@@ -15,6 +15,11 @@ use nalgebra::Vector3;
 
 use crate::error::{Error, Result};
 
+/// How far past its edge a box still covers a point \[m\]: neighbouring boxes (a stair's treads)
+/// meet at `centre ± half` computed in floating point, which can leave a sliver between them
+/// where a point would read the grid under the stairs instead of a tread.
+const BOX_EDGE_TOLERANCE: f64 = 1e-9;
+
 /// A height grid with boxes, world frame \[m\].
 #[derive(Debug, Clone, PartialEq)]
 pub struct TerrainMap {
@@ -337,7 +342,8 @@ impl TerrainMap {
             }
         }
         for (centre, half) in &self.boxes {
-            let covers = (x - centre[0]).abs() <= half[0] && (y - centre[1]).abs() <= half[1];
+            let covers = (x - centre[0]).abs() <= half[0] + BOX_EDGE_TOLERANCE
+                && (y - centre[1]).abs() <= half[1] + BOX_EDGE_TOLERANCE;
             let top = centre[2] + half[2];
             if covers && top >= z {
                 z = top;

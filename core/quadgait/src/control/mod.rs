@@ -571,16 +571,25 @@ impl ObservedController for Controller {
     fn terrain(&self) -> &TerrainMap {
         Controller::terrain(self)
     }
+
+    fn pending_gait(&self) -> Option<Gait> {
+        self.scheduler.pending().map(|p| p.gait)
+    }
+
+    fn tracked_command(&self) -> [f64; 3] {
+        let c = self.effective_command();
+        [c.vx, c.vy, c.yaw_rate]
+    }
+
+    fn slope_ahead(&self, distance: f64) -> Option<f64> {
+        Controller::slope_ahead(self, distance)
+    }
 }
 
 /// The decider's view of the controller that owns it ([`crate::decider`]).
 impl DecisionContext for Controller {
     fn can_switch_to(&self, gait: Gait) -> bool {
         Controller::can_switch_to(self, gait)
-    }
-
-    fn slope_ahead(&self, distance: f64) -> Option<f64> {
-        Controller::slope_ahead(self, distance)
     }
 }
 
