@@ -36,7 +36,12 @@ def test_a_writer_killed_at_random_moments_leaves_only_whole_files(tmp_path: Pat
         proc = subprocess.Popen(
             [sys.executable, "-c", WRITER, str(path)], cwd=Path(__file__).resolve().parent.parent
         )
-        time.sleep(1.0 + rng.uniform(0.0, 0.6))  # past the imports, into the writes
+        # Into the writes, whatever the machine's load: the first whole file is there, then a
+        # random moment of the rewrites.
+        deadline = time.monotonic() + 120
+        while not path.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        time.sleep(rng.uniform(0.0, 0.6))
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         assert path.exists()

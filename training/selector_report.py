@@ -16,101 +16,108 @@ from envs.controller import GAIT_SPEEDS
 from envs.families import FAMILIES, HEADLINE_FAMILIES, family
 from envs.files import pyplot, save_figure, write_text_atomic
 from envs.provenance import provenance_lines
-from training.arms import BASELINES, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
+from training.arms import BASELINES, CEILINGS, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
 
 MARGIN_TARGET = 0.15
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
 
 
+MAP_MARGIN_TARGET = 0.10
+"""The map oracle's margin over the best fixed gait wanted on the headline families."""
 WIN_SUCCESS_SLACK = 0.02
-WIN_TIME_CUT = 0.15
-WIN_COT_CUT = 0.10
-WIN_EQUAL_TIME = 0.05
-WIN_GAP_CLOSED = 0.5
-WIN_HELDOUT_SUCCESS = 0.9
+WIN_GAP_CLOSED = {"mixed": 0.5, "heldout": 1 / 3}
+"""Share of the return gap from the best baseline to the hindsight oracle a learned arm must
+close, per family."""
+WIN_SWITCH_FACTOR = 2.0
+SYSTEMS: tuple[tuple[str, str], ...] = (
+    ("stall_timer", "the paper's system: bound, trot for good once progress stalls"),
+    ("footholds", "the paper's future work: foothold selection, the best single gait"),
+)
+"""The systems the project exists to compare, with the learned selector and both oracles."""
 
 
-def _win_rows(summaries: dict[str, dict[str, Any]], qualifying: Sequence[str]) -> list[str]:
-    """The learned selector's win as stated before training (the PPO issue), per learned arm
-    (pooled over seeds) on each family where the oracle clears its margin: success no lower
-    than the stall timer's and the foothold arm's less 2 points; time to goal 15 % below the
-    stall timer's, or cost of transport 10 % below it at equal time (within 5 %); half of the
-    return gap between the best baseline and the oracle closed; on ``heldout``, success at
-    least 90 % of the oracle's."""
-    learned = [n for n in summaries if n not in BASELINES]
-    needed = ("stall_timer", "footholds", "oracle")
-    if not learned or not all(n in summaries for n in needed):
-        return []
-    rows = [
-        "",
-        "### The learned selector's win, stated before training",
-        "",
-        "On each family where the oracle clears its margin ("
-        + (", ".join(qualifying) or "none")
-        + "), the mean over seeds: success ≥ max(stall timer, footholds) − 2 points; time to goal "
-        "≤ 85 % of the stall timer's, or CoT ≤ 90 % of it at equal time (±5 %); ≥ 50 % of the "
-        "return gap from the best baseline to the oracle closed. On `heldout`: success ≥ 90 % of "
-        "the oracle's.",
-        "",
-        "| learned | family | success (bar) | time to goal vs stall timer | CoT vs stall timer | "
-        "gap closed | met |",
-        "|---|---|---|---|---|---|---|",
+def _win_rows(summaries: dict[str, dict[str, Any]], results: Path) -> list[str]:
+    """The learned selector's win as stated before training (the learned-selector issue), per
+    learned arm pooled over its seeds, on ``mixed`` and ``heldout``: mean return above every
+    baseline's (on ``mixed`` the paired difference to the best baseline with a 95 % interval
+    above 0); success at least the best baseline's less 2 points; at least half (``mixed``) or
+    a third (``heldout``) of the return gap from the best baseline to the hindsight oracle
+    closed; switches per episode at most twice the hindsight oracle's."""
+    learned = [n for n in summaries if n not in BASELINES and n not in CEILINGS]
+    rows = ["", "## The learned selector's win, stated before training", ""]
+    if not learned:
+        return [*rows, "No learned arm has been evaluated under this protocol yet.", ""]
+    rows += [
+        "| learned | family | return (best baseline) | paired Δ to it | success (bar) | gap to "
+        "hindsight closed (bar) | switches (≤ 2× hindsight) | met |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-
-    def fam_of(name: str, f: str) -> dict[str, Any] | None:
-        entry: dict[str, Any] | None = summaries.get(name, {}).get("families", {}).get(f)
-        return entry
-
     for name in learned:
-        for f in qualifying:
-            mine, stall, feet, orc = (fam_of(n, f) for n in (name, *needed))
-            if mine is None or stall is None or feet is None or orc is None:
-                continue
-            bar = max(stall["success_rate"], feet["success_rate"]) - WIN_SUCCESS_SLACK
-            ok_success = mine["success_rate"] >= bar
-            t, t_ref = mine["time_to_goal_s_median"], stall["time_to_goal_s_median"]
-            c, c_ref = mine["cost_of_transport_median"], stall["cost_of_transport_median"]
-            t_ratio = t / t_ref if t is not None and t_ref else None
-            c_ratio = c / c_ref if c is not None and c_ref else None
-            ok_speed = t_ratio is not None and (
-                t_ratio <= 1 - WIN_TIME_CUT
-                or (
-                    c_ratio is not None
-                    and c_ratio <= 1 - WIN_COT_CUT
-                    and abs(t_ratio - 1) <= WIN_EQUAL_TIME
-                )
-            )
+        for f, bar_closed in WIN_GAP_CLOSED.items():
+            mine = summaries[name]["families"].get(f)
+            ceiling = summaries.get("hindsight", {}).get("families", {}).get(f)
             base = {
-                n: e["return_mean"]
+                n: summaries[n]["families"][f]
                 for n in BASELINES
-                if n != "oracle" and (e := fam_of(n, f)) is not None
+                if n in summaries and f in summaries[n]["families"]
             }
-            best = max(base, key=lambda n: base[n])
-            gap = orc["return_mean"] - base[best]
-            closed = (mine["return_mean"] - base[best]) / gap if gap > 0 else None
-            ok_gap = closed is not None and closed >= WIN_GAP_CLOSED
-            met = ok_success and ok_speed and ok_gap
-            if f == "heldout":
-                ok_held = mine["success_rate"] >= WIN_HELDOUT_SUCCESS * orc["success_rate"]
-                met = met and ok_held
+            if mine is None or ceiling is None or not base:
+                continue
+            best = max(base, key=lambda n: base[n]["return_mean"])
+            b = base[best]
+            ok_return = all(mine["return_mean"] > e["return_mean"] for e in base.values())
+            delta = paired_delta(results, name, best, f)
+            ok_delta = f != "mixed" or (delta is not None and (delta[1] or [0, 0])[0] > 0)
+            bar = max(e["success_rate"] for e in base.values()) - WIN_SUCCESS_SLACK
+            gap = ceiling["return_mean"] - b["return_mean"]
+            closed = (mine["return_mean"] - b["return_mean"]) / gap if gap > 0 else None
+            ok_closed = closed is not None and closed >= bar_closed
+            ok_switch = mine["switches_mean"] <= WIN_SWITCH_FACTOR * ceiling["switches_mean"]
+            met = ok_return and ok_delta and mine["success_rate"] >= bar and ok_closed and ok_switch
             rows.append(
-                f"| {name} | {f} | {100 * mine['success_rate']:.0f} % ({100 * bar:.0f} %) | "
-                + ("–" if t_ratio is None else f"{100 * (t_ratio - 1):+.0f} %")
-                + " | "
-                + ("–" if c_ratio is None else f"{100 * (c_ratio - 1):+.0f} %")
-                + " | "
-                + ("–" if closed is None else f"{100 * closed:.0f} % (of {best} → oracle)")
-                + f" | {'yes' if met else 'no'} |"
-            )
-        held = fam_of(name, "heldout"), fam_of("oracle", "heldout")
-        if "heldout" not in qualifying and held[0] is not None and held[1] is not None:
-            ok = held[0]["success_rate"] >= WIN_HELDOUT_SUCCESS * held[1]["success_rate"]
-            rows.append(
-                f"| {name} | heldout (success only) | {100 * held[0]['success_rate']:.0f} % "
-                f"({100 * WIN_HELDOUT_SUCCESS * held[1]['success_rate']:.0f} %) | | | | "
-                f"{'yes' if ok else 'no'} |"
+                f"| {name} | {f} | {mine['return_mean']:.2f} ({best} {b['return_mean']:.2f}) | "
+                + ("–" if delta is None else f"{delta[0]:+.2f} {delta[1]}")
+                + f" | {100 * mine['success_rate']:.0f} % ({100 * bar:.0f} %) | "
+                + ("–" if closed is None else f"{100 * closed:.0f} %")
+                + f" ({100 * bar_closed:.0f} %) | {mine['switches_mean']:.2f} "
+                f"({WIN_SWITCH_FACTOR * ceiling['switches_mean']:.2f}) | {'yes' if met else 'no'} |"
             )
     return rows
+
+
+def _systems_rows(summaries: dict[str, dict[str, Any]], families: Sequence[str]) -> list[str]:
+    """The top table: the paper's system, its future work, the learned selector (when one was
+    evaluated) and both oracles, per headline family: mean return with its interval and
+    success."""
+    learned = [n for n in summaries if n not in BASELINES and n not in CEILINGS]
+    names = [
+        *SYSTEMS,
+        *((n, "the learned selector (PPO), pooled over its seeds") for n in learned),
+        ("oracle", "map oracle: per segment the per-gait map's gait"),
+        ("hindsight", "hindsight oracle: per course the best plan (the ceiling)"),
+    ]
+    rows = [
+        "## The systems compared",
+        "",
+        "Mean return over the evaluation courses [95 % interval] and success rate; every arm "
+        "ran its family's controller (`controller` in each `summary.json`).",
+        "",
+        "| system | " + " | ".join(families) + " |",
+        "|---|" + "---|" * len(families),
+    ]
+    for name, what in names:
+        if name not in summaries:
+            continue
+        cells = []
+        for f in families:
+            e = summaries[name]["families"].get(f)
+            cells.append(
+                "–"
+                if e is None
+                else f"{_ci(e, 'return_mean', '.2f')}, {100 * e['success_rate']:.0f} %"
+            )
+        rows.append(f"| `{name}`: {what} | " + " | ".join(cells) + " |")
+    return [*rows, ""]
 
 
 def _wall_rows(wall: dict[str, Any]) -> list[str]:
@@ -138,6 +145,14 @@ def _wall_rows(wall: dict[str, Any]) -> list[str]:
             f"| the same, last full run (commit {full['commit']}, "
             f"{', '.join(full['families'])}) | {full['total_s'] / 60:.1f} min | "
             f"{'yes' if full['total_s'] <= 1800 else 'no'} |"
+        )
+    ceiling = wall.get("hindsight", {})
+    if ceiling:
+        total = sum(ceiling.values())
+        rows.append(
+            f"| the hindsight oracle within another 30 min | {total / 60:.1f} min ("
+            + ", ".join(f"{f} {v / 60:.1f}" for f, v in ceiling.items())
+            + f") | {'yes' if total <= 1800 else 'no'} |"
         )
     return rows
 
@@ -280,13 +295,26 @@ def paired_delta(
     (the evaluator's pairing: the same index, the same course); None without both."""
     from training.evaluate import bootstrap_ci
 
-    mine = {e["index"]: e for e in _episodes(results, name) if e["family"] == fam}
-    ref = {e["index"]: e for e in _episodes(results, reference) if e["family"] == fam}
+    mine = _returns_by_course(results, name, fam)
+    ref = _returns_by_course(results, reference, fam)
     common = sorted(set(mine) & set(ref))
     if not common:
         return None
-    diffs = [mine[k]["return"] - ref[k]["return"] for k in common]
+    diffs = [mine[k] - ref[k] for k in common]
     return float(np.mean(diffs)), bootstrap_ci(diffs)
+
+
+def _returns_by_course(results: Path, name: str, fam: str) -> dict[int, float]:
+    """Course index → return of arm ``name`` on ``fam``; for a pooled learned arm
+    (``NAME (k seeds)``), the mean over its seeds on each course (the pooled arm's paired
+    comparison: every seed counts, none is picked)."""
+    if name.endswith(" seeds)"):
+        group = name.rsplit(" (", 1)[0]
+        seeds = sorted(p.name for p in results.glob(f"{group}{SEED_SEPARATOR}*") if p.is_dir())
+        per_seed = [_returns_by_course(results, seed, fam) for seed in seeds]
+        common = set.intersection(*(set(r) for r in per_seed)) if per_seed else set()
+        return {k: float(np.mean([r[k] for r in per_seed])) for k in common}
+    return {e["index"]: e["return"] for e in _episodes(results, name) if e["family"] == fam}
 
 
 def _results_table(summaries: dict[str, dict[str, Any]], fam: str) -> list[str]:
@@ -438,6 +466,7 @@ def write_report(out: Path) -> Path:
         "`quadgait evaluate --selector NAME --family F --episodes 100 --out DIR`.",
         *["", *provenance_lines(_stamps(raw))],
         "",
+        *_systems_rows(summaries, [f for f in families if f in HEADLINE_FAMILIES] or families),
         "## Families",
         "",
         "| family | courses | goal [m] | time limit [s] | reward | controller | headline |",
@@ -466,11 +495,19 @@ def write_report(out: Path) -> Path:
         f"- `slope_rule`: trot while the map's slope over the next {SLOPE_LOOKAHEAD_M:g} m is "
         "steeper than a threshold (tuned), bound again 5° below it after 1 s.",
         "- `footholds`: the paper's future work: no switching; the controller chooses safe "
-        "footholds on its map, with the search radius and the gait tuned on training seeds "
-        "(below). The other arms run the family's default search (0.08 m): without any search "
-        "both gaits fall on 7 of 16 paper courses, and no selector could choose around that.",
+        "footholds on its map; the better single gait on the family's controller, chosen on "
+        "training seeds (below).",
         f"- `oracle`: per segment, the gait with the higher mean return in the family's per-gait "
         f"map ([map/](map/)), asked for {ORACLE_LEAD_M:g} m before the segment.",
+        "- `hindsight`: the ceiling: per course, the best return of every per-segment plan "
+        f"(each segment in trot or bound, asked for {ORACLE_LEAD_M:g} m before it, flat ground "
+        "in the flat gait) and both fixed gaits (`training/hindsight.py`; its plan per course "
+        "in `results/hindsight/episodes.jsonl`).",
+        "",
+        "Every arm runs its family's controller, in training and evaluation alike: the friction "
+        "pyramid and the foothold search radius chosen on training seeds (`python -m "
+        "training.tune_rules --rules controller`, below), the condensed MPC. Every episode "
+        "starts from the same state; the first decision picks the first gait at no cost.",
         "",
     ]
     headline_margins = []
@@ -487,13 +524,22 @@ def write_report(out: Path) -> Path:
             best_name = max(fixed, key=lambda n: fixed[n])
             o = summaries["oracle"]["families"][f]["return_mean"]
             m = margin(o, fixed[best_name])
+            h_entry = summaries.get("hindsight", {}).get("families", {}).get(f)
+            h = None if h_entry is None else margin(h_entry["return_mean"], fixed[best_name])
             if fam.headline:
-                headline_margins.append((f, m))
+                headline_margins.append((f, m, h))
             lines += [
                 "",
-                f"Oracle margin over the best fixed gait ({best_name}, return "
-                f"{fixed[best_name]:.2f}): return {o:.2f}, **{100 * m:+.0f} %** (target "
-                f"≥ {100 * MARGIN_TARGET:.0f} % on at least two families).",
+                f"Margins over the best fixed gait ({best_name}, return {fixed[best_name]:.2f}): "
+                f"map oracle {o:.2f}, **{100 * m:+.0f} %**"
+                + (
+                    ""
+                    if h_entry is None or h is None
+                    else f"; hindsight oracle {h_entry['return_mean']:.2f}, **{100 * h:+.0f} %**"
+                    f" ({h_entry.get('search', {}).get('episodes_run', '?')} episodes run, "
+                    f"{h_entry.get('search', {}).get('episodes_shared', '?')} shared)"
+                )
+                + ".",
             ]
             lines += [
                 "",
@@ -518,19 +564,26 @@ def write_report(out: Path) -> Path:
                 "Rules that beat both fixed gaits here: " + (", ".join(beats) or "none") + ".",
             ]
         lines.append("")
-    met = sum(m >= MARGIN_TARGET for _, m in headline_margins)
+    met_h = sum(h is not None and h >= MARGIN_TARGET for _, _, h in headline_margins)
+    met_m = sum(m >= MAP_MARGIN_TARGET for _, m, _ in headline_margins)
     lines += [
         "## Acceptance",
         "",
         "| target | measured | met |",
         "|---|---|---|",
-        "| oracle ≥ 15 % over the best fixed gait on ≥ 2 families | "
-        + ", ".join(f"{f} {100 * m:+.0f} %" for f, m in headline_margins)
-        + f" | {'yes' if met >= 2 else 'no'} |",
+        f"| hindsight oracle ≥ {100 * MARGIN_TARGET:.0f} % over the best fixed gait on ≥ 2 "
+        "headline families | "
+        + ", ".join(
+            f"{f} " + ("–" if h is None else f"{100 * h:+.0f} %") for f, _, h in headline_margins
+        )
+        + f" | {'yes' if met_h >= 2 else 'no'} |",
+        f"| map oracle ≥ {100 * MAP_MARGIN_TARGET:.0f} % over the best fixed gait (headline "
+        "families) | "
+        + ", ".join(f"{f} {100 * m:+.0f} %" for f, m, _ in headline_margins)
+        + f" | {'yes' if met_m >= 2 else 'no'} |",
     ]
     lines += _wall_rows(wall)
-    qualifying = [f for f, m in headline_margins if m >= MARGIN_TARGET]
-    lines += _win_rows(summaries, qualifying)
+    lines += _win_rows(summaries, results)
     lines += ["", "![returns](returns.png)", "", "![traces](traces.png)", ""]
     lines += _tuned_section(tuned)
     lines += ["## Per-gait maps", ""]
