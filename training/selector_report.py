@@ -406,13 +406,16 @@ def plot_traces(results: Path, names: list[str], families: list[str], out: Path)
 
 
 def _tuned_section(tuned: dict[str, Any]) -> list[str]:
-    lines = ["## The rules' tuning (training seeds)", ""]
-    for rule in ("stall_timer", "slope_rule", "footholds"):
+    lines = ["## The tuning on training seeds (the controller, then the rules)", ""]
+    for rule in ("controller", "stall_timer", "slope_rule", "footholds"):
         for fam, entry in tuned.get(rule, {}).items():
             chosen = ", ".join(
                 f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
                 for k, v in entry["params"].items()
             )
+            if "sweep" not in entry:  # chosen by another sweep (the foothold arm's gait)
+                lines += [f"**{rule} on {fam}**: {chosen} ({entry.get('from', 'given')}).", ""]
+                continue
             lines.append(
                 f"**{rule} on {fam}** ({entry['episodes']} training seeds per point): "
                 f"chosen {chosen}."
