@@ -142,8 +142,9 @@ def test_bad_policy_files_are_typed_errors_naming_the_problem(
     with pytest.raises(PolicyError, match=r"normalizer\.mean"):
         load_rust_policy(_bad(tmp_path, "short.safetensors", save(short, metadata=meta)))
     rust = load_rust_policy(exported / "tiny.safetensors")
-    with pytest.raises(PolicyError, match="observes"):
-        rust.check(make_config(family="paper", gaits=GAITS, strip=(0.2, 0.4)))
+    with pytest.raises(PolicyError, match="observation layout version 2 differs"):
+        # Layout 1 (heights on a strip), not the layout 2 it was trained on.
+        rust.check(make_config(family="paper", gaits=GAITS, observation_version=1))
     with pytest.raises(PolicyError, match="selects among"):
         rust.check(make_config(family="paper", gaits=("bound", "trot")))
     n = len(rust.native.obs_names)

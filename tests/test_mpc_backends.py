@@ -29,7 +29,7 @@ def test_bench_env_measures_the_chosen_backend(capsys: pytest.CaptureFixture[str
 
 
 def test_recorder_writes_the_rust_record_format(tmp_path: Path) -> None:
-    from training import record_mpc_qps
+    from app import record_mpc_qps
 
     out, sample = tmp_path / "qps.bin", tmp_path / "sample.bin"
     argv = ["--out", str(out), "--scale", "0.03", "--sample", "5", "--sample-out", str(sample)]

@@ -232,15 +232,18 @@ def test_corrupt_and_mismatched_policies_are_refused(tmp_path: Path) -> None:
 
     from policies.loader import load_policy, save_policy
 
-    # A policy whose observation layout does not match the family (a shorter terrain strip).
-    config = make_config(family="paper", gaits=GAITS, strip=(0.2, 0.4))
+    # A policy whose observation layout does not match the family's (layout 1 with a shorter
+    # terrain strip: the version is the policy's, its entries are not the family's).
+    config = make_config(family="paper", gaits=GAITS, strip=(0.2, 0.4), observation_version=1)
     env = GaitVecEnv(1, config)
     model = MaskablePPO("MlpPolicy", env, n_steps=8, batch_size=8, seed=0, device="cpu")
     folder = save_policy(model, config, tmp_path / "small", profile="default")
     policy = load_policy(folder)
     assert policy.gaits == GAITS
     with pytest.raises(PolicyError, match="observes"):
-        policy.check(make_config(family="paper", gaits=GAITS))
+        policy.check(make_config(family="paper", gaits=GAITS, observation_version=1))
+    with pytest.raises(PolicyError, match="observes"):
+        policy.check(make_config(family="paper", gaits=GAITS))  # layout 2: another layout
     r = _cli(
         "evaluate",
         "--selector",
@@ -271,43 +274,39 @@ def test_the_report_tables_every_arm_with_its_margin(tmp_path: Path) -> None:
         run({SHORT: resolve(name, SHORT)}, 2, tmp_path / "results" / name, num_envs=2)
     path = write_report(tmp_path)
     text = path.read_text()
-    assert "| oracle |" in text and "Oracle margin over the best fixed gait (bound" in text
+    assert "| oracle |" in text and "Margins over the best fixed gait (bound" in text
     assert (tmp_path / "returns.png").stat().st_size > 1000
     assert (tmp_path / "traces.png").stat().st_size > 1000
 
 
-def test_the_learned_selectors_win_is_judged_against_the_stated_bars() -> None:
+def test_the_learned_selectors_win_is_judged_against_the_stated_bars(tmp_path: Path) -> None:
     from training.selector_report import _win_rows
 
-    def entry(success: float, time: float, cot: float, ret: float) -> dict[str, object]:
-        return {
-            "success_rate": success,
-            "time_to_goal_s_median": time,
-            "cost_of_transport_median": cot,
-            "return_mean": ret,
-        }
+    def entry(success: float, ret: float, switches: float = 1.0) -> dict[str, object]:
+        return {"success_rate": success, "return_mean": ret, "switches_mean": switches}
 
     def summaries(ppo: dict[str, object]) -> dict[str, dict[str, object]]:
         base = {
-            "trot": entry(0.9, 50.0, 0.8, 5.0),
-            "bound": entry(0.7, 25.0, 1.0, 10.0),
-            "stall_timer": entry(0.8, 30.0, 1.0, 11.0),
-            "slope_rule": entry(0.8, 28.0, 1.0, 10.5),
-            "footholds": entry(0.7, 25.0, 1.0, 10.0),
-            "oracle": entry(0.95, 26.0, 1.0, 15.0),
+            "trot": entry(0.9, 5.0),
+            "bound": entry(0.7, 10.0),
+            "stall_timer": entry(0.8, 11.0),
+            "slope_rule": entry(0.8, 10.5),
+            "footholds": entry(0.7, 10.0),
+            "oracle": entry(0.95, 12.0),
+            "hindsight": entry(0.97, 15.0, 0.8),
         }
-        out = {n: {"families": {"mixed": e}} for n, e in base.items()}
-        out["ppo (5 seeds)"] = {"families": {"mixed": ppo}}
+        out = {n: {"families": {"heldout": e}} for n, e in base.items()}
+        out["ppo (5 seeds)"] = {"families": {"heldout": ppo}}
         return out
 
-    # 26 s is 13 % faster than the stall timer's 30 s: not 15 %; the CoT is not lower either.
-    rows = _win_rows(summaries(entry(0.9, 26.0, 1.0, 14.0)), ["mixed"])
-    assert rows[-1].endswith("| no |") and "75 % (of stall_timer → oracle)" in rows[-1]
-    assert _win_rows(summaries(entry(0.9, 25.0, 1.0, 14.0)), ["mixed"])[-1].endswith("| yes |")
-    # Success below the stall timer's less 2 points, or less than half the gap closed: no.
-    assert _win_rows(summaries(entry(0.77, 25.0, 1.0, 14.0)), ["mixed"])[-1].endswith("| no |")
-    assert _win_rows(summaries(entry(0.9, 25.0, 1.0, 12.5)), ["mixed"])[-1].endswith("| no |")
-    assert _win_rows(summaries(entry(0.9, 25.0, 1.0, 14.0)), [])[-1].startswith("|---")
+    results = tmp_path / "results"  # no episodes: the paired test only binds on mixed
+    # On heldout: above every baseline (the oracle's 12), success within 2 points of the best
+    # (0.95), a third of the gap to the hindsight oracle closed, at most twice its switches.
+    assert _win_rows(summaries(entry(0.94, 13.2)), results)[-1].endswith("| yes |")
+    assert _win_rows(summaries(entry(0.92, 13.2)), results)[-1].endswith("| no |")  # success
+    assert _win_rows(summaries(entry(0.94, 12.5)), results)[-1].endswith("| no |")  # a sixth
+    assert _win_rows(summaries(entry(0.94, 13.2, 1.7)), results)[-1].endswith("| no |")  # chatter
+    assert "No learned arm" in "".join(_win_rows({"trot": {"families": {}}}, results))
 
 
 def _installed(name: str) -> str:
