@@ -373,3 +373,24 @@ def test_a_plan_stands_in_for_a_sibling_only_before_their_first_difference() -> 
     went_on = {"plan:trot,trot": {0: SimpleNamespace(x_max_m=12.0)}}
     assert _stand_in(("trot", "bound"), 0, plans, went_on, starts) is None
     assert _stand_in(("bound", "bound"), 0, plans, fell_early, starts) is None  # differs at 0
+
+
+def test_every_arm_of_a_family_runs_the_same_controller() -> None:
+    from training.evaluate import controller_block
+
+    for fam in ("paper", "mixed", "heldout", "gaps"):
+        blocks = [
+            controller_block(resolve(n, fam), fam, "default")
+            for n in (
+                "trot",
+                "bound",
+                "stall_timer",
+                "slope_rule",
+                "footholds",
+                "oracle",
+                "hindsight",
+            )
+        ]
+        assert all(b == blocks[0] for b in blocks), fam
+        assert blocks[0]["foothold_search"] == FAMILIES[fam].controller.foothold_search
+        assert blocks[0]["mpc_backend"] == "condensed"  # the one training uses too

@@ -19,7 +19,7 @@ from pathlib import Path
 from envs.families import FAMILIES, TUNED_PATH, TUNING_FAMILIES
 from envs.files import write_text_atomic
 from training import family_map, tune_rules
-from training.arms import BASELINES, MAP_DIR, REPORT_DIR, resolve
+from training.arms import BASELINES, CEILINGS, MAP_DIR, REPORT_DIR, resolve
 from training.evaluate import run
 from training.selector_report import write_report
 
@@ -35,7 +35,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per family")
     parser.add_argument("--map-episodes", type=int, default=8, help="training seeds per map cell")
     parser.add_argument("--tune-episodes", type=int, default=16, help="training seeds per point")
-    parser.add_argument("--selectors", nargs="+", default=list(BASELINES))
+    parser.add_argument("--selectors", nargs="+", default=[*BASELINES, *CEILINGS])
     parser.add_argument("--families", nargs="+", default=list(FAMILIES))
     parser.add_argument("--profile", default="default")
     parser.add_argument("--force", action="store_true", help="rerun steps whose output exists")

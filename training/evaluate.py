@@ -369,6 +369,14 @@ def summarize(episodes: Sequence[Episode]) -> dict[str, Any]:
     return out
 
 
+def controller_block(arm: Arm, family_name: str, profile: str) -> dict[str, Any]:
+    """The controller ``arm`` ran on ``family_name``: the MPC's backend and rates, the friction
+    pyramid, the foothold search, the reference and the map. The same for every benchmark arm
+    of a family (the fairness rule)."""
+    config = make_config(profile, family=family_name, gaits=GAITS, **arm.overrides())
+    return {**config.controller_kwargs(), "map": config.map}
+
+
 def _search_stats(arm: Arm, family_name: str) -> dict[str, Any]:
     """The hindsight oracle's search cost on the family (``search``), for its summary."""
     if arm.kind != "hindsight":
@@ -396,6 +404,7 @@ def write_results(
             name: {
                 "selector": arms[name].describe(),
                 "params": {k: v for k, v in arms[name].params.items() if k != "table"},
+                "controller": controller_block(arms[name], name, meta.get("profile", "default")),
                 **summarize(eps),
                 **({"wall_s": walls[name]} if name in walls else {}),
                 **_search_stats(arms[name], name),
