@@ -30,7 +30,9 @@ the robot's specification and no gait passes them).
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -82,18 +84,38 @@ class Reward:
 
 @dataclass(frozen=True)
 class ControllerOptions:
-    """The controller every arm of a family runs (``GaitEnvConfig`` fields)."""
+    """The controller every arm of a family runs (``GaitEnvConfig`` fields), in training and in
+    evaluation: :func:`family_controller`."""
 
     friction_faces: int = 8
     """The octagonal friction pyramid: the square one cannot hold a foot on 30° ground."""
     foothold_search: float = 0.08
     """The terrain-aware foothold search [m] of the incline scenario, which climbs 30°: without
     it both gaits fall on the steep half of the paper family (7 / 16 each, measured), and no
-    selector could choose around that."""
+    selector could choose around that. A family tuned on its training seeds replaces it
+    (:func:`family_controller`)."""
 
 
-FOOTHOLD_SEARCH_M = ControllerOptions().foothold_search
-"""The foothold-selection arm's search radius [m]."""
+TUNED_PATH = Path(__file__).resolve().parent.parent / "reports" / "selector" / "tuned.json"
+"""The tuning on training seeds (``python -m training.tune_rules``): its ``controller`` entry
+holds each tuned family's foothold search radius."""
+CONTROLLER_SOURCE: dict[str, str] = {"heldout": "mixed"}
+"""Families never tuned on, and the family whose tuned controller they run."""
+
+
+def family_controller(name: str) -> ControllerOptions:
+    """The controller of family ``name`` (a cell family: its parent's): the radius chosen on
+    training seeds where the tuning has one (``tuned.json``), else :class:`ControllerOptions`'
+    default. One per family, whatever the arm."""
+    parent = name.split(":")[-1]
+    source = CONTROLLER_SOURCE.get(parent, parent)
+    base = ControllerOptions()
+    if not TUNED_PATH.exists():
+        return base
+    entry = json.loads(TUNED_PATH.read_text()).get("controller", {}).get(source)
+    if entry is None:
+        return base
+    return dataclasses.replace(base, foothold_search=float(entry["params"]["foothold_search_m"]))
 
 
 @dataclass(frozen=True)
@@ -132,7 +154,6 @@ class Family:
     length_m: float
     """x where every course of the family ends [m]."""
     reward: Reward = Reward()
-    controller: ControllerOptions = ControllerOptions()
     headline: bool = True
     """Whether the family counts in headline numbers."""
     fixed_segments: tuple[SegmentDraw, ...] | None = None
@@ -153,6 +174,11 @@ class Family:
         from envs.controller import GAIT_SPEEDS
 
         return float(np.ceil(2.0 * self.goal_x / GAIT_SPEEDS["trot"] + 5.0))
+
+    @property
+    def controller(self) -> ControllerOptions:
+        """The controller every arm runs on this family (:func:`family_controller`)."""
+        return family_controller(self.name)
 
     def env_fields(self) -> dict[str, object]:
         """The ``GaitEnvConfig`` fields this family sets: reward weights, time limit,

@@ -110,9 +110,12 @@ def test_selector_names_resolve_and_bad_ones_are_refused() -> None:
     assert resolve("trot", "paper").kind == "fixed"
     arm = resolve("stall_timer:window_s=1,epsilon_m=0.3", "paper")
     assert arm.params["window_s"] == 1.0 and arm.params["epsilon_m"] == 0.3
-    assert resolve("footholds:foothold_search_m=0.12", "mixed").overrides() == {
-        "foothold_search": 0.12
-    }
+    # Every benchmark arm runs its family's controller: the foothold arm changes nothing of it,
+    # and a radius of its own is refused.
+    for name in ("trot", "bound", "stall_timer", "slope_rule", "footholds", "oracle"):
+        assert resolve(name, "mixed").overrides() == {}, name
+    with pytest.raises(ConfigError, match="parameters"):
+        resolve("footholds:foothold_search_m=0.12", "mixed")
     assert resolve("footholds:map=perceived", "mixed").overrides()["map"] == "perceived"
     with pytest.raises(ConfigError, match="footholds map"):
         resolve("footholds:map=guessed", "mixed")

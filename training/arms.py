@@ -10,8 +10,9 @@ Names (``quadgait evaluate --selector NAME``):
 - ``slope_rule``: trot while the map's slope over the next metre exceeds a threshold (tuned the
   same way), bound again below it minus 5° for 1 s;
 - ``footholds``: the paper's future work: no switching, the controller picks safe footholds on
-  its map, its search radius and the gait tuned on the family's training seeds (the other arms
-  run the family's default search, 0.08 m);
+  its map; the best single gait on the family's controller, chosen on the family's training
+  seeds (``python -m training.tune_rules --rules controller``). It runs the controller every
+  other arm runs;
 - ``oracle``: per segment, the gait the family's per-gait map says is best there, switched
   :data:`ORACLE_LEAD_M` before the segment, knowing the course;
 - a path: a trained policy (a folder with ``policy.json``), run by torch; or its exported
@@ -31,11 +32,11 @@ from typing import Any
 
 from envs import _core
 from envs.errors import ConfigError
-from envs.families import FOOTHOLD_SEARCH_M, TUNING_FAMILIES, Family, family
+from envs.families import TUNED_PATH, TUNING_FAMILIES, Family, family
 
-REPORT_DIR = Path(__file__).resolve().parent.parent / "reports" / "selector"
-TUNED_PATH = REPORT_DIR / "tuned.json"
-"""The rules' tuned parameters per family (``python -m training.tune_rules``)."""
+REPORT_DIR = TUNED_PATH.parent
+"""The benchmark's report folder; ``TUNED_PATH`` in it holds the rules' tuned parameters per
+family and the families' controllers (``python -m training.tune_rules``)."""
 MAP_DIR = REPORT_DIR / "map"
 """The per-gait maps the oracle reads (``python -m training.gait_map --family F``)."""
 BASELINES: tuple[str, ...] = ("trot", "bound", "oracle", "slope_rule", "stall_timer", "footholds")
@@ -47,7 +48,7 @@ SLOPE_LOOKAHEAD_M = 1.0
 RULE_DEFAULTS: dict[str, dict[str, Any]] = {
     "stall_timer": {"window_s": 0.5, "epsilon_m": 0.02, "grace_s": 1.0},
     "slope_rule": {"threshold_deg": 10.0, "hysteresis_deg": 5.0, "hold_s": 1.0},
-    "footholds": {"gait": "bound", "foothold_search_m": FOOTHOLD_SEARCH_M},
+    "footholds": {"gait": "bound"},
 }
 
 
@@ -61,7 +62,8 @@ class Arm:
     """``fixed``, ``stall_timer``, ``slope_rule``, ``footholds``, ``oracle`` or ``policy``."""
     params: dict[str, Any] = field(default_factory=dict)
     env_overrides: dict[str, Any] = field(default_factory=dict)
-    """``GaitEnvConfig`` fields this arm changes (the foothold arm's search)."""
+    """``GaitEnvConfig`` fields this arm changes: none for a benchmark arm, which runs its
+    family's controller; a controller sweep's fixed gait sets the setting it sweeps."""
     start_gait: str = "bound"
 
     def describe(self) -> str:
@@ -77,12 +79,9 @@ class Arm:
 
     def overrides(self) -> dict[str, Any]:
         """The ``GaitEnvConfig`` fields this arm sets."""
-        if self.kind == "footholds":
-            return {
-                **self.env_overrides,
-                "foothold_search": float(self.params["foothold_search_m"]),
-                **({"map": str(self.params["map"])} if "map" in self.params else {}),
-            }
+        if self.kind == "footholds" and "map" in self.params:
+            # The sensing, not the controller: the foothold arm planning on a height scan's map.
+            return {**self.env_overrides, "map": str(self.params["map"])}
         return dict(self.env_overrides)
 
     @property
@@ -176,7 +175,9 @@ def resolve(spec: str, family_name: str) -> Arm:
         perceived = {"map": params.pop("map")}
     if name in RULE_DEFAULTS:
         base = dict(RULE_DEFAULTS[name])
-        base.update(tuned(name, fam.name) or {})
+        # Only the rule's own parameters: a tuning written by another version of the rule may
+        # hold more (the v1 foothold arm's radius, now the family controller's).
+        base.update({k: v for k, v in (tuned(name, fam.name) or {}).items() if k in base})
         unknown = set(params) - set(base)
         if unknown:
             raise ConfigError(
