@@ -4,8 +4,13 @@ controller walks; batched as an SB3 ``VecEnv`` (:class:`GaitVecEnv`) and single 
 
 Action: ``Discrete(K)`` over :attr:`GaitEnvConfig.gaits`; each gait runs at its nominal speed
 (:data:`GAIT_SPEEDS`: the paper's bound for high speed, trot for medium pace). A switch is made
-by the controller at its next phase-safe instant with enough support margin. ``action_masks()``
-marks the gaits the scheduler can switch to now (the gait running is always allowed); with
+by the controller at its next phase-safe instant with enough support margin; asking for the
+gait running while a switch is pending cancels it (a change of mind costs nothing but the
+decision). ``action_masks()`` marks the gaits that may be asked for now: the gait running and the
+pending target, and another gait the scheduler can switch to; within
+:attr:`GaitEnvConfig.min_dwell_s` of a decision that asked for a switch (or cancelled one), only
+the gait it asked for (a masked action is
+taken as asking for the pending target, and counted in ``info["masked"]``); with
 ``sb3_contrib.MaskablePPO`` use ``env_method("action_masks")`` (what its ``get_action_masks``
 calls).
 
@@ -141,6 +146,9 @@ class GaitEnvConfig:
     """Fraction of the scan's rays that return nothing, in [0, 0.9]."""
     map_drift: float = 0.0
     """Random walk of the scanner's position [m/√s], in [0, 0.1]."""
+    min_dwell_s: float = 0.0
+    """After a decision that asks for a switch (or cancels one), the other gaits are masked for
+    this long [s], in [0, 10]: a config can forbid blips. 0 (the default): off."""
 
     def __post_init__(self) -> None:
         distinct = len(set(self.gaits)) == len(self.gaits)
@@ -167,6 +175,8 @@ class GaitEnvConfig:
         weights = (self.w_progress, self.w_time, self.w_fall, self.w_energy, self.w_switch)
         if not all(math.isfinite(w) and w >= 0.0 for w in weights):
             raise ConfigError(f"reward weights must be finite and ≥ 0, got {weights}")
+        if not (math.isfinite(self.min_dwell_s) and 0.0 <= self.min_dwell_s <= 10.0):
+            raise ConfigError(f"min_dwell_s must be in [0, 10] s, got {self.min_dwell_s}")
         if not (0.0 <= self.level <= 1.0):
             raise ConfigError(f"level must be in [0, 1], got {self.level}")
         if self.split not in ("train", "eval"):
@@ -298,6 +308,10 @@ class _Episode:
     energy_j: float = 0.0
     ret: float = 0.0
     length: int = 0
+    target: str = ""
+    """The gait asked for last (the pending switch's target, or the gait running)."""
+    decided_at: float = -math.inf
+    """Simulated time of the last decision that asked for a switch or cancelled one [s]."""
 
 
 class GaitVecEnv(VecEnv):
@@ -375,12 +389,25 @@ class GaitVecEnv(VecEnv):
         n = self.num_envs
         status = sim.controller.status()
         switch_requested = np.zeros(n, dtype=bool)
+        cancelled = np.zeros(n, dtype=bool)
+        masked = np.zeros(n, dtype=bool)
         for i, a in enumerate(self._actions):
+            ep = self._episodes[i]
             gait = cfg.gaits[int(a)]
-            if gait != status["gait"][i] and sim.controller.can_switch(i, gait):
+            current = status["gait"][i]
+            pending = bool(status["pending"][i])
+            target = ep.target if pending else current
+            if not self.action_mask(i, status)[int(a)]:
+                gait, masked[i] = target, True
+            if gait != current and gait != target and sim.controller.can_switch(i, gait):
                 sim.controller.request_gait(i, gait)
                 switch_requested[i] = True
-            sim.commands[i, 0] = GAIT_SPEEDS[gait]
+                ep.target, ep.decided_at = gait, float(sim.time[i])
+            elif gait == current and pending:
+                sim.controller.request_gait(i, gait)  # the gait running: cancels the switch
+                cancelled[i] = True
+                ep.target, ep.decided_at = gait, float(sim.time[i])
+            sim.commands[i, 0] = GAIT_SPEEDS[gait if gait in (current, ep.target) else target]
         if cfg.steer_to_centerline:
             sim.commands[:, 2] = centerline_yaw_rate(sim.qpos)
         x_before = sim.com()[:, 0].copy()
@@ -435,6 +462,8 @@ class GaitVecEnv(VecEnv):
                 "reward_terms": terms,
                 "gait": status["gait"][i],
                 "switch_requested": bool(switch_requested[i]),
+                "switch_cancelled": bool(cancelled[i]),
+                "masked": bool(masked[i]),
                 "fell": bool(fallen[i]),
             }
             if terminated or truncated:
@@ -490,8 +519,16 @@ class GaitVecEnv(VecEnv):
         ``controller.status()`` if the caller has it)."""
         status = self.sim.controller.status() if status is None else status
         current = status["gait"][i]
+        ep = self._episodes[i]
+        target = ep.target if status["pending"][i] else current
+        dwelling = float(self.sim.time[i]) - ep.decided_at < self.config.min_dwell_s - 1e-9
+        if dwelling:  # only the gait last asked for: no switch back, no cancel
+            return np.array([g == target for g in self.config.gaits])
         return np.array(
-            [g == current or self.sim.controller.can_switch(i, g) for g in self.config.gaits]
+            [
+                g in (current, target) or self.sim.controller.can_switch(i, g)
+                for g in self.config.gaits
+            ]
         )
 
     def action_masks(self) -> NDArray[np.bool_]:
@@ -534,6 +571,7 @@ class GaitVecEnv(VecEnv):
         ep.t0 = float(self.sim.time[i])
         ep.x0 = float(self.sim.com()[i, 0])
         ep.switches_at_decision = 0.0
+        ep.target, ep.decided_at = cfg.start_gait, -math.inf
 
     def _observe(self) -> NDArray[np.float32]:
         """Every robot's observation (a decision: the Rust builders record their history)."""

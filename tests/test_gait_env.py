@@ -276,3 +276,44 @@ def test_ppo_and_maskable_ppo_train_end_to_end_without_nan() -> None:
         params = [p.detach().numpy() for p in model.policy.parameters()]
         assert all(np.isfinite(p).all() for p in params), algo.__name__
         env.close()
+
+
+def test_asking_for_the_gait_running_cancels_a_pending_switch() -> None:
+    env = GaitVecEnv(1, make_config(level=0.0, start_gait="bound"), nthread=1)
+    env.reset()
+    bound, trot = env.config.gaits.index("bound"), env.config.gaits.index("trot")
+    # A switch to trot queued, not yet made (no physics step since the request).
+    env.sim.controller.request_gait(0, "trot")
+    env._episodes[0].target = "trot"
+    assert env.sim.controller.status()["pending"][0] == 1.0
+    assert env.action_masks()[0].all()  # the running gait and the target both allowed
+    _, _, _, infos = env.step(np.array([bound]))
+    assert infos[0]["switch_cancelled"] and not infos[0]["switch_requested"]
+    status = env.sim.controller.status()
+    assert status["pending"][0] == 0.0 and status["gait"][0] == "bound"
+    assert status["gait_switches"][0] == 0.0  # it never switched
+    # And asked for again, it is queued again.
+    _, _, _, infos = env.step(np.array([trot]))
+    assert infos[0]["switch_requested"]
+
+
+def test_min_dwell_masks_a_switch_back_inside_the_dwell() -> None:
+    cfg = make_config(level=0.0, start_gait="bound", min_dwell_s=1.5)
+    env = GaitVecEnv(1, cfg, nthread=1)
+    env.reset()
+    bound, trot = cfg.gaits.index("bound"), cfg.gaits.index("trot")
+    _, _, _, infos = env.step(np.array([trot]))
+    assert infos[0]["switch_requested"]
+    asked = env._episodes[0].decided_at
+    masks = env.action_masks()[0]
+    assert masks[trot] and not masks[bound]  # neither a cancel nor a switch back
+    _, _, _, infos = env.step(np.array([bound]))  # refused: taken as asking for trot
+    assert infos[0]["masked"] and not infos[0]["switch_cancelled"]
+    t = asked
+    while float(env.sim.time[0]) - asked < 1.5 - 1e-9:
+        assert not env.action_masks()[0][bound], float(env.sim.time[0]) - t
+        env.step(np.array([trot]))
+    assert env.sim.controller.status()["gait"][0] == "trot"  # the switch was made
+    assert env.action_masks()[0][bound]  # the dwell is over
+    with pytest.raises(ConfigError, match="min_dwell_s"):
+        make_config(min_dwell_s=-1.0)
