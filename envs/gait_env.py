@@ -315,7 +315,8 @@ class _Episode:
 
 
 class GaitVecEnv(VecEnv):
-    """``num_envs`` gait-selection environments over one :class:`envs.batch.BatchSim`.
+    """``num_envs`` gait-selection environments over one :class:`envs.batch.BatchSim`, on the
+    courses of indices ``seed``, ``seed + 1``… (or ``course_indices`` first, in their order).
 
     SB3 semantics: ``step`` returns the next observation; a finished environment is reset in
     the same step, its last observation in ``infos[i]["terminal_observation"]`` and
@@ -330,6 +331,7 @@ class GaitVecEnv(VecEnv):
         seed: int = 0,
         nthread: int = 0,
         render_mode: str | None = None,
+        course_indices: Sequence[int] | None = None,
     ) -> None:
         self.config = config or GaitEnvConfig()
         cfg = self.config
@@ -347,7 +349,9 @@ class GaitVecEnv(VecEnv):
         action_space = gym.spaces.Discrete(len(cfg.gaits))
         self.render_mode = render_mode  # read by VecEnv.__init__
         super().__init__(num_envs, observation_space, action_space)
-        self._next_index = seed
+        # Episodes take the course indices given, in order, then go on past the largest.
+        self._queue = list(course_indices or [])
+        self._next_index = max([seed - 1, *self._queue]) + 1 if self._queue else seed
         self._episodes: list[_Episode] = [self._new_episode() for _ in range(num_envs)]
         self._actions: NDArray[np.int64] = np.zeros(num_envs, dtype=np.int64)
         self.substep_hook: tuple[int, Callable[[], None]] | None = None
@@ -558,8 +562,11 @@ class GaitVecEnv(VecEnv):
         return list(indices)
 
     def _new_episode(self) -> _Episode:
-        index = self._next_index
-        self._next_index += 1
+        if self._queue:
+            index = self._queue.pop(0)
+        else:
+            index = self._next_index
+            self._next_index += 1
         return _Episode(index=index, seed=course_seed(self.config.split, index))
 
     def _reset_env(self, i: int) -> None:

@@ -329,3 +329,47 @@ def test_learning_curves_plot_the_seeds_that_have_a_training_return(tmp_path: Pa
     (group / "seed-1.csv").write_text(header + "16,2.0,\n32,5.0,6.0\n")
     path = plot_learning_curves(tmp_path / "training", tmp_path)
     assert path is not None and path.stat().st_size > 0
+
+
+def test_the_hindsight_oracle_is_a_ceiling_on_every_course(tmp_path: Path) -> None:
+    fam = "cell:incline@0.875:paper"  # one 26° segment: the trot climbs it, the bound may not
+    r = _cli("evaluate", "--selector", "hindsight", "--family", fam, "--episodes", "3",
+             "--num-envs", "3", "--out", str(tmp_path / "hindsight"))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    episodes = [
+        json.loads(line)
+        for line in (tmp_path / "hindsight" / "episodes.jsonl").read_text().splitlines()
+    ]
+    summary = json.loads((tmp_path / "hindsight" / "summary.json").read_text())
+    search = summary["families"][fam]["search"]
+    assert search["candidates"] == 3 and search["episodes_run"] + search["episodes_shared"] == 9
+    for name in ("trot", "bound", "oracle"):
+        arm = resolve(name, fam)
+        others = evaluate(arm, fam, 3, num_envs=3, progress=False)
+        for h, o in zip(episodes, others, strict=True):
+            assert h["index"] == o.index and h["return"] >= o.ret, (name, h, o)
+            if name != "oracle":  # a candidate itself: the same episode, bit for bit
+                assert h["plan_returns"][name] == o.ret
+    assert all(e["plan"] in e["plan_returns"] for e in episodes)
+
+
+def test_a_plan_stands_in_for_a_sibling_only_before_their_first_difference() -> None:
+    from types import SimpleNamespace
+
+    from training.hindsight import _stand_in, candidates, first_difference
+
+    assert [n for n, _ in candidates(2, "bound")] == [
+        "trot", "bound", "plan:trot,trot", "plan:trot,bound", "plan:bound,trot"
+    ]  # fmt: skip
+    assert first_difference(("trot", "bound"), ("trot", "trot")) == 1
+    assert first_difference(("trot",), ("trot",)) is None
+    starts = [3.0, 10.0]  # the two segments' switch points on this course
+    plans = {"plan:trot,trot": ("trot", "trot")}
+    fell_early = {"plan:trot,trot": {0: SimpleNamespace(x_max_m=6.0)}}
+    assert (
+        _stand_in(("trot", "bound"), 0, plans, fell_early, starts)
+        is fell_early["plan:trot,trot"][0]
+    )  # it fell before segment 2's switch point: the same episode
+    went_on = {"plan:trot,trot": {0: SimpleNamespace(x_max_m=12.0)}}
+    assert _stand_in(("trot", "bound"), 0, plans, went_on, starts) is None
+    assert _stand_in(("bound", "bound"), 0, plans, fell_early, starts) is None  # differs at 0

@@ -15,6 +15,9 @@ Names (``quadgait evaluate --selector NAME``):
   other arm runs;
 - ``oracle``: per segment, the gait the family's per-gait map says is best there, switched
   :data:`ORACLE_LEAD_M` before the segment, knowing the course;
+- ``hindsight``: the ceiling: on each course, the best return of every per-segment plan (each
+  segment in trot or bound, switched :data:`ORACLE_LEAD_M` before it, flat ground in the flat
+  gait) and both fixed gaits, knowing how each run ends (:mod:`training.hindsight`);
 - a path: a trained policy (a folder with ``policy.json``), run by torch; or its exported
   ``NAME.safetensors`` (``python -m training.export``), run by the Rust runtime (the arm is named
   ``NAME-rust``).
@@ -40,6 +43,10 @@ family and the families' controllers (``python -m training.tune_rules``)."""
 MAP_DIR = REPORT_DIR / "map"
 """The per-gait maps the oracle reads (``python -m training.gait_map --family F``)."""
 BASELINES: tuple[str, ...] = ("trot", "bound", "oracle", "slope_rule", "stall_timer", "footholds")
+PLAN_GAITS: tuple[str, ...] = ("trot", "bound")
+"""The gaits a per-segment plan chooses among (the benchmark's action set)."""
+CEILINGS: tuple[str, ...] = ("hindsight",)
+"""Selectors that know the course's outcome, not only its layout: reported as the ceiling."""
 ORACLE_LEAD_M = 1.0
 """The oracle asks for a segment's gait this far before it [m]: a switch waits for a phase-safe
 instant (up to 1 s), and the bound covers about 1 m in that time."""
@@ -189,6 +196,8 @@ def resolve(spec: str, family_name: str) -> Arm:
         return Arm(name, name, base)
     if name == "oracle":
         return Arm(name, "oracle", {"table": oracle_table(fam)}, start_gait="bound")
+    if name == "hindsight":
+        return Arm(name, "hindsight", {"flat_gait": flat_gait(fam)}, start_gait="bound")
     raise ConfigError(
         f"selector must be one of {', '.join(BASELINES)}, a policy folder or an exported "
         f"NAME.safetensors, got {spec!r}"
@@ -205,17 +214,47 @@ def oracle_plan(
 ) -> list[tuple[float, str]]:
     """``(x_from, gait)`` for a course: each segment's gait from :data:`ORACLE_LEAD_M` before
     it, the flat gait after it."""
-    # The course's spans include the flat connectors; its draws only the segments.
-    segment_spans = spans if len(spans) == len(draws) else [s for s in spans if s.kind != "flat"]
+    return segment_plan([table.get(d.key, flat_gait) for d in draws], spans, flat_gait)
+
+
+def segment_spans(spans: Any, num_segments: int) -> list[Any]:
+    """The spans of a course's segments (its spans less the flat connectors)."""
+    return list(spans) if len(spans) == num_segments else [s for s in spans if s.kind != "flat"]
+
+
+def segment_starts(spans: Any, num_segments: int) -> list[float]:
+    """Per segment, the x from which a plan asks for its gait (:func:`segment_plan`)."""
+    starts, last = [], -1e9
+    for span in segment_spans(spans, num_segments):
+        starts.append(max(span.x_start - ORACLE_LEAD_M, last))
+        last = span.x_end
+    return starts
+
+
+def segment_plan(gaits: Any, spans: Any, flat_gait: str) -> list[tuple[float, str]]:
+    """``(x_from, gait)``: segment ``j`` in ``gaits[j]`` from :data:`ORACLE_LEAD_M` before it,
+    the flat gait after it."""
     plan: list[tuple[float, str]] = []
-    last = -1e9
-    for draw, span in zip(draws, segment_spans, strict=True):
-        gait = table.get(draw.key, flat_gait)
-        start = max(span.x_start - ORACLE_LEAD_M, last)
+    starts = segment_starts(spans, len(gaits))
+    for gait, start, span in zip(gaits, starts, segment_spans(spans, len(gaits)), strict=True):
         plan.append((start, gait))
         plan.append((span.x_end, flat_gait))
-        last = span.x_end
     return plan
+
+
+def flat_gait(fam: Family) -> str:
+    """The gait of a plan's flat ground: the per-gait map's choice on flat ground where the
+    family has a map (the oracle's), else the bound (the faster gait)."""
+    try:
+        return oracle_table(fam).get("flat", "bound")
+    except ConfigError:
+        return "bound"
+
+
+def plan_arm(gaits: Any, flat: str) -> Arm:
+    """The fixed plan that runs segment ``j`` in ``gaits[j]`` and flat ground in ``flat``
+    (:func:`segment_plan`): one candidate of the hindsight oracle."""
+    return Arm(",".join(gaits), "plan", {"gaits": tuple(gaits), "flat_gait": flat}, start_gait=flat)
 
 
 def make_selector(arm: Arm, fam: Family, seed: int, spans: Any) -> _core.Selector:
@@ -227,6 +266,10 @@ def make_selector(arm: Arm, fam: Family, seed: int, spans: Any) -> _core.Selecto
         return _core.Selector.stall_timer(p["window_s"], p["epsilon_m"], grace_s=p["grace_s"])
     if arm.kind == "slope_rule":
         return _core.Selector.slope_rule(p["threshold_deg"], p["hysteresis_deg"], p["hold_s"])
+    if arm.kind == "plan":
+        return _core.Selector.oracle(
+            p["flat_gait"], segment_plan(p["gaits"], spans, p["flat_gait"])
+        )
     if arm.kind == "oracle":
         table = p["table"]
         flat_gait = table.get("flat", "bound")

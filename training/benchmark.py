@@ -16,10 +16,10 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from envs.families import FAMILIES, TUNING_FAMILIES
+from envs.families import FAMILIES, TUNED_PATH, TUNING_FAMILIES
 from envs.files import write_text_atomic
 from training import family_map, tune_rules
-from training.arms import BASELINES, MAP_DIR, REPORT_DIR, TUNED_PATH, resolve
+from training.arms import BASELINES, MAP_DIR, REPORT_DIR, resolve
 from training.evaluate import run
 from training.selector_report import write_report
 

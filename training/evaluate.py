@@ -66,6 +66,14 @@ class Episode:
     cost_of_transport: float | None
     switches: int
     trace: list[tuple[float, str]]
+    x_max_m: float = math.nan
+    """The furthest x of the CoM at a decision [m]: a selector deciding on x (a plan) that
+    asks for another gait only beyond it would have run the same episode
+    (:mod:`training.hindsight`)."""
+    plan: str | None = None
+    """The hindsight oracle's: the candidate whose episode this is."""
+    plan_returns: dict[str, float] | None = None
+    """The hindsight oracle's: every candidate's return on this course."""
 
     def record(self) -> dict[str, Any]:
         return {
@@ -80,6 +88,9 @@ class Episode:
             "cost_of_transport": self.cost_of_transport,
             "switches": self.switches,
             "trace": [[round(x, 3), g] for x, g in self.trace],
+            "x_max_m": self.x_max_m,
+            **({"plan": self.plan} if self.plan is not None else {}),
+            **({"plan_returns": self.plan_returns} if self.plan_returns is not None else {}),
         }
 
 
@@ -97,9 +108,18 @@ def evaluate(
     num_envs: int | None = None,
     progress: bool = True,
     policy: PolicyFn | None = None,
+    indices: Sequence[int] | None = None,
 ) -> list[Episode]:
-    """Runs ``arm`` on ``episodes`` courses of ``family_name``'s ``split``; returns them in
-    index order (module docstring)."""
+    """Runs ``arm`` on ``episodes`` courses of ``family_name``'s ``split`` (``indices``: on
+    those course indices instead); returns them in index order (module docstring)."""
+    if arm.kind == "hindsight":
+        from training.hindsight import search
+
+        return search(
+            arm, family_name, episodes, evaluate,
+            seed_offset=seed_offset, profile=profile, split=split, num_envs=num_envs,
+            progress=progress,
+        )  # fmt: skip
     fam = family(family_name)
     config = make_config(
         profile,
@@ -109,10 +129,13 @@ def evaluate(
         start_gait=arm.first_gait,
         **arm.overrides(),
     )
-    n = min(num_envs or default_envs(), episodes)
-    env = GaitVecEnv(n, config, seed=seed_offset)
+    wanted = list(indices) if indices is not None else range(seed_offset, seed_offset + episodes)
+    if not wanted:
+        return []
+    n = min(num_envs or default_envs(), len(wanted))
+    env = GaitVecEnv(n, config, seed=seed_offset, course_indices=indices)
     sim = env.sim
-    wanted = range(seed_offset, seed_offset + episodes)
+    x_max = np.full(n, -np.inf)
     done: dict[int, Episode] = {}
     selectors: list[Any] = [None] * n
     traces: list[list[tuple[float, str]]] = [[] for _ in range(n)]
@@ -122,13 +145,17 @@ def evaluate(
         if arm.kind != "policy":
             selectors[i] = make_selector(arm, fam, ep.seed, sim.terrains[i].spans)
         traces[i] = []
+        x_max[i] = -np.inf
 
     for i in range(n):
         start(i)
     obs = env._observe()
-    bar = tqdm(total=episodes, desc=f"{arm.name} on {family_name}", unit="ep", disable=not progress)
-    while len(done) < episodes:
+    bar = tqdm(
+        total=len(wanted), desc=f"{arm.name} on {family_name}", unit="ep", disable=not progress
+    )
+    while len(done) < len(wanted):
         x = sim.com()[:, 0]
+        np.fmax(x_max, x, out=x_max)
         status = sim.controller.status()
         if arm.kind == "policy":
             assert policy is not None
@@ -144,6 +171,12 @@ def evaluate(
         step_obs, _, dones, infos = env.step(actions)
         obs = np.asarray(step_obs, dtype=np.float32)
         for i in (int(k) for k in np.flatnonzero(dones)):
+            x_end = (
+                float(info_x)
+                if math.isfinite(info_x := infos[i].get("x_end_m", math.nan))
+                else -np.inf
+            )
+            x_max[i] = max(x_max[i], x_end)
             info = infos[i]
             index = running[i]
             if index in wanted and index not in done:
@@ -160,6 +193,7 @@ def evaluate(
                     cost_of_transport=float(cot) if math.isfinite(cot) else None,
                     switches=int(info["switches"]),
                     trace=traces[i],
+                    x_max_m=float(x_max[i]),
                 )
                 bar.update(1)
             start(i)
@@ -334,6 +368,15 @@ def summarize(episodes: Sequence[Episode]) -> dict[str, Any]:
     return out
 
 
+def _search_stats(arm: Arm, family_name: str) -> dict[str, Any]:
+    """The hindsight oracle's search cost on the family (``search``), for its summary."""
+    if arm.kind != "hindsight":
+        return {}
+    from training.hindsight import LAST_SEARCH
+
+    return {"search": LAST_SEARCH.get(family_name, {})}
+
+
 def write_results(
     out: Path,
     arms: dict[str, Arm],
@@ -354,6 +397,7 @@ def write_results(
                 "params": {k: v for k, v in arms[name].params.items() if k != "table"},
                 **summarize(eps),
                 **({"wall_s": walls[name]} if name in walls else {}),
+                **_search_stats(arms[name], name),
             }
             for name, eps in results.items()
         },

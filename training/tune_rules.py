@@ -29,8 +29,9 @@ from envs.executor import (
     run_trials,
     spec_from_args,
 )
+from envs.families import TUNED_PATH
 from envs.provenance import write_result
-from training.arms import TUNED_PATH, resolve, with_overrides
+from training.arms import resolve, with_overrides
 from training.evaluate import EvaluationChunk, chunk_episodes, summarize
 
 STALL_WINDOWS_S: tuple[float, ...] = (0.5, 1.0)
