@@ -68,7 +68,6 @@ def run_episode(
         family=family_name,
         split="eval",
         gaits=GAITS,
-        start_gait=arm.first_gait,
         **arm.overrides(),
     )
     env = GaitVecEnv(1, config, seed=index)

@@ -43,6 +43,10 @@ P = Σ_joints (max(τ q̇, 0) + c_J τ²) (positive mechanical work — the moto
 negative work — plus Joule heating with the lumped coefficient c_J = 0.01 W/(N·m)²), so that
 ``energy`` per metre of progress is the cost of transport; ``switch`` = −w_s per gait change.
 
+Start: every episode starts from the same state, standing in the home pose in
+:attr:`GaitEnvConfig.start_gait` (what the first observation shows); the first decision picks
+the episode's first gait at no switch cost (the robot is set down again in it).
+
 Termination: a fall (torso or knee contact, tilt past 60°, or a non-finite state: a diverged
 simulation ends its own episode, never the batch), or the end of the course. Truncation: the
 episode time limit.
@@ -392,6 +396,17 @@ class GaitVecEnv(VecEnv):
         sim = self.sim
         n = self.num_envs
         status = sim.controller.status()
+        # An episode's first decision picks its first gait at no switch cost: the robot,
+        # still in the state every episode starts from, is set down again in that gait.
+        starting = [
+            i
+            for i, a in enumerate(self._actions)
+            if self._episodes[i].length == 0 and cfg.gaits[int(a)] != status["gait"][i]
+        ]
+        for i in starting:
+            self._reset_env(i, cfg.gaits[int(self._actions[i])], sim.terrains[i])
+        if starting:
+            status = sim.controller.status()
         switch_requested = np.zeros(n, dtype=bool)
         cancelled = np.zeros(n, dtype=bool)
         masked = np.zeros(n, dtype=bool)
@@ -569,16 +584,18 @@ class GaitVecEnv(VecEnv):
             self._next_index += 1
         return _Episode(index=index, seed=course_seed(self.config.split, index))
 
-    def _reset_env(self, i: int) -> None:
+    def _reset_env(self, i: int, gait: str | None = None, terrain: Terrain | None = None) -> None:
+        """Starts robot ``i`` on its episode's course (``terrain``: that course, already built)
+        in ``gait`` (default: :attr:`GaitEnvConfig.start_gait`)."""
         ep = self._episodes[i]
         cfg = self.config
-        terrain = cfg.course(ep.seed)
-        self.sim.reset(i, terrain, gait=cfg.start_gait)
-        self.sim.commands[i] = (GAIT_SPEEDS[cfg.start_gait], 0.0, 0.0, NOMINAL_HEIGHT)
+        gait = gait or cfg.start_gait
+        self.sim.reset(i, terrain or cfg.course(ep.seed), gait=gait)
+        self.sim.commands[i] = (GAIT_SPEEDS[gait], 0.0, 0.0, NOMINAL_HEIGHT)
         ep.t0 = float(self.sim.time[i])
         ep.x0 = float(self.sim.com()[i, 0])
         ep.switches_at_decision = 0.0
-        ep.target, ep.decided_at = cfg.start_gait, -math.inf
+        ep.target, ep.decided_at = gait, -math.inf
 
     def _observe(self) -> NDArray[np.float32]:
         """Every robot's observation (a decision: the Rust builders record their history)."""

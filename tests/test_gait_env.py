@@ -302,6 +302,7 @@ def test_min_dwell_masks_a_switch_back_inside_the_dwell() -> None:
     env = GaitVecEnv(1, cfg, nthread=1)
     env.reset()
     bound, trot = cfg.gaits.index("bound"), cfg.gaits.index("trot")
+    env.step(np.array([bound]))  # the first decision: the gait it starts in
     _, _, _, infos = env.step(np.array([trot]))
     assert infos[0]["switch_requested"]
     asked = env._episodes[0].decided_at
@@ -317,3 +318,20 @@ def test_min_dwell_masks_a_switch_back_inside_the_dwell() -> None:
     assert env.action_masks()[0][bound]  # the dwell is over
     with pytest.raises(ConfigError, match="min_dwell_s"):
         make_config(min_dwell_s=-1.0)
+
+
+def test_the_first_decision_picks_the_first_gait_at_no_switch_cost() -> None:
+    cfg = make_config(level=0.0, start_gait="trot")
+    env = GaitVecEnv(2, cfg, nthread=1, course_indices=[3, 3])  # both on one course
+    first = env._observe()
+    trot, bound = env.config.gaits.index("trot"), env.config.gaits.index("bound")
+    x0 = env.sim.com()[:, 0].copy()
+    _, _, _, infos = env.step(np.array([trot, bound]))
+    status = env.sim.controller.status()
+    assert list(status["gait"]) == ["trot", "bound"] and list(status["gait_switches"]) == [0, 0]
+    assert infos[1]["reward_terms"]["switch"] == 0.0 and not infos[1]["switch_requested"]
+    # Both started from the same state: the same first observation, the same place.
+    assert np.array_equal(first[0], first[1]) and x0[0] == x0[1]
+    # Later decisions switch as usual.
+    _, _, _, infos = env.step(np.array([bound, bound]))
+    assert infos[0]["switch_requested"]

@@ -126,7 +126,6 @@ def evaluate(
         family=family_name,
         split=split,
         gaits=GAITS,
-        start_gait=arm.first_gait,
         **arm.overrides(),
     )
     wanted = list(indices) if indices is not None else range(seed_offset, seed_offset + episodes)
@@ -164,7 +163,9 @@ def evaluate(
         else:
             actions = rule_actions(env, selectors, obs)
         for i in range(n):
-            gait = status["gait"][i]
+            # An episode's first decision picks the gait it starts in (GaitVecEnv).
+            first = env._episodes[i].length == 0
+            gait = GAITS[int(actions[i])] if first else status["gait"][i]
             if not traces[i] or traces[i][-1][1] != gait:
                 traces[i].append((float(x[i]), gait))
         running = [env._episodes[i].index for i in range(n)]
