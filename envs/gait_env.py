@@ -442,9 +442,9 @@ class GaitVecEnv(VecEnv):
             current = status["gait"][i]
             pending = bool(status["pending"][i])
             target = ep.target if pending else current
-            if not self.action_mask(i, status)[int(a)]:
+            if not self._allowed(i, gait, current, target):
                 gait, masked[i] = target, True
-            if gait != current and gait != target and sim.controller.can_switch(i, gait):
+            if gait not in (current, target):  # allowed: the scheduler can switch to it
                 sim.controller.request_gait(i, gait)
                 switch_requested[i] = True
                 ep.target, ep.decided_at = gait, float(sim.time[i])
@@ -452,7 +452,7 @@ class GaitVecEnv(VecEnv):
                 sim.controller.request_gait(i, gait)  # the gait running: cancels the switch
                 cancelled[i] = True
                 ep.target, ep.decided_at = gait, float(sim.time[i])
-            sim.commands[i, 0] = GAIT_SPEEDS[gait if gait in (current, ep.target) else target]
+            sim.commands[i, 0] = GAIT_SPEEDS[gait]
         if cfg.steer_to_centerline:
             sim.commands[:, 2] = centerline_yaw_rate(sim.qpos)
         x_before = sim.com()[:, 0].copy()
@@ -564,17 +564,17 @@ class GaitVecEnv(VecEnv):
         ``controller.status()`` if the caller has it)."""
         status = self.sim.controller.status() if status is None else status
         current = status["gait"][i]
+        target = self._episodes[i].target if status["pending"][i] else current
+        return np.array([self._allowed(i, g, current, target) for g in self.config.gaits])
+
+    def _allowed(self, i: int, gait: str, current: str, target: str) -> bool:
+        """Whether environment ``i`` (running ``current``, asked last for ``target``) may be
+        asked for ``gait`` now (:meth:`action_mask`); the scheduler is probed only for a gait
+        that is neither."""
         ep = self._episodes[i]
-        target = ep.target if status["pending"][i] else current
-        dwelling = float(self.sim.time[i]) - ep.decided_at < self.config.min_dwell_s - 1e-9
-        if dwelling:  # only the gait last asked for: no switch back, no cancel
-            return np.array([g == target for g in self.config.gaits])
-        return np.array(
-            [
-                g in (current, target) or self.sim.controller.can_switch(i, g)
-                for g in self.config.gaits
-            ]
-        )
+        if float(self.sim.time[i]) - ep.decided_at < self.config.min_dwell_s - 1e-9:
+            return gait == target  # only the gait last asked for: no switch back, no cancel
+        return gait in (current, target) or bool(self.sim.controller.can_switch(i, gait))
 
     def action_masks(self) -> NDArray[np.bool_]:
         """(N, K) :meth:`action_mask` of every environment."""
