@@ -114,10 +114,11 @@ def _write_report(
         seconds[name] = time.perf_counter() - start
         _record_wall_time(out / name / "metrics.json", seconds[name])
     commands = {n: command(n, options[n], out) for n in SCENARIO_NAMES}
-    stamps = [
-        (n, json.loads((out / n / "metrics.json").read_text()).get("versions"))
-        for n in SCENARIO_NAMES
-    ]
+    stamps: list[tuple[str, Any]] = []
+    for n in SCENARIO_NAMES:
+        metrics = json.loads((out / n / "metrics.json").read_text())
+        stamps.append((n, metrics.get("versions")))
+        stamps += [(f"{n} (kept trials)", v) for v in metrics.get("kept_trials_versions", [])]
     text = render(summaries, commands, seconds, quick, out, provenance_lines(stamps))
     path = out / "README.md"
     write_text_atomic(path, text)

@@ -165,12 +165,22 @@ def describe_versions(v: Mapping[str, Any]) -> str:
 
 def provenance_lines(stamps: Sequence[tuple[str, Mapping[str, Any] | None]]) -> list[str]:
     """A report's lines on what made its rows: the mixed-versions warning naming the stale rows
-    (:func:`mixed_versions`), if any, then the versions of the first stamped
-    row."""
+    (:func:`mixed_versions`), if any; which rows come from which commit, when more than one;
+    then the versions of the first stamped row."""
     lines = []
     warning = mixed_versions(stamps)
     if warning:
         lines.append(warning)
+    commits: dict[str, list[str]] = {}
+    for name, v in stamps:
+        if v is not None:
+            commits.setdefault(str(v.get("git_commit", "unknown"))[:12], []).append(name)
+    if len(commits) > 1:
+        lines.append(
+            "Rows from more than one commit: "
+            + "; ".join(f"`{c}`: {', '.join(names)}" for c, names in commits.items())
+            + "."
+        )
     first = next((v for _, v in stamps if v), None)
     if first is not None:
         lines += ["", describe_versions(first)]

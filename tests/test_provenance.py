@@ -73,3 +73,15 @@ def test_a_report_names_the_rows_made_with_other_versions() -> None:
     assert every is not None and every.startswith("**Stale**: none of these 2 results")
     # Another commit alone is not another version (the rows say their commit separately).
     assert mixed_versions([("a", {**now, "git_commit": "0" * 40})]) is None
+
+
+def test_a_report_says_when_its_rows_come_from_more_than_one_commit() -> None:
+    from envs.provenance import provenance_lines
+
+    now = versions()
+    one = provenance_lines([("a", now), ("b", dict(now))])
+    assert not any("more than one commit" in line for line in one)
+    other = {**now, "git_commit": "f" * 40}
+    lines = provenance_lines([("a", now), ("b (kept trials)", other)])
+    mixed = [line for line in lines if "more than one commit" in line]
+    assert len(mixed) == 1 and "`ffffffffffff`: b (kept trials)" in mixed[0]

@@ -42,13 +42,16 @@ def run_sweep(
     out: Path,
     executor: ExecutorSpec | int | None,
     previous: Sequence[dict[str, Any]] = (),
+    previous_versions: Sequence[dict[str, Any] | None] = (),
 ) -> dict[str, Any]:
     """Runs scenario ``name``'s trials on ``executor`` (:mod:`envs.executor`), writes
     ``out/metrics.json`` (the summary, every trial less its plotting ``trace``, and the failed
     trials with their errors) and the plots; returns the summary. A trial that raised is left
     out of the summary and listed in ``failed_trials``; if every trial failed, nothing is
     written and the first error is raised. ``previous`` trials (of an earlier run, kept) are
-    summarized, plotted and written with the new ones."""
+    summarized, plotted and written with the new ones; ``previous_versions``, the ``versions``
+    of the runs that made them, are written as ``kept_trials_versions`` beside this run's
+    stamp, so a report can say its rows come from more than one commit."""
     records = run_trials(trial, params, executor=executor, desc=name)
     trials, failures = split_failed(records)
     for f in failures:
@@ -64,8 +67,10 @@ def run_sweep(
     trials = [*previous, *trials]
     summary = summarize(trials)
     slim = [{k: v for k, v in t.items() if k != "trace"} for t in trials]
-    payload = {"scenario": name, "summary": summary, "trials": slim}
+    payload: dict[str, Any] = {"scenario": name, "summary": summary, "trials": slim}
     payload["failed_trials"] = [{k: v for k, v in f.items() if k != "traceback"} for f in failures]
+    if previous:
+        payload["kept_trials_versions"] = list(previous_versions)
     write_result(out / "metrics.json", payload)
     plot(trials, out)
     return summary

@@ -648,12 +648,16 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     if not params:
         raise ConfigError("no trials selected (check --perturbations, --levels and --seeds)")
     previous: list[dict[str, Any]] = []
+    previous_versions: list[dict[str, Any] | None] = []
     if getattr(args, "update", False):
         path = out / "metrics.json"
         if not path.exists():
             raise ConfigError(f"--update: {path} does not exist (run without --update first)")
         rerun = {cell(asdict(p)) for p in params}
-        previous = [t for t in json.loads(path.read_text())["trials"] if cell(t) not in rerun]
+        old = json.loads(path.read_text())
+        previous = [t for t in old["trials"] if cell(t) not in rerun]
+        previous_versions = [old.get("versions"), *old.get("kept_trials_versions", [])]
     return run_sweep(
-        "robustness", trial, params, summarize, plot, out, spec_from_args(args), previous
-    )
+        "robustness", trial, params, summarize, plot, out, spec_from_args(args), previous,
+        previous_versions,
+    )  # fmt: skip
