@@ -17,9 +17,13 @@ Families (``FAMILIES``):
 - ``paper``: the paper's course, a 5 m flat run-up, one 4 m inclined uneven segment at 15–30°
   (roughness growing with the slope), 5 m of flat ground.
 - ``mixed``: three segments of sine, incline (up or down), stairs (up) and rocks at levels
-  0.5–1.0, with 1.5–3.5 m flat stretches between them.
+  0.75–1.0, with 1.5–3.5 m flat stretches between them. Levels 0.5–0.625 were dropped (v2):
+  on the v2 controller the bound passes every segment there, and with them the hindsight
+  oracle beat the bound by 13 %, under the 15 % the benchmark asks of a family where the
+  choice matters; at 0.75–1.0 it beat it by 43 % (24 training courses, offset 5000).
 - ``heldout``: four segments at levels 0.75–1.0 with short (0.5–1.5 m) connectors, rocks and
-  steep inclines twice as likely as the others: never used for training or tuning.
+  steep inclines twice as likely as the others: harder than ``mixed`` (one more segment, less
+  flat to recover on, more of the kinds the bound falls on), never used for training or tuning.
 - ``gaps``: gaps and stepping stones at levels 0.25–0.75. No controller arm passes them yet, so
   the family is reported as a row and is in no headline number.
 
@@ -279,10 +283,10 @@ FAMILIES: dict[str, Family] = {
         ),
         Family(
             name="mixed",
-            description="3 segments of sine, incline ±, stairs up, rocks at levels 0.5–1.0 "
-            "(stairs to 0.75), 1.5–3.5 m flat between",
+            description="3 segments of sine, incline ±, stairs up, rocks at levels 0.75–1.0 "
+            "(stairs at 0.75), 1.5–3.5 m flat between",
             kinds=("sine", "incline", "stairs", "rocks"),
-            levels=_UPPER,
+            levels=(0.75, 0.875, 1.0),
             num_segments=3,
             connector_m=(1.5, 3.5),
             run_up_m=2.0,

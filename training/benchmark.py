@@ -16,7 +16,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from envs.families import FAMILIES, TUNED_PATH, TUNING_FAMILIES
+from envs.families import CONTROLLER_SOURCE, FAMILIES, TUNED_PATH, TUNING_FAMILIES
 from envs.files import write_text_atomic
 from training import family_map, tune_rules
 from training.arms import BASELINES, CEILINGS, MAP_DIR, REPORT_DIR, resolve
@@ -25,6 +25,9 @@ from training.selector_report import write_report
 
 MAPPED_FAMILIES: tuple[str, ...] = ("paper", "mixed", "gaps")
 """Families with a per-gait map of their own (``heldout`` reads ``mixed``'s)."""
+CONTROLLER_FAMILIES: tuple[str, ...] = tuple(f for f in FAMILIES if f not in CONTROLLER_SOURCE)
+"""Families whose controller is tuned on their own training seeds (``heldout`` runs
+``mixed``'s)."""
 RESULTS_DIR = REPORT_DIR / "results"
 WALL_PATH = RESULTS_DIR / "wall.json"
 """Per selector and family, the wall time of its last evaluation [s]."""
@@ -50,11 +53,15 @@ def main(argv: Sequence[str] | None = None) -> Path:
         out = MAP_DIR / fam
         if fam in args.families and (force_maps or not (out / "metrics.json").exists()):
             family_map.main(fam, out, args.map_episodes, args.profile)
+    controlled = [f for f in CONTROLLER_FAMILIES if f in args.families]
     tuned = [f for f in TUNING_FAMILIES if f in args.families]
-    if tuned and (args.force or not TUNED_PATH.exists()):
-        tune_rules.main(
-            ["--episodes", str(args.tune_episodes), "--profile", args.profile, "--families", *tuned]
-        )
+    if controlled and (args.force or not TUNED_PATH.exists()):
+        # The controller first (every arm and the rules run on it), then the rules on it.
+        common = ["--episodes", str(args.tune_episodes), "--profile", args.profile]
+        tune_rules.main([*common, "--rules", "controller", "--families", *controlled])
+        if tuned:
+            rules = ["stall_timer", "slope_rule"]
+            tune_rules.main([*common, "--rules", *rules, "--families", *tuned])
     for name in args.selectors:
         out = RESULTS_DIR / name
         if not args.force and (out / "summary.json").exists():
