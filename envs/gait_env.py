@@ -392,12 +392,15 @@ class GaitVecEnv(VecEnv):
 
     def reset(self) -> NDArray[np.float32]:
         for i in range(self.num_envs):
-            if self._seeds[i] is not None:
-                self._next_index = int(self._seeds[i])  # type: ignore[arg-type]
             self._episodes[i] = self._new_episode()
             self._reset_env(i)
-        self._reset_seeds()
         return self._observe()
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Does not move the courses: they are the constructor's stream (``seed``, ``seed +
+        1``…). SB3 seeds its VecEnv with the run's seed, which would start every environment
+        at course ``seed + i`` and give runs of neighbouring seeds the same courses."""
+        return [None] * self.num_envs
 
     def step_async(self, actions: NDArray[Any]) -> None:
         actions = np.asarray(actions)

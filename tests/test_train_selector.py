@@ -17,7 +17,7 @@ import pytest
 from envs.errors import ConfigError
 from policies.loader import load_policy
 from training import publish_runs
-from training.train_selector import load_config
+from training.train_selector import Trainer, course_stream, load_config
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "selector" / "mixed.toml"
@@ -156,3 +156,58 @@ def test_a_resume_across_commits_is_refused_unless_accepted_and_then_recorded(
     assert r.returncode == 0, r.stderr
     assert len(json.loads(run_json.read_text())["resumed_at_commits"]) == 1
     assert json.loads((out / "checkpoint" / "state.json").read_text())["decisions"] == 48
+
+
+MIXTURE = ['family="cell:flat@0:paper+cell:sine@0.5:mixed"', "num_envs=2"]
+
+
+def test_a_mixture_trains_each_family_on_its_own_part_and_validates_on_both(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "run"
+    extra = [a for m in MIXTURE for a in ("--set", m)]
+    r = _train(out, *extra, "--set", "validate_every=16", budget=32)
+    assert r.returncode == 0, r.stderr
+    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    # One course stream per family, each from the seed's stream start.
+    assert len(state["next_course"]) == 2
+    assert all(k > course_stream(0) for k in state["next_course"])
+    assert json.loads((out / "config.json").read_text())["family"] == MIXTURE[0][8:-1]
+    r = _train(out, *extra, "--set", "validate_every=16", "--resume", budget=48)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "checkpoint" / "state.json").read_text())["decisions"] == 48
+
+
+def test_patience_ends_a_run_at_its_plateau(tmp_path: Path) -> None:
+    # A policy that cannot learn (learning rate 0) meets its first validation again: the run
+    # stops at the next one, long before its budget.
+    out = tmp_path / "run"
+    r = _train(out, "--set", "validate_every=16", "--set", "patience=1",
+               "--set", "ppo.learning_rate=0.0", budget=160)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    assert state["validations_without_best"] == 1
+    assert state["decisions"] < 160
+    load_policy(out / "best")
+
+
+def test_each_seed_trains_on_its_own_course_stream(tmp_path: Path) -> None:
+    overrides = [t for t in TINY[1::2]]
+    starts = []
+    for seed in (0, 1):
+        trainer = Trainer(load_config(CONFIG, overrides, seed), tmp_path / f"s{seed}")
+        base = trainer._make_base()
+        starts.append(base._episodes[0].index)
+    assert starts == [course_stream(0), course_stream(1)]
+    assert course_stream(1) - course_stream(0) >= 10_000
+
+
+def test_mixture_and_env_configs_are_checked() -> None:
+    with pytest.raises(ConfigError, match="never trained on"):
+        load_config(CONFIG, ['family="mixed+heldout"'])
+    with pytest.raises(ConfigError, match="twice"):
+        load_config(CONFIG, ['family="mixed+mixed"'])
+    with pytest.raises(ConfigError, match=r"env\.friction_faces cannot be set"):
+        load_config(CONFIG, ["env.friction_faces=4"])
+    assert load_config(CONFIG, ["env.min_dwell_s=0.5"]).env == {"min_dwell_s": 0.5}
+    assert load_config(CONFIG, ['family="paper+mixed"']).families == ("paper", "mixed")

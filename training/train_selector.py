@@ -1,6 +1,8 @@
 """Trains the learned gait selector: ``sb3_contrib.MaskablePPO`` on the batched gait-selection
-environment of one benchmark family, with the scheduler's action masks and a running
-observation normaliser (``VecNormalize``).
+environment of one benchmark family or a mixture of them (``family = "paper+mixed"``: the
+environments split evenly, each part on its family's courses, reward and controller,
+:mod:`envs.mixture_env`), with the scheduler's action masks and a running observation
+normaliser (``VecNormalize``).
 
 ``quadgait train --config configs/selector/NAME.toml [--seed S] [--set KEY=VALUE …]
 [--resume] --out RUN_DIR`` (also ``python -m training.train_selector``). With ``--seeds S1 S2 …``
@@ -23,8 +25,11 @@ fields. The run folder gets:
   the best validation return and the final one; ``tb/``: TensorBoard logs when TensorBoard is
   installed (``tensorboard --logdir RUN_DIR``).
 
-Validation runs on the family's TRAINING split from course index :data:`VALIDATION_OFFSET` on
-(courses training never reaches): evaluation seeds choose nothing.
+Validation runs on each family's TRAINING split from course index :data:`VALIDATION_OFFSET` on
+(courses training never reaches): evaluation seeds choose nothing. Its score is the mean over
+the families of each one's mean return; ``patience`` stops a run once that many validations in a
+row found no new best (the plateau). Each seed trains on its own course stream
+(:func:`course_stream`).
 """
 
 from __future__ import annotations
@@ -56,6 +61,18 @@ VALIDATION_OFFSET = 500_000
 """Training-split course indices from here on validate; training starts at 0 and never gets
 this far."""
 GAITS: tuple[str, ...] = ("trot", "bound")
+COURSE_STREAM_STRIDE = 20_000
+"""Training courses per seed's stream: seed ``s`` trains on course indices from
+:func:`course_stream` on (a run of a million decisions draws under 20 000 courses)."""
+ENV_FIELDS: tuple[str, ...] = ("min_dwell_s", "w_switch")
+"""``GaitEnvConfig`` fields a config's ``[env]`` table may set for training (the switch
+semantics and the switch's price; the controller and the rest are the family's)."""
+
+
+def course_stream(seed: int) -> int:
+    """The first training course index of seed ``seed``: seeds 0–24 get disjoint streams below
+    :data:`VALIDATION_OFFSET` (seed 25 shares seed 0's)."""
+    return (seed % (VALIDATION_OFFSET // COURSE_STREAM_STRIDE)) * COURSE_STREAM_STRIDE
 
 
 @dataclass(frozen=True)
@@ -80,6 +97,7 @@ class TrainConfig:
     """Every setting of a training run (the TOML file's fields)."""
 
     family: str = "mixed"
+    """A benchmark family, or several joined by ``+`` (a mixture: ``paper+mixed``)."""
     profile: str = "fast"
     """The simulation profile trained on; evaluation runs the default one."""
     mpc_backend: str = "condensed"
@@ -88,14 +106,36 @@ class TrainConfig:
     num_envs: int = 16
     budget_decisions: int = 200_000
     checkpoint_every: int = 20_000
-    validate_every: int = 20_000
-    validate_episodes: int = 16
+    validate_every: int = 10_000
+    validate_episodes: int = 64
+    """Validation courses per family."""
+    patience: int = 0
+    """Validations in a row without a new best after which the run stops (0: to the budget)."""
     seed: int = 0
     normalize_reward: bool = False
+    env: dict[str, float] = field(default_factory=dict)
+    """Training environment overrides (:data:`ENV_FIELDS`), e.g. ``{min_dwell_s = 0.5}``."""
     ppo: PpoConfig = field(default_factory=PpoConfig)
 
+    @property
+    def families(self) -> tuple[str, ...]:
+        """The families trained on (one, or a mixture's)."""
+        return tuple(self.family.split("+"))
+
     def __post_init__(self) -> None:
-        family(self.family)
+        for name in self.families:
+            family(name)
+            if name == "heldout":
+                raise ConfigError("the held-out family is never trained on")
+        if len(set(self.families)) != len(self.families):
+            raise ConfigError(f"family lists a family twice: {self.family!r}")
+        if len(self.families) > self.num_envs:
+            raise ConfigError(f"num_envs must be at least one per family, got {self.num_envs}")
+        for key, value in self.env.items():
+            if key not in ENV_FIELDS:
+                raise ConfigError(f"env.{key} cannot be set (settable: {', '.join(ENV_FIELDS)})")
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"env.{key} must be a number, got {value!r}")
         if self.profile not in PROFILES:
             raise ConfigError(f"profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
         check_mpc_backend(self.mpc_backend)
@@ -105,6 +145,7 @@ class TrainConfig:
             "checkpoint_every": (self.checkpoint_every, 1, 10**9),
             "validate_every": (self.validate_every, 1, 10**9),
             "validate_episodes": (self.validate_episodes, 1, 10_000),
+            "patience": (self.patience, 0, 10**6),
             "seed": (self.seed, 0, 2**31 - 1),
             "ppo.n_steps": (self.ppo.n_steps, 2, 100_000),
             "ppo.batch_size": (self.ppo.batch_size, 2, 10**7),
@@ -141,6 +182,10 @@ def _build(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
             if not isinstance(value, dict):
                 raise ConfigError("ppo must be a table")
             kwargs[key] = _build(PpoConfig, value, "ppo.")
+        elif key == "env":
+            if not isinstance(value, dict):
+                raise ConfigError("env must be a table")
+            kwargs[key] = dict(value)
         elif key == "net_arch":
             kwargs[key] = tuple(value)
         else:
@@ -229,13 +274,19 @@ class Trainer:
         self.config = config
         self.accept_commit = accept_commit
         self.out = out
-        self.env_config = make_config(
-            config.profile,
-            family=config.family,
-            gaits=GAITS,
-            split="train",
-            mpc_backend=config.mpc_backend,
-        )
+        self.env_configs = {
+            name: make_config(
+                config.profile,
+                family=name,
+                gaits=GAITS,
+                split="train",
+                mpc_backend=config.mpc_backend,
+                **config.env,
+            )
+            for name in config.families
+        }
+        self.env_config = self.env_configs[config.families[0]]
+        """The first family's: what the saved policy records (every part has its layout)."""
         self.meta = {
             "git_commit": git_commit(),
             "obs_names": observation_doc(self.env_config),
@@ -290,10 +341,29 @@ class Trainer:
         elif self.out.exists() and any(self.out.iterdir()):
             raise ConfigError(f"{self.out} is not empty: use --resume or another --out")
 
-    def _make_env(self, seed_index: int, split_offset: int = 0) -> Any:
+    def _make_base(self, next_courses: Sequence[int] | None = None) -> Any:
+        """The training environments: each family's part on its course stream, from
+        ``next_courses`` (a checkpoint's) or the seed's stream start."""
+        from envs.mixture_env import MixtureVecEnv, split_envs
+
+        names = self.config.families
+        start = course_stream(self.config.seed)
+        nexts = list(next_courses) if next_courses is not None else [start] * len(names)
+        if len(nexts) != len(names):
+            raise ConfigError(
+                f"checkpoint has {len(nexts)} course streams, the config {len(names)} families"
+            )
+        sizes = split_envs(self.config.num_envs, len(names))
+        parts = [
+            GaitVecEnv(n, self.env_configs[name], seed=k)
+            for name, n, k in zip(names, sizes, nexts, strict=True)
+        ]
+        return parts[0] if len(parts) == 1 else MixtureVecEnv(parts)
+
+    def _make_env(self) -> Any:
         from stable_baselines3.common.vec_env import VecNormalize
 
-        env = GaitVecEnv(self.config.num_envs, self.env_config, seed=split_offset + seed_index)
+        env = self._make_base()
         return VecNormalize(
             env,
             norm_obs=True,
@@ -313,7 +383,9 @@ class Trainer:
         if (ckpt / "state.json").exists():
             state = json.loads((ckpt / "state.json").read_text())
             done = int(state["decisions"])
-            base = GaitVecEnv(cfg.num_envs, self.env_config, seed=int(state["next_course"]))
+            nexts = state["next_course"]
+            base = self._make_base(nexts if isinstance(nexts, list) else [int(nexts)])
+            self.flat = int(state.get("validations_without_best", 0))
             try:
                 venv = VecNormalize.load(str(ckpt / "vecnormalize.pkl"), base)
                 model = MaskablePPO.load(ckpt / "model.zip", env=venv, device="cpu")
@@ -326,7 +398,7 @@ class Trainer:
         else:
             write_json(self.out / "config.json", config_dict(cfg))
             write_result(self.out / "run.json", self.meta)
-            venv = self._make_env(0)
+            venv = self._make_env()
             tb = None
             try:
                 import tensorboard  # noqa: F401
@@ -347,6 +419,7 @@ class Trainer:
                 **ppo,
             )
             self.best = -np.inf
+            self.flat = 0
         self.curve = self.out / "learning_curve.csv"
         callback = _Callback(self, done)
         remaining = cfg.budget_decisions - done
@@ -380,22 +453,24 @@ class Trainer:
 
     def checkpoint(self, model: Any, venv: Any, decisions: int) -> None:
         base = venv.venv
+        nexts = base.next_courses if hasattr(base, "next_courses") else [int(base._next_index)]
 
         def write(tmp: Path) -> None:
             model.save(tmp / "model.zip")
             venv.save(str(tmp / "vecnormalize.pkl"))
             state = {
                 "decisions": int(decisions),
-                "next_course": int(base._next_index),
+                "next_course": nexts,
                 "best_validation": self.best if np.isfinite(self.best) else None,
+                "validations_without_best": self.flat,
                 "time": time.time(),
             }
             (tmp / "state.json").write_text(json.dumps(state) + "\n")
 
         _atomic_dir_write(self.out / "checkpoint", write)
 
-    def validate(self, model: Any, venv: Any) -> float:
-        """Mean return over the validation courses (deterministic policy)."""
+    def validate(self, model: Any, venv: Any) -> dict[str, float]:
+        """Per family, the mean return over its validation courses (deterministic policy)."""
         from training.arms import Arm
         from training.evaluate import evaluate
 
@@ -405,18 +480,24 @@ class Trainer:
             action, _ = model.predict(policy_obs(obs), action_masks=masks, deterministic=True)
             return np.asarray(action, dtype=np.int64)
 
-        eps = evaluate(
-            Arm("validation", "policy", start_gait=self.env_config.start_gait),
-            self.config.family,
-            self.config.validate_episodes,
-            seed_offset=VALIDATION_OFFSET,
-            profile=self.config.profile,
-            split="train",
-            num_envs=min(self.config.num_envs, self.config.validate_episodes),
-            progress=False,
-            policy=act,
-        )
-        return float(np.mean([e.ret for e in eps]))
+        # Scored on the benchmark's reward (no training switch price), with the run's dwell.
+        semantics = {k: v for k, v in self.config.env.items() if k != "w_switch"}
+        start = self.env_config.start_gait
+        scores = {}
+        for name in self.config.families:
+            eps = evaluate(
+                Arm("validation", "policy", env_overrides=semantics, start_gait=start),
+                name,
+                self.config.validate_episodes,
+                seed_offset=VALIDATION_OFFSET,
+                profile=self.config.profile,
+                split="train",
+                num_envs=min(self.config.num_envs, self.config.validate_episodes),
+                progress=False,
+                policy=act,
+            )
+            scores[name] = float(np.mean([e.ret for e in eps]))
+        return scores
 
 
 def _has_progress_bar() -> bool:
@@ -444,25 +525,34 @@ class _Callback(_callback_base()):  # type: ignore[misc]
         self.last_val = start
         self.returns: list[float] = []
         self.successes: list[bool] = []
+        self.stop = False
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", []):
             if "episode" in info:
                 self.returns.append(float(info["episode"]["r"]))
                 self.successes.append(bool(info.get("reached_goal", False)))
-        return True
+        return not self.stop
 
     def _on_rollout_end(self) -> None:
         t = self.trainer
         n = int(self.model.num_timesteps)
         val = None
+        scores: dict[str, float] = {}
         if n - self.last_val >= t.config.validate_every:
             self.last_val = n
-            val = t.validate(self.model, self.model.get_env())
+            scores = t.validate(self.model, self.model.get_env())
+            val = float(np.mean(list(scores.values())))
             if val > t.best:
-                t.best = val
+                t.best, t.flat = val, 0
                 t.save_policy(self.model, self.model.get_env(), t.out / "best")
+            else:
+                t.flat += 1
             self.logger.record("validation/return_mean", val)
+            for name, score in scores.items():
+                self.logger.record(f"validation/{name}", score)
+            if t.config.patience and t.flat >= t.config.patience:
+                self.stop = True  # the plateau: _on_step ends the run at the next step
         new = not t.curve.exists()
         with t.curve.open("a", newline="") as f:
             w = csv.writer(f)
