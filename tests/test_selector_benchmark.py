@@ -393,3 +393,28 @@ def test_every_arm_of_a_family_runs_the_same_controller() -> None:
         assert all(b == blocks[0] for b in blocks), fam
         assert blocks[0]["foothold_search"] == FAMILIES[fam].controller.foothold_search
         assert blocks[0]["mpc_backend"] == "condensed"  # the one training uses too
+
+
+def test_a_learned_arms_iqm_pools_its_seeds_with_a_stratified_interval(tmp_path: Path) -> None:
+    from training.selector_report import seed_iqm
+
+    results = tmp_path / "results"
+    rng = np.random.default_rng(0)
+    # Three seeds on 40 courses: returns around 10, one seed collapsed to around 2 on half of
+    # them; the IQM trims the tails the mean keeps.
+    table = rng.normal(10.0, 1.0, (3, 40))
+    table[2, :20] = rng.normal(2.0, 0.5, 20)
+    for s, row in enumerate(table):
+        folder = results / f"ppo-seed{s}"
+        folder.mkdir(parents=True)
+        lines = [
+            json.dumps({"family": "mixed", "index": k, "return": float(v)})
+            for k, v in enumerate(row)
+        ]
+        (folder / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+    iqm, (lo, hi) = seed_iqm(results, "ppo", "mixed", reps=500)
+    flat = np.sort(table.ravel())
+    assert iqm == pytest.approx(flat[30:90].mean())  # the middle half of 120 scores
+    assert lo < iqm < hi and hi - lo < 3.0
+    assert iqm > table.mean()  # the collapsed half-seed sits in the trimmed tail
+    assert seed_iqm(results, "ppo", "paper") is None  # no seed ran it

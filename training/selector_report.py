@@ -6,6 +6,7 @@ evaluations under ``reports/selector/results/`` (``python -m training.benchmark`
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -19,11 +20,12 @@ from envs.provenance import provenance_lines
 from training.arms import BASELINES, CEILINGS, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
 
 MARGIN_TARGET = 0.15
+"""The hindsight oracle's margin over the best fixed gait wanted on two headline families."""
+MAP_MARGIN_TARGET = 0.10
+"""The hindsight oracle's margin over the map oracle wanted on those families: the ceiling
+stands clear of a selector that knows every segment's average outcome."""
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
 
-
-MAP_MARGIN_TARGET = 0.10
-"""The map oracle's margin over the best fixed gait wanted on the headline families."""
 WIN_SUCCESS_SLACK = 0.02
 WIN_GAP_CLOSED = {"mixed": 0.5, "heldout": 1 / 3}
 """Share of the return gap from the best baseline to the hindsight oracle a learned arm must
@@ -100,7 +102,9 @@ def _systems_rows(summaries: dict[str, dict[str, Any]], families: Sequence[str])
         "## The systems compared",
         "",
         "Mean return over the evaluation courses [95 % interval] and success rate; every arm "
-        "ran its family's controller (`controller` in each `summary.json`).",
+        "ran its family's controller (`controller` in each `summary.json`). A learned arm is "
+        "pooled over its seeds (each seed's validation-best checkpoint), with the interquartile "
+        "mean over seeds × courses and its stratified-bootstrap interval (rliable).",
         "",
         "| system | " + " | ".join(families) + " |",
         "|---|" + "---|" * len(families),
@@ -115,6 +119,7 @@ def _systems_rows(summaries: dict[str, dict[str, Any]], families: Sequence[str])
                 "–"
                 if e is None
                 else f"{_ci(e, 'return_mean', '.2f')}, {100 * e['success_rate']:.0f} %"
+                + ("" if "return_iqm" not in e else f"; IQM {_ci(e, 'return_iqm', '.2f')}")
             )
         rows.append(f"| `{name}`: {what} | " + " | ".join(cells) + " |")
     return [*rows, ""]
@@ -245,6 +250,33 @@ def pool_seeds(summaries: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]
             fams[fam] = entry
         out[f"{group} ({len(names)} seeds)"] = {**summaries[names[0]], "families": fams}
     return out
+
+
+def seed_iqm(
+    results: Path, group: str, fam: str, reps: int = 2000
+) -> tuple[float, list[float]] | None:
+    """The interquartile mean of a learned arm's returns on ``fam`` over its seeds × the courses
+    every seed ran, with rliable's stratified-bootstrap 95 % interval (seeds resampled within each
+    course), as RL papers report a learned result; None below two seeds."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    seeds = sorted(p.name for p in results.glob(f"{group}{SEED_SEPARATOR}*") if p.is_dir())
+    per_seed = [_returns_by_course(results, seed, fam) for seed in seeds]
+    per_seed = [r for r in per_seed if r]
+    if len(per_seed) < 2:
+        return None
+    common = sorted(set.intersection(*(set(r) for r in per_seed)))
+    scores = np.array([[r[k] for k in common] for r in per_seed])  # (seeds, courses)
+    with warnings.catch_warnings():  # arch, under rliable, warns of its own future API
+        warnings.simplefilter("ignore", FutureWarning)
+        point, interval = rly.get_interval_estimates(
+            {group: scores},
+            lambda x: np.array([metrics.aggregate_iqm(x)]),
+            reps=reps,
+            random_state=np.random.RandomState(0),  # reproducible reports
+        )
+    return float(point[group][0]), [float(interval[group][0, 0]), float(interval[group][1, 0])]
 
 
 def _moving_mean(y: np.ndarray, width: int) -> np.ndarray:
@@ -445,6 +477,12 @@ def write_report(out: Path) -> Path:
     results = out / "results"
     raw = _load(results)
     summaries = pool_seeds(raw)
+    for name, summary in summaries.items():
+        if name.endswith(" seeds)"):
+            for fam, entry in summary["families"].items():
+                iqm = seed_iqm(results, name.rsplit(" (", 1)[0], fam)
+                if iqm is not None:
+                    entry["return_iqm"], entry["return_iqm_ci"] = iqm
     if not summaries:
         from envs.errors import ConfigError
 
@@ -529,8 +567,9 @@ def write_report(out: Path) -> Path:
             m = margin(o, fixed[best_name])
             h_entry = summaries.get("hindsight", {}).get("families", {}).get(f)
             h = None if h_entry is None else margin(h_entry["return_mean"], fixed[best_name])
+            over_map = None if h_entry is None else margin(h_entry["return_mean"], o)
             if fam.headline:
-                headline_margins.append((f, m, h))
+                headline_margins.append((f, over_map, h))
             lines += [
                 "",
                 f"Margins over the best fixed gait ({best_name}, return {fixed[best_name]:.2f}): "
@@ -568,7 +607,10 @@ def write_report(out: Path) -> Path:
             ]
         lines.append("")
     met_h = sum(h is not None and h >= MARGIN_TARGET for _, _, h in headline_margins)
-    met_m = sum(m >= MAP_MARGIN_TARGET for _, m, _ in headline_margins)
+    met_m = sum(
+        h is not None and h >= MARGIN_TARGET and m is not None and m >= MAP_MARGIN_TARGET
+        for _, m, h in headline_margins
+    )
     lines += [
         "## Acceptance",
         "",
@@ -580,9 +622,10 @@ def write_report(out: Path) -> Path:
             f"{f} " + ("–" if h is None else f"{100 * h:+.0f} %") for f, _, h in headline_margins
         )
         + f" | {'yes' if met_h >= 2 else 'no'} |",
-        f"| map oracle ≥ {100 * MAP_MARGIN_TARGET:.0f} % over the best fixed gait (headline "
-        "families) | "
-        + ", ".join(f"{f} {100 * m:+.0f} %" for f, m, _ in headline_margins)
+        f"| and ≥ {100 * MAP_MARGIN_TARGET:.0f} % over the map oracle on those families | "
+        + ", ".join(
+            f"{f} " + ("–" if m is None else f"{100 * m:+.0f} %") for f, m, _ in headline_margins
+        )
         + f" | {'yes' if met_m >= 2 else 'no'} |",
     ]
     lines += _wall_rows(wall)
