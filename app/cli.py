@@ -13,7 +13,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from app.scenarios import SCENARIO_NAMES
-from envs.controller_options import add_ablation_arguments, add_terrain_controller_arguments
+from envs.controller_options import (
+    DEFAULT_FOOTHOLD_SEARCH_M,
+    DEFAULT_FRICTION_FACES,
+    add_ablation_arguments,
+    add_terrain_controller_arguments,
+)
 from envs.errors import GL_HELP, ConfigError, QuadgaitError
 from envs.executor import add_executor_arguments, spec_from_args
 
@@ -281,7 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
         choices=REFERENCE_MODELS,
         help="torso reference model (default: %(default)s; terrain_aware leans into slopes)",
     )
-    add_terrain_controller_arguments(run, friction_faces=4, foothold_search=0.0)
+    add_terrain_controller_arguments(
+        run, friction_faces=DEFAULT_FRICTION_FACES, foothold_search=DEFAULT_FOOTHOLD_SEARCH_M
+    )
     add_ablation_arguments(run)
     run.add_argument(
         "--selector",

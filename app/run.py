@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from envs import LEG_NAMES
 from envs.controller import GAIT_SPEEDS, make_controller
+from envs.controller_options import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
 from envs.errors import ConfigError
 from envs.files import savefig_atomic
 from envs.gait_env import GaitEnvConfig, make_config
@@ -66,9 +67,9 @@ class RunSpec:
     """Robot mass model: published (32.5 kg) or urdf (50.34 kg)."""
     reference: str = "terrain_height"
     """Torso reference model (``envs.controller.REFERENCE_MODELS``)."""
-    friction_faces: int = 4
+    friction_faces: int = DEFAULT_FRICTION_FACES
     """Faces of the MPC's friction pyramid (4: square, 8: octagon)."""
-    foothold_search: float = 0.0
+    foothold_search: float = DEFAULT_FOOTHOLD_SEARCH_M
     """Radius of the foothold search [m] (0: off)."""
     swing_feedforward: bool = True
     """The swing feed-forward (``make_controller``)."""

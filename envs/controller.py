@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs import LEG_NAMES, _core
+from envs.controller_options import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
 from envs.errors import ConfigError
 from envs.terrain import Terrain
 
@@ -82,10 +83,10 @@ def make_controller(
     track_position: bool = False,
     transition_min_margin: float = 0.02,
     transition_max_delay_s: float = 1.0,
-    friction_faces: int = 4,
+    friction_faces: int = DEFAULT_FRICTION_FACES,
     mpc_tolerance: float = 1e-5,
     trot_duty: float = 0.6,
-    foothold_search: float = 0.0,
+    foothold_search: float = DEFAULT_FOOTHOLD_SEARCH_M,
     swing_feedforward: bool = True,
     reach_for_ground: bool = True,
     mpc_backend: str = "condensed",

@@ -5,6 +5,19 @@ the same way."""
 from __future__ import annotations
 
 import argparse
+from typing import Any
+
+DEFAULT_FRICTION_FACES = 8
+"""The controller's default friction pyramid: the octagon (the square cannot hold a foot on 30°
+ground)."""
+DEFAULT_FOOTHOLD_SEARCH_M = 0.08
+"""The controller's default foothold search radius [m]: with the octagon, what crosses gaps and
+stepping stones at level 0.45 in either gait (6 of 6 seeds, where the plain controller, the
+square pyramid without the search, falls on 6 of 6); a benchmark family tunes its own
+(:func:`envs.families.family_controller`)."""
+PLAIN_CONTROLLER = {"friction_faces": 4, "foothold_search": 0.0}
+"""The plain controller (``--plain-controller``): the square pyramid, footholds where the
+Raibert heuristic puts them."""
 
 
 def add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,7 +61,23 @@ def add_terrain_controller_arguments(
         help=f"radius [m] of the controller's foothold search (default {foothold_search:g}; 0: "
         "off)",
     )
+    parser.add_argument(
+        "--plain-controller",
+        action=_PlainController,
+        nargs=0,
+        help="the square friction pyramid and no foothold search (sets both above; a later "
+        "--friction-faces or --foothold-search still applies)",
+    )
     add_map_arguments(parser)
+
+
+class _PlainController(argparse.Action):
+    """``--plain-controller``: sets the friction pyramid and the search radius of
+    :data:`PLAIN_CONTROLLER`."""
+
+    def __call__(self, parser: Any, namespace: Any, values: Any, option: Any = None) -> None:
+        for key, value in PLAIN_CONTROLLER.items():
+            setattr(namespace, key, value)
 
 
 def add_map_arguments(parser: argparse.ArgumentParser) -> None:

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.controller_options import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
 from envs.errors import ConfigError
 from envs.terrain import (
     Course,
@@ -91,9 +92,9 @@ class ControllerOptions:
     """The controller every arm of a family runs (``GaitEnvConfig`` fields), in training and in
     evaluation: :func:`family_controller`."""
 
-    friction_faces: int = 8
+    friction_faces: int = DEFAULT_FRICTION_FACES
     """The octagonal friction pyramid: the square one cannot hold a foot on 30° ground."""
-    foothold_search: float = 0.08
+    foothold_search: float = DEFAULT_FOOTHOLD_SEARCH_M
     """The terrain-aware foothold search [m] of the incline scenario, which climbs 30°: without
     it both gaits fall on the steep half of the paper family (7 / 16 each, measured), and no
     selector could choose around that. A family tuned on its training seeds replaces it

@@ -103,3 +103,18 @@ def test_rendering_works_when_mujoco_was_imported_first(tmp_path: Path) -> None:
     )
     assert result.returncode == 0, result.stderr
     assert iio.imread(out).shape == (90, 160, 3)
+
+
+def test_run_defaults_to_the_benchmark_controller_and_the_plain_one_stays_an_option(
+    tmp_path: Path,
+) -> None:
+    import json
+
+    specs = {}
+    for name, extra in (("default", ()), ("plain", ("--plain-controller",))):
+        out = tmp_path / name
+        r = run_cli("run", "--duration", "0.1", "--out", str(out), *extra)
+        assert r.returncode == 0, r.stderr
+        specs[name] = json.loads((out / "metrics.json").read_text())["spec"]
+    assert (specs["default"]["friction_faces"], specs["default"]["foothold_search"]) == (8, 0.08)
+    assert (specs["plain"]["friction_faces"], specs["plain"]["foothold_search"]) == (4, 0.0)
