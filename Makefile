@@ -98,7 +98,7 @@ report-selector: setup ## The gait-selection benchmark: maps, rule tuning, every
 	$(PY) -m training.benchmark
 
 SEEDS ?= 0 1 2 3 4
-FAMILY ?= mixed
+FAMILY ?= mixture
 train-selector: setup ## Train the PPO gait selector, one run per seed (runs/selector/$(FAMILY)/seed-S; resumes)
 	for s in $(SEEDS); do \
 		d=runs/selector/$(FAMILY)/seed-$$s; \
@@ -106,7 +106,7 @@ train-selector: setup ## Train the PPO gait selector, one run per seed (runs/sel
 		$(VENV)/bin/quadgait train --config configs/selector/$(FAMILY).toml --seed $$s $$r --out $$d || exit 1; \
 	done
 
-evaluate-selector: setup ## Every trained seed as an arm of the benchmark, its curve in the report; ships the first seed's policy
+evaluate-selector: setup ## Every trained seed as an arm of the benchmark, its curve in the report; ships the best-validated seed's policy
 	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(FAMILY)-ppo
 
 bench: setup ## Physics cost and fidelity of the simulation options (JSON in out/bench/)

@@ -1,10 +1,12 @@
-"""Puts trained selector runs into the benchmark: every seed's final policy evaluated as one
-arm (``reports/selector/results/ppo-FAMILY-seedS``, pooled over seeds by the report), its
-learning curve copied beside it (``reports/selector/training/ppo-FAMILY/seed-S.csv``), and, with
-``--ship NAME``, one seed's policy copied into ``policies/NAME`` with its run's config and its
-evaluation, so that ``quadgait evaluate --selector policies/NAME`` works on a fresh clone.
+"""Puts trained selector runs into the benchmark: every seed's validation-best policy
+(``best/``, chosen on training courses; ``policy/``, the final one, for a run that never
+validated) evaluated as one arm (``reports/selector/results/ppo-FAMILY-seedS``, pooled over
+seeds by the report), its learning curve copied beside it
+(``reports/selector/training/ppo-FAMILY/seed-S.csv``), and, with ``--ship NAME``, the policy of
+the seed with the best validation return copied into ``policies/NAME`` with its run's config and
+its evaluation, so that ``quadgait evaluate --selector policies/NAME`` works on a fresh clone.
 
-``python -m training.publish_runs --family mixed [--seeds 0 1 2 3 4] [--ship mixed-ppo]``
+``python -m training.publish_runs --family mixture [--seeds 0 1 2 3 4] [--ship mixture-ppo]``
 (``make evaluate-selector``). A seed whose evaluation exists is skipped unless ``--force``.
 """
 
@@ -35,13 +37,31 @@ def arm_name(family: str, seed: int) -> str:
     return f"ppo-{family}{SEED_SEPARATOR}{seed}"
 
 
+def checkpoint_folder(run_dir: Path) -> Path:
+    """The policy of ``run_dir`` that is evaluated and shipped: the validation-best one, else
+    the final one."""
+    for name in ("best", "policy"):
+        if (run_dir / name / "policy.json").exists():
+            return run_dir / name
+    raise ConfigError(f"{run_dir} has no policy yet (train it until its first validation)")
+
+
+def best_validated_seed(runs: Path, seeds: Sequence[int]) -> int:
+    """The seed whose run has the highest best validation return (training courses only)."""
+
+    def best(seed: int) -> float:
+        state = runs / f"seed-{seed}" / "checkpoint" / "state.json"
+        value = json.loads(state.read_text()).get("best_validation") if state.exists() else None
+        return -float("inf") if value is None else float(value)
+
+    return max(seeds, key=best)
+
+
 def evaluate_seed(
     run_dir: Path, out: Path, families: Sequence[str], episodes: int, profile: str
 ) -> None:
-    """The run's final policy on ``families``, written to ``out``."""
-    folder = run_dir / "policy"
-    if not (folder / "policy.json").exists():
-        raise ConfigError(f"{run_dir} has no final policy yet (train it to its budget first)")
+    """The run's validation-best policy on ``families``, written to ``out``."""
+    folder = checkpoint_folder(run_dir)
     arms, act = resolve_arms(str(folder), families, profile)
     run(arms, episodes, out, profile=profile, policy=act)
 
@@ -54,13 +74,13 @@ def ship(
     check_observations: int = 10_000,
     parity_episodes: int = 20,
 ) -> Path:
-    """Copies the run's final policy, config, run metadata, learning curve and evaluation
+    """Copies the run's validation-best policy, config, run metadata, learning curve and evaluation
     (``evaluation``'s summary) into ``out``, and exports it for the Rust runtime
     (:func:`training.export.export`, its check on ``check_observations`` recorded observations
     and ``parity_episodes`` evaluation courses)."""
     out.mkdir(parents=True, exist_ok=True)
     for f in SHIPPED_FILES:
-        src = run_dir / "policy" / f
+        src = checkpoint_folder(run_dir) / f
         if src.exists():
             shutil.copy2(src, out / f)
     for f in ("config.json", "run.json", "learning_curve.csv"):
@@ -133,7 +153,9 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per family")
     parser.add_argument("--profile", default="default")
     parser.add_argument("--runs", type=Path, default=RUNS_DIR, help="folder of FAMILY/seed-S runs")
-    parser.add_argument("--ship", default=None, metavar="NAME", help="copy the first seed here")
+    parser.add_argument(
+        "--ship", default=None, metavar="NAME", help="copy the best-validated seed's policy here"
+    )
     parser.add_argument("--force", action="store_true", help="re-evaluate seeds evaluated before")
     parser.add_argument("--families", nargs="+", default=list(FAMILIES), help="evaluated on")
     parser.add_argument("--report", type=Path, default=REPORT_DIR, help="the benchmark's folder")
@@ -154,7 +176,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
             evaluate_seed(run_dir, results, args.families, args.episodes, args.profile)
         shutil.copy2(run_dir / "learning_curve.csv", curves / f"seed-{seed}.csv")
     if args.ship:
-        seed = args.seeds[0]
+        seed = best_validated_seed(args.runs / args.family, args.seeds)
         run_dir = args.runs / args.family / f"seed-{seed}"
         results = args.report / "results" / arm_name(args.family, seed)
         out = ship(
