@@ -190,6 +190,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    if args.what == "readme":
+        from app.readme_tables import update_readme
+
+        readme = Path(args.out or "README.md")
+        for block in update_readme(readme, root=Path(".")):
+            print(f"wrote {readme}: {block.marker} from {block.report}")
+        return 0
     if args.what == "selector":
         from training.selector_report import write_report as write_selector_report
 
@@ -324,12 +331,15 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument(
         "what",
         nargs="?",
-        choices=("paper", "selector"),
+        choices=("paper", "selector", "readme"),
         default="paper",
         help="paper: the paper's scenarios (default); selector: the gait-selection benchmark "
-        "from the evaluations under reports/selector/ (`make report-selector` reruns them)",
+        "from the evaluations under reports/selector/ (`make report-selector` reruns them); "
+        "readme: copy both reports' headline tables into README.md (runs nothing)",
     )
-    report.add_argument("--out", default=None, help="default: reports/paper or reports/selector")
+    report.add_argument(
+        "--out", default=None, help="default: reports/paper, reports/selector or README.md"
+    )
     report.add_argument(
         "--quick", action="store_true", help="tiny grids (a smoke test of the pipeline)"
     )

@@ -211,3 +211,27 @@ def test_mixture_and_env_configs_are_checked() -> None:
         load_config(CONFIG, ["env.friction_faces=4"])
     assert load_config(CONFIG, ["env.min_dwell_s=0.5"]).env == {"min_dwell_s": 0.5}
     assert load_config(CONFIG, ['family="paper+mixed"']).families == ("paper", "mixed")
+
+
+def test_the_warm_start_clones_the_hindsight_oracles_decisions(tmp_path: Path) -> None:
+    from training import warm_start
+
+    cell = "cell:incline@1:paper"  # trot or bound up 30°: the oracle's choice differs by course
+    data = warm_start.collect([cell], 2, profile="fast")
+    n = len(data["actions"])
+    assert n > 20 and data["obs"].shape[0] == n and data["masks"].shape == (n, 2)
+    assert set(data["family"]) == {cell}
+    path = tmp_path / "demo.npz"
+    warm_start.save(data, path)
+    out = tmp_path / "run"
+    r = _train(out, "--set", f'family="{cell}"', "--set", f'warm_start="{path}"',
+               "--set", "warm_start_epochs=30", budget=16)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    stats = json.loads((out / "warm_start.json").read_text())
+    assert stats["decisions"] > 0
+    assert stats["accuracy_after"] >= 0.9 and stats["accuracy_after"] >= stats["accuracy_before"]
+    # Demonstrations of another layout are refused, naming the shapes.
+    bad = tmp_path / "bad.npz"
+    warm_start.save({**data, "obs": data["obs"][:, :5]}, bad)
+    with pytest.raises(ConfigError, match="observes"):
+        warm_start.load(bad, data["obs"].shape[1])

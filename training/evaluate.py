@@ -95,6 +95,8 @@ class Episode:
 
 
 PolicyFn = Callable[[NDArray[np.float32], NDArray[np.bool_]], NDArray[np.int64]]
+Recorder = Callable[[int, NDArray[np.float32], int, NDArray[np.bool_]], None]
+"""``record(course index, observation, action, action mask)``: one decision."""
 
 
 def evaluate(
@@ -109,9 +111,12 @@ def evaluate(
     progress: bool = True,
     policy: PolicyFn | None = None,
     indices: Sequence[int] | None = None,
+    record: Recorder | None = None,
 ) -> list[Episode]:
     """Runs ``arm`` on ``episodes`` courses of ``family_name``'s ``split`` (``indices``: on
-    those course indices instead); returns them in index order (module docstring)."""
+    those course indices instead); returns them in index order (module docstring).
+    ``record(index, observation, action, mask)`` is called at every decision of the courses
+    asked for (the warm start's demonstrations)."""
     if arm.kind == "hindsight":
         from training.hindsight import search
 
@@ -162,6 +167,12 @@ def evaluate(
             actions = policy(obs, masks)
         else:
             actions = rule_actions(env, selectors, obs)
+        if record is not None:
+            masks = env.action_masks()
+            for i in range(n):
+                k = env._episodes[i].index
+                if k in wanted and k not in done:
+                    record(k, obs[i], int(actions[i]), masks[i])
         for i in range(n):
             # An episode's first decision picks the gait it starts in (GaitVecEnv).
             first = env._episodes[i].length == 0

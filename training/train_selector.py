@@ -21,6 +21,8 @@ fields. The run folder gets:
   continues from it (the config and commit must match the folder's);
 - ``learning_curve.csv``: per rollout, decisions, mean return of the episodes finished in it,
   their success rate, and the validation mean return when one ran;
+- ``warm_start.json``: with ``warm_start``, the cloning's accuracy on the demonstrations
+  before and after;
 - ``best/`` and ``policy/``: the policy (``policies.loader`` format, normaliser included) with
   the best validation return and the final one; ``tb/``: TensorBoard logs when TensorBoard is
   installed (``tensorboard --logdir RUN_DIR``).
@@ -115,6 +117,10 @@ class TrainConfig:
     normalize_reward: bool = False
     env: dict[str, float] = field(default_factory=dict)
     """Training environment overrides (:data:`ENV_FIELDS`), e.g. ``{min_dwell_s = 0.5}``."""
+    warm_start: str = ""
+    """Demonstrations (``.npz`` of :mod:`training.warm_start`) the policy is cloned from before
+    PPO starts; empty: none."""
+    warm_start_epochs: int = 20
     ppo: PpoConfig = field(default_factory=PpoConfig)
 
     @property
@@ -146,6 +152,7 @@ class TrainConfig:
             "validate_every": (self.validate_every, 1, 10**9),
             "validate_episodes": (self.validate_episodes, 1, 10_000),
             "patience": (self.patience, 0, 10**6),
+            "warm_start_epochs": (self.warm_start_epochs, 0, 10_000),
             "seed": (self.seed, 0, 2**31 - 1),
             "ppo.n_steps": (self.ppo.n_steps, 2, 100_000),
             "ppo.batch_size": (self.ppo.batch_size, 2, 10**7),
@@ -420,6 +427,14 @@ class Trainer:
             )
             self.best = -np.inf
             self.flat = 0
+            if cfg.warm_start:
+                from training import warm_start
+
+                data = warm_start.load(Path(cfg.warm_start), self.env_config.obs_size)
+                stats = warm_start.behaviour_clone(
+                    model, venv, data, epochs=cfg.warm_start_epochs, seed=cfg.seed
+                )
+                write_json(self.out / "warm_start.json", {"path": cfg.warm_start, **stats})
         self.curve = self.out / "learning_curve.csv"
         callback = _Callback(self, done)
         remaining = cfg.budget_decisions - done
