@@ -22,6 +22,8 @@ from envs.errors import ConfigError, NonFiniteError
 from envs.executor import ExecutorSpec
 from envs.sim import NOMINAL_HEIGHT, Sim
 
+ROOT = Path(__file__).resolve().parent.parent
+
 
 def test_a_150_newton_push_on_the_trot_is_recovered_within_a_second_and_a_half() -> None:
     for direction in ("front", "left"):
@@ -72,6 +74,20 @@ def test_a_gentle_slope_needs_no_switch() -> None:
     r = transition.trial(transition.TransitionTrial(10.0, seed=0, selector="stall"))
     assert r["success"]
     assert math.isnan(r["switch_s"])
+
+
+def test_the_transition_takes_the_evaluators_selector_names_and_a_policy() -> None:
+    shipped = ROOT / "policies" / "mixed-ppo"
+    assert transition.selector_spec("stall_timer") == "stall"
+    assert transition.selector_spec("slope_rule") == "slope"
+    assert transition.selector_spec(str(shipped)) == str(shipped / "mixed-ppo.safetensors")
+    with pytest.raises(ConfigError, match=r"a policy folder or a \.safetensors"):
+        transition.selector_spec("coin_flip")
+    # The policy decides inside the Rust controller: its decisions are the switches.
+    r = transition.trial(
+        transition.TransitionTrial(10.0, seed=0, selector=transition.selector_spec(str(shipped)))
+    )
+    assert not r["fell"] and r["x_reached_m"] > 4.0, r
 
 
 def test_the_terrain_aware_reference_leans_into_the_incline() -> None:

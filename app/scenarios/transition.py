@@ -8,7 +8,12 @@ reference along the terrain, octagonal friction pyramid, foothold search within 
 high pace); every 10 ms the selector decides and, when it picks trot, the controller is asked for
 a trot, which runs at 0.5 m/s (medium pace). Selectors: ``stall`` is the paper's stall timer
 (T, ε) on the CoM's progress along x; ``slope`` is ours, perception-based: trot while the terrain
-map's slope over the next 0.6 m exceeds 10° (bound again below 5° for 1 s). Success: no fall
+map's slope over the next 0.6 m exceeds 10° (bound again below 5° for 1 s); ``trot`` and
+``bound`` hold one gait; a policy (a folder holding ``NAME.safetensors``, or the file) decides
+inside the Rust controller every decision period of its own (the runtime of ``quadgait run
+--selector``), on this scenario's controller like every other selector. ``stall_timer`` and
+``slope_rule`` (the names of ``quadgait evaluate``) are aliases of ``stall`` and ``slope``.
+Success: no fall
 and the CoM reaches the plateau (0.5 m past the incline's top) within 40 s. Reported: the stall
 time (when the timer fired), the switch time (when the controller's gait changed, at a
 phase-safe instant with enough support margin), the delay from the stall's onset (the first
@@ -31,6 +36,7 @@ from app.scenarios.incline import FOOTHOLD_SEARCH
 from envs import _core
 from envs.controller import GAIT_SPEEDS
 from envs.controller_options import add_terrain_controller_arguments
+from envs.errors import ConfigError
 from envs.executor import rate, spec_from_args
 from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
@@ -77,12 +83,51 @@ def course(slope_deg: float, seed: int) -> Terrain:
     ).build()
 
 
+RULES: tuple[str, ...] = ("stall", "slope", "trot", "bound")
+"""The selectors that are no policy file."""
+ALIASES: dict[str, str] = {"stall_timer": "stall", "slope_rule": "slope"}
+
+
+def selector_spec(name: str) -> str:
+    """``name`` as a trial's selector: a rule (aliases resolved) or a policy's safetensors
+    path (a folder: the ``.safetensors`` file in it). ConfigError for anything else."""
+    name = ALIASES.get(name, name)
+    if name in RULES:
+        return name
+    path = Path(name)
+    if path.is_dir():
+        files = sorted(path.glob("*.safetensors"))
+        if len(files) != 1:
+            raise ConfigError(
+                f"selector {name!r}: a policy folder holds one .safetensors (the exported "
+                f"policy: python -m training.export), found {len(files)}"
+            )
+        return str(files[0])
+    if path.suffix == ".safetensors" and path.exists():
+        return str(path)
+    raise ConfigError(
+        f"selector must be one of {', '.join([*RULES, *ALIASES])}, a policy folder or a "
+        f".safetensors file, got {name!r}"
+    )
+
+
+def selector_label(selector: str) -> str:
+    """How plots and tables name a trial's selector."""
+    labels = {
+        "stall": "stall timer (paper)",
+        "slope": "slope ahead (ours)",
+        "trot": "trot",
+        "bound": "bound",
+    }
+    return labels.get(selector, f"policy {Path(selector).stem}")
+
+
 def trial(p: TransitionTrial) -> dict[str, Any]:
     """Runs one trial; returns its metrics (and a coarse trace for plots)."""
     ground = course(p.slope_deg, p.seed)
     sim = Sim(
         ground,
-        gait="bound",
+        gait="trot" if p.selector == "trot" else "bound",
         reference=REFERENCE,
         friction_faces=p.friction_faces,
         foothold_search=p.foothold_search,
@@ -92,21 +137,32 @@ def trial(p: TransitionTrial) -> dict[str, Any]:
     )
     timer = _core.StallTimer(p.window_s, p.epsilon_m)
     slope_selector = _core.SlopeSelector()
+    policy = p.selector not in RULES
+    if policy:
+        from app.run import policy_setup
+
+        _, config = policy_setup(Path(p.selector))
+        # The controller decides and commands each gait's speed itself (the Rust runtime).
+        sim.controller.set_policy(
+            p.selector, list(config.strip), config.decision_s,
+            [GAIT_SPEEDS[g] for g in config.gaits],
+        )  # fmt: skip
     goal_x = FLAT_M + INCLINE_M + 0.5
     every = round(DECISION_S / sim.dt)
-    speed = BOUND_SPEED
+    speed = TROT_SPEED if p.selector == "trot" else BOUND_SPEED
     fell = reached = False
     for step in range(round(TIME_LIMIT_S / sim.dt)):
         if step % every == 0:
             com_x = float(sim.data.subtree_com[sim.torso][0])
             now = float(sim.data.time)
+            choice = p.selector if p.selector in ("trot", "bound") else None
             if p.selector == "stall":
                 choice = timer.update(now, com_x)
-            else:
+            elif p.selector == "slope":
                 slope = sim.controller.slope_ahead(0.6)
                 choice = slope_selector.update(now, 0.0 if slope is None else slope)
             wanted = TROT_SPEED if choice == "trot" else BOUND_SPEED
-            if wanted != speed:
+            if choice is not None and wanted != speed:
                 sim.controller.request_gait(choice)
                 speed = wanted
             if com_x >= goal_x:
@@ -170,9 +226,9 @@ def grid(args: argparse.Namespace) -> list[TransitionTrial]:
             args.foothold_search,
             maps,
         )
-        for selector in args.selectors
+        for selector in dict.fromkeys(selector_spec(name) for name in args.selectors)
         for s in args.slopes
-        for seed in range(args.seeds)
+        for seed in range(args.first_seed, args.first_seed + args.seeds)
     ]
     if args.timer_sweep:
         trials += [
@@ -182,7 +238,7 @@ def grid(args: argparse.Namespace) -> list[TransitionTrial]:
             for w in (0.25, 0.5, 1.0, 2.0)
             for e in (0.01, 0.02, 0.05)
             if (w, e) != (args.window, args.epsilon)
-            for seed in range(args.seeds)
+            for seed in range(args.first_seed, args.first_seed + args.seeds)
         ]
     return trials
 
@@ -198,11 +254,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seeds", type=int, default=20, help="seeds per slope (default 20)")
     parser.add_argument(
+        "--first-seed", type=int, default=0, help="the first terrain seed (default 0)"
+    )
+    parser.add_argument(
         "--selectors",
         nargs="+",
-        choices=("stall", "slope"),
         default=["stall", "slope"],
-        help="gait selectors to run: the paper's stall timer, our slope-ahead rule",
+        metavar="SELECTOR",
+        help="gait selectors to run: stall (stall_timer), the paper's stall timer; slope "
+        "(slope_rule), our slope-ahead rule; trot or bound alone; a policy folder or an exported "
+        "NAME.safetensors (default: stall slope)",
     )
     parser.add_argument("--window", type=float, default=0.5, help="stall timer T [s]")
     parser.add_argument("--epsilon", type=float, default=0.02, help="stall timer ε [m]")
@@ -238,7 +299,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     stall = [t for t in trials if t["selector"] == "stall"]
     default = (stall[0]["window_s"], stall[0]["epsilon_m"]) if stall else (0.5, 0.02)
     per_slope = []
-    for selector in ("stall", "slope"):
+    for selector in dict.fromkeys(t["selector"] for t in trials):
         sel = [
             t
             for t in trials
@@ -277,7 +338,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
         "timer": {"window_s": default[0], "epsilon_m": default[1]},
         "per_slope": per_slope,
         "per_timer_20deg": per_timer,
-        "target_20deg_95pct_met": {"stall": met("stall"), "slope": met("slope")},
+        "target_20deg_95pct_met": {s: met(s) for s in dict.fromkeys(t["selector"] for t in trials)},
     }
 
 
@@ -289,11 +350,9 @@ def plot(trials: list[dict[str, Any]], out: Path) -> list[Path]:
     paths = []
     summary = summarize(trials)
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for selector in ("stall", "slope"):
+    for selector in dict.fromkeys(c["selector"] for c in summary["per_slope"]):
         s = [c for c in summary["per_slope"] if c["selector"] == selector]
-        if not s:
-            continue
-        label = "stall timer (paper)" if selector == "stall" else "slope ahead (ours)"
+        label = selector_label(selector)
         axes[0].plot([c["slope_deg"] for c in s], [c["success_rate"] for c in s], "o-", label=label)
         axes[1].plot(
             [c["slope_deg"] for c in s],
