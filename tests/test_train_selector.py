@@ -235,3 +235,13 @@ def test_the_warm_start_clones_the_hindsight_oracles_decisions(tmp_path: Path) -
     warm_start.save({**data, "obs": data["obs"][:, :5]}, bad)
     with pytest.raises(ConfigError, match="observes"):
         warm_start.load(bad, data["obs"].shape[1])
+
+
+def test_the_training_benchmark_times_a_real_config_and_its_updates() -> None:
+    from training import bench_training
+
+    overrides = [t for t in TINY[1::2]]
+    r = bench_training.measure(CONFIG, 32, overrides)
+    assert r["decisions"] == 32 and r["settings"]["num_envs"] == 2
+    assert r["env_only_decisions_per_s"] > 0 and r["training_decisions_per_s"] > 0
+    assert 0.0 < r["update_share_of_training_time"] < 1.0
