@@ -10,7 +10,7 @@ OUT ?= out/demo
 
 .DEFAULT_GOAL := help
 .PHONY: help setup check-lock lock upgrade-lock build gl-deps demo report test test-rust test-python lint lint-rust lint-python \
-        test-slow fuzz bench clean report-selector train-selector evaluate-selector
+        test-slow fuzz bench clean report-selector train-selector evaluate-selector warm-start
 
 help: ## List the targets with what they do
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
@@ -103,8 +103,11 @@ train-selector: setup ## Train the PPO gait selector, one run per seed (runs/sel
 	for s in $(SEEDS); do \
 		d=runs/selector/$(FAMILY)/seed-$$s; \
 		if [ -f $$d/checkpoint/state.json ]; then r=--resume; else r=; fi; \
-		$(VENV)/bin/quadgait train --config configs/selector/$(FAMILY).toml --seed $$s $$r --out $$d || exit 1; \
+		$(VENV)/bin/quadgait train --config configs/selector/$(FAMILY).toml --seed $$s $$r --accept-commit --out $$d || exit 1; \
 	done
+
+warm-start: setup ## The hindsight oracle's decisions on 64 training courses of paper and mixed (runs/warm_start/hindsight.npz), for configs/selector/mixture-warm.toml
+	$(PY) -m training.warm_start --families paper mixed --courses 64 --out runs/warm_start/hindsight.npz
 
 evaluate-selector: setup ## Every trained seed as an arm of the benchmark, its curve in the report; ships the best-validated seed's policy
 	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(FAMILY)-ppo
