@@ -165,11 +165,16 @@ def resolve(spec: str, family_name: str) -> Arm:
         from policies.loader import load_policy
 
         policy = load_policy(Path(spec))
+        # A policy trained with a dwell is evaluated with it: the rule is part of its actions.
+        dwell = policy.meta.get("config", {}).get("env", {}).get("min_dwell_s")
         return Arm(
             Path(spec).name,
             "policy",
             {"path": str(Path(spec))},
-            env_overrides={"observation_version": policy.layout_version},
+            env_overrides={
+                "observation_version": policy.layout_version,
+                **({} if dwell is None else {"min_dwell_s": float(dwell)}),
+            },
             start_gait=policy.start_gait,
         )
     name, params = _parse(spec)
