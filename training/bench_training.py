@@ -32,7 +32,11 @@ def measure(config: Path, decisions: int, overrides: Sequence[str] = ()) -> dict
     from sb3_contrib import MaskablePPO
     from stable_baselines3.common.vec_env import VecNormalize
 
+    import torch
+
     cfg = load_config(config, overrides)
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, Path(tmp) / "run")
         env = trainer._make_base()
@@ -69,6 +73,7 @@ def measure(config: Path, decisions: int, overrides: Sequence[str] = ()) -> dict
     train_rate = model.num_timesteps / train_s
     return {
         "config": str(config),
+        "torch_threads": torch.get_num_threads(),
         "settings": config_dict(cfg),
         "decisions": steps * cfg.num_envs,
         "env_only_decisions_per_s": env_rate,

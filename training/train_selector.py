@@ -121,6 +121,9 @@ class TrainConfig:
     """Demonstrations (``.npz`` of :mod:`training.warm_start`) the policy is cloned from before
     PPO starts; empty: none."""
     warm_start_epochs: int = 20
+    torch_threads: int = 0
+    """torch's intra-op threads for the policy's passes and updates (0: torch's default, one per
+    core). The policy is a small MLP while the physics runs on every core."""
     ppo: PpoConfig = field(default_factory=PpoConfig)
 
     @property
@@ -153,6 +156,7 @@ class TrainConfig:
             "validate_episodes": (self.validate_episodes, 1, 10_000),
             "patience": (self.patience, 0, 10**6),
             "warm_start_epochs": (self.warm_start_epochs, 0, 10_000),
+            "torch_threads": (self.torch_threads, 0, 1024),
             "seed": (self.seed, 0, 2**31 - 1),
             "ppo.n_steps": (self.ppo.n_steps, 2, 100_000),
             "ppo.batch_size": (self.ppo.batch_size, 2, 10**7),
@@ -380,10 +384,13 @@ class Trainer:
 
     def run(self) -> Path:
         """Trains to the budget; returns the final policy folder."""
+        import torch
         from sb3_contrib import MaskablePPO
         from stable_baselines3.common.vec_env import VecNormalize
 
         cfg = self.config
+        if cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
         self.out.mkdir(parents=True, exist_ok=True)
         ckpt = self.out / "checkpoint"
         done = 0
@@ -665,7 +672,7 @@ def train_seed(job: SeedJob) -> dict[str, Any]:
     import torch
 
     os.environ.setdefault("RAYON_NUM_THREADS", str(job.threads))  # the batch's thread pool
-    torch.set_num_threads(job.threads)
+    torch.set_num_threads(job.threads)  # a config's torch_threads, if set, narrows it
     path = job.config
     if job.resume and path is None:
         path = job.out / "config.json"
