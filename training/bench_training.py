@@ -29,10 +29,9 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "selector"
 
 def measure(config: Path, decisions: int, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """Both rates and the update time (module docstring)."""
+    import torch
     from sb3_contrib import MaskablePPO
     from stable_baselines3.common.vec_env import VecNormalize
-
-    import torch
 
     cfg = load_config(config, overrides)
     if cfg.torch_threads:
