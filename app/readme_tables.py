@@ -103,7 +103,7 @@ def extract_block(report_text: str, block: GeneratedBlock) -> str:
         end += 1
     section = _rebase_links("\n".join(lines[start + 1 : end]), block.report)
     source = f"Copied from [`{block.report}`]({block.report}) by `quadgait report readme`."
-    return "\n".join([block.title, section, "", source, "", *provenance])
+    return "\n\n".join([f"{block.title}\n{section}", source, *provenance])
 
 
 def replace_between_markers(readme_text: str, name: str, content: str) -> str:
