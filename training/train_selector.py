@@ -121,9 +121,12 @@ class TrainConfig:
     """Demonstrations (``.npz`` of :mod:`training.warm_start`) the policy is cloned from before
     PPO starts; empty: none."""
     warm_start_epochs: int = 20
-    torch_threads: int = 0
+    torch_threads: int = 1
     """torch's intra-op threads for the policy's passes and updates (0: torch's default, one per
-    core). The policy is a small MLP while the physics runs on every core."""
+    core). One: the policy is a 64 × 64 MLP, and a second torch thread competes with the physics
+    for the cores; on 2 cores the v2 recipe trained at 178 decisions/s with one, 109 with two
+    (``python -m training.bench_training --set torch_threads=1`` against ``=0``, one run each).
+    A setting of speed, not of the result: a run may resume under another."""
     ppo: PpoConfig = field(default_factory=PpoConfig)
 
     @property
@@ -315,9 +318,10 @@ class Trainer:
                 raise ConfigError(f"--resume: {self.out} holds no run (no config.json)")
             old = json.loads(cfg_path.read_text())
             new = config_dict(self.config)
-            # The budget may grow: a resumed run can be extended.
-            old.pop("budget_decisions", None)
-            new.pop("budget_decisions", None)
+            # The budget may grow (a resumed run can be extended); threads change no result.
+            for key in ("budget_decisions", "torch_threads"):
+                old.pop(key, None)
+                new.pop(key, None)
             if old != new:
                 diff = sorted(k for k in old if old.get(k) != new.get(k))
                 raise ConfigError(
