@@ -39,6 +39,12 @@ def terrain_height_and_normal(
     box_half_sizes: NDArray[np.float64],
     xy: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
+def cast_rays(
+    casters: Sequence[RayCaster],
+    origins: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    max_range: float,
+) -> NDArray[np.float64]: ...
 
 @final
 class StateEstimator:
@@ -233,6 +239,9 @@ class BatchController:
     def perceive(
         self, i: int, points: NDArray[np.float64], origin: NDArray[np.float64] | None = None
     ) -> None: ...
+    def perceive_all(
+        self, points: NDArray[np.float64], origins: NDArray[np.float64] | None = None
+    ) -> None: ...
     def ground_heights(self, points: NDArray[np.float64]) -> NDArray[np.float64]: ...
     def set_observation(
         self, gaits: Sequence[str], strip: Sequence[float], version: int = 1
@@ -254,6 +263,25 @@ class BatchController:
     def can_switch(self, i: int, gait: str) -> bool: ...
     def status(self) -> dict[str, Any]: ...
     def solve_times(self, i: int) -> NDArray[np.float64]: ...
+
+@final
+class RayCaster:
+    def __new__(
+        cls,
+        *,
+        hfield_data: NDArray[np.float32] | None = None,
+        hfield_size: NDArray[np.float64] | None = None,
+        hfield_pos: NDArray[np.float64] | None = None,
+        hfield_mat: NDArray[np.float64] | None = None,
+        box_pos: NDArray[np.float64] | None = None,
+        box_mat: NDArray[np.float64] | None = None,
+        box_size: NDArray[np.float64] | None = None,
+    ) -> RayCaster: ...
+    @property
+    def num_boxes(self) -> int: ...
+    def cast(
+        self, origin: NDArray[np.float64], directions: NDArray[np.float64], max_range: float
+    ) -> NDArray[np.float64]: ...
 
 @final
 class SlopeSelector:
@@ -357,11 +385,13 @@ __all__ = [
     "BatchController",
     "Controller",
     "MlpPolicy",
+    "RayCaster",
     "Selector",
     "SlopeSelector",
     "StallTimer",
     "StateEstimator",
     "__version__",
+    "cast_rays",
     "composite_body",
     "foot_jacobians",
     "forward_kinematics",

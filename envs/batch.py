@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from envs import _core
 from envs.controller import MAPS, link_inertials
 from envs.errors import ConfigError
-from envs.height_scan import HeightScanner, ScanConfig, fusion_settings
+from envs.height_scan import HeightScanner, ScanConfig, cast_all, fusion_settings
 from envs.robot_model import (
     DEFAULT_OPTIONS,
     FALL_GEOM_NAMES,
@@ -277,6 +277,25 @@ class BatchSim:
         self.controller.perceive(i, points, scanner.last_origin)
         self.scans += 1
 
+    def perceive_all(self) -> None:
+        """Scans every robot now and fuses each scan into its controller's perceived map, as
+        :meth:`perceive` for each robot in turn gives (each robot draws from its own stream),
+        with the rays of all robots cast in one parallel call (``ScanConfig.backend="rust"``)
+        and the fusions in another."""
+        scanners = [s for s in self.scanners if s is not None]
+        if len(scanners) != self.num_envs:
+            raise ConfigError("this BatchSim plans on the exact map (map='exact'): nothing to scan")
+        rngs = self.scan_rngs
+        rays = [s.rays(d, rng) for s, d, rng in zip(scanners, self.datas, rngs, strict=True)]
+        dists = cast_all(scanners, self.datas, rays)
+        points = np.empty((self.num_envs, scanners[0].num_rays, 3))
+        origins = np.empty((self.num_envs, 3))
+        for i, (s, (o, v), dist) in enumerate(zip(scanners, rays, dists, strict=True)):
+            points[i] = s.hits(o, v, dist, rngs[i])
+            origins[i] = o if s.last_origin is None else s.last_origin
+        self.controller.perceive_all(points, origins)
+        self.scans += self.num_envs
+
     def step(self, steps: int = 1) -> NDArray[np.bool_]:
         """``steps`` physics steps of every robot under :attr:`commands` (each a controller
         step, then ``mj_step``); returns ``ok`` (N,): False for a robot whose controller has
@@ -289,8 +308,7 @@ class BatchSim:
         stepped = 0
         while stepped < steps:
             if self._until_scan <= 0:
-                for i in range(self.num_envs):
-                    self.perceive(i)
+                self.perceive_all()
                 self._until_scan = self.scan_every
             k = min(self._until_scan, steps - stepped)
             self._advance(k)

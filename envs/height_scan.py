@@ -1,5 +1,11 @@
-"""A simulated height scan: rays cast with ``mujoco.mj_multiRay`` from a sensor on the torso to
-a pattern of ground points around and ahead of the robot, with a depth sensor's noise.
+"""A simulated height scan: rays cast from a sensor on the torso to a pattern of ground points
+around and ahead of the robot, with a depth sensor's noise.
+
+The rays are cast in Rust against the terrain's own geoms (``envs._core.RayCaster``,
+``quadgait::raycast``: the heightfield's triangles and the boxes, walked cell by cell along each
+ray's shadow), or with ``mujoco.mj_multiRay`` (:attr:`ScanConfig.backend`). The Rust caster
+computes every intersection as MuJoCo does, and ``tests/test_height_scan.py`` checks that the
+two give the same hits to the bit on every terrain kind; MuJoCo stays the reference.
 
 What the controller's perceived map (``quadgait::height_map``, ``map="perceived"``) is built
 from. The sensor sits on a mast above the torso: one origin stands for the several depth cameras
@@ -34,11 +40,15 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from envs import _core
 from envs.errors import ConfigError, ShapeError
 
 TERRAIN_GEOM_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
 """The geom groups a ray may hit: group 0, the terrain's heightfield and boxes (the robot's geoms
 are in groups 2 and 3, ``envs.robot_model``)."""
+
+BACKENDS: tuple[str, ...] = ("rust", "mujoco")
+"""What casts a scan's rays (:attr:`ScanConfig.backend`)."""
 
 NOMINAL_TORSO_HEIGHT = 0.46
 """Torso height above the ground the pattern's ray directions are aimed for [m]
@@ -60,9 +70,15 @@ class ScanConfig:
     defaults cover 0.5 m behind the hind feet, 1.7 m ahead of the front feet, and the ground
     under the feet at 3 cm, 5 cm further ahead: 2 648 rays. Each scan jitters every ray within
     its cell, so within a few scans every vertex of the 2 cm map near the feet has been hit and
-    a 5 cm gap's edge is placed to a vertex. Denser patterns cost in proportion: a ray costs
-    about 8 µs (``python -m training.bench_perception``).
+    a 5 cm gap's edge is placed to a vertex. Denser patterns cost in proportion
+    (``python -m training.bench_perception`` gives the cost per ray of both backends).
     """
+
+    backend: str = "rust"
+    """What casts the rays: ``"rust"`` (``envs._core.RayCaster``, the terrain's heightfield
+    and boxes walked along each ray; a model whose terrain has other geoms, a plane or a mesh,
+    is refused) or ``"mujoco"`` (``mujoco.mj_multiRay``, the reference). The two give the same
+    distances (``tests/test_height_scan.py``)."""
 
     range_sigma: float = 0.02
     """Range noise along each ray, standard deviation [m], in [0, 0.2] (datasheet RMS error)."""
@@ -76,9 +92,9 @@ class ScanConfig:
     """Rays longer than this return nothing [m], in [0.3, 20]."""
     rate_hz: float = 5.0
     """Scans per second [Hz], in [1, 100]. The camera gives 30–90 frames/s; 5 Hz, a scan every
-    0.2 s, keeps a scan's cost (20–50 ms of CPU, ``quadgait bench perception``) to a fraction
-    of a simulated second, and at the bound's 1 m/s the robot moves 0.2 m between scans, a
-    sixth of what each scan sees ahead of the feet."""
+    0.2 s, keeps the scans' cost (``quadgait bench perception``) to a fraction of a simulated
+    second, and at the bound's 1 m/s the robot moves 0.2 m between scans, a sixth of what each
+    scan sees ahead of the feet."""
     startup_scans: int = 4
     """Scans taken standing, before the first step, in [1, 20]. One scan leaves about a third
     of the 2 cm map's triangles with an unseen corner (rays 3 cm apart); the foothold search
@@ -105,6 +121,10 @@ class ScanConfig:
     """Ray spacing beyond ``near_until`` [m], in [0.005, 0.2]."""
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError(
+                f"ScanConfig.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}"
+            )
         _check("range_sigma", self.range_sigma, 0.0, 0.2, "m")
         _check("dropout", self.dropout, 0.0, 0.9, "")
         _check("drift_position", self.drift_position, 0.0, 0.1, "m/√s")
@@ -199,11 +219,89 @@ def _rotation(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
     return rot
 
 
+def _ray_visible(model: mujoco.MjModel, g: int) -> bool:
+    """Whether ``mj_multiRay`` with :data:`TERRAIN_GEOM_GROUPS` (static geoms included, no body
+    excluded) tests geom ``g``: in a terrain group, and not invisible (alpha 0, of its own colour
+    or of its material's)."""
+    group = min(max(int(model.geom_group[g]), 0), len(TERRAIN_GEOM_GROUPS) - 1)
+    if not TERRAIN_GEOM_GROUPS[group]:
+        return False
+    mat = int(model.geom_matid[g])
+    alpha = model.mat_rgba[mat, 3] if mat >= 0 else model.geom_rgba[g, 3]
+    return bool(alpha != 0)
+
+
+def ray_caster(model: mujoco.MjModel) -> _core.RayCaster:
+    """The terrain geoms of ``model`` that a scan's rays may hit (those ``mj_multiRay`` tests
+    with :data:`TERRAIN_GEOM_GROUPS`) as an ``envs._core.RayCaster``: the heightfield and the
+    boxes, with the model's own numbers (float32 elevation, sizes) and the poses MuJoCo's
+    kinematics gives them, so that its distances are ``mj_multiRay``'s.
+
+    Raises:
+        ConfigError: a terrain geom the caster cannot represent (a plane, a mesh, a second
+            heightfield), or one on a moving body: use ``ScanConfig(backend="mujoco")``.
+    """
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    hfield: int | None = None
+    boxes: list[int] = []
+    for g in range(model.ngeom):
+        if not _ray_visible(model, g):
+            continue
+        name = model.geom(g).name or f"#{g}"
+        if model.body_weldid[model.geom_bodyid[g]] != 0:
+            raise ConfigError(
+                f"ScanConfig.backend='rust' casts against static terrain only: geom {name!r} "
+                "moves (use backend='mujoco')"
+            )
+        kind = int(model.geom_type[g])
+        if kind == mujoco.mjtGeom.mjGEOM_BOX:
+            boxes.append(g)
+        elif kind == mujoco.mjtGeom.mjGEOM_HFIELD and hfield is None:
+            hfield = g
+        else:
+            what = mujoco.mjtGeom(kind).name.removeprefix("mjGEOM_").lower()
+            if kind == mujoco.mjtGeom.mjGEOM_HFIELD:
+                what = "second heightfield"
+            raise ConfigError(
+                f"ScanConfig.backend='rust' casts against one heightfield and boxes: geom "
+                f"{name!r} is a {what} (use backend='mujoco')"
+            )
+    ids = np.array(boxes, dtype=np.intp)
+    boxes_kw = {
+        "box_pos": data.geom_xpos[ids].copy(),
+        "box_mat": data.geom_xmat[ids].copy(),
+        "box_size": np.array(model.geom_size[ids], dtype=np.float64),
+    }
+    if hfield is None:
+        return _core.RayCaster(**boxes_kw)
+    h = int(model.geom_dataid[hfield])
+    nrow, ncol = int(model.hfield_nrow[h]), int(model.hfield_ncol[h])
+    adr = int(model.hfield_adr[h])
+    return _core.RayCaster(
+        hfield_data=model.hfield_data[adr : adr + nrow * ncol].reshape(nrow, ncol),
+        hfield_size=np.array(model.hfield_size[h], dtype=np.float64),
+        hfield_pos=data.geom_xpos[hfield].copy(),
+        hfield_mat=data.geom_xmat[hfield].copy(),
+        **boxes_kw,
+    )
+
+
 class HeightScanner:
     """The height scan of the robot in ``model`` (its torso body ``body``).
 
     Holds the sensor's drift state: make one per robot and episode. ``scan`` reads the geom
-    poses of ``data`` as the last ``mj_forward`` or ``mj_step`` left them.
+    poses of ``data`` as the last ``mj_forward`` or ``mj_step`` left them (the Rust backend
+    reads the terrain's once, at construction: it is static).
+
+    A scan is three steps, which :meth:`scan` runs in turn and ``envs.batch.BatchSim`` runs for
+    every robot at once (the casts of all robots in one parallel call): :meth:`rays` (the drift
+    and the jittered pattern), :meth:`distances` (the cast) and :meth:`hits` (range noise,
+    dropout, drift). The random draws come in the same order either way.
+
+    Raises:
+        ConfigError: (backend ``"rust"``) terrain geoms the Rust caster cannot represent
+            (:func:`ray_caster`).
     """
 
     def __init__(self, model: mujoco.MjModel, config: ScanConfig | None = None) -> None:
@@ -218,6 +316,10 @@ class HeightScanner:
         self._geomid = np.zeros(self.num_rays, dtype=np.int32)
         self._dist = np.zeros(self.num_rays)
         self._mount = np.array(self.config.mount, dtype=np.float64)
+        self.caster: _core.RayCaster | None = (
+            ray_caster(model) if self.config.backend == "rust" else None
+        )
+        """The terrain for the Rust backend (None with ``backend="mujoco"``)."""
         self.last_origin: NDArray[np.float64] | None = None
         """The sensor's origin at the last scan (3,) [m, world frame], as the sensor has it
         (with its drift): where every ray of that scan starts, for the free space the fusion
@@ -228,10 +330,12 @@ class HeightScanner:
         r_world_body = data.xmat[self.torso].reshape(3, 3)
         return np.asarray(data.xpos[self.torso] + r_world_body @ self._mount, dtype=np.float64)
 
-    def scan(self, data: mujoco.MjData, rng: np.random.Generator) -> NDArray[np.float64]:
-        """One scan: ray hits (K, 3) [m, world frame], NaN rows for rays that returned nothing
-        (no hit within :attr:`ScanConfig.max_range`, or dropped out). With every noise at 0 the
-        hits lie exactly on the terrain's surface."""
+    def rays(
+        self, data: mujoco.MjData, rng: np.random.Generator
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The first step of a scan: the drift walked on to now, and the rays, from the sensor's
+        origin (3,) [m, world frame, without drift] along unit directions (K, 3) to this scan's
+        jittered pattern."""
         cfg = self.config
         if data.xpos.shape[0] != self.model.nbody:
             raise ShapeError(
@@ -255,11 +359,40 @@ class HeightScanner:
         targets[:, 2] = base[2] - NOMINAL_TORSO_HEIGHT
         vec = targets - origin
         vec /= np.linalg.norm(vec, axis=1, keepdims=True)
+        return origin, vec
+
+    def distances(
+        self, data: mujoco.MjData, origin: NDArray[np.float64], vec: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The second step: each ray's distance to the terrain (K,) [m], -1 for no hit within
+        :attr:`ScanConfig.max_range`, cast by the configured backend."""
+        if self.caster is not None:
+            return self.caster.cast(origin, vec, self.config.max_range)
         _multi_ray(
-            self.model, data, origin, vec, self._geomid, self._dist, self.num_rays, cfg.max_range
+            self.model,
+            data,
+            origin,
+            vec,
+            self._geomid,
+            self._dist,
+            self.num_rays,
+            self.config.max_range,
         )
-        dist = self._dist.copy()
-        missed = (self._geomid < 0) | (dist < 0.0) | (dist > cfg.max_range)
+        return np.where(self._geomid < 0, -1.0, self._dist)
+
+    def hits(
+        self,
+        origin: NDArray[np.float64],
+        vec: NDArray[np.float64],
+        dist: NDArray[np.float64],
+        rng: np.random.Generator,
+    ) -> NDArray[np.float64]:
+        """The last step: the hits (K, 3) [m, world frame] of the rays ``origin`` + ``dist`` ·
+        ``vec`` with the sensor model (range noise, dropout, drift), NaN rows for rays that
+        returned nothing; sets :attr:`last_origin`."""
+        cfg = self.config
+        dist = np.array(dist, dtype=np.float64)
+        missed = (dist < 0.0) | (dist > cfg.max_range)
         if cfg.range_sigma:
             dist += rng.normal(0.0, cfg.range_sigma, self.num_rays)
         if cfg.dropout:
@@ -270,6 +403,36 @@ class HeightScanner:
         self.last_origin = origin + self._drift_p
         hits[missed] = np.nan
         return hits
+
+    def scan(self, data: mujoco.MjData, rng: np.random.Generator) -> NDArray[np.float64]:
+        """One scan: ray hits (K, 3) [m, world frame], NaN rows for rays that returned nothing
+        (no hit within :attr:`ScanConfig.max_range`, or dropped out). With every noise at 0 the
+        hits lie exactly on the terrain's surface."""
+        origin, vec = self.rays(data, rng)
+        return self.hits(origin, vec, self.distances(data, origin, vec), rng)
+
+
+def cast_all(
+    scanners: list[HeightScanner],
+    datas: list[mujoco.MjData],
+    rays: list[tuple[NDArray[np.float64], NDArray[np.float64]]],
+) -> list[NDArray[np.float64]]:
+    """The second step of every scanner's scan (:meth:`HeightScanner.distances`) for rays
+    ``rays[i]`` = (origin, directions) of :meth:`HeightScanner.rays`: with the Rust backend
+    and one pattern, every robot's rays in one parallel call (``envs._core.cast_rays``); else
+    one scanner after the other."""
+    casters = [s.caster for s in scanners if s.caster is not None]
+    ranges = {s.config.max_range for s in scanners}
+    counts = {s.num_rays for s in scanners}
+    if scanners and len(casters) == len(scanners) and len(ranges) == 1 and len(counts) == 1:
+        dist = _core.cast_rays(
+            casters,
+            np.stack([o for o, _ in rays]),
+            np.stack([v for _, v in rays]),
+            ranges.pop(),
+        )
+        return list(dist)
+    return [s.distances(d, o, v) for s, d, (o, v) in zip(scanners, datas, rays, strict=True)]
 
 
 def _multi_ray(

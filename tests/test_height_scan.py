@@ -1,7 +1,8 @@
 """The height scan (``envs.height_scan``) and the controller's perceived map
 (``quadgait::height_map``), on the real simulator: the scan hits the terrain, the map fused from
 it converges to the exact one where it has been seen, a gap's hidden bottom stays unknown, and a
-robot planning on it walks."""
+robot planning on it walks. The scan's Rust rays (``envs._core.RayCaster``) against
+``mujoco.mj_multiRay``, the reference, on every terrain kind."""
 
 from __future__ import annotations
 
@@ -12,22 +13,26 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
-from envs.batch import BatchSim
+from envs import _core
+from envs.batch import BatchSim, batch_course
 from envs.controller import make_controller
 from envs.errors import ConfigError, NonFiniteError, ShapeError
 from envs.gait_env import GaitEnvConfig, GaitVecEnv
-from envs.height_scan import HeightScanner, ScanConfig, map_scan
+from envs.height_scan import HeightScanner, ScanConfig, _multi_ray, map_scan
 from envs.robot_model import build_model
 from envs.scene import place_robot
-from envs.sim import NOMINAL_HEIGHT, Sim
+from envs.sim import NOMINAL_HEIGHT, Sim, quat_from_euler
 from envs.terrain import (
+    SEGMENT_KINDS,
     Course,
     FlatSegment,
     GapsSegment,
     InclineSegment,
     StairsSegment,
     Terrain,
+    course_from_difficulty,
 )
 
 
@@ -325,3 +330,144 @@ def test_a_frame_offset_and_the_map_query_check_their_inputs() -> None:
     with pytest.raises(ConfigError, match="exact map"):
         exact.perceive(np.zeros(3))
     exact.perceive_due(0)  # nothing to scan on the exact map: no error
+
+
+# ---- the Rust rays against mj_multiRay ------------------------------------------------------
+
+
+def _courses(levels: tuple[float, ...]) -> list[tuple[str, Terrain]]:
+    """Every terrain kind at ``levels`` (inclines and stairs both ways) and a mixed course."""
+    out = []
+    for kind in SEGMENT_KINDS:
+        for level in levels:
+            out.append((f"{kind}@{level:g}", course_from_difficulty(kind, level, seed=1).build()))
+            if kind in ("incline", "stairs"):
+                down = course_from_difficulty(kind, level, seed=1, descending=True).build()
+                out.append((f"{kind}-down@{level:g}", down))
+    out.append(("mixed", batch_course(levels[-1], 2)))
+    return out
+
+
+def _parity(
+    ground: Terrain, poses: int, rays: int | None, rng: np.random.Generator
+) -> tuple[int, int, NDArray[np.float64]]:
+    """Scans' rays (the pattern, or ``rays`` of it at random) from ``poses`` random poses over
+    ``ground`` (along it, across it, yawed, tilted), cast by both backends: rays, hit/miss
+    disagreements, and |distance difference| [m] of the rays both hit."""
+    model = build_model(ground)
+    data = mujoco.MjData(model)
+    scanner = HeightScanner(model, ScanConfig(backend="rust"))
+    assert scanner.caster is not None
+    total, disagree, errors = 0, 0, []
+    for _ in range(poses):
+        place_robot(model, data, ground, float(rng.uniform(ground.x_min + 0.5, ground.x_max - 0.5)))
+        data.qpos[1] = rng.uniform(-1.0, 1.0)
+        roll, pitch = rng.normal(0.0, 0.2, 2)
+        data.qpos[3:7] = quat_from_euler(roll, pitch, rng.uniform(-np.pi, np.pi))
+        mujoco.mj_forward(model, data)
+        origin, vec = scanner.rays(data, rng)
+        if rays is not None:
+            vec = vec[rng.choice(len(vec), rays, replace=False)]
+        rust = scanner.caster.cast(origin, vec, 3.0)
+        geomid = np.zeros(len(vec), dtype=np.int32)
+        dist = np.zeros(len(vec))
+        _multi_ray(model, data, origin, vec, geomid, dist, len(vec), 3.0)
+        mj = np.where((geomid < 0) | (dist > 3.0), -1.0, dist)
+        hit_rust, hit_mj = rust >= 0.0, mj >= 0.0
+        total += len(vec)
+        disagree += int(np.count_nonzero(hit_rust != hit_mj))
+        both = hit_rust & hit_mj
+        errors.append(np.abs(rust[both] - mj[both]))
+    return total, disagree, np.concatenate(errors)
+
+
+def _check_parity(levels: tuple[float, ...], poses: int, rays: int | None) -> None:
+    rng = np.random.default_rng(7)
+    for name, ground in _courses(levels):
+        total, disagree, err = _parity(ground, poses, rays, rng)
+        assert disagree == 0, f"{name}: {disagree} of {total} rays hit with one backend only"
+        assert err.size > 0.5 * total, f"{name}: {err.size} of {total} rays hit"
+        # Every intersection is computed as MuJoCo computes it: the same distances to the bit
+        # here (x86-64, no fused multiply-add in either), and the issue's 1e-6 m on ≥ 99.9 %.
+        assert np.mean(err <= 1e-6) >= 0.999, f"{name}: {np.percentile(err, [50, 99.9, 100])}"
+        assert err.max() < 1e-9, f"{name}: worst {err.max():.3g} m"
+
+
+def test_the_rust_rays_match_mj_multi_ray_on_every_terrain_kind() -> None:
+    """A few hundred rays per terrain kind (flat, sine, inclines up and down, stairs up and
+    down, rocks, gaps, stepping stones, mixed), from random poses."""
+    _check_parity((0.3, 0.8), poses=2, rays=150)
+
+
+@pytest.mark.slow
+def test_the_rust_rays_match_mj_multi_ray_everywhere() -> None:
+    """Whole scans from many poses over every terrain kind at five levels."""
+    _check_parity((0.0, 0.25, 0.5, 0.75, 1.0), poses=8, rays=None)
+
+
+def test_the_backends_give_the_same_scans_and_maps() -> None:
+    ground = Course((StairsSegment(rise=0.15, run=0.35, num_steps=3),), end_pad=2.0).build()
+    maps = []
+    for backend in ("rust", "mujoco"):
+        scan = ScanConfig(range_sigma=0.02, dropout=0.05, backend=backend)
+        sim = Sim(ground, map="perceived", scan=scan, scan_seed=3)
+        _walk_and_scan(sim, ground, np.arange(0.0, 1.5, 0.25), scans_per_stop=2)
+        maps.append(sim.controller.map_query(_grid(0.0, 3.0)))
+    (h_rust, k_rust), (h_mj, k_mj) = maps
+    np.testing.assert_array_equal(k_rust, k_mj)
+    np.testing.assert_allclose(h_rust, h_mj, rtol=0.0, atol=1e-9)
+    with pytest.raises(ConfigError, match=r"ScanConfig\.backend"):
+        ScanConfig(backend="optix")
+    assert ScanConfig().backend == "rust"
+
+
+def test_the_batch_scans_every_robot_at_once_as_one_by_one() -> None:
+    """``BatchSim.perceive_all`` (the rays of all robots cast in one call, the fusions in
+    another) gives each robot the map that scanning and fusing them in turn gives."""
+    sims = [BatchSim(3, map="perceived", scan_seed=5) for _ in range(2)]
+    for sim in sims:
+        for i in range(3):
+            sim.reset(i, batch_course(0.5, 10 + i), x0=float(i))
+    sims[0].perceive_all()
+    for i in range(3):
+        sims[1].perceive(i)
+    xy = np.stack([_grid(i - 0.5, i + 2.0, y=0.5, step=0.02) for i in range(3)])
+    np.testing.assert_array_equal(
+        sims[0].controller.ground_heights(xy), sims[1].controller.ground_heights(xy)
+    )
+    assert sims[0].scans == sims[1].scans
+    with pytest.raises(ShapeError, match="points"):
+        sims[0].controller.perceive_all(np.zeros((2, 10, 3)))
+    with pytest.raises(NonFiniteError, match="origins"):
+        sims[0].controller.perceive_all(np.zeros((3, 10, 3)), np.full((3, 3), np.nan))
+    with pytest.raises(ConfigError):
+        BatchSim(1).controller.perceive_all(np.zeros((1, 10, 3)))
+
+
+def test_the_ray_caster_refuses_what_it_cannot_cast() -> None:
+    ground = Course((FlatSegment(2.0),)).build()
+    caster = HeightScanner(build_model(ground)).caster
+    assert caster is not None and caster.num_boxes == 0
+    down = np.array([[0.0, 0.0, -1.0], [0.3, 0.0, -1.0]])
+    d = caster.cast(np.array([0.5, 0.0, 1.0]), down, 3.0)
+    # In units of each direction's length, as mj_multiRay's.
+    assert d == pytest.approx([1.0, 1.0], abs=1e-12)
+    assert caster.cast(np.array([0.5, 0.0, 1.0]), down, 0.5).tolist() == [-1.0, -1.0]
+    with pytest.raises(ShapeError, match=r"directions: expected shape \(N, 3\)"):
+        caster.cast(np.zeros(3), np.zeros((2, 2)), 3.0)
+    with pytest.raises(NonFiniteError, match=r"ray\.origin"):
+        caster.cast(np.array([0.0, np.nan, 1.0]), down, 3.0)
+    with pytest.raises(ConfigError, match=r"ray\.max_range"):
+        caster.cast(np.zeros(3), down, 0.0)
+    with pytest.raises(ShapeError, match="origins"):
+        _core.cast_rays([caster], np.zeros((2, 3)), np.zeros((2, 2, 3)), 3.0)
+    with pytest.raises(ShapeError, match="together"):
+        _core.RayCaster(box_pos=np.zeros((1, 3)))
+    with pytest.raises(ConfigError, match="box_size"):
+        _core.RayCaster(box_pos=np.zeros((1, 3)), box_mat=np.eye(3).reshape(1, 9),
+                        box_size=np.array([[0.1, 0.0, 0.1]]))  # fmt: skip
+    # A plane is no terrain the caster holds: MuJoCo's own rays still cast on it.
+    plane = build_model(None)
+    with pytest.raises(ConfigError, match="backend='mujoco'"):
+        HeightScanner(plane)
+    assert HeightScanner(plane, ScanConfig(backend="mujoco")).caster is None

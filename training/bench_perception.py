@@ -1,14 +1,22 @@
-"""Perception benchmark: the cost of one height scan (``envs.height_scan``, ``mj_multiRay``) and
-of fusing it into the controller's perceived map (``Controller.perceive``,
-``quadgait::height_map``), measured while the robot trots on a batch course.
+"""Perception benchmark: the cost of one height scan (``envs.height_scan``) and of fusing it into
+the controller's perceived map (``Controller.perceive``, ``quadgait::height_map``), for each
+ray-casting backend in one run, measured while the robot trots on a batch course.
+
+The backends (``ScanConfig.backend``): ``rust``, the terrain's heightfield and boxes walked
+along each ray (``envs._core.RayCaster``), and ``mujoco``, ``mj_multiRay``.
 
 Protocol: the robot trots at 0.5 m/s on a seeded mixed batch course (28 m × 4 m, the grid of
 :func:`envs.batch.batch_course`, boxes included) with ``map="perceived"``; every scan of the
 run (5 Hz by default) is timed, and so is its fusion. The same run without a map (the exact
-one) gives the closed loop's cost without perception. Reported: medians and 90th percentiles
-[ms], rays and hits per scan, the cost per ray [µs], and the wall time per simulated second of
-both runs. ``--batch N`` also times N robots in one :class:`envs.batch.BatchSim` for a
-simulated second, exact map against perceived (each robot scanned in turn, in Python).
+one, once for both backends) gives the closed loop's cost without perception. Reported, per
+backend: medians and 90th percentiles [ms], rays and hits per scan, the cost per ray [µs], and
+the wall time per simulated second of both runs. ``--batch N`` also times N robots in one
+:class:`envs.batch.BatchSim` for a simulated second, exact map against perceived (every
+robot's rays cast in one parallel call with the ``rust`` backend, each robot's in turn with
+``mujoco``; the fusions in one parallel call).
+
+The JSON's top-level ``scan``, ``fusion``, ``wall_s_per_sim_s`` and ``batch`` are the first
+backend's (``--backends``, default ``rust,mujoco``); ``backends`` holds each one's.
 
 Run: ``quadgait bench perception`` (or ``python -m training.bench_perception``; ``--out F``
 writes the JSON). Timings on shared machines are noisy: compare medians from the same run only.
@@ -17,6 +25,7 @@ writes the JSON). Timings on shared machines are noisy: compare medians from the
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import platform
 import sys
 import time
@@ -27,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from envs.batch import BatchSim, batch_course
-from envs.height_scan import ScanConfig
+from envs.errors import ConfigError
+from envs.height_scan import BACKENDS, ScanConfig
 from envs.provenance import emit_result
 from envs.sim import NOMINAL_HEIGHT, Sim
 
@@ -37,18 +47,31 @@ def _stats(values: list[float]) -> dict[str, float]:
     return {"median_ms": float(np.median(a)), "p90_ms": float(np.percentile(a, 90))}
 
 
-def run(seconds: float, level: float, seed: int, scan: ScanConfig) -> dict[str, Any]:
-    """Times the scans and fusions of a ``seconds`` trot (see the module docstring)."""
+def exact_wall(seconds: float, level: float, seed: int) -> tuple[float, float]:
+    """The closed loop without perception: wall time [s] of a ``seconds`` trot on the exact map
+    and the seconds simulated."""
+    exact = Sim(batch_course(level, seed), gait="trot")
+    command = (0.5, 0.0, 0.0, NOMINAL_HEIGHT)
+    start = time.perf_counter()
+    for _ in range(round(seconds / 0.002)):
+        if exact.step(command):
+            break
+    return time.perf_counter() - start, exact.steps * exact.dt
+
+
+def run(
+    seconds: float,
+    level: float,
+    seed: int,
+    scan: ScanConfig,
+    exact: tuple[float, float] | None = None,
+) -> dict[str, Any]:
+    """Times the scans and fusions of a ``seconds`` trot (see the module docstring); ``exact``
+    is :func:`exact_wall`'s result when already measured."""
     ground = batch_course(level, seed)
     command = (0.5, 0.0, 0.0, NOMINAL_HEIGHT)
     steps = round(seconds / 0.002)
-
-    exact = Sim(ground, gait="trot")
-    start = time.perf_counter()
-    for _ in range(steps):
-        if exact.step(command):
-            break
-    exact_wall = time.perf_counter() - start
+    exact_s, exact_simulated = exact or exact_wall(seconds, level, seed)
 
     sim = Sim(ground, gait="trot", map="perceived", scan=scan, scan_seed=seed)
     assert sim.scanner is not None
@@ -65,6 +88,7 @@ def run(seconds: float, level: float, seed: int, scan: ScanConfig) -> dict[str, 
     scan_stats = _stats(scan_times)
     return {
         "course": f"batch_course({level:g}, {seed})",
+        "backend": scan.backend,
         "seconds_simulated": simulated,
         "scans": len(scan_times),
         "rays_per_scan": scanner.num_rays,
@@ -73,34 +97,62 @@ def run(seconds: float, level: float, seed: int, scan: ScanConfig) -> dict[str, 
         "scan_us_per_ray": 1e3 * scan_stats["median_ms"] / scanner.num_rays,
         "fusion": _stats(fuse_times),
         "wall_s_per_sim_s": {
-            "exact": exact_wall / max(exact.steps * exact.dt, 1e-9),
+            "exact": exact_s / max(exact_simulated, 1e-9),
             "perceived": perceived_wall / max(simulated, 1e-9),
         },
         "scan_config": {
             "range_sigma": scan.range_sigma,
             "dropout": scan.dropout,
             "rate_hz": scan.rate_hz,
+            "backend": scan.backend,
         },
         "python": sys.version.split()[0],
         "machine": platform.machine(),
     }
 
 
-def run_batch(num_envs: int, seconds: float, level: float, scan: ScanConfig) -> dict[str, Any]:
+def _batch_wall(num_envs: int, seconds: float, level: float, scan: ScanConfig | None) -> float:
+    """Wall time per simulated second of ``num_envs`` robots in one BatchSim, on the exact map
+    (``scan`` None) or perceived."""
+    sim = BatchSim(num_envs) if scan is None else BatchSim(num_envs, map="perceived", scan=scan)
+    for i in range(num_envs):
+        sim.reset(i, batch_course(level, i))
+    sim.commands[:, 0] = 0.5
+    sim.step(round(0.25 / sim.dt))  # get going
+    steps = round(seconds / sim.dt)
+    start = time.perf_counter()
+    sim.step(steps)
+    return (time.perf_counter() - start) / (steps * sim.dt)
+
+
+def run_batch(
+    num_envs: int,
+    seconds: float,
+    level: float,
+    scan: ScanConfig,
+    exact: float | None = None,
+) -> dict[str, Any]:
     """Wall time per simulated second of ``num_envs`` robots in one :class:`BatchSim` (each on
-    its own seeded course, trotting at 0.5 m/s), exact map against perceived."""
-    out: dict[str, Any] = {"num_envs": num_envs}
-    for map_kind in ("exact", "perceived"):
-        sim = BatchSim(num_envs, map=map_kind, scan=scan)
-        for i in range(num_envs):
-            sim.reset(i, batch_course(level, i))
-        sim.commands[:, 0] = 0.5
-        sim.step(round(0.25 / sim.dt))  # get going
-        steps = round(seconds / sim.dt)
-        start = time.perf_counter()
-        sim.step(steps)
-        out[f"{map_kind}_wall_s_per_sim_s"] = (time.perf_counter() - start) / (steps * sim.dt)
-    return out
+    its own seeded course, trotting at 0.5 m/s), exact map against perceived; ``exact`` is the
+    exact map's figure when already measured."""
+    return {
+        "num_envs": num_envs,
+        "backend": scan.backend,
+        "exact_wall_s_per_sim_s": (
+            exact if exact is not None else _batch_wall(num_envs, seconds, level, None)
+        ),
+        "perceived_wall_s_per_sim_s": _batch_wall(num_envs, seconds, level, scan),
+    }
+
+
+def _backends(text: str) -> list[str]:
+    names = [b.strip() for b in text.split(",") if b.strip()]
+    bad = [b for b in names if b not in BACKENDS]
+    if not names or bad:
+        raise ConfigError(
+            f"--backends must name some of {', '.join(BACKENDS)} (comma-separated), got {text!r}"
+        )
+    return list(dict.fromkeys(names))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -114,11 +166,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--batch", type=int, default=0, help="also time N robots in one BatchSim (0: off)"
     )
+    parser.add_argument(
+        "--backends",
+        default=",".join(BACKENDS),
+        help=f"ray-casting backends to time, comma-separated ({','.join(BACKENDS)}); the first "
+        "fills the JSON's top-level figures",
+    )
     parser.add_argument("--out", type=Path, default=None, help="write the JSON here")
     args = parser.parse_args(argv)
-    result = run(args.seconds, args.level, args.seed, ScanConfig())
-    if args.batch:
-        result["batch"] = run_batch(args.batch, min(args.seconds, 1.0), args.level, ScanConfig())
+    backends = _backends(args.backends)
+    exact = exact_wall(args.seconds, args.level, args.seed)
+    batch_seconds = min(args.seconds, 1.0)
+    batch_exact = _batch_wall(args.batch, batch_seconds, args.level, None) if args.batch else None
+    per_backend: dict[str, dict[str, Any]] = {}
+    for backend in backends:
+        scan = dataclasses.replace(ScanConfig(), backend=backend)
+        one = run(args.seconds, args.level, args.seed, scan, exact)
+        if args.batch:
+            one["batch"] = run_batch(args.batch, batch_seconds, args.level, scan, batch_exact)
+        per_backend[backend] = one
+    result = {**per_backend[backends[0]], "backends": per_backend}
     emit_result(result, args.out)
     return 0
 

@@ -114,7 +114,7 @@ pub(crate) fn observation_layout(
 /// A second pool cannot claim the same thread, so there is one, shared by every
 /// `BatchController` of the process; calls from other threads still work (they hand off).
 /// None if no pool could be built: `step` then runs on rayon's global pool.
-fn step_pool() -> Option<&'static rayon::ThreadPool> {
+pub(crate) fn step_pool() -> Option<&'static rayon::ThreadPool> {
     static POOL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
     POOL.get_or_init(|| {
         rayon::ThreadPoolBuilder::new()
@@ -746,6 +746,91 @@ impl PyBatchController {
         controller
             .perceive(&points, origin)
             .map_err(|e| PyFailure::Core(e).into_pyerr(py, context))
+    }
+
+    /// Fuses every robot's height scan at once: robot i's hits ``points[i]`` (K, 3) [m, world
+    /// frame; NaN rows: no hit] into its perceived map, with the free space from its sensor's
+    /// ``origins[i]`` [m, world] when given, in parallel across robots with the GIL released
+    /// (each as ``perceive(i, points[i], origins[i])``). Every input is checked before any map
+    /// changes.
+    ///
+    /// Raises:
+    ///     ShapeError: ``points`` is not (N, K, 3) or ``origins`` not (N, 3), or a robot has not
+    ///     been reset. NonFiniteError: an infinite coordinate or a non-finite origin.
+    ///     ConfigError: the batch plans on the exact map.
+    #[pyo3(signature = (points, origins=None))]
+    fn perceive_all(
+        &mut self,
+        py: Python<'_>,
+        points: PyReadonlyArray3<'_, f64>,
+        origins: Option<PyReadonlyArray2<'_, f64>>,
+    ) -> PyResult<()> {
+        let context = "BatchController.perceive_all";
+        let n = self.envs.len();
+        let fail = |f: PyFailure| f.into_pyerr(py, context);
+        check_shape("points", points.shape(), &[Some(n), None, Some(3)]).map_err(fail)?;
+        let k = points.shape()[1];
+        let origins = match &origins {
+            Some(o) => {
+                check_shape("origins", o.shape(), &[Some(n), Some(3)]).map_err(fail)?;
+                let o = to_vec(o);
+                crate::check_finite_nd("origins", &o, &[n, 3]).map_err(fail)?;
+                Some(o)
+            }
+            None => None,
+        };
+        for (i, env) in self.envs.iter().enumerate() {
+            match env {
+                None => {
+                    return Err(fail(PyFailure::Shape(format!(
+                        "environment {i} has not been reset yet"
+                    ))))
+                }
+                Some(c) if !c.terrain().is_perceived() => {
+                    return Err(fail(
+                        quadgait::Error::InvalidConfig {
+                            field: "perceived_map",
+                            reason: "is off: this batch plans on the exact map".to_owned(),
+                        }
+                        .into(),
+                    ))
+                }
+                Some(_) => {}
+            }
+        }
+        let points = to_vec(&points);
+        if let Some(flat) = points.iter().position(|v| v.is_infinite()) {
+            let (i, j) = (flat / (3 * k.max(1)), flat % (3 * k.max(1)));
+            return Err(fail(PyFailure::NonFinite(format!(
+                "points[{i}, {}, {}] must be finite or NaN (no hit), got {}",
+                j / 3,
+                j % 3,
+                points[flat]
+            ))));
+        }
+        let envs = &mut self.envs;
+        crate::run_detached(py, context, move || {
+            let mut run = || {
+                envs.par_iter_mut().enumerate().try_for_each(|(i, env)| {
+                    let Some(controller) = env.as_mut() else {
+                        return Ok(());
+                    };
+                    let scan: Vec<[f64; 3]> = points[3 * k * i..3 * k * (i + 1)]
+                        .chunks_exact(3)
+                        .map(|p| [p[0], p[1], p[2]])
+                        .collect();
+                    let origin = origins
+                        .as_ref()
+                        .map(|o| [o[3 * i], o[3 * i + 1], o[3 * i + 2]]);
+                    controller.perceive(&scan, origin)
+                })
+            };
+            match step_pool() {
+                Some(pool) => pool.install(run),
+                None => run(),
+            }
+            .map_err(PyFailure::Core)
+        })
     }
 
     /// Ground heights (N, K) [m] under ``points`` (N, K, 2) [m, world xy], each environment on

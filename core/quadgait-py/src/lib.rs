@@ -23,6 +23,7 @@ mod batch;
 mod controller;
 mod estimator;
 mod mujoco_sim;
+mod raycast;
 mod selector;
 
 /// An error raised to Python: the name of the class in `envs.errors`, its message and, for
@@ -89,7 +90,7 @@ fn raise(py: Python<'_>, failure: PyFailure, context: &str) -> PyResult<PyErr> {
 }
 
 /// Runs `work` with the GIL released, catching panics, and maps failures to Python exceptions.
-fn run_detached<T: Send>(
+pub(crate) fn run_detached<T: Send>(
     py: Python<'_>,
     context: &str,
     work: impl FnOnce() -> Result<T, PyFailure> + Send,
@@ -502,6 +503,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<controller::PyController>()?;
     m.add_class::<estimator::PyStateEstimator>()?;
     m.add_class::<batch::PyBatchController>()?;
+    m.add_class::<raycast::PyRayCaster>()?;
+    m.add_function(wrap_pyfunction!(raycast::cast_rays, m)?)?;
     m.add_class::<selector::PyStallTimer>()?;
     m.add_class::<selector::PySlopeSelector>()?;
     m.add_class::<selector::PySelector>()?;

@@ -139,6 +139,26 @@ pub struct PerceivedMap {
     fill_weight: Vec<f32>,
     /// The height of the vertices no hit has come near [m] ([`PerceivedMap::follow_ground`]).
     prior: f64,
+    /// Per block of [`TOP_BLOCK`] × [`TOP_BLOCK`] vertices (row-major): at least the highest
+    /// height a known vertex of it has had [m] (−∞ for none), so that a ray passing above it
+    /// carves nothing there ([`PerceivedMap::walk_ray`]).
+    known_top: Vec<f64>,
+    /// Blocks along x.
+    top_cols: usize,
+    /// What one fusion works in, kept from scan to scan so that a fusion allocates nothing.
+    scratch: Scratch,
+}
+
+/// Vertices per side of a block of [`PerceivedMap`]'s `known_top`: 16 cm at the 2 cm default,
+/// so that a carve's 30 cm meets a few.
+const TOP_BLOCK: usize = 8;
+
+/// The buffers of one fusion.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    faces: FaceFinder,
+    is_face: Vec<bool>,
+    heights_seen: Vec<f64>,
 }
 
 /// Fewest hits in a scan for its median to move the prior.
@@ -179,63 +199,223 @@ const FACE_NEIGHBOURHOOD: f64 = 0.08;
 const FACE_MIN_HITS: usize = 5;
 
 /// Which of `points` lie on a face steeper than [`FACE_SLOPE_DEG`]: the normal of the hits
-/// within `FACE_NEIGHBOURHOOD` (0.08 m) of each (the eigenvector of their covariance with the least
-/// spread, as a depth camera's point cloud gives normals) leans further than that from the
-/// vertical. Rows with a NaN (misses) are never faces.
+/// within `FACE_NEIGHBOURHOOD` (0.08 m) of each (the eigenvector of their covariance with the
+/// least spread, as a depth camera's point cloud gives normals) leans further than that from
+/// the vertical. Rows with a NaN (misses) are never faces.
 #[must_use]
 pub fn face_hits(points: &[[f64; 3]]) -> Vec<bool> {
-    use std::collections::HashMap;
-    let cell = |p: &[f64; 3]| {
-        (
-            (p[0] / FACE_NEIGHBOURHOOD).floor() as i64,
-            (p[1] / FACE_NEIGHBOURHOOD).floor() as i64,
-        )
-    };
-    let finite = |p: &[f64; 3]| p.iter().all(|v| v.is_finite());
-    let mut bins: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
-    for (i, p) in points.iter().enumerate().filter(|(_, p)| finite(p)) {
-        bins.entry(cell(p)).or_default().push(i);
-    }
-    let cos_max = FACE_SLOPE_DEG.to_radians().cos();
-    let r2 = FACE_NEIGHBOURHOOD * FACE_NEIGHBOURHOOD;
-    let mut near = Vec::new();
-    points
-        .iter()
-        .map(|p| {
-            if !finite(p) {
-                return false;
+    let mut faces = Vec::new();
+    FaceFinder::default().find(points, &mut faces);
+    faces
+}
+
+/// The neighbourhoods of [`face_hits`]: the hits binned into squares of `FACE_NEIGHBOURHOOD`,
+/// so that a hit's neighbours lie in the 3 × 3 squares around its own. The squares are a dense
+/// grid over the scan's hits (a counting sort: no map and no allocation once the buffers have
+/// grown), visited in the same order as before they were (column by column, each square's hits
+/// in their order in the scan), so that every covariance is summed in the same order.
+#[derive(Debug, Clone, Default)]
+struct FaceFinder {
+    /// Per point: its square (x, y), or None for a miss.
+    square: Vec<Option<(i64, i64)>>,
+    /// Per square of the grid (x-major): where its points start in `order`.
+    start: Vec<u32>,
+    /// Point indices, square by square.
+    order: Vec<u32>,
+    /// The counting sort's next free slot per square.
+    fill: Vec<u32>,
+    /// The points in that order (their neighbours are read square by square).
+    sorted: Vec<[f64; 3]>,
+    /// One hit's neighbours.
+    near: Vec<[f64; 3]>,
+}
+
+/// The most squares of [`FaceFinder`]'s grid: beyond, the hits of one call are spread over
+/// more than 160 m × 160 m, and the grid's squares grow (a 3 × 3 block of larger squares still
+/// holds every neighbourhood).
+const MAX_FACE_SQUARES: usize = 4_000_000;
+
+impl FaceFinder {
+    /// [`face_hits`] into `out`.
+    fn find(&mut self, points: &[[f64; 3]], out: &mut Vec<bool>) {
+        out.clear();
+        out.resize(points.len(), false);
+        let finite = |p: &[f64; 3]| p.iter().all(|v| v.is_finite());
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in points.iter().filter(|p| finite(p)) {
+            lo = [lo[0].min(p[0]), lo[1].min(p[1])];
+            hi = [hi[0].max(p[0]), hi[1].max(p[1])];
+        }
+        if lo[0] > hi[0] {
+            return;
+        }
+        // Squares of the neighbourhood's size (the bins the normals were first computed with),
+        // or larger where the hits spread too far for a grid of them.
+        let span = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+        let size = FACE_NEIGHBOURHOOD.max(span / (MAX_FACE_SQUARES as f64).sqrt() * 1.001);
+        let square = |v: f64| (v / size).floor() as i64;
+        let (x0, y0) = (square(lo[0]) - 1, square(lo[1]) - 1);
+        // Whole numbers, at most about 2 000 each after the choice of `size`: the casts are exact.
+        let nx = (square(hi[0]) - x0 + 2) as usize;
+        let ny = (square(hi[1]) - y0 + 2) as usize;
+        let at = |(x, y): (i64, i64)| (x - x0) as usize * ny + (y - y0) as usize;
+        self.square.clear();
+        self.square.extend(
+            points
+                .iter()
+                .map(|p| finite(p).then(|| (square(p[0]), square(p[1])))),
+        );
+        self.start.clear();
+        self.start.resize(nx * ny + 1, 0);
+        for s in self.square.iter().flatten() {
+            self.start[at(*s) + 1] += 1;
+        }
+        for i in 1..self.start.len() {
+            self.start[i] += self.start[i - 1];
+        }
+        self.order.clear();
+        self.order.resize(self.start[nx * ny] as usize, 0);
+        // Counting sort, stable: each square's points keep their order in the scan. Every
+        // count fits u32: a scan has far fewer than 4 G points.
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.start);
+        for (i, s) in self.square.iter().enumerate() {
+            if let Some(s) = s {
+                let slot = &mut self.fill[at(*s)];
+                self.order[*slot as usize] = i as u32;
+                *slot += 1;
             }
-            let (cx, cy) = cell(p);
-            near.clear();
+        }
+        self.sorted.clear();
+        self.sorted
+            .extend(self.order.iter().map(|&j| points[j as usize]));
+        let r2 = FACE_NEIGHBOURHOOD * FACE_NEIGHBOURHOOD;
+        for (i, p) in points.iter().enumerate() {
+            let Some((cx, cy)) = self.square[i] else {
+                continue;
+            };
+            // Every candidate is written and only those within reach are kept (the count moves
+            // by the test): a branch there, taken for about half of them at random, cost more
+            // than all the rest of the search.
+            let mut kept = 0;
             for dx in -1..=1 {
                 for dy in -1..=1 {
-                    let Some(bin) = bins.get(&(cx + dx, cy + dy)) else {
-                        continue;
-                    };
-                    near.extend(
-                        bin.iter()
-                            .map(|&j| points[j])
-                            .filter(|q| (0..3).map(|k| (q[k] - p[k]).powi(2)).sum::<f64>() <= r2),
-                    );
+                    let k = at((cx + dx, cy + dy));
+                    let (a, b) = (self.start[k] as usize, self.start[k + 1] as usize);
+                    if self.near.len() < kept + (b - a) {
+                        self.near.resize(kept + (b - a), [0.0; 3]);
+                    }
+                    for q in &self.sorted[a..b] {
+                        // The squared distance summed in the order of its first version.
+                        let (ex, ey, ez) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
+                        self.near[kept] = *q;
+                        kept += usize::from(ex * ex + ey * ey + ez * ez <= r2);
+                    }
                 }
             }
-            if near.len() < FACE_MIN_HITS {
-                return false;
-            }
-            let n = near.len() as f64;
-            let mean = near
-                .iter()
-                .fold([0.0; 3], |m, q| [m[0] + q[0], m[1] + q[1], m[2] + q[2]]);
-            let mean = nalgebra::Vector3::new(mean[0] / n, mean[1] / n, mean[2] / n);
-            let cov = near.iter().fold(nalgebra::Matrix3::zeros(), |c, q| {
-                let d = nalgebra::Vector3::new(q[0], q[1], q[2]) - mean;
-                c + d * d.transpose()
-            });
+            out[i] = steep(&self.near[..kept]);
+        }
+    }
+}
+
+/// Whether the hits `near` (a neighbourhood) lie on a face steeper than [`FACE_SLOPE_DEG`]
+/// (false with fewer than [`FACE_MIN_HITS`]).
+///
+/// The eigenvector of least spread in closed form: the smallest eigenvalue of the covariance
+/// by the trigonometric solution of its characteristic cubic (Smith, "Eigenvalues of a
+/// symmetric 3 × 3 matrix", Communications of the ACM 4(4), 1961), and its eigenvector as the
+/// longest cross product of two rows of the covariance less that eigenvalue (Kopp,
+/// "Efficient numerical diagonalization of hermitian 3×3 matrices", Int. J. Mod. Phys. C 19(3),
+/// 2008). Where that is ill-conditioned (two spreads within a millionth of the largest) or the
+/// normal leans within 1e-8 of the threshold, nalgebra's iterative `SymmetricEigen` decides, as
+/// it decided every hit before: the two agree to about 1e-10 elsewhere, so a scan's faces are
+/// the same.
+fn steep(near: &[[f64; 3]]) -> bool {
+    if near.len() < FACE_MIN_HITS {
+        return false;
+    }
+    let n = near.len() as f64;
+    let mean = near
+        .iter()
+        .fold([0.0; 3], |m, q| [m[0] + q[0], m[1] + q[1], m[2] + q[2]]);
+    let mean = [mean[0] / n, mean[1] / n, mean[2] / n];
+    // The covariance's six entries, each summed in the order nalgebra's sum of outer products
+    // took (the matrix is symmetric to the bit: its products commute).
+    let mut c = [0.0f64; 6];
+    for q in near {
+        let d = [q[0] - mean[0], q[1] - mean[1], q[2] - mean[2]];
+        c[0] += d[0] * d[0];
+        c[1] += d[0] * d[1];
+        c[2] += d[0] * d[2];
+        c[3] += d[1] * d[1];
+        c[4] += d[1] * d[2];
+        c[5] += d[2] * d[2];
+    }
+    let cos_max = FACE_SLOPE_DEG.to_radians().cos();
+    // Level enough for certain: the spread along z is at least the least spread plus
+    // (1 − n_z²) times the middle one (n the least spread's direction), and the middle one at
+    // least the lesser spread of the horizontal block (Cauchy's interlacing), so a vertical
+    // spread below (1 − cos²) of that puts n within the threshold of the vertical.
+    let (half, dev) = (0.5 * (c[0] + c[3]), 0.5 * (c[0] - c[3]));
+    let horizontal_least = half - (dev * dev + c[1] * c[1]).sqrt();
+    if c[5] < (1.0 - cos_max * cos_max) * horizontal_least * (1.0 - 1e-6) {
+        return false;
+    }
+    let cov = nalgebra::Matrix3::new(c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5]);
+    match least_spread_lean(&cov) {
+        Some(z) if (z - cos_max).abs() > 1e-8 => z < cos_max,
+        _ => {
             let eigen = nalgebra::SymmetricEigen::new(cov);
             let least = eigen.eigenvalues.imin();
             eigen.eigenvectors.column(least)[2].abs() < cos_max
-        })
-        .collect()
+        }
+    }
+}
+
+/// |z| of the unit eigenvector of the symmetric `m`'s smallest eigenvalue, in closed form
+/// ([`steep`]); None where the closed form is ill-conditioned.
+fn least_spread_lean(m: &nalgebra::Matrix3<f64>) -> Option<f64> {
+    let (a, b, c) = (m[(0, 0)], m[(1, 1)], m[(2, 2)]);
+    let (d, e, f) = (m[(0, 1)], m[(0, 2)], m[(1, 2)]);
+    let off = d * d + e * e + f * f;
+    let q = (a + b + c) / 3.0;
+    let p2 = (a - q).powi(2) + (b - q).powi(2) + (c - q).powi(2) + 2.0 * off;
+    let p = (p2 / 6.0).sqrt();
+    if !(p > 0.0 && p.is_finite()) {
+        return None;
+    }
+    // B = (M − qI)/p; its determinant's half is the cosine of three times the angle.
+    let (ba, bb, bc, bd, be, bf) = ((a - q) / p, (b - q) / p, (c - q) / p, d / p, e / p, f / p);
+    let det = ba * (bb * bc - bf * bf) - bd * (bd * bc - bf * be) + be * (bd * bf - bb * be);
+    let phi = (0.5 * det).clamp(-1.0, 1.0).acos() / 3.0;
+    let largest = q + 2.0 * p * phi.cos();
+    let least = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let middle = 3.0 * q - largest - least;
+    if middle - least <= 1e-6 * (largest - least) {
+        return None;
+    }
+    let rows = [[a - least, d, e], [d, b - least, f], [e, f, c - least]];
+    let cross = |u: &[f64; 3], v: &[f64; 3]| {
+        [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ]
+    };
+    let norm2 = |v: &[f64; 3]| v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    let candidates = [
+        cross(&rows[0], &rows[1]),
+        cross(&rows[0], &rows[2]),
+        cross(&rows[1], &rows[2]),
+    ];
+    let best = candidates
+        .iter()
+        .max_by(|x, y| norm2(x).total_cmp(&norm2(y)))?;
+    let length2 = norm2(best);
+    if !(length2 > 0.0 && length2.is_finite()) {
+        return None;
+    }
+    Some(best[2].abs() / length2.sqrt())
 }
 
 /// Largest spread [m] of an unknown vertex's eight neighbours' heights for the vertex to be
@@ -267,6 +447,9 @@ impl PerceivedMap {
             stamp: vec![0.0; nrow * ncol],
             fill_weight: vec![0.0; nrow * ncol],
             prior,
+            known_top: vec![f64::NEG_INFINITY; nrow.div_ceil(TOP_BLOCK) * ncol.div_ceil(TOP_BLOCK)],
+            top_cols: ncol.div_ceil(TOP_BLOCK),
+            scratch: Scratch::default(),
         };
         Ok((state, grid))
     }
@@ -301,8 +484,18 @@ impl PerceivedMap {
         }
     }
 
-    /// One Kalman update of vertex `j` with a hit at height `z` [m] of variance `r` [m²].
-    fn update(&mut self, map: &mut TerrainMap, j: usize, z: f64, r: f64, q: f64, time: f64) {
+    /// One Kalman update of vertex `j` (row `row`, column `col`) with a hit at height `z` [m]
+    /// of variance `r` [m²].
+    #[allow(clippy::too_many_arguments)] // reason: the vertex both ways, the hit, the filter
+    fn update(
+        &mut self,
+        map: &mut TerrainMap,
+        (j, row, col): (usize, usize, usize),
+        z: f64,
+        r: f64,
+        q: f64,
+        time: f64,
+    ) {
         let prior_var = f64::from(self.variance[j]);
         let (h, var) = if prior_var.is_finite() {
             let elapsed = (time - f64::from(self.stamp[j])).max(0.0);
@@ -313,9 +506,42 @@ impl PerceivedMap {
             (z, r)
         };
         map.set_vertex_height(j, h);
+        self.raise_top(row, col, h);
         // Rounded to f32 for storage: a variance of (2 cm)² keeps 7 digits.
         self.variance[j] = var as f32;
         self.stamp[j] = time as f32;
+    }
+
+    /// Raises the top of vertex (`row`, `col`)'s block to the height `h` \[m\] it now has, known.
+    fn raise_top(&mut self, row: usize, col: usize, h: f64) {
+        let b = (row / TOP_BLOCK) * self.top_cols + col / TOP_BLOCK;
+        if let Some(top) = self.known_top.get_mut(b) {
+            *top = top.max(h);
+        }
+    }
+
+    /// The highest `known_top` of the blocks with a vertex within half a cell of the box
+    /// `lo`–`hi` \[m, world\] (−∞ for none).
+    fn top_over(&self, map: &TerrainMap, lo: [f64; 2], hi: [f64; 2]) -> f64 {
+        let (nrow, ncol) = map.shape();
+        let (u0, v0) = map.cell_coordinates(lo[0], lo[1]);
+        let (u1, v1) = map.cell_coordinates(hi[0], hi[1]);
+        let block = |x: f64, n: usize| {
+            // Clamped into the grid (NaN: 0): the cast is exact.
+            let x = (x / TOP_BLOCK as f64)
+                .max(0.0)
+                .min(n.div_ceil(TOP_BLOCK) as f64 - 1.0);
+            x as usize
+        };
+        let (c0, c1) = (block(u0 - 1.0, ncol), block(u1 + 1.0, ncol));
+        let (r0, r1) = (block(v0 - 1.0, nrow), block(v1 + 1.0, nrow));
+        let mut top = f64::NEG_INFINITY;
+        for r in r0..=r1 {
+            for c in c0..=c1 {
+                top = top.max(self.known_top[r * self.top_cols + c]);
+            }
+        }
+        top
     }
 
     /// Variance of vertex `index`'s height \[m²\] (infinite while unknown; None out of range).
@@ -365,9 +591,10 @@ impl PerceivedMap {
         let r = self.config.measurement_sigma.powi(2);
         let q = self.config.process_noise.powi(2);
         let mut stats = FusionStats::default();
-        let mut heights_seen = Vec::with_capacity(points.len());
-        let faces = face_hits(points);
-        for (p, &face) in points.iter().zip(&faces) {
+        let mut scratch = std::mem::take(&mut self.scratch);
+        scratch.faces.find(points, &mut scratch.is_face);
+        scratch.heights_seen.clear();
+        for (p, &face) in points.iter().zip(&scratch.is_face) {
             if p.iter().any(|v| v.is_nan()) {
                 stats.misses += 1;
                 continue;
@@ -396,7 +623,7 @@ impl PerceivedMap {
                     let d2 = (rr.abs_diff(r0).pow(2) + cc.abs_diff(c0).pow(2)) as f64;
                     let known = self.variance[j].is_finite();
                     if j == index {
-                        self.update(map, j, p[2], r, q, time);
+                        self.update(map, (j, rr, cc), p[2], r, q, time);
                     } else if (known || corner(rr, cc))
                         && d2 <= 2.0
                         && (!known || (p[2] - map.heights()[j]).abs() <= SPLAT_GATE)
@@ -414,7 +641,7 @@ impl PerceivedMap {
                         // can vanish from the map. A hit does not spread to a known neighbour
                         // more than `SPLAT_GATE` off: that is an edge, and across it the splat
                         // would pull a gap's floor up to its rim.
-                        self.update(map, j, p[2], r * 2.0 * d2, q, time);
+                        self.update(map, (j, rr, cc), p[2], r * 2.0 * d2, q, time);
                     } else if !known {
                         // Fill only: the height moves toward nearby hits, the vertex stays
                         // unknown.
@@ -427,16 +654,18 @@ impl PerceivedMap {
                 }
             }
             stats.fused += 1;
-            heights_seen.push(p[2]);
+            scratch.heights_seen.push(p[2]);
         }
         if let Some(origin) = origin {
+            let mut swept = map.take_swept();
             for p in points.iter().filter(|p| p.iter().all(|v| v.is_finite())) {
-                self.carve(map, origin, *p);
-                sweep(map, origin, *p);
+                self.walk_ray(map, &mut swept, origin, *p);
             }
+            map.put_swept(swept);
         }
         self.close_pinholes(map, points);
-        self.follow_ground(map, &mut heights_seen);
+        self.follow_ground(map, &mut scratch.heights_seen);
+        self.scratch = scratch;
         Ok(stats)
     }
 
@@ -494,66 +723,234 @@ impl PerceivedMap {
                     .iter()
                     .map(|&k| self.variance[k])
                     .fold(0.0_f32, f32::max);
-                map.set_vertex_height(j, heights.iter().sum::<f64>() / 8.0);
+                let h = heights.iter().sum::<f64>() / 8.0;
+                map.set_vertex_height(j, h);
+                self.raise_top(r, c, h);
                 self.variance[j] = variance;
                 self.fill_weight[j] = 0.0;
             }
         }
     }
 
-    /// The free space along the ray from `origin` to its hit `hit` (module docs): every known
-    /// vertex it passes within half a cell of, on its last [`CARVE_LENGTH`] but for the last
-    /// `3 σ` before the hit, and more than [`CARVE_TOLERANCE`] below the height of, is unknown
-    /// again at the ray's height.
-    fn carve(&mut self, map: &mut TerrainMap, origin: [f64; 3], hit: [f64; 3]) {
+    /// The free space along the ray from `origin` to its hit `hit` (module docs) and the
+    /// vertices it looked at, in one pass over the ray, back from its hit.
+    ///
+    /// The carve: every known vertex the ray passes within half a cell of, on its last
+    /// [`CARVE_LENGTH`] but for the last `3 σ` before the hit, and more than [`CARVE_TOLERANCE`]
+    /// below the height of, is unknown again at the ray's height, tested at samples half a map
+    /// resolution apart along the ray's shadow. A ray that passes higher above every known
+    /// vertex near that stretch (`known_top`) than the tolerance skips it: on level ground,
+    /// nearly every ray. A sample's vertex comes from a running grid coordinate, and the exact
+    /// one ([`TerrainMap::nearest_vertex`] of its own position) only where that lies within
+    /// 1e-9 of a cell of halfway between two vertices: the same vertices, and the same map, as
+    /// testing every sample's own.
+    ///
+    /// The sweep: the walk crosses the squares of the vertices (a cell's size, centred on
+    /// each) that the ray's shadow crosses, in order ([`squares`]), and marks each looked at
+    /// ([`TerrainMap::is_swept`]): ground there that is still unknown was hidden (a hole's
+    /// floor, a shadow), not out of the sensor's reach. (It marked the vertices nearest
+    /// samples half a cell apart, which left out a vertex whose square the shadow only clips
+    /// at a corner, at two divisions and two roundings a sample.)
+    fn walk_ray(
+        &mut self,
+        map: &mut TerrainMap,
+        swept: &mut [bool],
+        origin: [f64; 3],
+        hit: [f64; 3],
+    ) {
         let d = [hit[0] - origin[0], hit[1] - origin[1], hit[2] - origin[2]];
+        let grid = Locator::new(map);
+        // The carve's samples: t along the ray, 1 at the hit, 0 at the origin.
         let length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
         let horizontal = d[0].hypot(d[1]);
-        if length <= 0.0 || horizontal <= 0.0 {
-            return;
-        }
-        // Parameter t along the ray: 1 at the hit, 0 at the origin.
-        let t_last = 1.0 - 3.0 * self.config.measurement_sigma / length;
-        let t_first = 1.0 - CARVE_LENGTH / horizontal;
+        let mut tc = 1.0 - 3.0 * self.config.measurement_sigma / length;
+        let t_stop = (1.0 - CARVE_LENGTH / horizontal).max(0.0);
         let step = 0.5 * self.config.resolution / horizontal;
-        let mut t = t_last;
-        while t >= t_first.max(0.0) {
-            let (x, y, z) = (
+        let at = |t: f64| {
+            [
                 origin[0] + t * d[0],
                 origin[1] + t * d[1],
                 origin[2] + t * d[2],
-            );
-            t -= step;
-            let Some(j) = map.nearest_vertex(x, y) else {
-                continue;
-            };
-            // A vertex seen only a few times may sit centimetres off: a slanted ray's range
-            // noise moves its hit sideways, so on a slope it lands at another height.
-            let sigma = f64::from(self.variance[j]).sqrt();
-            if sigma.is_finite() && map.heights()[j] > z + CARVE_TOLERANCE.max(3.0 * sigma) {
-                map.forget_vertex(j, z);
-                self.variance[j] = f32::INFINITY;
-                self.fill_weight[j] = 0.0;
+            ]
+        };
+        if length > 0.0 && horizontal > 0.0 && tc >= t_stop {
+            let (a, b) = (at(tc), at(t_stop));
+            let low = a[2].min(b[2]) - Z_MARGIN;
+            let lo = [a[0].min(b[0]), a[1].min(b[1])];
+            let top = self.top_over(map, lo, [a[0].max(b[0]), a[1].max(b[1])]);
+            if top <= low + CARVE_TOLERANCE {
+                tc = f64::NEG_INFINITY;
             }
+        } else {
+            tc = f64::NEG_INFINITY;
+        }
+        // The walk, back from the hit: s = 1 − t, in the grid coordinates of the vertices'
+        // squares (vertex (r, c)'s spans [c, c + 1) × [r, r + 1)).
+        let start = [
+            (hit[0] - grid.x_min) * grid.inv[0] + 0.5,
+            (hit[1] - grid.y_min) * grid.inv[1] + 0.5,
+        ];
+        let rate = [-d[0] * grid.inv[0], -d[1] * grid.inv[1]];
+        let (variance, fill_weight) = (&mut self.variance, &mut self.fill_weight);
+        while tc >= t_stop {
+            carve_at(variance, fill_weight, map, &grid, at(tc));
+            tc -= step;
+        }
+        let ncol = grid.n[0];
+        squares(start, rate, grid.n, |c, r| {
+            if let Some(mark) = swept.get_mut(r * ncol + c) {
+                *mark = true;
+            }
+        });
+    }
+}
+
+/// The squares of `[0, n)` (unit squares) that the segment `p + s·d`, `s ∈ [0, 1]`, crosses,
+/// in order (Amanatides & Woo's traversal); those of a segment outside the grid are left out.
+fn squares(p: [f64; 2], d: [f64; 2], n: [usize; 2], mut visit: impl FnMut(usize, usize)) {
+    // The stretch of s inside the grid.
+    let (mut s0, mut s1) = (0.0f64, 1.0f64);
+    for k in 0..2 {
+        let hi = n[k] as f64;
+        if d[k] == 0.0 {
+            if !(0.0..hi).contains(&p[k]) {
+                return;
+            }
+        } else {
+            let (a, b) = (-p[k] / d[k], (hi - p[k]) / d[k]);
+            s0 = s0.max(a.min(b));
+            s1 = s1.min(a.max(b));
+        }
+    }
+    if s0 > s1 {
+        return;
+    }
+    let cell = |k: usize| {
+        let x = (p[k] + s0 * d[k]).max(0.0).min(n[k] as f64 - 1.0);
+        // In [0, n − 1]: the cast is exact after truncation (the floor, x ≥ 0).
+        x as i64
+    };
+    let (mut c, mut r) = (cell(0), cell(1));
+    let axis = |k: usize, i: i64| -> (i64, f64, f64) {
+        if d[k] > 0.0 {
+            (1, 1.0 / d[k], ((i + 1) as f64 - p[k]) / d[k])
+        } else if d[k] < 0.0 {
+            (-1, -1.0 / d[k], (i as f64 - p[k]) / d[k])
+        } else {
+            (0, f64::INFINITY, f64::INFINITY)
+        }
+    };
+    let ((sc, dc, mut tc), (sr, dr, mut tr)) = (axis(0, c), axis(1, r));
+    let (nc, nr) = (n[0] as i64, n[1] as i64);
+    loop {
+        let leave = tc.min(tr).min(s1);
+        // In [0, n) (checked on every step): the casts are exact.
+        visit(c as usize, r as usize);
+        if leave >= s1 {
+            return;
+        }
+        // Selects rather than a branch: along a diagonal the next crossing alternates at
+        // random between the axes.
+        let across = tc < tr;
+        c += if across { sc } else { 0 };
+        r += if across { 0 } else { sr };
+        tc += if across { dc } else { 0.0 };
+        tr += if across { 0.0 } else { dr };
+        // Below 0 wraps around to beyond the grid.
+        if c as u64 >= nc as u64 || r as u64 >= nr as u64 {
+            return;
         }
     }
 }
 
-/// Marks every vertex the ray from `origin` to its hit `hit` passes over, and the hit's, as looked
-/// at ([`TerrainMap::is_swept`]): ground there that is still unknown was hidden (a hole's floor,
-/// a shadow), not out of the sensor's reach.
-fn sweep(map: &mut TerrainMap, origin: [f64; 3], hit: [f64; 3]) {
-    let (dx, dy) = (hit[0] - origin[0], hit[1] - origin[1]);
-    let (sx, sy) = map.spacing();
-    let steps = (dx.abs() / sx).max(dy.abs() / sy).ceil() * 2.0;
-    // At most half a cell per step along either axis, so no vertex the ray passes near is
-    // skipped; a ray straight down takes one step.
-    let steps = steps.clamp(1.0, 1e5) as usize;
-    for k in 0..=steps {
-        let t = k as f64 / steps as f64;
-        if let Some(j) = map.nearest_vertex(origin[0] + t * dx, origin[1] + t * dy) {
-            map.mark_swept(j);
+/// The carve's test at one sample `[x, y, z]` of a ray (module docs): the known vertex
+/// nearest it, more than [`CARVE_TOLERANCE`] (or three standard deviations of its estimate)
+/// above the ray there, is unknown again at the ray's height.
+fn carve_at(
+    variance: &mut [f32],
+    fill_weight: &mut [f32],
+    map: &mut TerrainMap,
+    grid: &Locator,
+    [x, y, z]: [f64; 3],
+) {
+    let j = grid
+        .nearest(
+            (x - grid.x_min) * grid.inv[0],
+            (y - grid.y_min) * grid.inv[1],
+        )
+        .unwrap_or_else(|| map.nearest_vertex(x, y));
+    let Some(j) = j else {
+        return;
+    };
+    let (var, h) = (variance[j], map.heights()[j]);
+    // z + max(tolerance, 3σ) is at least z + tolerance: most samples pass well above the
+    // ground, and the root is taken only below it.
+    if var.is_finite() && h > z + CARVE_TOLERANCE {
+        // A vertex seen only a few times may sit centimetres off: a slanted ray's range noise
+        // moves its hit sideways, so on a slope it lands at another height.
+        let sigma = f64::from(var).sqrt();
+        if sigma.is_finite() && h > z + CARVE_TOLERANCE.max(3.0 * sigma) {
+            map.forget_vertex(j, z);
+            variance[j] = f32::INFINITY;
+            fill_weight[j] = 0.0;
         }
+    }
+}
+
+/// Margin \[m\] of the test that a ray passes above every known vertex near its last stretch:
+/// far above the rounding of a height, far below the carve's tolerance.
+const Z_MARGIN: f64 = 1e-9;
+
+/// A map's grid for [`PerceivedMap::walk_ray`]'s running coordinates.
+struct Locator {
+    x_min: f64,
+    y_min: f64,
+    /// 1 / spacing along x and y.
+    inv: [f64; 2],
+    /// Columns and rows.
+    n: [usize; 2],
+}
+
+/// How close \[cells\] to halfway between two vertices a running coordinate must come for its
+/// vertex to be found exactly: far above the running coordinate's drift (about 1e-12 of a cell
+/// on a 1 500-cell grid), and the exact search costs only where it is needed.
+const HALFWAY_MARGIN: f64 = 1e-9;
+
+impl Locator {
+    fn new(map: &TerrainMap) -> Self {
+        let (x_min, y_min) = map.origin();
+        let (dx, dy) = map.spacing();
+        let (nrow, ncol) = map.shape();
+        Self {
+            x_min,
+            y_min,
+            inv: [1.0 / dx, 1.0 / dy],
+            n: [ncol, nrow],
+        }
+    }
+
+    /// The vertex nearest the grid coordinates (u, v) (`Some(None)` outside the grid), as
+    /// [`TerrainMap::nearest_vertex`] rounds them; None where a coordinate lies within
+    /// [`HALFWAY_MARGIN`] of halfway between two vertices (the caller finds it exactly).
+    ///
+    /// The rounding adds and subtracts 1.5 · 2⁵²: the sum's last bits are the coordinate
+    /// rounded to an integer (ties to even, where `round` takes them away from zero: only
+    /// halfway, within the margin), in two additions where `round` is a call on x86-64's
+    /// baseline and a saturating conversion to an integer a handful of instructions.
+    fn nearest(&self, u: f64, v: f64) -> Option<Option<usize>> {
+        const SHIFT: f64 = 6_755_399_441_055_744.0;
+        if !(u.abs() < 1e9 && v.abs() < 1e9) {
+            return None;
+        }
+        let (su, sv) = (u + SHIFT, v + SHIFT);
+        let (du, dv) = (u - (su - SHIFT), v - (sv - SHIFT));
+        if du.abs() > 0.5 - HALFWAY_MARGIN || dv.abs() > 0.5 - HALFWAY_MARGIN {
+            return None;
+        }
+        // The low 32 bits of the shifted sums: the rounded coordinates, two's complement (a
+        // coordinate below 0 wraps to beyond the grid).
+        let (c, r) = (su.to_bits() as u32 as usize, sv.to_bits() as u32 as usize);
+        Some((c < self.n[0] && r < self.n[1]).then(|| r * self.n[0] + c))
     }
 }
 
@@ -1019,6 +1416,113 @@ mod tests {
             .fuse(&mut map, &[[1.0, 0.5, 0.1]], None, 10.2)
             .expect("fused");
         assert!(map.height(1.0, 0.5) > 0.09);
+    }
+
+    #[test]
+    fn the_closed_form_normal_decides_as_the_iterative_one() {
+        // Noisy patches of planes at slopes around the threshold, lines and blobs.
+        let mut noise = Noise(21);
+        let iterative = |near: &[[f64; 3]]| {
+            let n = near.len() as f64;
+            let m = near
+                .iter()
+                .fold([0.0; 3], |m, q| [m[0] + q[0], m[1] + q[1], m[2] + q[2]]);
+            let mean = Vector3::new(m[0] / n, m[1] / n, m[2] / n);
+            let cov = near.iter().fold(nalgebra::Matrix3::zeros(), |c, q| {
+                let d = Vector3::new(q[0], q[1], q[2]) - mean;
+                c + d * d.transpose()
+            });
+            let eigen = nalgebra::SymmetricEigen::new(cov);
+            let least = eigen.eigenvalues.imin();
+            eigen.eigenvectors.column(least)[2].abs() < FACE_SLOPE_DEG.to_radians().cos()
+        };
+        let mut steep_ones = 0;
+        for k in 0..4000 {
+            let slope = (50.0 + 20.0 * noise.uniform()).to_radians().tan();
+            let sigma = [0.0, 0.002, 0.02][k % 3];
+            let near: Vec<[f64; 3]> = (0..(5 + k % 30))
+                .map(|_| {
+                    let (a, b) = (0.08 * noise.uniform(), 0.08 * noise.uniform());
+                    match k % 7 {
+                        0 => [a, 0.3 * a, 0.1 * a + noise.normal(sigma)],
+                        1 => [a, b, 0.05 + noise.normal(sigma)],
+                        2 => [noise.normal(0.03), noise.normal(0.03), noise.normal(0.03)],
+                        _ => [a, b, slope * a + noise.normal(sigma)],
+                    }
+                })
+                .collect();
+            assert_eq!(steep(&near), iterative(&near), "patch {k}");
+            steep_ones += usize::from(steep(&near));
+        }
+        assert!(steep_ones > 500, "{steep_ones} steep patches");
+    }
+
+    #[test]
+    fn running_coordinates_find_the_exact_nearest_vertex() {
+        let (_, map) = PerceivedMap::new(PerceivedMapConfig::default(), &extent()).expect("map");
+        let grid = Locator::new(&map);
+        let (x0, y0) = map.origin();
+        let (dx, dy) = map.spacing();
+        let mut noise = Noise(4);
+        let mut fallbacks = 0;
+        for k in 0..20_000 {
+            // Anywhere, or within rounding of halfway between vertices, or of the edges.
+            let (mut u, mut v) = (
+                -3.0 + 110.0 * noise.uniform(),
+                -3.0 + 56.0 * noise.uniform(),
+            );
+            if k % 4 == 0 {
+                u = (u.round() + 0.5) + 1e-13 * (noise.uniform() - 0.5);
+            }
+            if k % 8 == 1 {
+                v = -0.5 + 1e-12 * (noise.uniform() - 0.5);
+            }
+            let (x, y) = (x0 + u * dx, y0 + v * dy);
+            let (gu, gv) = (
+                (x - grid.x_min) * grid.inv[0],
+                (y - grid.y_min) * grid.inv[1],
+            );
+            match grid.nearest(gu, gv) {
+                Some(j) => assert_eq!(j, map.nearest_vertex(x, y), "({x}, {y})"),
+                None => fallbacks += 1,
+            }
+        }
+        assert!(
+            (4_000..8_000).contains(&fallbacks),
+            "{fallbacks} found exactly"
+        );
+    }
+
+    #[test]
+    fn a_ray_sweeps_every_vertex_square_its_shadow_crosses() {
+        let (mut state, mut map) =
+            PerceivedMap::new(PerceivedMapConfig::default(), &extent()).expect("map");
+        let (origin, hit) = ([0.211, 0.307, 0.8], [1.333, 0.719, 0.0]);
+        state
+            .fuse(&mut map, &[hit], Some(origin), 0.0)
+            .expect("fused");
+        // The shadow sampled a thousand times a cell: every vertex nearest a sample is swept.
+        let (dx, dy) = map.spacing();
+        let (x0, y0) = map.origin();
+        let steps = 100_000;
+        let mut crossed = std::collections::BTreeSet::new();
+        for k in 0..=steps {
+            let t = f64::from(k) / f64::from(steps);
+            let (x, y) = (
+                origin[0] + t * (hit[0] - origin[0]),
+                origin[1] + t * (hit[1] - origin[1]),
+            );
+            crossed.insert(map.nearest_vertex(x, y).expect("inside"));
+        }
+        let (nrow, ncol) = map.shape();
+        for j in 0..nrow * ncol {
+            let (x, y) = (x0 + dx * (j % ncol) as f64, y0 + dy * (j / ncol) as f64);
+            assert_eq!(
+                map.is_swept(x, y),
+                crossed.contains(&j),
+                "vertex {j} at ({x}, {y})"
+            );
+        }
     }
 
     #[test]

@@ -44,6 +44,7 @@ pub mod observation;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod policy;
+pub mod raycast;
 pub mod reference;
 pub mod robot;
 pub mod robot_data;

@@ -200,6 +200,18 @@ impl TerrainMap {
         (self.dx, self.dy)
     }
 
+    /// The position of vertex (0, 0), `(x_min, y_min)` \[m\].
+    #[must_use]
+    pub fn origin(&self) -> (f64, f64) {
+        (self.x_min, self.y_min)
+    }
+
+    /// The boxes `(centre, half-size)` \[m, world frame\], axis-aligned (none on a perceived map).
+    #[must_use]
+    pub fn boxes(&self) -> &[([f64; 3], [f64; 3])] {
+        &self.boxes
+    }
+
     /// `(x, y)` \[m\] in grid units: column and row coordinates, vertex (r, c) at (c, r).
     #[must_use]
     pub fn cell_coordinates(&self, x: f64, y: f64) -> (f64, f64) {
@@ -231,6 +243,19 @@ impl TerrainMap {
     pub fn mark_swept(&mut self, index: usize) {
         if let Some(v) = self.swept.as_mut().and_then(|s| s.get_mut(index)) {
             *v = true;
+        }
+    }
+
+    /// Takes the looked-at marks of a perceived map out of it (empty on an exact map), for a
+    /// fusion that marks many at once; [`TerrainMap::put_swept`] returns them.
+    pub(crate) fn take_swept(&mut self) -> Vec<bool> {
+        self.swept.as_mut().map(std::mem::take).unwrap_or_default()
+    }
+
+    /// Returns the marks [`TerrainMap::take_swept`] took (ignored on an exact map).
+    pub(crate) fn put_swept(&mut self, swept: Vec<bool>) {
+        if let Some(s) = self.swept.as_mut() {
+            *s = swept;
         }
     }
 
