@@ -85,7 +85,8 @@ def collect(
 def save(data: dict[str, NDArray[Any]], path: Path) -> None:
     """Writes the demonstrations to ``path`` (``.npz``) atomically."""
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **data)
+    arrays: dict[str, Any] = dict(data)
+    np.savez_compressed(buffer, **arrays)
     write_bytes_atomic(path, buffer.getvalue())
 
 
@@ -139,7 +140,9 @@ def behaviour_clone(
     batch = 256
     policy.set_training_mode(True)
     for _ in range(epochs):
-        for picks in torch.randperm(len(x), generator=generator).split(batch):
+        order = torch.randperm(len(x), generator=generator)
+        for start in range(0, len(x), batch):
+            picks = order[start : start + batch]
             dist = policy.get_distribution(x[picks], action_masks=m[picks].numpy())
             loss = -dist.log_prob(y[picks]).mean()
             optimizer.zero_grad()
