@@ -13,12 +13,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from app.scenarios import SCENARIO_NAMES
-from envs.controller_options import (
-    DEFAULT_FOOTHOLD_SEARCH_M,
-    DEFAULT_FRICTION_FACES,
-    add_ablation_arguments,
-    add_terrain_controller_arguments,
-)
+from envs.controller_defaults import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
+from envs.controller_options import add_ablation_arguments, add_terrain_controller_arguments
 from envs.errors import GL_HELP, ConfigError, QuadgaitError
 from envs.executor import add_executor_arguments, spec_from_args
 

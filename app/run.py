@@ -17,7 +17,7 @@ from tqdm import tqdm
 
 from envs import LEG_NAMES
 from envs.controller import GAIT_SPEEDS, make_controller
-from envs.controller_options import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
+from envs.controller_defaults import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
 from envs.errors import ConfigError
 from envs.files import savefig_atomic
 from envs.gait_env import GaitEnvConfig, make_config

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs import LEG_NAMES, _core
-from envs.controller_options import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
+from envs.controller_defaults import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
 from envs.errors import ConfigError
 from envs.terrain import Terrain
 

@@ -7,17 +7,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-DEFAULT_FRICTION_FACES = 8
-"""The controller's default friction pyramid: the octagon (the square cannot hold a foot on 30°
-ground)."""
-DEFAULT_FOOTHOLD_SEARCH_M = 0.08
-"""The controller's default foothold search radius [m]: with the octagon, what crosses gaps and
-stepping stones at level 0.45 in either gait (6 of 6 seeds, where the plain controller, the
-square pyramid without the search, falls on 6 of 6); a benchmark family tunes its own
-(:func:`envs.families.family_controller`)."""
-PLAIN_CONTROLLER = {"friction_faces": 4, "foothold_search": 0.0}
-"""The plain controller (``--plain-controller``): the square pyramid, footholds where the
-Raibert heuristic puts them."""
+from envs.controller_defaults import PLAIN_CONTROLLER
 
 
 def add_ablation_arguments(parser: argparse.ArgumentParser) -> None:

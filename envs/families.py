@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from envs.controller_options import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
+from envs.controller_defaults import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
 from envs.errors import ConfigError
 from envs.terrain import (
     Course,

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from envs import _core
+from envs.controller_defaults import DEFAULT_FRICTION_FACES
 
 
 def test_bench_env_measures_the_chosen_backend(capsys: pytest.CaptureFixture[str]) -> None:
@@ -40,6 +41,6 @@ def test_recorder_writes_the_rust_record_format(tmp_path: Path) -> None:
     assert len(records) > 100
     first = np.frombuffer(records[0], dtype="<f4")
     horizon, dt, mu, faces = first[:4]
-    assert (horizon, faces) == (10, 4)
+    assert (horizon, faces) == (10, DEFAULT_FRICTION_FACES)  # the first QPs: the default controller
     assert dt == pytest.approx(1 / 30) and mu == pytest.approx(0.6)
     assert len(record_mpc_qps.split_records(sample.read_bytes()[8:])) == 5
