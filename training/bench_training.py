@@ -12,7 +12,6 @@ evaluation, as fast as the environment alone).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
 from collections.abc import Sequence
@@ -30,7 +29,6 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "selector"
 def measure(config: Path, decisions: int, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """Both rates and the update time (module docstring)."""
     import torch
-    from sb3_contrib import MaskablePPO
     from stable_baselines3.common.vec_env import VecNormalize
 
     cfg = load_config(config, overrides)
@@ -38,7 +36,7 @@ def measure(config: Path, decisions: int, overrides: Sequence[str] = ()) -> dict
         torch.set_num_threads(cfg.torch_threads)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, Path(tmp) / "run")
-        env = trainer._make_base()
+    env = trainer._make_base()
     rollout = cfg.ppo.n_steps * cfg.num_envs
     rollouts = max(1, round(decisions / rollout))
     steps = rollouts * cfg.ppo.n_steps
@@ -49,13 +47,7 @@ def measure(config: Path, decisions: int, overrides: Sequence[str] = ()) -> dict
         masks = env.action_masks()
         env.step(np.array([rng.choice(np.flatnonzero(m)) for m in masks]))
     env_s = time.perf_counter() - start
-    with tempfile.TemporaryDirectory() as tmp:
-        venv = VecNormalize(Trainer(cfg, Path(tmp) / "run")._make_base(), norm_reward=False)
-    ppo = dataclasses.asdict(cfg.ppo)
-    arch = list(ppo.pop("net_arch"))
-    model = MaskablePPO(
-        "MlpPolicy", venv, seed=0, device="cpu", policy_kwargs={"net_arch": arch}, **ppo
-    )
+    model = trainer.new_model(VecNormalize(trainer._make_base(), norm_reward=False))
     updates = [0.0]
     train = model.train
 
@@ -64,7 +56,7 @@ def measure(config: Path, decisions: int, overrides: Sequence[str] = ()) -> dict
         train()
         updates[0] += time.perf_counter() - began
 
-    model.train = timed_train  # type: ignore[method-assign]
+    model.train = timed_train
     start = time.perf_counter()
     model.learn(steps * cfg.num_envs)
     train_s = time.perf_counter() - start

@@ -424,18 +424,7 @@ class Trainer:
                 tb = str(self.out / "tb")
             except ImportError:
                 pass
-            ppo = dataclasses.asdict(cfg.ppo)
-            arch = list(ppo.pop("net_arch"))
-            model = MaskablePPO(
-                "MlpPolicy",
-                venv,
-                seed=cfg.seed,
-                device="cpu",
-                tensorboard_log=tb,
-                policy_kwargs={"net_arch": arch},
-                verbose=0,
-                **ppo,
-            )
+            model = self.new_model(venv, tensorboard_log=tb)
             self.best = -np.inf
             self.flat = 0
             if cfg.warm_start:
@@ -461,6 +450,23 @@ class Trainer:
         final = self.out / "policy"
         self.save_policy(model, venv, final)
         return final
+
+    def new_model(self, venv: Any, tensorboard_log: str | None = None) -> Any:
+        """A fresh ``MaskablePPO`` on ``venv`` with the config's hyper-parameters and seed."""
+        from sb3_contrib import MaskablePPO
+
+        ppo = dataclasses.asdict(self.config.ppo)
+        arch = list(ppo.pop("net_arch"))
+        return MaskablePPO(
+            "MlpPolicy",
+            venv,
+            seed=self.config.seed,
+            device="cpu",
+            tensorboard_log=tensorboard_log,
+            policy_kwargs={"net_arch": arch},
+            verbose=0,
+            **ppo,
+        )
 
     def save_policy(self, model: Any, venv: Any, folder: Path) -> None:
         from policies.loader import save_policy
