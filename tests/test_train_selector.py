@@ -61,8 +61,9 @@ def test_a_short_run_writes_checkpoint_normalizer_and_metadata_that_reload(tmp_p
     assert policy.obs_mean is not None and policy.obs_mean.shape == (len(run["obs_names"]),)
     assert (out / "best" / "policy.json").exists()
     rows = _curve(out)
-    assert [int(r["decisions"]) for r in rows] == [16, 32, 48, 64]
-    assert any(r["validation_return_mean"] for r in rows)
+    # The starting policy is validated before the first update (row 0, no training episodes).
+    assert [int(r["decisions"]) for r in rows] == [0, 16, 32, 48, 64]
+    assert rows[0]["validation_return_mean"] and not rows[0]["return_mean"]
     # Published: evaluated as a seed arm, its curve copied, the policy shipped and loadable.
     (tmp_path / "runs" / "cell").mkdir(parents=True)
     shutil.copytree(out, tmp_path / "runs" / "cell" / "seed-0")

@@ -566,25 +566,44 @@ class _Callback(_callback_base()):  # type: ignore[misc]
                 self.successes.append(bool(info.get("reached_goal", False)))
         return not self.stop
 
+    def _on_training_start(self) -> None:
+        # The starting policy is validated too: a warm start's cloned policy may be the best
+        # checkpoint, and PPO's first updates must beat it to replace it.
+        if self.last_val == 0 and not self.trainer.curve.exists():
+            self._record(0, self._validate(0))
+
+    def _validate(self, n: int) -> float:
+        """Validates the policy now; keeps it in ``best/`` if it is the best yet."""
+        t = self.trainer
+        self.last_val = n
+        scores = t.validate(self.model, self.model.get_env())
+        val = float(np.mean(list(scores.values())))
+        if val > t.best:
+            t.best, t.flat = val, 0
+            t.save_policy(self.model, self.model.get_env(), t.out / "best")
+        else:
+            t.flat += 1
+        self.logger.record("validation/return_mean", val)
+        for name, score in scores.items():
+            self.logger.record(f"validation/{name}", score)
+        if t.config.patience and t.flat >= t.config.patience:
+            self.stop = True  # the plateau: _on_step ends the run at the next step
+        return val
+
     def _on_rollout_end(self) -> None:
         t = self.trainer
         n = int(self.model.num_timesteps)
         val = None
-        scores: dict[str, float] = {}
         if n - self.last_val >= t.config.validate_every:
-            self.last_val = n
-            scores = t.validate(self.model, self.model.get_env())
-            val = float(np.mean(list(scores.values())))
-            if val > t.best:
-                t.best, t.flat = val, 0
-                t.save_policy(self.model, self.model.get_env(), t.out / "best")
-            else:
-                t.flat += 1
-            self.logger.record("validation/return_mean", val)
-            for name, score in scores.items():
-                self.logger.record(f"validation/{name}", score)
-            if t.config.patience and t.flat >= t.config.patience:
-                self.stop = True  # the plateau: _on_step ends the run at the next step
+            val = self._validate(n)
+        self._record(n, val)
+        if n - self.last_ckpt >= t.config.checkpoint_every:
+            self.last_ckpt = n
+            t.checkpoint(self.model, self.model.get_env(), n)
+
+    def _record(self, n: int, val: float | None) -> None:
+        """One row of the learning curve: the episodes since the last row, the validation."""
+        t = self.trainer
         new = not t.curve.exists()
         with t.curve.open("a", newline="") as f:
             w = csv.writer(f)
@@ -608,9 +627,6 @@ class _Callback(_callback_base()):  # type: ignore[misc]
                 ]
             )
         self.returns, self.successes = [], []
-        if n - self.last_ckpt >= t.config.checkpoint_every:
-            self.last_ckpt = n
-            t.checkpoint(self.model, self.model.get_env(), n)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
