@@ -98,8 +98,11 @@ report-selector: setup ## The gait-selection benchmark: maps, rule tuning, every
 	$(PY) -m training.benchmark
 
 SEEDS ?= 0 1 2 3 4
-FAMILY ?= mixture
+FAMILY ?= mixture-warm
+SHIP ?= mixed-ppo
+WARM_START := runs/warm_start/hindsight.npz
 train-selector: setup ## Train the PPO gait selector, one run per seed (runs/selector/$(FAMILY)/seed-S; resumes)
+	if grep -q '^warm_start' configs/selector/$(FAMILY).toml && [ ! -f $(WARM_START) ]; then $(MAKE) warm-start; fi
 	for s in $(SEEDS); do \
 		d=runs/selector/$(FAMILY)/seed-$$s; \
 		if [ -f $$d/checkpoint/state.json ]; then r=--resume; else r=; fi; \
@@ -107,10 +110,10 @@ train-selector: setup ## Train the PPO gait selector, one run per seed (runs/sel
 	done
 
 warm-start: setup ## The hindsight oracle's decisions on 64 training courses of paper and mixed (runs/warm_start/hindsight.npz), for configs/selector/mixture-warm.toml
-	$(PY) -m training.warm_start --families paper mixed --courses 64 --out runs/warm_start/hindsight.npz
+	$(PY) -m training.warm_start --families paper mixed --courses 64 --out $(WARM_START)
 
 evaluate-selector: setup ## Every trained seed as an arm of the benchmark, its curve in the report; ships the best-validated seed's policy
-	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(FAMILY)-ppo
+	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(SHIP)
 
 bench: setup ## Physics cost and fidelity of the simulation options (JSON in out/bench/)
 	$(VENV)/bin/quadgait bench physics --out out/bench/physics.json

@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from app.scenarios import SCENARIO_NAMES
+from app.scenarios import REPORT_RUNS
 from envs.controller_defaults import DEFAULT_FOOTHOLD_SEARCH_M, DEFAULT_FRICTION_FACES
 from envs.controller_options import add_ablation_arguments, add_terrain_controller_arguments
 from envs.errors import GL_HELP, ConfigError, QuadgaitError
@@ -343,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument(
         "--only",
         nargs="*",
-        choices=SCENARIO_NAMES,
+        choices=REPORT_RUNS,
         help="rerun only these scenarios; the others' results are read from OUT/<name>/ "
         "(none given: rerun nothing, rewrite OUT/README.md from the results there)",
     )

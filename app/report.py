@@ -14,11 +14,12 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from app.scenarios import SCENARIO_NAMES, scenario
+from app.scenarios import REPORT_RUNS, SCENARIO_NAMES, STEEP, scenario
 from envs.errors import ConfigError
 from envs.executor import ExecutorSpec, ray_session
 from envs.files import write_json, write_text_atomic
 from envs.provenance import provenance_lines
+from training.selector_report import STEEP_SLOPE_DEG, STEEP_SUCCESS_TARGET
 
 FULL_OPTIONS: dict[str, list[str]] = {
     "transition": ["--timer-sweep"],
@@ -59,11 +60,30 @@ QUICK_OPTIONS: dict[str, list[str]] = {
     ],
 }
 """Tiny grids: a smoke test of the whole pipeline (``--quick``)."""
+STEEP_RULES: tuple[str, ...] = ("stall_timer", "slope_rule", "trot", "bound")
+RUNS = REPORT_RUNS
+
+
+def steep_options(quick: bool) -> list[str]:
+    """The steep course's options: with the shipped policy when it has been exported."""
+    from policies import SHIPPED_DIR, SHIPPED_NAME
+
+    if quick:
+        return ["--slopes", f"{STEEP_SLOPE_DEG:g}", "--selectors", "trot", "--seeds", "1"]
+    selectors = list(STEEP_RULES)
+    if (SHIPPED_DIR / f"{SHIPPED_NAME}.safetensors").exists():
+        selectors.append(f"policies/{SHIPPED_NAME}")
+    return ["--slopes", f"{STEEP_SLOPE_DEG:g}", "--selectors", *selectors, "--seeds", "20"]
+
+
+def run_scenario(name: str) -> str:
+    """The scenario a report run runs (the steep course is the transition's)."""
+    return "transition" if name == STEEP else name
 
 
 def _parse(name: str, options: list[str], out: Path, executor: ExecutorSpec) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog=f"quadgait scenario {name}")
-    scenario(name).add_arguments(parser)
+    parser = argparse.ArgumentParser(prog=f"quadgait scenario {run_scenario(name)}")
+    scenario(run_scenario(name)).add_arguments(parser)
     args = parser.parse_args(options)
     args.out = str(out / name)
     args.executor = executor
@@ -72,7 +92,9 @@ def _parse(name: str, options: list[str], out: Path, executor: ExecutorSpec) -> 
 
 def command(name: str, options: list[str], out: Path) -> str:
     """The shell command that reruns scenario ``name`` as the report ran it."""
-    return " ".join(["quadgait", "scenario", name, *options, "--out", str(out / name)])
+    return " ".join(
+        ["quadgait", "scenario", run_scenario(name), *options, "--out", str(out / name)]
+    )
 
 
 def write_report(
@@ -97,10 +119,10 @@ def write_report(
 def _write_report(
     out: Path, quick: bool, executor: ExecutorSpec, only: tuple[str, ...] | None
 ) -> Path:
-    options = QUICK_OPTIONS if quick else FULL_OPTIONS
+    options = {**(QUICK_OPTIONS if quick else FULL_OPTIONS), STEEP: steep_options(quick)}
     summaries: dict[str, dict[str, Any]] = {}
     seconds: dict[str, float] = {}
-    for name in SCENARIO_NAMES:
+    for name in RUNS:
         if only is not None and name not in only:
             metrics = out / name / "metrics.json"
             if not metrics.exists():
@@ -110,12 +132,14 @@ def _write_report(
             seconds[name] = float(payload.get("wall_s", math.nan))
             continue
         start = time.perf_counter()
-        summaries[name] = scenario(name).main(_parse(name, options[name], out, executor))
+        summaries[name] = scenario(run_scenario(name)).main(
+            _parse(name, options[name], out, executor)
+        )
         seconds[name] = time.perf_counter() - start
         _record_wall_time(out / name / "metrics.json", seconds[name])
-    commands = {n: command(n, options[n], out) for n in SCENARIO_NAMES}
+    commands = {n: command(n, options[n], out) for n in RUNS}
     stamps: list[tuple[str, Any]] = []
-    for n in SCENARIO_NAMES:
+    for n in RUNS:
         metrics = json.loads((out / n / "metrics.json").read_text())
         stamps.append((n, metrics.get("versions")))
         stamps += [(f"{n} (kept trials)", v) for v in metrics.get("kept_trials_versions", [])]
@@ -270,6 +294,16 @@ def render(
         (f"transition bound→trot ≥ 95 % on 20° over 20 seeds, no fall in a transition ({k})", v)
         for k, v in tr["target_20deg_95pct_met"].items()
     ]
+    steep = _steep_cells(s[STEEP])
+    policies = [c for c in steep if Path(c["selector"]).suffix == ".safetensors"]
+    targets += [
+        (
+            f"steep course {STEEP_SLOPE_DEG:g}°: the shipped policy succeeds in "
+            f"≥ {100 * STEEP_SUCCESS_TARGET:.0f} % of {c['trials']} seeds",
+            c["success_rate"] >= STEEP_SUCCESS_TARGET,
+        )
+        for c in policies
+    ]
     lines = [
         "# The paper's experiments, reproduced",
         "",
@@ -283,7 +317,7 @@ def render(
     lines += [
         "",
         f"Machine: {platform.machine()}, {platform.system()}; wall time per scenario: "
-        + ", ".join(f"{n} {_num(seconds[n], '.0f', ' s')}" for n in SCENARIO_NAMES)
+        + ", ".join(f"{n} {_num(seconds[n], '.0f', ' s')}" for n in RUNS)
         + ".",
         "",
         "## Claims",
@@ -301,13 +335,41 @@ def render(
         "incline": ["success_vs_slope.png"],
         "reference": ["torso_vs_time.png"],
         "robustness": ["robustness.png"],
+        STEEP: ["trace.png", "success_vs_slope.png"],
     }
-    for name in SCENARIO_NAMES:
+    for name in RUNS:
         lines += ["", f"## {name}", "", f"`{commands[name]}`", ""]
         if name == "robustness":
             lines += _robustness_table(rob)
+        if name == STEEP:
+            lines += _steep_table(steep)
         lines += [f"![{name} {p}]({name}/{p})" for p in pictures[name] if (out / name / p).exists()]
     return "\n".join(lines) + "\n"
+
+
+def _steep_cells(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    return [c for c in summary["per_slope"] if c["slope_deg"] == STEEP_SLOPE_DEG]
+
+
+def _steep_table(cells: list[dict[str, Any]]) -> list[str]:
+    """Per selector on the steep course: success, falls, how often it switched to trot."""
+    from app.scenarios.transition import selector_label
+
+    rows = [
+        f"The paper's course at {STEEP_SLOPE_DEG:g}° (4 m flat, 4 m incline with 2 cm roughness, "
+        "3 m plateau): the stall timer's bound falls before it stalls; a policy decides inside "
+        "the Rust controller (`quadgait run --selector`'s runtime).",
+        "",
+        "| selector | success | falls | switched to trot | height climbed (median) |",
+        "|---|---|---|---|---|",
+    ]
+    rows += [
+        f"| {selector_label(c['selector'])} | {_pct(c['success_rate'])} of {c['trials']} | "
+        f"{_pct(c['fall_rate'])} | {_pct(c['switched_rate'])} | "
+        f"{_num(c['height_climbed_m_median'], '.2f', ' m')} |"
+        for c in cells
+    ]
+    return [*rows, ""]
 
 
 ROBUSTNESS_TARGETS: tuple[tuple[str, float, bool, str], ...] = (

@@ -16,15 +16,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs.batch import course_seed
+from envs.errors import ConfigError
 from envs.families import family
 from envs.files import pyplot, save_figure
 from envs.gait_env import GaitVecEnv, make_config
+from policies import SHIPPED_DIR
 from training.arms import Arm, make_selector, resolve
 from training.evaluate import GAITS, rule_actions
 
 FPS = 25
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
-POLICIES_DIR = Path(__file__).resolve().parent.parent / "policies"
 
 
 @dataclass
@@ -167,16 +168,33 @@ def plot(runs: list[DemoRun], family_name: str, index: int, path: Path) -> Path:
 
 
 def shipped_policy() -> Path | None:
-    """The first shipped policy folder under ``policies/``, if any."""
-    found = sorted(p.parent for p in POLICIES_DIR.glob("*/policy.json"))
-    return found[0] if found else None
+    """The shipped policy's folder (:data:`policies.SHIPPED_DIR`), if it is there."""
+    return SHIPPED_DIR if (SHIPPED_DIR / "policy.json").exists() else None
+
+
+def steepest_course(family_name: str = "paper", search: int = 100) -> int:
+    """The first evaluation course of ``family_name`` whose segments are all drawn at the
+    family's top level (on ``paper``: a 30° incline), chosen by its layout alone."""
+    fam = family(family_name)
+    top = max(fam.levels)
+    for index in range(search):
+        draws = fam.draws(course_seed("eval", index))[0]
+        if all(d.level == top for d in draws):
+            return index
+    raise ConfigError(
+        f"no evaluation course of {family_name!r} at level {top} in the first {search}"
+    )
 
 
 def demo(
-    out: Path, *, family_name: str = "paper", index: int = 0, video: bool = True
+    out: Path, *, family_name: str = "paper", index: int | None = None, video: bool = True
 ) -> list[Path]:
-    """Writes ``out/<arm>.mp4`` for each arm and ``out/gait_speed.png``; returns the paths."""
+    """Writes ``out/<arm>.mp4`` for each arm and ``out/gait_speed.png``; returns the paths.
+    The course is evaluation course ``index`` (default: the first one at the family's top
+    level, :func:`steepest_course`)."""
     out.mkdir(parents=True, exist_ok=True)
+    if index is None:
+        index = steepest_course(family_name)
     arms: list[tuple[Arm, Any]] = [(resolve("stall_timer", family_name), None)]
     path = shipped_policy()
     if path is not None:

@@ -21,6 +21,7 @@ from envs import _core
 from envs.errors import ConfigError, NonFiniteError
 from envs.executor import ExecutorSpec
 from envs.sim import NOMINAL_HEIGHT, Sim
+from policies import SHIPPED_DIR, SHIPPED_NAME
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -77,10 +78,10 @@ def test_a_gentle_slope_needs_no_switch() -> None:
 
 
 def test_the_transition_takes_the_evaluators_selector_names_and_a_policy() -> None:
-    shipped = ROOT / "policies" / "mixed-ppo"
+    shipped = SHIPPED_DIR
     assert transition.selector_spec("stall_timer") == "stall"
     assert transition.selector_spec("slope_rule") == "slope"
-    assert transition.selector_spec(str(shipped)) == str(shipped / "mixed-ppo.safetensors")
+    assert transition.selector_spec(str(shipped)) == str(shipped / f"{SHIPPED_NAME}.safetensors")
     with pytest.raises(ConfigError, match=r"a policy folder or a \.safetensors"):
         transition.selector_spec("coin_flip")
     # The policy decides inside the Rust controller: its decisions are the switches.
@@ -423,7 +424,7 @@ def test_the_robustness_stall_timer_arm_switches_on_its_rule(
 def test_the_robustness_policy_arm_decides_in_the_controller() -> None:
     from app.scenarios import robustness
 
-    trial = robustness.RobustnessTrial("paper", "mixed-ppo", "nominal", 0.0, 10)  # 15°
+    trial = robustness.RobustnessTrial("paper", SHIPPED_NAME, "nominal", 0.0, 10)  # 15°
     r = robustness.trial(trial)
     # One decision per 0.25 s of the run, made by the Rust decider on the shipped policy.
     assert r["policy_decisions"] == pytest.approx(r["time_s"] / 0.25, abs=2)

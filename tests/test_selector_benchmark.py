@@ -300,12 +300,23 @@ def test_the_learned_selectors_win_is_judged_against_the_stated_bars(tmp_path: P
         return out
 
     results = tmp_path / "results"  # no episodes: the paired test only binds on mixed
+
     # On heldout: above every baseline (the oracle's 12), success within 2 points of the best
     # (0.95), a third of the gap to the hindsight oracle closed, at most twice its switches.
-    assert _win_rows(summaries(entry(0.94, 13.2)), results)[-1].endswith("| yes |")
-    assert _win_rows(summaries(entry(0.92, 13.2)), results)[-1].endswith("| no |")  # success
-    assert _win_rows(summaries(entry(0.94, 12.5)), results)[-1].endswith("| no |")  # a sixth
-    assert _win_rows(summaries(entry(0.94, 13.2, 1.7)), results)[-1].endswith("| no |")  # chatter
+    def verdict(ppo: dict[str, object]) -> str:
+        rows = _win_rows(summaries(ppo), results)
+        return next(r for r in rows if r.startswith("| ppo (5 seeds) | heldout |"))
+
+    assert verdict(entry(0.94, 13.2)).endswith("| yes |")
+    assert verdict(entry(0.92, 13.2)).endswith("| no |")  # success
+    assert verdict(entry(0.94, 12.5)).endswith("| no |")  # a sixth
+    assert verdict(entry(0.94, 13.2, 1.7)).endswith("| no |")  # chatter
+    # On paper: at least the stall timer's return.
+    both = summaries(entry(0.94, 13.2))
+    both["stall_timer"]["families"]["paper"] = entry(0.8, 7.0)
+    both["ppo (5 seeds)"]["families"]["paper"] = entry(0.8, 6.9)
+    paper = [r for r in _win_rows(both, results) if "on `paper`" in r]
+    assert paper and paper[0].endswith("| no |") and "6.90 against 7.00" in paper[0]
     assert "No learned arm" in "".join(_win_rows({"trot": {"families": {}}}, results))
 
 

@@ -87,7 +87,9 @@ def ship(
         shutil.copy2(run_dir / f, out / f)
     summary = evaluation / "summary.json"
     if summary.exists():
-        shutil.copy2(summary, out / "evaluation.json")
+        # Which benchmark arm this is (the report states the shipped policy's own clauses).
+        record = {**json.loads(summary.read_text()), "benchmark_arm": evaluation.name}
+        write_text_atomic(out / "evaluation.json", json.dumps(record, indent=2) + "\n")
     load_policy(out)  # what a user will load: it must
     from training.export import export
 

@@ -25,7 +25,13 @@ MAP_MARGIN_TARGET = 0.10
 """The hindsight oracle's margin over the map oracle wanted on those families: the ceiling
 stands clear of a selector that knows every segment's average outcome."""
 GAIT_COLORS = {"bound": "tab:orange", "trot": "tab:blue"}
+PAPER_REPORT_DIR = Path(__file__).resolve().parent.parent / "reports" / "paper"
+"""The paper report, whose steep-course run holds the learned selector's steep clause."""
 
+STEEP_SLOPE_DEG = 30.0
+STEEP_SUCCESS_TARGET = 0.9
+"""The shipped policy's success wanted on the steep course (the paper's course at 30°, run by
+``quadgait report``'s ``steep`` run over 20 seeds)."""
 WIN_SUCCESS_SLACK = 0.02
 WIN_GAP_CLOSED = {"mixed": 0.5, "heldout": 1 / 3}
 """Share of the return gap from the best baseline to the hindsight oracle a learned arm must
@@ -38,7 +44,11 @@ SYSTEMS: tuple[tuple[str, str], ...] = (
 """The systems the project exists to compare, with the learned selector and both oracles."""
 
 
-def _win_rows(summaries: dict[str, dict[str, Any]], results: Path) -> list[str]:
+def _win_rows(
+    summaries: dict[str, dict[str, Any]],
+    results: Path,
+    raw: dict[str, dict[str, Any]] | None = None,
+) -> list[str]:
     """The learned selector's win as stated before training (the learned-selector issue), per
     learned arm pooled over its seeds, on ``mixed`` and ``heldout``: mean return above every
     baseline's (on ``mixed`` the paired difference to the best baseline with a 95 % interval
@@ -84,6 +94,66 @@ def _win_rows(summaries: dict[str, dict[str, Any]], results: Path) -> list[str]:
                 + f" ({100 * bar_closed:.0f} %) | {mine['switches_mean']:.2f} "
                 f"({WIN_SWITCH_FACTOR * ceiling['switches_mean']:.2f}) | {'yes' if met else 'no'} |"
             )
+    rows += ["", "| clause | measured | met |", "|---|---|---|"]
+    for name in learned:
+        mine = summaries[name]["families"].get("paper")
+        stall = summaries.get("stall_timer", {}).get("families", {}).get("paper")
+        if mine is not None and stall is not None:
+            ok = mine["return_mean"] >= stall["return_mean"]
+            rows.append(
+                f"| {name} on `paper`: return ≥ the stall timer's | {mine['return_mean']:.2f} "
+                f"against {stall['return_mean']:.2f} | {'yes' if ok else 'no'} |"
+            )
+    rows += _steep_rows()
+    rows += _shipped_rows(raw or {}, results)
+    return [*rows, ""]
+
+
+def _steep_rows() -> list[str]:
+    """The steep-course clause, from the paper report's run of it (``quadgait report --only
+    steep``): the shipped policy's success at 30° over its seeds."""
+    metrics = PAPER_REPORT_DIR / "steep" / "metrics.json"
+    if not metrics.exists():
+        return [f"| the steep course ({STEEP_SLOPE_DEG:g}°) | not run | – |"]
+    cells = json.loads(metrics.read_text())["summary"]["per_slope"]
+    rows = []
+    for c in cells:
+        if Path(c["selector"]).suffix == ".safetensors" and c["slope_deg"] == STEEP_SLOPE_DEG:
+            ok = c["success_rate"] >= STEEP_SUCCESS_TARGET
+            rows.append(
+                f"| {Path(c['selector']).stem} on the steep course ({STEEP_SLOPE_DEG:g}°, "
+                f"{c['trials']} seeds): success ≥ {100 * STEEP_SUCCESS_TARGET:.0f} % | "
+                f"{100 * c['success_rate']:.0f} % | {'yes' if ok else 'no'} |"
+            )
+    return rows or [f"| the steep course ({STEEP_SLOPE_DEG:g}°) | no policy in the run | – |"]
+
+
+def _shipped_rows(raw: dict[str, dict[str, Any]], results: Path) -> list[str]:
+    """Clauses 1 and 2 for the shipped policy alone: the evaluated seed it was copied from."""
+    from policies import SHIPPED_DIR, SHIPPED_NAME
+
+    evaluation = SHIPPED_DIR / "evaluation.json"
+    if not evaluation.exists():
+        return []
+    arm = json.loads(evaluation.read_text()).get("benchmark_arm")
+    if arm not in raw:
+        return []
+    rows = []
+    for f in WIN_GAP_CLOSED:
+        mine = raw[arm]["families"].get(f)
+        base = {n: raw[n]["families"][f] for n in BASELINES if n in raw and f in raw[n]["families"]}
+        if mine is None or not base:
+            continue
+        best = max(base, key=lambda n: base[n]["return_mean"])
+        bar = max(e["success_rate"] for e in base.values()) - WIN_SUCCESS_SLACK
+        ok_return = all(mine["return_mean"] > e["return_mean"] for e in base.values())
+        ok_success = mine["success_rate"] >= bar
+        rows.append(
+            f"| shipped `{SHIPPED_NAME}` ({arm}) on `{f}`: return above every baseline, success "
+            f"≥ the best less 2 points | {mine['return_mean']:.2f} ({best} "
+            f"{base[best]['return_mean']:.2f}), {100 * mine['success_rate']:.0f} % "
+            f"({100 * bar:.0f} %) | {'yes' if ok_return and ok_success else 'no'} |"
+        )
     return rows
 
 
@@ -629,7 +699,7 @@ def write_report(out: Path) -> Path:
         + f" | {'yes' if met_m >= 2 else 'no'} |",
     ]
     lines += _wall_rows(wall)
-    lines += _win_rows(summaries, results)
+    lines += _win_rows(summaries, results, raw)
     lines += ["", "![returns](returns.png)", "", "![traces](traces.png)", ""]
     lines += _tuned_section(tuned)
     lines += ["## Per-gait maps", ""]

@@ -20,6 +20,11 @@ SCENARIO_NAMES: tuple[str, ...] = (
     "robustness",
 )
 """The scenarios, in the report's order."""
+STEEP = "steep"
+"""The steep course (the learned-selector issue): ``transition`` at 30° with the shipped policy,
+a run of the report of its own (``app.report.steep_options``)."""
+REPORT_RUNS: tuple[str, ...] = (*SCENARIO_NAMES, STEEP)
+"""What ``quadgait report`` runs, in its order: every scenario's sweep, then the steep course."""
 
 
 def scenario(name: str) -> ModuleType:

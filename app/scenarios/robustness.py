@@ -7,7 +7,7 @@ walked by one arm, a gait at its nominal speed (trot 0.5 m/s, bound 1 m/s), the 
 timer (``stall_timer``: bound, switching to trot when the progress over T falls below ε, with the
 benchmark's tuned T, ε and grace period, :data:`STALL_TIMER`; it reads the position the
 controller reads, so the estimate under ``estimated_state``) or the shipped learned selector
-(``mixed-ppo``, :data:`SHIPPED_POLICY`, run by the controller itself every decision period on
+(``selector-ppo``, :data:`SHIPPED_POLICY`, run by the controller itself every decision period on
 the observation of the state it reads, as ``quadgait run --selector`` does), by the benchmark's
 controller (terrain-aware reference, octagonal friction pyramid, 8 cm foothold search), steering
 back to the course's centre line. The controller is built from the nominal model; the
@@ -76,13 +76,14 @@ from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
 from envs.robot_model import FOOT_RADIUS, SimOptions
 from envs.sim import NOMINAL_HEIGHT, Sim, fallen
+from policies import SHIPPED_DIR, SHIPPED_NAME
 
 COURSES: tuple[str, ...] = ("paper", "mixed")
 GAITS: tuple[str, ...] = ("trot", "bound")
-ARMS: tuple[str, ...] = (*GAITS, "stall_timer", "mixed-ppo")
+ARMS: tuple[str, ...] = (*GAITS, "stall_timer", SHIPPED_NAME)
 """What walks a course: a fixed gait, the stall timer or the shipped policy choosing the gait."""
-SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "policies/mixed-ppo/mixed-ppo.safetensors"
-"""The ``mixed-ppo`` arm's policy file (exported for the Rust runtime)."""
+SHIPPED_POLICY = SHIPPED_DIR / f"{SHIPPED_NAME}.safetensors"
+"""The shipped policy arm's file (exported for the Rust runtime)."""
 STALL_TIMER: dict[str, float] = {"window_s": 0.5, "epsilon_m": 0.1, "grace_s": 1.0}
 """The stall timer's settings: the selector benchmark's tuned values for both ``paper`` and
 ``mixed`` (``reports/selector/tuned.json``, tuned on training seeds; a test keeps them equal)."""
@@ -348,7 +349,7 @@ def trial(p: RobustnessTrial) -> dict[str, Any]:
         else None
     )
     policy_config = None
-    if p.gait == "mixed-ppo":
+    if p.gait == SHIPPED_NAME:
         from app.run import policy_setup
 
         _, policy_config = policy_setup(SHIPPED_POLICY)
@@ -483,8 +484,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         choices=ARMS,
         default=list(GAITS),
-        help="arms: fixed gaits, stall_timer (the paper's rule) or mixed-ppo (the shipped "
-        "policy); the default runs the gaits",
+        help=f"arms: fixed gaits, stall_timer (the paper's rule) or {SHIPPED_NAME} (the "
+        "shipped policy); the default runs the gaits",
     )
     parser.add_argument(
         "--perturbations", nargs="+", choices=list(PERTURBATIONS), default=list(PERTURBATIONS)
