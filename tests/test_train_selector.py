@@ -79,7 +79,11 @@ def test_a_short_run_writes_checkpoint_normalizer_and_metadata_that_reload(tmp_p
     assert (report / "training" / "ppo-cell" / "seed-0.csv").exists()
     shipped = tmp_path / "policies" / "tiny"
     assert load_policy(shipped).gaits == ("trot", "bound")
-    assert json.loads((shipped / "evaluation.json").read_text()) == summary
+    # The shipped copy's evaluation names the benchmark arm it is.
+    assert json.loads((shipped / "evaluation.json").read_text()) == {
+        **summary,
+        "benchmark_arm": "ppo-cell-seed0",
+    }
     assert json.loads((shipped / "export.json").read_text())["passed"]
     assert (shipped / "tiny.safetensors").stat().st_size > 0
     assert "ppo-cell (1 seeds)" in (report / "README.md").read_text()
