@@ -10,7 +10,8 @@ OUT ?= out/demo
 
 .DEFAULT_GOAL := help
 .PHONY: help setup check-lock lock upgrade-lock build gl-deps demo report test test-rust test-python lint lint-rust lint-python \
-        test-slow fuzz bench clean report-selector train-selector evaluate-selector warm-start
+        test-slow fuzz bench clean report-selector train-selector evaluate-selector warm-start \
+        scoreboard
 
 help: ## List the targets with what they do
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
@@ -114,6 +115,13 @@ warm-start: setup ## The hindsight oracle's decisions on 64 training courses of 
 
 evaluate-selector: setup ## Every trained seed as an arm of the benchmark, its curve in the report; ships the best-validated seed's policy
 	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(SHIP)
+
+scoreboard: setup ## Every result table at one commit, in order: the benchmark, the learned arm's seeds (trained first), the steep course, README's tables (about 2 h on 2 cores)
+	@test -z "$$(git status --porcelain --untracked-files=no)" || { echo "error: commit first: every result is stamped with the commit" >&2; exit 1; }
+	$(PY) -m training.benchmark --force
+	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(SHIP) --force
+	$(VENV)/bin/quadgait report --out reports/paper --only steep
+	$(VENV)/bin/quadgait report readme
 
 bench: setup ## Physics cost and fidelity of the simulation options (JSON in out/bench/)
 	$(VENV)/bin/quadgait bench physics --out out/bench/physics.json

@@ -29,20 +29,32 @@ COMPARED = ("mujoco", "torch", "stable-baselines3", "sb3-contrib", "numpy", "gym
 report says which rows are stale by commit separately)."""
 
 
+OUTPUTS = (":(exclude)reports", ":(exclude,glob)policies/*/**")
+"""Tracked folders that hold results, not code: a change there does not make the code dirty
+(``make scoreboard`` regenerates them one after another at one commit)."""
+
+
 def git_commit() -> str:
     """The checkout's commit (``unknown`` outside git), with ``+dirty`` for local changes to
-    tracked files."""
+    tracked files other than the results (:data:`OUTPUTS`)."""
     try:
         head = _git("rev-parse", "HEAD")
-        dirty = _git("status", "--porcelain", "--untracked-files=no")
+        dirty = code_changed()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
 
 
-def _git(*args: str) -> str:
+def code_changed(root: Path = ROOT) -> bool:
+    """Whether a tracked file of the checkout at ``root`` other than a result has changed."""
+    return bool(
+        _git("status", "--porcelain", "--untracked-files=no", "--", ".", *OUTPUTS, cwd=root)
+    )
+
+
+def _git(*args: str, cwd: Path = ROOT) -> str:
     return subprocess.run(
-        ["git", *args], cwd=ROOT, capture_output=True, text=True, check=True
+        ["git", *args], cwd=cwd, capture_output=True, text=True, check=True
     ).stdout.strip()
 
 

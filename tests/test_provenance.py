@@ -9,7 +9,14 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
-from envs.provenance import PACKAGES, describe_versions, mixed_versions, stamp, versions
+from envs.provenance import (
+    PACKAGES,
+    code_changed,
+    describe_versions,
+    mixed_versions,
+    stamp,
+    versions,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 LOCK = ROOT / "requirements.lock"
@@ -85,3 +92,24 @@ def test_a_report_says_when_its_rows_come_from_more_than_one_commit() -> None:
     lines = provenance_lines([("a", now), ("b (kept trials)", other)])
     mixed = [line for line in lines if "more than one commit" in line]
     assert len(mixed) == 1 and "`ffffffffffff`: b (kept trials)" in mixed[0]
+
+
+def test_a_changed_result_leaves_the_code_clean_and_a_changed_module_does_not(
+    tmp_path: Path,
+) -> None:
+    # make scoreboard writes reports/ and the shipped policy one step after another at one
+    # commit: the later steps must still stamp that commit as clean.
+    def git(*args: str) -> None:
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    for f in ("reports/selector/README.md", "policies/selector-ppo/policy.json", "policies/a.py"):
+        (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / f).write_text("0\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "0")
+    (tmp_path / "reports/selector/README.md").write_text("1\n")
+    (tmp_path / "policies/selector-ppo/policy.json").write_text("1\n")
+    assert not code_changed(tmp_path)
+    (tmp_path / "policies/a.py").write_text("1\n")
+    assert code_changed(tmp_path)
