@@ -116,10 +116,12 @@ warm-start: setup ## The hindsight oracle's decisions on 64 training courses of 
 evaluate-selector: setup ## Every trained seed as an arm of the benchmark, its curve in the report; ships the best-validated seed's policy
 	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(SHIP)
 
-scoreboard: setup ## Every result table at one commit, in order: the benchmark, the learned arm's seeds (trained first), the steep course, README's tables (about 2 h on 2 cores)
+scoreboard: setup ## Every result table at one commit, in order: the benchmark, the learned arm's seeds (trained first), the deployment rows, the steep course, README's tables (about 3 h on 2 cores)
 	@test -z "$$(git status --porcelain --untracked-files=no)" || { echo "error: commit first: every result is stamped with the commit" >&2; exit 1; }
 	$(PY) -m training.benchmark --force
 	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(SHIP) --force
+	rm -rf reports/selector/results/*@deployed
+	$(PY) -m training.benchmark --deployed --selectors
 	$(VENV)/bin/quadgait report --out reports/paper --only steep
 	$(VENV)/bin/quadgait report readme
 

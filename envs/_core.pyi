@@ -201,6 +201,9 @@ class BatchController:
         map_resolution: float = 0.02,
         map_sigma: float = 0.02,
         map_process_noise: float = 0.003,
+        estimate_state: bool = False,
+        accel_sensor: int | None = None,
+        slip_speed: float | None = None,
     ) -> BatchController: ...
     @property
     def num_envs(self) -> int: ...
@@ -235,7 +238,9 @@ class BatchController:
         sensordata: NDArray[np.float64],
         com: NDArray[np.float64],
         time: NDArray[np.float64],
+        noise: NDArray[np.float64] | None = None,
     ) -> NDArray[np.bool_]: ...
+    def read_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
     def perceive(
         self, i: int, points: NDArray[np.float64], origin: NDArray[np.float64] | None = None
     ) -> None: ...

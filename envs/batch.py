@@ -26,6 +26,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import functools
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs import _core
-from envs.controller import MAPS, link_inertials
+from envs.controller import MAPS, STATES, link_inertials
 from envs.errors import ConfigError
 from envs.height_scan import HeightScanner, ScanConfig, cast_all, fusion_settings
 from envs.robot_model import (
@@ -47,6 +48,7 @@ from envs.robot_model import (
     build_model,
     sensor_slices,
 )
+from envs.sensors import SLIP_SPEED, noise_rows
 from envs.sim import FALL_TILT_DEG
 from envs.terrain import Course, FlatSegment, Terrain, random_course
 
@@ -155,6 +157,13 @@ class BatchSim:
             scan period is scanned within.
         scan: the sensor model (None: :class:`ScanConfig`'s defaults).
         scan_seed: seeds the scans' noise (robot i draws from its own child stream).
+        state: what the controllers read: ``"exact"`` (the simulator's state) or
+            ``"estimated"`` (as on a robot: the IMU and encoders with ``sensor_noise`` times
+            :data:`envs.sensors.NOISE_SIGMAS`, drawn from ``noise_seed``'s streams, and the
+            torso's position and velocity from the state estimator, ``envs._core``'s
+            ``BatchController(estimate_state=True)``). The observation, the rules and the
+            steering read it too (:meth:`reads`); the rewards and the falls are the
+            simulator's. On a perceived map the scans land in the estimate's frame.
         controller_kwargs: passed to ``envs._core.BatchController`` (``mpc_hz``, ``reference``,
             ``stagger``…).
     """
@@ -168,12 +177,25 @@ class BatchSim:
         map: str = "exact",
         scan: ScanConfig | None = None,
         scan_seed: int = 0,
+        state: str = "exact",
+        sensor_noise: float = 1.0,
+        noise_seed: int = 0,
         **controller_kwargs: Any,
     ) -> None:
         if num_envs < 1:
             raise ConfigError(f"num_envs must be ≥ 1, got {num_envs}")
         if map not in MAPS:
             raise ConfigError(f"map must be one of {', '.join(MAPS)}, got {map!r}")
+        if state not in STATES:
+            raise ConfigError(f"state must be one of {', '.join(STATES)}, got {state!r}")
+        if not (math.isfinite(sensor_noise) and 0.0 <= sensor_noise <= 10.0):
+            raise ConfigError(f"sensor_noise must be in [0, 10], got {sensor_noise}")
+        self.estimated = state == "estimated"
+        self.sensor_noise = float(sensor_noise)
+        self.noise_rngs = [
+            np.random.default_rng(s)
+            for s in np.random.SeedSequence([noise_seed, 31]).spawn(num_envs)
+        ]
         self.scan_config: ScanConfig | None = None
         if map == "perceived":
             self.scan_config = scan or ScanConfig()
@@ -208,6 +230,13 @@ class BatchSim:
         self.key = template.key("home").id
         masses, coms, inertias = link_inertials(template)
         self.mass = float(np.sum(template.body_mass))
+        if self.estimated:
+            controller_kwargs = {
+                "estimate_state": True,
+                "accel_sensor": slices["imu_accel"].start,
+                "slip_speed": SLIP_SPEED,
+                **controller_kwargs,
+            }
         self.controller = _core.BatchController(
             masses,
             coms,
@@ -218,6 +247,8 @@ class BatchSim:
             fall_tilt_deg=FALL_TILT_DEG,
             **controller_kwargs,
         )
+        self.read_qpos = self.qpos.copy()
+        self.read_qvel = self.qvel.copy()
         self.controller.set_mj_step(_mj_step_address())
         self.commands = np.zeros((num_envs, 4))
         self.commands[:, 3] = 0.46
@@ -250,6 +281,8 @@ class BatchSim:
         self.qpos[i], self.qvel[i], self.ctrl[i] = data.qpos, data.qvel, data.ctrl
         self.sensordata[i], self.time[i] = data.sensordata, data.time
         self._com[i] = data.subtree_com[self.torso]
+        # The estimator starts from the known pose at rest.
+        self.read_qpos[i], self.read_qvel[i] = data.qpos, data.qvel
         t = terrain
         self.controller.reset(
             i,
@@ -274,7 +307,11 @@ class BatchSim:
         if scanner is None:
             raise ConfigError("this BatchSim plans on the exact map (map='exact'): nothing to scan")
         points = scanner.scan(self.datas[i], self.scan_rngs[i])
-        self.controller.perceive(i, points, scanner.last_origin)
+        origin = scanner.last_origin
+        offset = self.frame_offsets()[i]
+        # The hits land where the robot believes it is: its map and its estimate share a frame.
+        points += offset  # NaN rows (no return) stay NaN
+        self.controller.perceive(i, points, None if origin is None else origin + offset)
         self.scans += 1
 
     def perceive_all(self) -> None:
@@ -293,6 +330,9 @@ class BatchSim:
         for i, (s, (o, v), dist) in enumerate(zip(scanners, rays, dists, strict=True)):
             points[i] = s.hits(o, v, dist, rngs[i])
             origins[i] = o if s.last_origin is None else s.last_origin
+        offsets = self.frame_offsets()
+        points += offsets[:, None, :]
+        origins += offsets
         self.controller.perceive_all(points, origins)
         self.scans += self.num_envs
 
@@ -317,6 +357,7 @@ class BatchSim:
         return self.ok
 
     def _advance(self, steps: int) -> NDArray[np.bool_]:
+        noise = noise_rows(self.noise_rngs, steps, self.sensor_noise) if self.estimated else None
         self.ok = self.controller.advance(
             steps,
             self.commands,
@@ -326,8 +367,28 @@ class BatchSim:
             self.sensordata,
             self._com,
             self.time,
+            noise,
         )
+        if self.estimated and steps > 0:
+            self.read_qpos, self.read_qvel = self.controller.read_state()
         return self.ok
+
+    def frame_offsets(self) -> NDArray[np.float64]:
+        """(N, 3) each robot's believed torso position minus its true one [m]: zeros on the
+        simulator's state."""
+        if not self.estimated:
+            return np.zeros((self.num_envs, 3))
+        offsets: NDArray[np.float64] = self.read_qpos[:, :3] - self.qpos[:, :3]
+        return offsets
+
+    def reads(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """What the robots know of themselves: ``qpos`` (N, 19), ``qvel`` (N, 18) and the
+        centres of mass (N, 3) as their controllers read them (``state="estimated"``: the
+        measured state at the last control step, one physics step before the simulator's, the
+        centre of mass moved with the estimate's error; else the simulator's)."""
+        if not self.estimated:
+            return self.qpos, self.qvel, self._com
+        return self.read_qpos, self.read_qvel, self._com + self.frame_offsets()
 
     def physics_batch(self) -> mujoco.batch.Batch:
         """A ``mujoco.batch.Batch`` over the same models, in the robots' current states (for

@@ -83,7 +83,7 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
 from envs.batch import COURSE_X_MAX, BatchSim, batch_course, course_seed
-from envs.controller import GAIT_SPEEDS
+from envs.controller import GAIT_SPEEDS, STATES
 from envs.errors import ConfigError, ShapeError
 from envs.height_scan import map_scan
 from envs.profiles import Profile
@@ -161,6 +161,14 @@ class GaitEnvConfig:
     """Fraction of the scan's rays that return nothing, in [0, 0.9]."""
     map_drift: float = 0.0
     """Random walk of the scanner's position [m/√s], in [0, 0.1]."""
+    state: str = "exact"
+    """What the controllers read of their robots: ``exact`` (the simulator's state) or
+    ``estimated`` (as on a robot: the IMU and encoders with ``sensor_noise``, the torso's
+    position and velocity from the state estimator; :class:`envs.batch.BatchSim`). The
+    observation, the rules and the steering read the same; the rewards are the simulator's."""
+    sensor_noise: float = 1.0
+    """The sensors' noise under ``state="estimated"``, times :data:`envs.sensors.NOISE_SIGMAS`
+    (0: exact sensors, the estimator still in the loop), in [0, 10]."""
     observation_version: int = 2
     """The observation layout (``quadgait::observation``): 2, the perceptive one (the module
     docstring's table), or 1, the first (a gait one-hot and ``strip`` heights), which the
@@ -238,11 +246,21 @@ class GaitEnvConfig:
         }
 
     def scan_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of :class:`envs.batch.BatchSim`: the map and its sensor."""
+        """Keyword arguments of :class:`envs.batch.BatchSim`: the map and its sensor, and what
+        the controllers read of their robots."""
         scan = map_scan(
             self.map, self.map_noise, self.map_dropout, self.map_drift, owner="GaitEnvConfig"
         )
-        return {"map": self.map, "scan": scan}
+        if self.state not in STATES:
+            raise ConfigError(f"state must be one of {', '.join(STATES)}, got {self.state!r}")
+        if not (math.isfinite(self.sensor_noise) and 0.0 <= self.sensor_noise <= 10.0):
+            raise ConfigError(f"sensor_noise must be in [0, 10], got {self.sensor_noise}")
+        return {
+            "map": self.map,
+            "scan": scan,
+            "state": self.state,
+            "sensor_noise": self.sensor_noise,
+        }
 
     @property
     def goal_x(self) -> float:
@@ -367,6 +385,7 @@ class GaitVecEnv(VecEnv):
             nthread=nthread,
             options=cfg.sim_options(),
             scan_seed=seed,
+            noise_seed=seed,
             **cfg.scan_kwargs(),
             **cfg.controller_kwargs(),
         )
@@ -457,7 +476,7 @@ class GaitVecEnv(VecEnv):
                 ep.target, ep.decided_at = gait, float(sim.time[i])
             sim.commands[i, 0] = GAIT_SPEEDS[gait]
         if cfg.steer_to_centerline:
-            sim.commands[:, 2] = centerline_yaw_rate(sim.qpos)
+            sim.commands[:, 2] = centerline_yaw_rate(sim.reads()[0])  # steered by its estimate
         x_before = sim.com()[:, 0].copy()
         # The controller tallies work and falls at every physics step (in Rust, in parallel):
         # per-step numpy here cost about 10 % of a decision.
@@ -629,12 +648,12 @@ class GaitVecEnv(VecEnv):
     def _observe(self) -> NDArray[np.float32]:
         """Every robot's observation (a decision: the Rust builders record their history)."""
         sim = self.sim
-        return sim.controller.observe(sim.qpos, sim.qvel, sim.com(), sim.time, sim.commands)
+        return sim.controller.observe(*sim.reads(), sim.time, sim.commands)
 
     def _observe_one(self, i: int) -> NDArray[np.float32]:
         """Robot ``i``'s observation (a decision for it alone)."""
         sim = self.sim
-        rows = sim.controller.observe(sim.qpos, sim.qvel, sim.com(), sim.time, sim.commands, [i])
+        rows = sim.controller.observe(*sim.reads(), sim.time, sim.commands, [i])
         row: NDArray[np.float32] = rows[0]
         return row
 

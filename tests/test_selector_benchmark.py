@@ -320,6 +320,22 @@ def test_the_learned_selectors_win_is_judged_against_the_stated_bars(tmp_path: P
     assert "No learned arm" in "".join(_win_rows({"trot": {"families": {}}}, results))
 
 
+def test_a_deployed_arm_is_judged_against_its_exact_row() -> None:
+    from training.selector_report import _deployment_rows
+
+    def fam(success: float) -> dict[str, object]:
+        return {"families": {"mixed": {"success_rate": success, "return_mean": 10.0}}}
+
+    exact = {"bound": fam(0.84), "trot": fam(0.90)}
+    deployed = {"bound@deployed": fam(0.80), "trot@deployed": fam(0.80), "nope@deployed": fam(1)}
+    rows = _deployment_rows(deployed, exact, {})
+    verdicts = {r.split(" | ")[0].lstrip("| "): r for r in rows if r.startswith("| ")}
+    assert verdicts["bound@deployed"].endswith("| yes |")  # 4 points below
+    assert verdicts["trot@deployed"].endswith("| no |")  # 10 points below
+    assert verdicts["nope@deployed"].endswith("| – |")  # no exact row to compare with
+    assert _deployment_rows({}, exact, {}) == []
+
+
 def _installed(name: str) -> str:
     from importlib import metadata
 

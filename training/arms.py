@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,11 @@ MAP_DIR = REPORT_DIR / "map"
 BASELINES: tuple[str, ...] = ("trot", "bound", "oracle", "slope_rule", "stall_timer", "footholds")
 PLAN_GAITS: tuple[str, ...] = ("trot", "bound")
 """The gaits a per-segment plan chooses among (the benchmark's action set)."""
+DEPLOYED_ARMS: tuple[str, ...] = tuple(
+    f"{b}@deployed" for b in ("trot", "bound", "slope_rule", "stall_timer", "footholds")
+)
+"""The baselines the benchmark's deployment rows run (``--deployed``); the shipped policy's
+deployed row is its folder's (``policies/NAME@deployed``)."""
 CEILINGS: tuple[str, ...] = ("hindsight",)
 """Selectors that know the course's outcome, not only its layout: reported as the ceiling."""
 ORACLE_LEAD_M = 1.0
@@ -145,9 +150,26 @@ def oracle_table(fam: Family) -> dict[str, str]:
     return {c["key"]: c["best_gait"] for c in data["summary"]["comparisons"]}
 
 
+DEPLOYED = "@deployed"
+"""The suffix of an arm run as on the robot (``bound@deployed``, ``policies/NAME@deployed``):
+its controller plans on the perceived map and reads the estimated state (:data:`DEPLOYMENT`),
+the selector itself unchanged; the benchmark's deployment rows."""
+DEPLOYMENT: dict[str, Any] = {"map": "perceived", "state": "estimated", "sensor_noise": 1.0}
+"""The ``GaitEnvConfig`` fields of a deployed arm: the height scan's map (its default sensor),
+the IMU and encoders at the robustness scenario's level-1 noise, the state estimator."""
+
+
 def resolve(spec: str, family_name: str) -> Arm:
     """The arm ``spec`` names, for ``family_name`` (ConfigError for an unknown name or bad
-    parameters; a path is a policy)."""
+    parameters; a path is a policy; ``NAME@deployed``: :data:`DEPLOYED`)."""
+    if spec.endswith(DEPLOYED):
+        arm = resolve(spec.removesuffix(DEPLOYED), family_name)
+        if arm.kind == "hindsight":
+            raise ConfigError("the hindsight oracle is a ceiling on the exact map: not deployed")
+        if "map" in arm.params:
+            raise ConfigError(f"{spec!r}: a deployed arm plans on the perceived map already")
+        overrides = {**arm.env_overrides, **DEPLOYMENT}
+        return replace(arm, name=arm.name + DEPLOYED, env_overrides=overrides)
     fam = family(family_name)
     if spec.endswith(".safetensors"):  # an exported policy, run by the Rust runtime
         from policies.loader import load_rust_policy

@@ -18,8 +18,17 @@ from pathlib import Path
 
 from envs.families import CONTROLLER_SOURCE, FAMILIES, TUNED_PATH, TUNING_FAMILIES
 from envs.files import write_text_atomic
+from policies import SHIPPED_DIR
 from training import family_map, tune_rules
-from training.arms import BASELINES, CEILINGS, MAP_DIR, REPORT_DIR, resolve
+from training.arms import (
+    BASELINES,
+    CEILINGS,
+    DEPLOYED,
+    DEPLOYED_ARMS,
+    MAP_DIR,
+    REPORT_DIR,
+    resolve,
+)
 from training.evaluate import run
 from training.selector_report import write_report
 
@@ -28,6 +37,8 @@ MAPPED_FAMILIES: tuple[str, ...] = ("paper", "mixed", "gaps")
 CONTROLLER_FAMILIES: tuple[str, ...] = tuple(f for f in FAMILIES if f not in CONTROLLER_SOURCE)
 """Families whose controller is tuned on their own training seeds (``heldout`` runs
 ``mixed``'s)."""
+DEPLOYED_FAMILIES: tuple[str, ...] = ("paper", "mixed", "heldout")
+"""The families of the deployment rows."""
 RESULTS_DIR = REPORT_DIR / "results"
 WALL_PATH = RESULTS_DIR / "wall.json"
 """Per selector and family, the wall time of its last evaluation [s]."""
@@ -38,10 +49,16 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per family")
     parser.add_argument("--map-episodes", type=int, default=8, help="training seeds per map cell")
     parser.add_argument("--tune-episodes", type=int, default=16, help="training seeds per point")
-    parser.add_argument("--selectors", nargs="+", default=[*BASELINES, *CEILINGS])
+    parser.add_argument("--selectors", nargs="*", default=[*BASELINES, *CEILINGS])
     parser.add_argument("--families", nargs="+", default=list(FAMILIES))
     parser.add_argument("--profile", default="default")
     parser.add_argument("--force", action="store_true", help="rerun steps whose output exists")
+    parser.add_argument(
+        "--deployed",
+        action="store_true",
+        help="also the deployment rows: the baselines and the shipped policy on the perceived "
+        "map and the estimated state, on paper, mixed and heldout",
+    )
     parser.add_argument(
         "--keep-maps",
         action="store_true",
@@ -62,18 +79,23 @@ def main(argv: Sequence[str] | None = None) -> Path:
         if tuned:
             rules = ["stall_timer", "slope_rule"]
             tune_rules.main([*common, "--rules", *rules, "--families", *tuned])
-    for name in args.selectors:
-        out = RESULTS_DIR / name
+    runs = [(name, args.families) for name in args.selectors]
+    if args.deployed:
+        shipped = [f"{SHIPPED_DIR}{DEPLOYED}"] if (SHIPPED_DIR / "policy.json").exists() else []
+        wanted = [f for f in DEPLOYED_FAMILIES if f in args.families]
+        runs += [(name, wanted) for name in (*DEPLOYED_ARMS, *shipped)]
+    for name, families in runs:
+        out = RESULTS_DIR / Path(name).name
         if not args.force and (out / "summary.json").exists():
             continue
-        arms = {f: resolve(name, f) for f in args.families}
+        arms = {f: resolve(name, f) for f in families}
         with tempfile.TemporaryDirectory() as tmp:
             fresh = run(arms, args.episodes, Path(tmp), profile=args.profile)
             merge_results(out, Path(tmp))
         wall = json.loads(WALL_PATH.read_text()) if WALL_PATH.exists() else {}
-        per_family = wall.get(name, {})
+        per_family = wall.get(out.name, {})
         per_family.update({f: s["wall_s"] for f, s in fresh["families"].items()})
-        wall[name] = per_family
+        wall[out.name] = per_family
         write_text_atomic(WALL_PATH, json.dumps(wall, indent=2) + "\n")
     return write_report(REPORT_DIR)
 

@@ -317,7 +317,7 @@ def rule_actions(
     """(N,) the action each environment's Rust selector decides now, from the episode time,
     the CoM's x, the map's slope ahead and the observation."""
     sim = env.sim
-    x = sim.com()[:, 0]
+    x = sim.reads()[2][:, 0]  # the position the controller reads (its estimate, if any)
     slopes = sim.controller.slope_ahead(SLOPE_LOOKAHEAD_M)
     gait_index = {g: k for k, g in enumerate(env.config.gaits)}
     actions = np.zeros(env.num_envs, dtype=np.int64)

@@ -17,7 +17,7 @@ from envs.controller import GAIT_SPEEDS
 from envs.families import FAMILIES, HEADLINE_FAMILIES, family
 from envs.files import pyplot, save_figure, write_text_atomic
 from envs.provenance import provenance_lines
-from training.arms import BASELINES, CEILINGS, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
+from training.arms import BASELINES, CEILINGS, DEPLOYED, ORACLE_LEAD_M, SLOPE_LOOKAHEAD_M
 
 MARGIN_TARGET = 0.15
 """The hindsight oracle's margin over the best fixed gait wanted on two headline families."""
@@ -32,6 +32,8 @@ STEEP_SLOPE_DEG = 30.0
 STEEP_SUCCESS_TARGET = 0.9
 """The shipped policy's success wanted on the steep course (the paper's course at 30°, run by
 ``quadgait report``'s ``steep`` run over 20 seeds)."""
+DEPLOYMENT_SLACK = 0.05
+"""A deployed arm's success may fall this far below its exact-map success (the target)."""
 WIN_SUCCESS_SLACK = 0.02
 WIN_GAP_CLOSED = {"mixed": 0.5, "heldout": 1 / 3}
 """Share of the return gap from the best baseline to the hindsight oracle a learned arm must
@@ -106,6 +108,60 @@ def _win_rows(
             )
     rows += _steep_rows()
     rows += _shipped_rows(raw or {}, results)
+    return [*rows, ""]
+
+
+def _exact_twin(name: str, summaries: dict[str, Any], raw: dict[str, Any]) -> Any:
+    """The exact-map evaluation of deployed arm ``name``: the same arm's, or for the shipped
+    policy the benchmark arm it was copied from (its ``evaluation.json``)."""
+    from policies import SHIPPED_DIR, SHIPPED_NAME
+
+    base = name.removesuffix(DEPLOYED)
+    if base in summaries:
+        return summaries[base]
+    evaluation = SHIPPED_DIR / "evaluation.json"
+    if base in (SHIPPED_NAME, f"{SHIPPED_NAME}-rust") and evaluation.exists():
+        return raw.get(json.loads(evaluation.read_text()).get("benchmark_arm"))
+    return None
+
+
+def _deployment_rows(
+    deployed: dict[str, Any], summaries: dict[str, Any], raw: dict[str, Any]
+) -> list[str]:
+    """Each deployed arm (``NAME@deployed``: the perceived map and the estimated state) beside
+    its exact-map row: success rates and the target, within 5 points."""
+    if not deployed:
+        return []
+    rows = [
+        "",
+        "## Deployment: the perceived map and the estimated state",
+        "",
+        "Each arm as on the robot (`NAME@deployed`, `training.arms.DEPLOYMENT`): the controller "
+        "plans on the map its height scans build and reads the IMU and encoders with the "
+        "robustness scenario's level-1 noise, the torso's position and velocity from the state "
+        "estimator; the selector reads the same. Same courses as the exact rows. Target: each "
+        f"arm's success within {100 * DEPLOYMENT_SLACK:.0f} points of its exact-map success.",
+        "",
+        "| arm | family | success exact | success deployed | return exact | return deployed "
+        "| within target |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for name, summary in deployed.items():
+        twin = _exact_twin(name, summaries, raw)
+        for f, d in summary["families"].items():
+            e = None if twin is None else twin["families"].get(f)
+            if e is None:
+                rows.append(
+                    f"| {name} | {f} | – | {100 * d['success_rate']:.0f} % | – | "
+                    f"{d['return_mean']:.2f} | – |"
+                )
+                continue
+            ok = d["success_rate"] >= e["success_rate"] - DEPLOYMENT_SLACK
+            rows.append(
+                f"| {name} | {f} | {100 * e['success_rate']:.0f} % | "
+                f"{100 * d['success_rate']:.0f} % | {e['return_mean']:.2f} | "
+                f"{d['return_mean']:.2f} | {'yes' if ok else 'no'} |"
+            )
     return [*rows, ""]
 
 
@@ -557,6 +613,9 @@ def write_report(out: Path) -> Path:
         from envs.errors import ConfigError
 
         raise ConfigError(f"no evaluations under {results}: run `python -m training.benchmark`")
+    # Deployed arms get a section of their own, beside their exact rows, not rows among them.
+    deployed = {n: v for n, v in summaries.items() if DEPLOYED in n}
+    summaries = {n: v for n, v in summaries.items() if DEPLOYED not in n}
     found = {f for s in summaries.values() for f in s["families"]}
     families = [f for f in FAMILIES if f in found] + sorted(found - set(FAMILIES))
     tuned_path = out / "tuned.json"
@@ -700,6 +759,7 @@ def write_report(out: Path) -> Path:
     ]
     lines += _wall_rows(wall)
     lines += _win_rows(summaries, results, raw)
+    lines += _deployment_rows(deployed, summaries, raw)
     lines += ["", "![returns](returns.png)", "", "![traces](traces.png)", ""]
     lines += _tuned_section(tuned)
     lines += ["## Per-gait maps", ""]

@@ -75,6 +75,7 @@ from envs.families import family
 from envs.files import pyplot, save_figure
 from envs.height_scan import map_scan
 from envs.robot_model import FOOT_RADIUS, SimOptions
+from envs.sensors import NOISE_SIGMAS, SLIP_SPEED
 from envs.sim import NOMINAL_HEIGHT, Sim, fallen
 from policies import SHIPPED_DIR, SHIPPED_NAME
 
@@ -121,26 +122,6 @@ ALL_TOGETHER: dict[str, float] = {
     "pushes": 100.0,
 }
 """The ``all`` cell: a moderate level of every perturbation at once."""
-NOISE_SIGMAS: dict[str, float] = {
-    "attitude_rad": math.radians(0.5),
-    "gyro_radps": 0.02,
-    "velocity_mps": 0.05,
-    "joint_rad": 0.001,
-    "joint_velocity_radps": 0.05,
-    "accel_mps2": 0.05,
-}
-"""Standard deviations of the sensor noise at level 1: attitude about 0.5° (an IMU's fused
-attitude), angular rate 0.02 rad/s, base velocity 0.05 m/s (a leg-odometry estimate), joint
-angle 1 mrad, joint rate 0.05 rad/s (encoders, differentiated), accelerometer 0.05 m/s² (a
-MEMS IMU's white noise over the 250 Hz band of a 2 ms step)."""
-SLIP_SPEED = 0.1
-"""``estimated_state``'s slip rejection threshold [m/s] (``--slip-speed``). The stance flags are
-the gait's planned contacts, so a leg planned down but still in the air, or sliding on the
-incline, reports the odometry of a moving foot; a leg more than this off the accelerometer's
-predicted velocity is left out of the update. Measured on ``paper`` (trot, exact map, levels
-0 and 1): chosen on seeds 0–9, where it climbs 10 / 10 at both (0.05 m/s: 7 / 7, 0.2 m/s:
-9 / 9, off: 0 / 0, velocity RMSE 0.09–0.11 m/s off, 0.003–0.005 m/s at 0.1); the held-out
-seeds 10–19, 10 / 10 at both (off: 1 / 0), and 20–29, 8 / 10 at both (nominal: 10 / 10)."""
 PAYLOAD_OFFSET_M = 0.10
 PUSH_DURATION_S = 0.1
 SUCCESS_TARGET = 0.9

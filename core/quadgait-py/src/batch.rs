@@ -10,8 +10,10 @@ use pyo3::types::PyDict;
 use rayon::prelude::*;
 
 use quadgait::control::{Controller, ControllerConfig};
+use quadgait::estimator::EstimatorConfig;
 use quadgait::gait::Gait;
 use quadgait::inertia::MassProperties;
+use quadgait::measured::{MeasuredState, TrueState, NOISE_COLUMNS};
 use quadgait::observation::{BaseMeasurement, ObservationBuilder, ObservationLayout};
 use quadgait::state::{Command, RobotState};
 
@@ -24,6 +26,8 @@ use crate::{check_shape, to_vec, PyFailure};
 
 /// What `step` returns: torques (N, 12) and per-environment health (N,).
 type TorquesAndOk<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>);
+/// What `read_state` returns: qpos (N, 19) and qvel (N, 18).
+type StateArrays<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
 
 /// What an environment's robot has done since its reset, tallied every step in `step`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -61,6 +65,12 @@ enum Health {
 ///     fall_sensors: columns of ``sensordata`` (given to ``step``) whose reading > 0 means a
 ///         fall (the torso and knee touch sensors); None: no sensor test.
 ///     fall_tilt_deg: the torso's tilt from upright beyond which the robot has fallen [deg].
+///     estimate_state: in ``advance``, each controller reads the state as a robot would: the
+///         sensors with the noise ``advance`` is given, the torso's position and velocity from
+///         a state estimator (``StateEstimator``) fed the accelerometer at ``accel_sensor``
+///         (the first of its 3 columns of ``sensordata``), the planned contacts and the
+///         controller's own map; ``slip_speed`` is the estimator's slip rejection [m/s] (None:
+///         off). The falls and the work are tallied on the simulator's state.
 ///     stagger: spread the robots' periodic MPC solves over the MPC period (robot i's solves
 ///         come i mod k steps earlier, k the physics steps per MPC period). Off by default: it
 ///         made no difference beyond the noise, measured with 16 robots on 2 cores (``quadgait
@@ -84,6 +94,11 @@ pub(crate) struct PyBatchController {
     mj_step: Option<MjStep>,
     /// Each robot's observation builder (see `set_observation`); empty until set.
     observers: Vec<ObservationBuilder>,
+    /// With ``estimate_state``: what each robot's controller reads (noisy sensors, the
+    /// estimator's torso position and velocity); None otherwise.
+    measured: Vec<Option<MeasuredState>>,
+    /// First column of the accelerometer (``imu_accel``) in each robot's sensor readings.
+    accel_sensor: Option<usize>,
 }
 
 /// The observation layout of `version` over `gaits` (names) and (version 1) `strip` [m],
@@ -141,9 +156,13 @@ fn touching(columns: &[usize], readings: &[f64]) -> bool {
 
 /// One robot's inputs to a control step.
 struct Robot<'a> {
-    /// MuJoCo qpos (19) and qvel (18).
+    /// MuJoCo qpos (19) and qvel (18): the simulator's (the falls and the work are tallied on
+    /// them).
     qpos: &'a [f64],
     qvel: &'a [f64],
+    /// What the controller reads: the same, or with ``estimate_state`` the measured state.
+    read_qpos: &'a [f64],
+    read_qvel: &'a [f64],
     /// Whether a fall sensor reads contact.
     touching: bool,
 }
@@ -174,7 +193,7 @@ fn control_one(
         height: command[3],
     };
     let result = catch_unwind(AssertUnwindSafe(|| {
-        let state = RobotState::from_mujoco(robot.qpos, robot.qvel)?;
+        let state = RobotState::from_mujoco(robot.read_qpos, robot.read_qvel)?;
         controller.step(&state, &command)
     }));
     let tau = match result {
@@ -236,7 +255,8 @@ impl PyBatchController {
         trot_duty=0.6, foothold_search=0.0, swing_feedforward=true, reach_for_ground=true,
         fall_sensors=None,
         fall_tilt_deg=60.0, mpc_backend="condensed", map="exact", map_resolution=0.02,
-        map_sigma=0.02, map_process_noise=0.003
+        map_sigma=0.02, map_process_noise=0.003, estimate_state=false, accel_sensor=None,
+        slip_speed=None
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -266,8 +286,30 @@ impl PyBatchController {
         map_resolution: f64,
         map_sigma: f64,
         map_process_noise: f64,
+        estimate_state: bool,
+        accel_sensor: Option<usize>,
+        slip_speed: Option<f64>,
     ) -> PyResult<Self> {
         let fail = |f: PyFailure| f.into_pyerr(py, "BatchController");
+        if estimate_state && accel_sensor.is_none() {
+            return Err(fail(
+                quadgait::Error::InvalidConfig {
+                    field: "accel_sensor",
+                    reason: "estimate_state needs the accelerometer's sensor column".to_owned(),
+                }
+                .into(),
+            ));
+        }
+        let measured = if estimate_state {
+            let config = EstimatorConfig {
+                slip_speed,
+                ..EstimatorConfig::default()
+            };
+            let one = MeasuredState::new(config).map_err(|e| fail(e.into()))?;
+            vec![Some(one); num_envs]
+        } else {
+            vec![None; num_envs]
+        };
         if num_envs == 0 || num_envs > 4096 {
             return Err(fail(
                 quadgait::Error::InvalidConfig {
@@ -330,6 +372,8 @@ impl PyBatchController {
             sims: (0..num_envs).map(|_| None).collect(),
             mj_step: None,
             observers: Vec::new(),
+            measured,
+            accel_sensor,
         })
     }
 
@@ -383,6 +427,9 @@ impl PyBatchController {
         self.tallies[i] = Tally::default();
         if let Some(observer) = self.observers.get_mut(i) {
             observer.reset();
+        }
+        if let Some(Some(m)) = self.measured.get_mut(i) {
+            m.reset();
         }
         Ok(())
     }
@@ -532,6 +579,8 @@ impl PyBatchController {
                         let robot = Robot {
                             qpos: &qpos[19 * i..19 * i + 19],
                             qvel: &qvel[18 * i..18 * i + 18],
+                            read_qpos: &qpos[19 * i..19 * i + 19],
+                            read_qvel: &qvel[18 * i..18 * i + 18],
                             touching: sensors.as_ref().is_some_and(|(data, columns)| {
                                 touching(fall_sensors, &data[columns * i..columns * (i + 1)])
                             }),
@@ -577,6 +626,14 @@ impl PyBatchController {
         let context = "BatchController.attach";
         let i = self.index(py, i, context)?;
         let sim = MjSim::new(&model, &data, torso).map_err(|f| f.into_pyerr(py, context))?;
+        if let Some(bad) = self.accel_sensor.filter(|&c| c + 3 > sim.nsensordata()) {
+            return Err(PyFailure::Shape(format!(
+                "accelerometer columns {bad}..{} out of range for {} sensor readings",
+                bad + 3,
+                sim.nsensordata()
+            ))
+            .into_pyerr(py, context));
+        }
         if let Some(&bad) = self.fall_sensors.iter().find(|&&c| c >= sim.nsensordata()) {
             return Err(PyFailure::Shape(format!(
                 "fall sensor column {bad} out of range for {} sensor readings",
@@ -596,6 +653,15 @@ impl PyBatchController {
     /// and ``ctrl`` (N, 12) are loaded into the simulations first (so writes to them take
     /// effect), and afterwards they, ``sensordata`` (N, S), ``com`` (N, 3) and ``time`` (N,)
     /// (advanced by ``steps`` · dt) hold the simulations' new values.
+    ///
+    /// With ``estimate_state``, each control step reads the state through the sensors:
+    /// ``noise`` (N, steps, 36) is each robot's sensor noise per step (columns as
+    /// ``quadgait::measured::NOISE_COLUMNS``: attitude rotation vector, joint angles, torso
+    /// velocity, body rates, joint rates, accelerometer; None: exact sensors), the torso's
+    /// position and velocity are the state estimator's, fed the accelerometer, the planned
+    /// contacts and the controller's own map; ``read_state`` returns what was read. A robot
+    /// whose estimator fails stops as one whose controller fails does.
+    #[pyo3(signature = (steps, commands, qpos, qvel, ctrl, sensordata, com, time, noise=None))]
     #[allow(clippy::too_many_arguments)] // reason: the batch's state arrays, one each
     fn advance<'py>(
         &mut self,
@@ -608,6 +674,7 @@ impl PyBatchController {
         mut sensordata: PyReadwriteArray2<'py, f64>,
         mut com: PyReadwriteArray2<'py, f64>,
         mut time: PyReadwriteArray1<'py, f64>,
+        noise: Option<PyReadonlyArray3<'py, f64>>,
     ) -> PyResult<Bound<'py, PyArray1<bool>>> {
         let context = "BatchController.advance";
         let n = self.envs.len();
@@ -648,6 +715,27 @@ impl PyBatchController {
         check_shape("sensordata", sensordata.shape(), &[Some(n), Some(nsensor)]).map_err(fail)?;
         check_shape("com", com.shape(), &[Some(n), Some(3)]).map_err(fail)?;
         check_shape("time", time.shape(), &[Some(n)]).map_err(fail)?;
+        let estimating = self.measured.iter().any(Option::is_some);
+        let noise = match &noise {
+            Some(_) if !estimating => {
+                return Err(fail(PyFailure::Shape(
+                    "noise is for a batch made with estimate_state=True".to_owned(),
+                )))
+            }
+            Some(a) => {
+                check_shape(
+                    "noise",
+                    a.shape(),
+                    &[Some(n), Some(steps), Some(NOISE_COLUMNS)],
+                )
+                .map_err(fail)?;
+                let v = to_vec(a);
+                crate::check_finite_nd("noise", &v, &[n, steps, NOISE_COLUMNS]).map_err(fail)?;
+                v
+            }
+            None => vec![0.0; n * steps * NOISE_COLUMNS],
+        };
+        let accel_sensor = self.accel_sensor.unwrap_or(0);
         let contiguous =
             |name: &str| fail(PyFailure::Shape(format!("{name} must be C-contiguous")));
         let commands = to_vec(&commands);
@@ -661,12 +749,19 @@ impl PyBatchController {
         let time = time.as_slice_mut().map_err(|_| contiguous("time"))?;
         let dt = self.config.sim_dt;
         let (fall_sensors, fall_up_z) = (&self.fall_sensors, self.fall_up_z);
-        let (envs, health, tallies, sims) = (
+        let (envs, health, tallies, sims, measured) = (
             &mut self.envs,
             &mut self.health,
             &mut self.tallies,
             &mut self.sims,
+            &mut self.measured,
         );
+        // At least one element per robot, so that the zip below covers them all.
+        let (noise, per_robot) = if estimating && steps > 0 {
+            (noise, steps * NOISE_COLUMNS)
+        } else {
+            (vec![0.0; n], 1)
+        };
         py.detach(|| {
             let mut run = || {
                 envs.par_iter_mut()
@@ -679,18 +774,60 @@ impl PyBatchController {
                     .zip(sensordata.par_chunks_mut(nsensor))
                     .zip(com.par_chunks_mut(3))
                     .zip(time.par_iter_mut())
+                    .zip(measured.par_iter_mut())
+                    .zip(noise.par_chunks(per_robot))
                     .enumerate()
                     .for_each(|(i, row)| {
-                        let (((((((((env, health), tally), sim), q), qd), u), sens), c), t) = row;
+                        let (
+                            ((((((((((env, health), tally), sim), q), qd), u), sens), c), t), m),
+                            e,
+                        ) = row;
                         let Some(sim) = sim else { return };
                         let command = &commands[4 * i..4 * i + 4];
                         sim.load(q, qd, u);
-                        for _ in 0..steps {
+                        for s in 0..steps {
                             let tau = {
                                 let (q_now, qd_now) = sim.state();
+                                let read = match (m.as_mut(), env.as_ref()) {
+                                    (Some(m), Some(controller)) if *health == Health::Ok => {
+                                        let r = sim.sensordata();
+                                        let accel = [
+                                            r[accel_sensor],
+                                            r[accel_sensor + 1],
+                                            r[accel_sensor + 2],
+                                        ];
+                                        let row = &e[s * NOISE_COLUMNS..(s + 1) * NOISE_COLUMNS];
+                                        let truth = TrueState {
+                                            qpos: q_now,
+                                            qvel: qd_now,
+                                            accel_body: accel,
+                                        };
+                                        match m.read(
+                                            &truth,
+                                            row,
+                                            controller.last_output().contact,
+                                            controller.terrain(),
+                                            dt,
+                                        ) {
+                                            Ok((a, b)) => Some((*a, *b)),
+                                            Err(err) => {
+                                                *health = Health::Failed(format!(
+                                                    "state estimator: {err}"
+                                                ));
+                                                None
+                                            }
+                                        }
+                                    }
+                                    _ => None,
+                                };
+                                let (read_qpos, read_qvel) = read
+                                    .as_ref()
+                                    .map_or((q_now, qd_now), |(a, b)| (a.as_slice(), b.as_slice()));
                                 let robot = Robot {
                                     qpos: q_now,
                                     qvel: qd_now,
+                                    read_qpos,
+                                    read_qvel,
                                     touching: touching(fall_sensors, sim.sensordata()),
                                 };
                                 control_one(
@@ -857,6 +994,36 @@ impl PyBatchController {
             })
             .collect();
         heights.into_pyarray(py).reshape([n, k])
+    }
+
+    /// What each robot's controller read at its last control step of ``advance`` (with
+    /// ``estimate_state``): ``qpos`` (N, 19) and ``qvel`` (N, 18), the sensors' readings with
+    /// the estimator's torso position and velocity (before a robot's first step: zeros).
+    ///
+    /// Raises:
+    ///     ConfigError: the batch was made without ``estimate_state``.
+    fn read_state<'py>(&self, py: Python<'py>) -> PyResult<StateArrays<'py>> {
+        let context = "BatchController.read_state";
+        let mut qpos = Vec::with_capacity(19 * self.measured.len());
+        let mut qvel = Vec::with_capacity(18 * self.measured.len());
+        for m in &self.measured {
+            let Some(m) = m else {
+                return Err(PyFailure::Core(quadgait::Error::InvalidConfig {
+                    field: "estimate_state",
+                    reason: "this batch reads the simulator's state: nothing is estimated"
+                        .to_owned(),
+                })
+                .into_pyerr(py, context));
+            };
+            let (q, qd) = m.last();
+            qpos.extend_from_slice(q);
+            qvel.extend_from_slice(qd);
+        }
+        let n = self.measured.len();
+        Ok((
+            qpos.into_pyarray(py).reshape([n, 19])?,
+            qvel.into_pyarray(py).reshape([n, 18])?,
+        ))
     }
 
     /// (N,) slope of each environment's terrain map over ``distance`` [m] ahead of its torso

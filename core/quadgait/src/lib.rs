@@ -38,6 +38,7 @@ pub mod height_map;
 pub mod holes;
 pub mod inertia;
 pub mod kinematics;
+pub mod measured;
 pub mod mpc;
 pub mod npy;
 pub mod observation;

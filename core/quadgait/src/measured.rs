@@ -1,0 +1,274 @@
+//! What a controller reads on a robot: the simulator's state through noisy sensors, with the
+//! torso's position and velocity from the state estimator ([`StateEstimator`]) instead of the
+//! simulator's, as on hardware, where nothing measures them.
+//!
+//! Each step takes the true state, one row of sensor noise already drawn by the caller (seeded
+//! streams stay in one place, and a noise-free row gives exact sensors), the accelerometer's
+//! specific force, the gait's planned contacts as stance flags and the map the controller plans
+//! on for the ground under the estimated feet. On a perceived map fused in the estimate's frame
+//! the estimate and the ground it reads then share one frame. The returned state is the
+//! measured one with the estimate's position and velocity in place of the simulator's.
+
+use crate::error::{check_finite, Error, Result};
+use crate::estimator::{EstimatorConfig, EstimatorInputs, StateEstimator};
+use crate::robot::SpotGeometry;
+use crate::terrain::TerrainMap;
+
+/// Columns of one step's sensor noise, in this order: the attitude error as a rotation vector
+/// in the body frame (3) \[rad\], the joint angles (12) \[rad\], the torso's velocity (3) [m/s],
+/// the body rates (3) [rad/s], the joint rates (12) [rad/s], the accelerometer (3) [m/s²].
+pub const NOISE_COLUMNS: usize = 36;
+
+/// What the simulator knows of one robot at a step: the truth the sensors measure.
+#[derive(Debug, Clone, Copy)]
+pub struct TrueState<'a> {
+    /// MuJoCo qpos (19).
+    pub qpos: &'a [f64],
+    /// MuJoCo qvel (18).
+    pub qvel: &'a [f64],
+    /// The accelerometer's specific force [m/s², body].
+    pub accel_body: [f64; 3],
+}
+
+/// One robot's estimated state (see the module documentation).
+#[derive(Debug, Clone)]
+pub struct MeasuredState {
+    config: EstimatorConfig,
+    foot_radius: f64,
+    estimator: Option<StateEstimator>,
+    qpos: [f64; 19],
+    qvel: [f64; 18],
+}
+
+impl MeasuredState {
+    /// A state that starts its filter at the first [`read`](Self::read), from the true pose.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for an invalid filter `config`.
+    pub fn new(config: EstimatorConfig) -> Result<Self> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            foot_radius: SpotGeometry::default().foot_radius,
+            estimator: None,
+            qpos: [0.0; 19],
+            qvel: [0.0; 18],
+        })
+    }
+
+    /// Forgets the filter: the next read starts it again from the true pose (a new episode).
+    pub fn reset(&mut self) {
+        self.estimator = None;
+    }
+
+    /// The last state read (MuJoCo layout: qpos 19, qvel 18).
+    #[must_use]
+    pub fn last(&self) -> (&[f64; 19], &[f64; 18]) {
+        (&self.qpos, &self.qvel)
+    }
+
+    /// One step: the state the controller reads, from the `truth`, one row of `noise`
+    /// ([`NOISE_COLUMNS`]), the planned `contact`s and the `ground` the controller plans on.
+    ///
+    /// # Errors
+    /// [`Error::Shape`] for wrong lengths; [`Error::NonFinite`] for a NaN/inf input (the last
+    /// state read is then unchanged).
+    pub fn read(
+        &mut self,
+        truth: &TrueState<'_>,
+        noise: &[f64],
+        contact: [bool; 4],
+        ground: &TerrainMap,
+        dt: f64,
+    ) -> Result<(&[f64; 19], &[f64; 18])> {
+        let (qpos, accel_body) = (truth.qpos, truth.accel_body);
+        let (mut q, mut qd) = (fixed::<19>("qpos", qpos)?, fixed::<18>("qvel", truth.qvel)?);
+        let noise = fixed::<NOISE_COLUMNS>("noise", noise)?;
+        check_finite("qpos", &q)?;
+        check_finite("qvel", &qd)?;
+        check_finite("noise", &noise)?;
+        check_finite("accel_body", &accel_body)?;
+        let turn = rotation_quat(&noise[0..3]);
+        let attitude = quat_mul(&[q[3], q[4], q[5], q[6]], &turn);
+        q[3..7].copy_from_slice(&attitude);
+        add(&mut q[7..19], &noise[3..15]);
+        add(&mut qd[0..3], &noise[15..18]);
+        add(&mut qd[3..6], &noise[18..21]);
+        add(&mut qd[6..18], &noise[21..33]);
+        let mut accel = accel_body;
+        add(&mut accel, &noise[33..36]);
+        let mut inputs = EstimatorInputs {
+            quat_world_body: attitude,
+            gyro_body: [qd[3], qd[4], qd[5]],
+            accel_body: accel,
+            q: tail::<12>(&q[7..19]),
+            qd: tail::<12>(&qd[6..18]),
+            contact,
+            ground_z: [0.0; 4],
+            ground_normal: [[0.0, 0.0, 1.0]; 4],
+        };
+        match self.estimator.as_mut() {
+            // Started from the known pose at rest (the constructor reads no contacts or ground).
+            None => {
+                self.estimator = Some(StateEstimator::new(
+                    self.config,
+                    [qpos[0], qpos[1], qpos[2]],
+                    &inputs,
+                )?);
+            }
+            Some(estimator) => {
+                for (k, foot) in estimator.feet().iter().enumerate() {
+                    let (h, n) = ground.height_and_normal(foot[0], foot[1]);
+                    // A stance foot's centre sits one radius from the ground along its normal:
+                    // r / n_z above the ground under it.
+                    inputs.ground_z[k] = h + self.foot_radius / n[2];
+                    inputs.ground_normal[k] = [n[0], n[1], n[2]];
+                }
+                estimator.step(&inputs, dt)?;
+            }
+        }
+        let estimator = self.estimator.as_ref().ok_or(Error::InvalidConfig {
+            field: "estimator",
+            reason: "not started".to_owned(),
+        })?;
+        q[0..3].copy_from_slice(&estimator.position());
+        qd[0..3].copy_from_slice(&estimator.velocity());
+        (self.qpos, self.qvel) = (q, qd);
+        Ok((&self.qpos, &self.qvel))
+    }
+}
+
+fn fixed<const K: usize>(name: &'static str, v: &[f64]) -> Result<[f64; K]> {
+    v.try_into().map_err(|_| Error::Shape {
+        name,
+        expected: K,
+        got: v.len(),
+    })
+}
+
+fn tail<const K: usize>(v: &[f64]) -> [f64; K] {
+    let mut out = [0.0; K];
+    out.copy_from_slice(v);
+    out
+}
+
+fn add(v: &mut [f64], e: &[f64]) {
+    for (a, b) in v.iter_mut().zip(e) {
+        *a += b;
+    }
+}
+
+/// The unit quaternion (w, x, y, z) of the rotation vector `v` [rad].
+fn rotation_quat(v: &[f64]) -> [f64; 4] {
+    let angle = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if angle < 1e-12 {
+        return [1.0, 0.0, 0.0, 0.0];
+    }
+    let s = (0.5 * angle).sin() / angle;
+    [(0.5 * angle).cos(), s * v[0], s * v[1], s * v[2]]
+}
+
+/// The Hamilton product `a ⊗ b` (w, x, y, z): `b` applied in `a`'s frame.
+fn quat_mul(a: &[f64; 4], b: &[f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn standing() -> ([f64; 19], [f64; 18]) {
+        let mut q = [0.0; 19];
+        q[2] = 0.5;
+        q[3] = 1.0;
+        for leg in 0..4 {
+            q[7 + 3 * leg + 1] = 1.04;
+            q[7 + 3 * leg + 2] = -1.8;
+        }
+        (q, [0.0; 18])
+    }
+
+    const G: [f64; 3] = [0.0, 0.0, 9.81];
+
+    fn flat() -> TerrainMap {
+        TerrainMap::flat()
+    }
+
+    fn truth<'a>(qpos: &'a [f64], qvel: &'a [f64], accel_body: [f64; 3]) -> TrueState<'a> {
+        TrueState {
+            qpos,
+            qvel,
+            accel_body,
+        }
+    }
+
+    #[test]
+    fn noise_free_reads_start_at_the_true_pose_and_stay_near_it_at_rest() {
+        let mut m =
+            MeasuredState::new(EstimatorConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+        let (q, qd) = standing();
+        let ground = flat();
+        let g = G;
+        let noise = [0.0; NOISE_COLUMNS];
+        let (first, _) = m
+            .read(&truth(&q, &qd, g), &noise, [true; 4], &ground, 0.002)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(first, &q);
+        for _ in 0..500 {
+            m.read(&truth(&q, &qd, g), &noise, [true; 4], &ground, 0.002)
+                .unwrap_or_else(|e| panic!("{e}"));
+        }
+        let (read, read_v) = m.last();
+        // Joints and attitude pass through; the estimate holds the pose the legs say.
+        assert_eq!(&read[3..], &q[3..]);
+        assert!((read[2] - q[2]).abs() < 0.05, "{}", read[2]);
+        assert!(read_v[..3].iter().all(|v| v.abs() < 0.05), "{read_v:?}");
+    }
+
+    #[test]
+    fn the_noise_row_lands_on_its_columns() {
+        let mut m =
+            MeasuredState::new(EstimatorConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+        let (q, qd) = standing();
+        let mut noise = [0.0; NOISE_COLUMNS];
+        noise[2] = 0.1; // yaw error 0.1 rad
+        noise[3] = 0.01; // FL hip roll
+        noise[18] = 0.2; // roll rate
+        noise[21] = -0.3; // FL hip roll rate
+        let (read, read_v) = m
+            .read(&truth(&q, &qd, G), &noise, [true; 4], &flat(), 0.002)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(
+            (read[3] - (0.05f64).cos()).abs() < 1e-12 && (read[6] - (0.05f64).sin()).abs() < 1e-12
+        );
+        assert!((read[7] - 0.01).abs() < 1e-15);
+        assert!((read_v[3] - 0.2).abs() < 1e-15 && (read_v[6] + 0.3).abs() < 1e-15);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors_and_keep_the_last_read() {
+        let mut m =
+            MeasuredState::new(EstimatorConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+        let (q, qd) = standing();
+        let noise = [0.0; NOISE_COLUMNS];
+        m.read(&truth(&q, &qd, G), &noise, [true; 4], &flat(), 0.002)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let before = *m.last().0;
+        let mut bad = q;
+        bad[8] = f64::NAN;
+        assert!(matches!(
+            m.read(&truth(&bad, &qd, G), &noise, [true; 4], &flat(), 0.002),
+            Err(Error::NonFinite { .. })
+        ));
+        assert!(matches!(
+            m.read(&truth(&q[..18], &qd, G), &noise, [true; 4], &flat(), 0.002),
+            Err(Error::Shape { .. })
+        ));
+        assert_eq!(m.last().0, &before);
+    }
+}
