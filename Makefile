@@ -103,10 +103,12 @@ FAMILY ?= mixture-warm
 SHIP ?= mixed-ppo
 WARM_START := runs/warm_start/hindsight.npz
 train-selector: setup ## Train the PPO gait selector, one run per seed (runs/selector/$(FAMILY)/seed-S; resumes)
-	if grep -q '^warm_start' configs/selector/$(FAMILY).toml && [ ! -f $(WARM_START) ]; then $(MAKE) warm-start; fi
 	for s in $(SEEDS); do \
 		d=runs/selector/$(FAMILY)/seed-$$s; \
-		if [ -f $$d/checkpoint/state.json ]; then r=--resume; else r=; fi; \
+		if [ -f $$d/checkpoint/state.json ]; then r=--resume; else r=; \
+			if grep -q '^warm_start' configs/selector/$(FAMILY).toml && [ ! -f $(WARM_START) ]; then \
+				$(MAKE) --no-print-directory warm-start || exit 1; fi; \
+		fi; \
 		$(VENV)/bin/quadgait train --config configs/selector/$(FAMILY).toml --seed $$s $$r --accept-commit --out $$d || exit 1; \
 	done
 

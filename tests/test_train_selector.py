@@ -194,6 +194,14 @@ def test_patience_ends_a_run_at_its_plateau(tmp_path: Path) -> None:
     assert state["validations_without_best"] == 1
     assert state["decisions"] < 160
     load_policy(out / "best")
+    # Resumed, a run that stopped at its plateau trains no further and keeps its files.
+    files = {p: p.read_bytes() for p in out.rglob("*") if p.is_file() and "tb" not in p.parts}
+    again = _train(out, "--set", "validate_every=16", "--set", "patience=1",
+                   "--set", "ppo.learning_rate=0.0", "--resume", budget=160)  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    assert "stopped at its plateau" in again.stdout
+    changed = [p for p, b in files.items() if p.read_bytes() != b]
+    assert not changed, changed
 
 
 def test_each_seed_trains_on_its_own_course_stream(tmp_path: Path) -> None:

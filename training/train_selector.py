@@ -438,6 +438,14 @@ class Trainer:
         self.curve = self.out / "learning_curve.csv"
         callback = _Callback(self, done)
         remaining = cfg.budget_decisions - done
+        final = self.out / "policy"
+        if cfg.patience and self.flat >= cfg.patience:
+            # It stopped at its plateau before: a resume (``make train-selector`` again) must not
+            # train past it (its checkpoint and policies stay as they are).
+            print(f"{self.out} stopped at its plateau ({done} decisions): nothing to resume")
+            if not (final / "policy.json").exists():
+                self.save_policy(model, venv, final)
+            return final
         if remaining > 0:
             model.learn(
                 remaining,
@@ -447,7 +455,6 @@ class Trainer:
                 tb_log_name="ppo",
             )
         self.checkpoint(model, venv, model.num_timesteps)
-        final = self.out / "policy"
         self.save_policy(model, venv, final)
         return final
 
