@@ -29,9 +29,10 @@ COMPARED = ("mujoco", "torch", "stable-baselines3", "sb3-contrib", "numpy", "gym
 report says which rows are stale by commit separately)."""
 
 
-OUTPUTS = (":(exclude)reports", ":(exclude,glob)policies/*/**")
-"""Tracked folders that hold results, not code: a change there does not make the code dirty
-(``make scoreboard`` regenerates them one after another at one commit)."""
+OUTPUTS = (":(exclude)reports", ":(exclude)runs", ":(exclude,glob)policies/*/**")
+"""Tracked folders that hold results, not code (the reports, the committed training runs, the
+shipped policy): a change there does not make the code dirty (``make scoreboard`` regenerates
+them one after another at one commit)."""
 
 
 def git_commit() -> str:

@@ -102,14 +102,15 @@ def test_a_changed_result_leaves_the_code_clean_and_a_changed_module_does_not(
     def git(*args: str) -> None:
         subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
 
-    for f in ("reports/selector/README.md", "policies/selector-ppo/policy.json", "policies/a.py"):
+    results = ("reports/selector/README.md", "policies/selector-ppo/policy.json", "runs/r/a.csv")
+    for f in (*results, "policies/a.py"):
         (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / f).write_text("0\n")
     git("init", "-q")
     git("add", ".")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "0")
-    (tmp_path / "reports/selector/README.md").write_text("1\n")
-    (tmp_path / "policies/selector-ppo/policy.json").write_text("1\n")
+    for f in results:
+        (tmp_path / f).write_text("1\n")
     assert not code_changed(tmp_path)
     (tmp_path / "policies/a.py").write_text("1\n")
     assert code_changed(tmp_path)
