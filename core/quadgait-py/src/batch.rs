@@ -716,7 +716,7 @@ impl PyBatchController {
         check_shape("com", com.shape(), &[Some(n), Some(3)]).map_err(fail)?;
         check_shape("time", time.shape(), &[Some(n)]).map_err(fail)?;
         let estimating = self.measured.iter().any(Option::is_some);
-        let noise = match &noise {
+        let given = match &noise {
             Some(_) if !estimating => {
                 return Err(fail(PyFailure::Shape(
                     "noise is for a batch made with estimate_state=True".to_owned(),
@@ -731,9 +731,17 @@ impl PyBatchController {
                 .map_err(fail)?;
                 let v = to_vec(a);
                 crate::check_finite_nd("noise", &v, &[n, steps, NOISE_COLUMNS]).map_err(fail)?;
-                v
+                Some(v)
             }
-            None => vec![0.0; n * steps * NOISE_COLUMNS],
+            None => None,
+        };
+        // Each robot's rows of noise; at least one element per robot, so that the zip below
+        // covers them all (a batch that estimates nothing allocates no rows).
+        let per_robot = steps * NOISE_COLUMNS;
+        let (noise, per_robot) = match given {
+            Some(v) if per_robot > 0 => (v, per_robot),
+            None if estimating && per_robot > 0 => (vec![0.0; n * per_robot], per_robot),
+            _ => (vec![0.0; n], 1),
         };
         let accel_sensor = self.accel_sensor.unwrap_or(0);
         let contiguous =
@@ -756,12 +764,6 @@ impl PyBatchController {
             &mut self.sims,
             &mut self.measured,
         );
-        // At least one element per robot, so that the zip below covers them all.
-        let (noise, per_robot) = if estimating && steps > 0 {
-            (noise, steps * NOISE_COLUMNS)
-        } else {
-            (vec![0.0; n], 1)
-        };
         py.detach(|| {
             let mut run = || {
                 envs.par_iter_mut()

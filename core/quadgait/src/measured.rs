@@ -9,6 +9,8 @@
 //! the estimate and the ground it reads then share one frame. The returned state is the
 //! measured one with the estimate's position and velocity in place of the simulator's.
 
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
 use crate::error::{check_finite, Error, Result};
 use crate::estimator::{EstimatorConfig, EstimatorInputs, StateEstimator};
 use crate::robot::SpotGeometry;
@@ -88,8 +90,10 @@ impl MeasuredState {
         check_finite("qvel", &qd)?;
         check_finite("noise", &noise)?;
         check_finite("accel_body", &accel_body)?;
-        let turn = rotation_quat(&noise[0..3]);
-        let attitude = quat_mul(&[q[3], q[4], q[5], q[6]], &turn);
+        // The attitude error turns the body frame: the true quaternion times the error's.
+        let turn = UnitQuaternion::from_scaled_axis(Vector3::new(noise[0], noise[1], noise[2]));
+        let measured = Quaternion::new(q[3], q[4], q[5], q[6]) * turn.into_inner();
+        let attitude = [measured.w, measured.i, measured.j, measured.k];
         q[3..7].copy_from_slice(&attitude);
         add(&mut q[7..19], &noise[3..15]);
         add(&mut qd[0..3], &noise[15..18]);
@@ -107,15 +111,7 @@ impl MeasuredState {
             ground_z: [0.0; 4],
             ground_normal: [[0.0, 0.0, 1.0]; 4],
         };
-        match self.estimator.as_mut() {
-            // Started from the known pose at rest (the constructor reads no contacts or ground).
-            None => {
-                self.estimator = Some(StateEstimator::new(
-                    self.config,
-                    [qpos[0], qpos[1], qpos[2]],
-                    &inputs,
-                )?);
-            }
+        let estimator = match &mut self.estimator {
             Some(estimator) => {
                 for (k, foot) in estimator.feet().iter().enumerate() {
                     let (h, n) = ground.height_and_normal(foot[0], foot[1]);
@@ -125,12 +121,15 @@ impl MeasuredState {
                     inputs.ground_normal[k] = [n[0], n[1], n[2]];
                 }
                 estimator.step(&inputs, dt)?;
+                estimator
             }
-        }
-        let estimator = self.estimator.as_ref().ok_or(Error::InvalidConfig {
-            field: "estimator",
-            reason: "not started".to_owned(),
-        })?;
+            // Started from the known pose at rest (the constructor reads no contacts or ground).
+            slot @ None => slot.insert(StateEstimator::new(
+                self.config,
+                [qpos[0], qpos[1], qpos[2]],
+                &inputs,
+            )?),
+        };
         q[0..3].copy_from_slice(&estimator.position());
         qd[0..3].copy_from_slice(&estimator.velocity());
         (self.qpos, self.qvel) = (q, qd);
@@ -156,26 +155,6 @@ fn add(v: &mut [f64], e: &[f64]) {
     for (a, b) in v.iter_mut().zip(e) {
         *a += b;
     }
-}
-
-/// The unit quaternion (w, x, y, z) of the rotation vector `v` [rad].
-fn rotation_quat(v: &[f64]) -> [f64; 4] {
-    let angle = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    if angle < 1e-12 {
-        return [1.0, 0.0, 0.0, 0.0];
-    }
-    let s = (0.5 * angle).sin() / angle;
-    [(0.5 * angle).cos(), s * v[0], s * v[1], s * v[2]]
-}
-
-/// The Hamilton product `a ⊗ b` (w, x, y, z): `b` applied in `a`'s frame.
-fn quat_mul(a: &[f64; 4], b: &[f64; 4]) -> [f64; 4] {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
 }
 
 #[cfg(test)]
