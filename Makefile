@@ -119,7 +119,8 @@ evaluate-selector: setup ## Every trained seed as an arm of the benchmark, its c
 	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(SHIP)
 
 scoreboard: setup ## Every result table at one commit, in order: the benchmark, the learned arm's seeds (trained first), the deployment rows, the steep course, README's tables (about 3 h on 2 cores)
-	@test -z "$$(git status --porcelain --untracked-files=no)" || { echo "error: commit first: every result is stamped with the commit" >&2; exit 1; }
+	@$(PY) -c 'import sys; from envs.provenance import code_changed; sys.exit(code_changed())' || \
+		{ echo "error: commit the code first: every result is stamped with the commit" >&2; exit 1; }
 	$(PY) -m training.benchmark --force
 	$(PY) -m training.publish_runs --family $(FAMILY) --seeds $(SEEDS) --ship $(SHIP) --force
 	rm -rf reports/selector/results/*@deployed

@@ -19,7 +19,7 @@ from envs.errors import ConfigError
 from envs.executor import ExecutorSpec, ray_session
 from envs.files import write_json, write_text_atomic
 from envs.provenance import provenance_lines
-from training.selector_report import STEEP_SLOPE_DEG, STEEP_SUCCESS_TARGET
+from training.selector_report import STEEP_SLOPE_DEG, STEEP_SUCCESS_TARGET, steep_policy_cells
 
 FULL_OPTIONS: dict[str, list[str]] = {
     "transition": ["--timer-sweep"],
@@ -61,7 +61,6 @@ QUICK_OPTIONS: dict[str, list[str]] = {
 }
 """Tiny grids: a smoke test of the whole pipeline (``--quick``)."""
 STEEP_RULES: tuple[str, ...] = ("stall_timer", "slope_rule", "trot", "bound")
-RUNS = REPORT_RUNS
 
 
 def steep_options(quick: bool) -> list[str]:
@@ -122,7 +121,7 @@ def _write_report(
     options = {**(QUICK_OPTIONS if quick else FULL_OPTIONS), STEEP: steep_options(quick)}
     summaries: dict[str, dict[str, Any]] = {}
     seconds: dict[str, float] = {}
-    for name in RUNS:
+    for name in REPORT_RUNS:
         if only is not None and name not in only:
             metrics = out / name / "metrics.json"
             if not metrics.exists():
@@ -137,9 +136,9 @@ def _write_report(
         )
         seconds[name] = time.perf_counter() - start
         _record_wall_time(out / name / "metrics.json", seconds[name])
-    commands = {n: command(n, options[n], out) for n in RUNS}
+    commands = {n: command(n, options[n], out) for n in REPORT_RUNS}
     stamps: list[tuple[str, Any]] = []
-    for n in RUNS:
+    for n in REPORT_RUNS:
         metrics = json.loads((out / n / "metrics.json").read_text())
         stamps.append((n, metrics.get("versions")))
         stamps += [(f"{n} (kept trials)", v) for v in metrics.get("kept_trials_versions", [])]
@@ -295,7 +294,7 @@ def render(
         for k, v in tr["target_20deg_95pct_met"].items()
     ]
     steep = _steep_cells(s[STEEP])
-    policies = [c for c in steep if Path(c["selector"]).suffix == ".safetensors"]
+    policies = steep_policy_cells(s[STEEP]["per_slope"])
     targets += [
         (
             f"steep course {STEEP_SLOPE_DEG:g}°: the shipped policy succeeds in "
@@ -317,7 +316,7 @@ def render(
     lines += [
         "",
         f"Machine: {platform.machine()}, {platform.system()}; wall time per scenario: "
-        + ", ".join(f"{n} {_num(seconds[n], '.0f', ' s')}" for n in RUNS)
+        + ", ".join(f"{n} {_num(seconds[n], '.0f', ' s')}" for n in REPORT_RUNS)
         + ".",
         "",
         "## Claims",
@@ -337,7 +336,7 @@ def render(
         "robustness": ["robustness.png"],
         STEEP: ["trace.png", "success_vs_slope.png"],
     }
-    for name in RUNS:
+    for name in REPORT_RUNS:
         lines += ["", f"## {name}", "", f"`{commands[name]}`", ""]
         if name == "robustness":
             lines += _robustness_table(rob)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import functools
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -37,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from envs import _core
-from envs.controller import MAPS, STATES, link_inertials
+from envs.controller import MAPS, link_inertials
 from envs.errors import ConfigError
 from envs.height_scan import HeightScanner, ScanConfig, cast_all, fusion_settings
 from envs.robot_model import (
@@ -48,7 +47,7 @@ from envs.robot_model import (
     build_model,
     sensor_slices,
 )
-from envs.sensors import SLIP_SPEED, noise_rows
+from envs.sensors import SLIP_SPEED, check_state, noise_rows
 from envs.sim import FALL_TILT_DEG
 from envs.terrain import Course, FlatSegment, Terrain, random_course
 
@@ -186,10 +185,7 @@ class BatchSim:
             raise ConfigError(f"num_envs must be ≥ 1, got {num_envs}")
         if map not in MAPS:
             raise ConfigError(f"map must be one of {', '.join(MAPS)}, got {map!r}")
-        if state not in STATES:
-            raise ConfigError(f"state must be one of {', '.join(STATES)}, got {state!r}")
-        if not (math.isfinite(sensor_noise) and 0.0 <= sensor_noise <= 10.0):
-            raise ConfigError(f"sensor_noise must be in [0, 10], got {sensor_noise}")
+        check_state(state, sensor_noise)
         self.estimated = state == "estimated"
         self.sensor_noise = float(sensor_noise)
         self.noise_rngs = [

@@ -39,9 +39,6 @@ per-gait map all run gaits at these speeds."""
 
 MAPS: tuple[str, ...] = ("exact", "perceived")
 """What a controller can plan on: the simulated terrain itself, or a map from height scans."""
-STATES: tuple[str, ...] = ("exact", "estimated")
-"""What a controller can read of its robot: the simulator's state, or noisy sensors with the
-torso's position and velocity from the state estimator (``envs.batch.BatchSim``'s ``state``)."""
 
 REFERENCE_MODELS: tuple[str, ...] = ("constant", "ramp", "sine", "terrain_height", "terrain_aware")
 """Torso reference models the controller accepts (see ``quadgait::reference``)."""

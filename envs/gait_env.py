@@ -83,12 +83,13 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
 from envs.batch import COURSE_X_MAX, BatchSim, batch_course, course_seed
-from envs.controller import GAIT_SPEEDS, STATES
+from envs.controller import GAIT_SPEEDS
 from envs.errors import ConfigError, ShapeError
 from envs.height_scan import map_scan
 from envs.profiles import Profile
 from envs.profiles import profile as named_profile
 from envs.robot_model import SimOptions
+from envs.sensors import check_state
 from envs.sim import NOMINAL_HEIGHT
 from envs.terrain import Terrain
 
@@ -251,10 +252,7 @@ class GaitEnvConfig:
         scan = map_scan(
             self.map, self.map_noise, self.map_dropout, self.map_drift, owner="GaitEnvConfig"
         )
-        if self.state not in STATES:
-            raise ConfigError(f"state must be one of {', '.join(STATES)}, got {self.state!r}")
-        if not (math.isfinite(self.sensor_noise) and 0.0 <= self.sensor_noise <= 10.0):
-            raise ConfigError(f"sensor_noise must be in [0, 10], got {self.sensor_noise}")
+        check_state(self.state, self.sensor_noise)
         return {
             "map": self.map,
             "scan": scan,

@@ -12,6 +12,11 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from envs.errors import ConfigError
+
+STATES: tuple[str, ...] = ("exact", "estimated")
+"""What a controller can read of its robot: the simulator's state, or noisy sensors with the
+torso's position and velocity from the state estimator (``envs.batch.BatchSim``'s ``state``)."""
 NOISE_SIGMAS: dict[str, float] = {
     "attitude_rad": math.radians(0.5),
     "gyro_radps": 0.02,
@@ -47,6 +52,15 @@ COLUMN_SIGMAS: NDArray[np.float64] = np.repeat(
 )
 """Each column's standard deviation at level 1: attitude (a rotation vector, body frame),
 joint angles, torso velocity, body rates, joint rates, accelerometer."""
+
+
+def check_state(state: str, sensor_noise: float) -> None:
+    """ConfigError unless ``state`` is one of :data:`STATES` and ``sensor_noise`` (the level,
+    times :data:`NOISE_SIGMAS`) is in [0, 10]."""
+    if state not in STATES:
+        raise ConfigError(f"state must be one of {', '.join(STATES)}, got {state!r}")
+    if not (math.isfinite(sensor_noise) and 0.0 <= sensor_noise <= 10.0):
+        raise ConfigError(f"sensor_noise must be in [0, 10], got {sensor_noise}")
 
 
 def noise_rows(

@@ -8,4 +8,4 @@ SHIPPED_NAME = "mixed-ppo"
 (``make evaluate-selector`` copies and exports it), what ``make demo``, the robustness
 scenario's policy arm and the Rust runtime's tests run."""
 SHIPPED_DIR = Path(__file__).resolve().parent / SHIPPED_NAME
-"""Its folder: torch policy, ``selector-ppo.safetensors``, ONNX, the parity record."""
+"""Its folder: torch policy, ``NAME.safetensors``, ONNX, the parity record."""

@@ -70,19 +70,13 @@ def _win_rows(
         for f, bar_closed in WIN_GAP_CLOSED.items():
             mine = summaries[name]["families"].get(f)
             ceiling = summaries.get("hindsight", {}).get("families", {}).get(f)
-            base = {
-                n: summaries[n]["families"][f]
-                for n in BASELINES
-                if n in summaries and f in summaries[n]["families"]
-            }
+            base = _baselines(summaries, f)
             if mine is None or ceiling is None or not base:
                 continue
-            best = max(base, key=lambda n: base[n]["return_mean"])
+            best, ok_return, bar = _against_baselines(mine, base)
             b = base[best]
-            ok_return = all(mine["return_mean"] > e["return_mean"] for e in base.values())
             delta = paired_delta(results, name, best, f)
             ok_delta = f != "mixed" or (delta is not None and (delta[1] or [0, 0])[0] > 0)
-            bar = max(e["success_rate"] for e in base.values()) - WIN_SUCCESS_SLACK
             gap = ceiling["return_mean"] - b["return_mean"]
             closed = (mine["return_mean"] - b["return_mean"]) / gap if gap > 0 else None
             ok_closed = closed is not None and closed >= bar_closed
@@ -109,6 +103,27 @@ def _win_rows(
     rows += _steep_rows()
     rows += _shipped_rows(raw or {}, results)
     return [*rows, ""]
+
+
+def _baselines(summaries: dict[str, dict[str, Any]], f: str) -> dict[str, dict[str, Any]]:
+    """Each baseline's entry on family ``f``, for those evaluated there."""
+    return {
+        n: summaries[n]["families"][f]
+        for n in BASELINES
+        if n in summaries and f in summaries[n]["families"]
+    }
+
+
+def _against_baselines(
+    mine: dict[str, Any], base: dict[str, dict[str, Any]]
+) -> tuple[str, bool, float]:
+    """Clauses 1 and 2 of the win against the baselines' entries ``base``: the best baseline by
+    return, whether ``mine`` returns more than every one, and the success bar (the best
+    baseline's success less :data:`WIN_SUCCESS_SLACK`)."""
+    best = max(base, key=lambda n: base[n]["return_mean"])
+    ok_return = all(mine["return_mean"] > e["return_mean"] for e in base.values())
+    bar = max(e["success_rate"] for e in base.values()) - WIN_SUCCESS_SLACK
+    return best, ok_return, bar
 
 
 def _exact_twin(name: str, summaries: dict[str, Any], raw: dict[str, Any]) -> Any:
@@ -165,22 +180,30 @@ def _deployment_rows(
     return [*rows, ""]
 
 
+def steep_policy_cells(per_slope: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The transition scenario's cells of a policy (an exported ``.safetensors``) on the
+    steep course: what the steep clause judges."""
+    return [
+        c
+        for c in per_slope
+        if c["slope_deg"] == STEEP_SLOPE_DEG and Path(c["selector"]).suffix == ".safetensors"
+    ]
+
+
 def _steep_rows() -> list[str]:
     """The steep-course clause, from the paper report's run of it (``quadgait report --only
     steep``): the shipped policy's success at 30° over its seeds."""
     metrics = PAPER_REPORT_DIR / "steep" / "metrics.json"
     if not metrics.exists():
         return [f"| the steep course ({STEEP_SLOPE_DEG:g}°) | not run | – |"]
-    cells = json.loads(metrics.read_text())["summary"]["per_slope"]
     rows = []
-    for c in cells:
-        if Path(c["selector"]).suffix == ".safetensors" and c["slope_deg"] == STEEP_SLOPE_DEG:
-            ok = c["success_rate"] >= STEEP_SUCCESS_TARGET
-            rows.append(
-                f"| {Path(c['selector']).stem} on the steep course ({STEEP_SLOPE_DEG:g}°, "
-                f"{c['trials']} seeds): success ≥ {100 * STEEP_SUCCESS_TARGET:.0f} % | "
-                f"{100 * c['success_rate']:.0f} % | {'yes' if ok else 'no'} |"
-            )
+    for c in steep_policy_cells(json.loads(metrics.read_text())["summary"]["per_slope"]):
+        ok = c["success_rate"] >= STEEP_SUCCESS_TARGET
+        rows.append(
+            f"| {Path(c['selector']).stem} on the steep course ({STEEP_SLOPE_DEG:g}°, "
+            f"{c['trials']} seeds): success ≥ {100 * STEEP_SUCCESS_TARGET:.0f} % | "
+            f"{100 * c['success_rate']:.0f} % | {'yes' if ok else 'no'} |"
+        )
     return rows or [f"| the steep course ({STEEP_SLOPE_DEG:g}°) | no policy in the run | – |"]
 
 
@@ -197,12 +220,10 @@ def _shipped_rows(raw: dict[str, dict[str, Any]], results: Path) -> list[str]:
     rows = []
     for f in WIN_GAP_CLOSED:
         mine = raw[arm]["families"].get(f)
-        base = {n: raw[n]["families"][f] for n in BASELINES if n in raw and f in raw[n]["families"]}
+        base = _baselines(raw, f)
         if mine is None or not base:
             continue
-        best = max(base, key=lambda n: base[n]["return_mean"])
-        bar = max(e["success_rate"] for e in base.values()) - WIN_SUCCESS_SLACK
-        ok_return = all(mine["return_mean"] > e["return_mean"] for e in base.values())
+        best, ok_return, bar = _against_baselines(mine, base)
         ok_success = mine["success_rate"] >= bar
         rows.append(
             f"| shipped `{SHIPPED_NAME}` ({arm}) on `{f}`: return above every baseline, success "

@@ -7,11 +7,12 @@ walked by one arm, a gait at its nominal speed (trot 0.5 m/s, bound 1 m/s), the 
 timer (``stall_timer``: bound, switching to trot when the progress over T falls below ε, with the
 benchmark's tuned T, ε and grace period, :data:`STALL_TIMER`; it reads the position the
 controller reads, so the estimate under ``estimated_state``) or the shipped learned selector
-(``selector-ppo``, :data:`SHIPPED_POLICY`, run by the controller itself every decision period on
-the observation of the state it reads, as ``quadgait run --selector`` does), by the benchmark's
-controller (terrain-aware reference, octagonal friction pyramid, 8 cm foothold search), steering
-back to the course's centre line. The controller is built from the nominal model; the
-perturbation changes the simulated robot after that, so the controller does not know it:
+(``policies.SHIPPED_NAME``, :data:`SHIPPED_POLICY`, run by the controller itself every decision
+period on the observation of the state it reads, as ``quadgait run --selector`` does), by the
+benchmark's controller (terrain-aware reference, octagonal friction pyramid, 8 cm foothold
+search), steering back to the course's centre line. The controller is built from the nominal
+model; the perturbation changes the simulated robot after that, so the controller does not know
+it:
 
 - ``mass`` (every link's mass and inertia scaled), ``payload`` (10 kg 10 cm ahead of the
   torso's centre of mass), ``com_offset`` (the torso's centre of mass moved along x [m]),
