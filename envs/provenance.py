@@ -35,12 +35,17 @@ shipped policy): a change there does not make the code dirty (``make scoreboard`
 them one after another at one commit)."""
 
 
-def git_commit() -> str:
-    """The checkout's commit (``unknown`` outside git), with ``+dirty`` for local changes to
-    tracked files other than the results (:data:`OUTPUTS`)."""
+def git_commit(root: Path = ROOT) -> str:
+    """The commit of the checkout's code (``unknown`` outside git): the last commit that changed
+    a file other than the results (:data:`OUTPUTS`), with ``+dirty`` for local changes to such
+    files. A commit that only adds results leaves it where it was, so a long ``make scoreboard``
+    can be split over sessions, its first results committed between them, and every row still
+    names one commit."""
     try:
-        head = _git("rev-parse", "HEAD")
-        dirty = code_changed()
+        head = _git("log", "-1", "--format=%H", "--", ".", *OUTPUTS, cwd=root) or _git(
+            "rev-parse", "HEAD", cwd=root
+        )
+        dirty = code_changed(root)
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")

@@ -13,6 +13,7 @@ from envs.provenance import (
     PACKAGES,
     code_changed,
     describe_versions,
+    git_commit,
     mixed_versions,
     stamp,
     versions,
@@ -114,3 +115,30 @@ def test_a_changed_result_leaves_the_code_clean_and_a_changed_module_does_not(
     assert not code_changed(tmp_path)
     (tmp_path / "policies/a.py").write_text("1\n")
     assert code_changed(tmp_path)
+
+
+def test_a_commit_of_results_alone_leaves_the_stamped_commit_where_it_was(
+    tmp_path: Path,
+) -> None:
+    # make scoreboard runs for longer than a session: the results its first steps commit must
+    # not move the commit that its later steps stamp.
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+        return done.stdout.decode().strip()
+
+    def commit(message: str) -> str:
+        git("add", ".")
+        git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", message)
+        return git("rev-parse", "HEAD")
+
+    git("init", "-q")
+    (tmp_path / "envs").mkdir()
+    (tmp_path / "envs/a.py").write_text("0\n")
+    code = commit("code")
+    (tmp_path / "reports").mkdir()
+    (tmp_path / "reports/README.md").write_text("0\n")
+    assert commit("results") != code
+    assert git_commit(tmp_path) == code
+    (tmp_path / "envs/a.py").write_text("1\n")
+    assert git_commit(tmp_path) == code + "+dirty"
+    assert git_commit(tmp_path / "nowhere") == "unknown"
