@@ -204,6 +204,7 @@ class BatchController:
         estimate_state: bool = False,
         accel_sensor: int | None = None,
         slip_speed: float | None = None,
+        contact_sensors: list[int] | None = None,
     ) -> BatchController: ...
     @property
     def num_envs(self) -> int: ...

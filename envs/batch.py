@@ -35,7 +35,7 @@ import mujoco.batch
 import numpy as np
 from numpy.typing import NDArray
 
-from envs import _core
+from envs import LEG_NAMES, _core
 from envs.controller import MAPS, link_inertials
 from envs.errors import ConfigError
 from envs.height_scan import HeightScanner, ScanConfig, cast_all, fusion_settings
@@ -160,7 +160,8 @@ class BatchSim:
             ``"estimated"`` (as on a robot: the IMU and encoders with ``sensor_noise`` times
             :data:`envs.sensors.NOISE_SIGMAS`, drawn from ``noise_seed``'s streams, and the
             torso's position and velocity from the state estimator, ``envs._core``'s
-            ``BatchController(estimate_state=True)``). The observation, the rules and the
+            ``BatchController(estimate_state=True)``, its stance flags the planned feet whose
+            contact sensors read touch). The observation, the rules and the
             steering read it too (:meth:`reads`); the rewards and the falls are the
             simulator's. On a perceived map the scans land in the estimate's frame.
         controller_kwargs: passed to ``envs._core.BatchController`` (``mpc_hz``, ``reference``,
@@ -231,6 +232,7 @@ class BatchSim:
                 "estimate_state": True,
                 "accel_sensor": slices["imu_accel"].start,
                 "slip_speed": SLIP_SPEED,
+                "contact_sensors": [slices[f"{leg}_foot_force"].start for leg in LEG_NAMES],
                 **controller_kwargs,
             }
         self.controller = _core.BatchController(

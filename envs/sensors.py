@@ -30,12 +30,13 @@ attitude), angular rate 0.02 rad/s, base velocity 0.05 m/s (a leg-odometry estim
 angle 1 mrad, joint rate 0.05 rad/s (encoders, differentiated), accelerometer 0.05 m/s² (a
 MEMS IMU's white noise over the 250 Hz band of a 2 ms step)."""
 SLIP_SPEED = 0.1
-"""``estimated_state``'s slip rejection threshold [m/s] (``--slip-speed``). The stance flags are
-the gait's planned contacts, so a leg planned down but still in the air, or sliding on the
-incline, reports the odometry of a moving foot; a leg more than this off the accelerometer's
-predicted velocity is left out of the update. Measured on ``paper`` (trot, exact map, levels
-0 and 1): chosen on seeds 0–9, where it climbs 10 / 10 at both (0.05 m/s: 7 / 7, 0.2 m/s:
-9 / 9, off: 0 / 0, velocity RMSE 0.09–0.11 m/s off, 0.003–0.005 m/s at 0.1); the held-out
+"""``estimated_state``'s slip rejection threshold [m/s] (``--slip-speed``). The robustness
+scenario's stance flags are the gait's planned contacts (the batch's also need the foot's contact
+sensor, ``quadgait::measured::sensed_contact``), so a leg planned down but still in the air, or
+sliding on the incline, reports the odometry of a moving foot; a leg more than this off the
+accelerometer's predicted velocity is left out of the update. Measured on ``paper`` (trot, exact
+map, levels 0 and 1): chosen on seeds 0–9, where it climbs 10 / 10 at both (0.05 m/s: 7 / 7, 0.2
+m/s: 9 / 9, off: 0 / 0, velocity RMSE 0.09–0.11 m/s off, 0.003–0.005 m/s at 0.1); the held-out
 seeds 10–19, 10 / 10 at both (off: 1 / 0), and 20–29, 8 / 10 at both (nominal: 10 / 10)."""
 NOISE_COLUMNS = 36
 """Columns of one step's noise row (``quadgait::measured::NOISE_COLUMNS``)."""

@@ -104,3 +104,17 @@ def test_a_deployed_arm_plans_on_the_perceived_map_and_reads_the_estimate() -> N
     assert np.isfinite(obs).all() and not dones.any()
     assert (env.sim.frame_offsets() != 0.0).any()  # its map and its pose: the estimate's
     env.close()
+
+
+def test_the_contact_sensors_must_be_four_columns_within_the_readings() -> None:
+    from envs import _core
+    from envs.controller import link_inertials
+
+    sim = BatchSim(1, state="estimated")
+    inertials = link_inertials(sim.models[0])
+    options = {"estimate_state": True, "accel_sensor": 0}
+    with pytest.raises(ShapeError, match="contact_sensors must name 4 columns"):
+        _core.BatchController(*inertials, 1, **options, contact_sensors=[0, 1, 2])
+    far = _core.BatchController(*inertials, 1, **options, contact_sensors=[10_000] * 4)
+    with pytest.raises(ShapeError, match="contact sensor columns"):
+        far.attach(0, sim.models[0], sim.datas[0], sim.torso)

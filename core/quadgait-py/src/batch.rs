@@ -13,7 +13,7 @@ use quadgait::control::{Controller, ControllerConfig};
 use quadgait::estimator::EstimatorConfig;
 use quadgait::gait::Gait;
 use quadgait::inertia::MassProperties;
-use quadgait::measured::{MeasuredState, TrueState, NOISE_COLUMNS};
+use quadgait::measured::{sensed_contact, MeasuredState, TrueState, NOISE_COLUMNS};
 use quadgait::observation::{BaseMeasurement, ObservationBuilder, ObservationLayout};
 use quadgait::state::{Command, RobotState};
 
@@ -71,6 +71,10 @@ enum Health {
 ///         (the first of its 3 columns of ``sensordata``), the planned contacts and the
 ///         controller's own map; ``slip_speed`` is the estimator's slip rejection [m/s] (None:
 ///         off). The falls and the work are tallied on the simulator's state.
+///     contact_sensors: with ``estimate_state``, each foot's first column of its contact
+///         sensor ``[n, fx, fy, fz]`` in ``sensordata`` (4 feet, the controller's leg order):
+///         a planned stance foot counts as one only while its sensor reads touch
+///         (``quadgait::measured::sensed_contact``); None: the plan alone.
 ///     stagger: spread the robots' periodic MPC solves over the MPC period (robot i's solves
 ///         come i mod k steps earlier, k the physics steps per MPC period). Off by default: it
 ///         made no difference beyond the noise, measured with 16 robots on 2 cores (``quadgait
@@ -99,6 +103,8 @@ pub(crate) struct PyBatchController {
     measured: Vec<Option<MeasuredState>>,
     /// First column of the accelerometer (``imu_accel``) in each robot's sensor readings.
     accel_sensor: Option<usize>,
+    /// First column of each foot's contact sensor (``[n, fx, fy, fz]``), if read.
+    contact_sensors: Option<[usize; 4]>,
 }
 
 /// The observation layout of `version` over `gaits` (names) and (version 1) `strip` [m],
@@ -256,7 +262,7 @@ impl PyBatchController {
         fall_sensors=None,
         fall_tilt_deg=60.0, mpc_backend="condensed", map="exact", map_resolution=0.02,
         map_sigma=0.02, map_process_noise=0.003, estimate_state=false, accel_sensor=None,
-        slip_speed=None
+        slip_speed=None, contact_sensors=None
     ))]
     #[allow(clippy::too_many_arguments)] // reason: mirrors the Python keyword arguments
     fn new(
@@ -289,8 +295,19 @@ impl PyBatchController {
         estimate_state: bool,
         accel_sensor: Option<usize>,
         slip_speed: Option<f64>,
+        contact_sensors: Option<Vec<usize>>,
     ) -> PyResult<Self> {
         let fail = |f: PyFailure| f.into_pyerr(py, "BatchController");
+        let contact_sensors = contact_sensors
+            .map(|c| {
+                <[usize; 4]>::try_from(c.as_slice()).map_err(|_| {
+                    fail(PyFailure::Shape(format!(
+                        "contact_sensors must name 4 columns (one per foot), got {}",
+                        c.len()
+                    )))
+                })
+            })
+            .transpose()?;
         if estimate_state && accel_sensor.is_none() {
             return Err(fail(
                 quadgait::Error::InvalidConfig {
@@ -374,6 +391,7 @@ impl PyBatchController {
             observers: Vec::new(),
             measured,
             accel_sensor,
+            contact_sensors,
         })
     }
 
@@ -634,6 +652,15 @@ impl PyBatchController {
             ))
             .into_pyerr(py, context));
         }
+        let contacts = self.contact_sensors.iter().flatten();
+        if let Some(&bad) = contacts.into_iter().find(|&&c| c + 4 > sim.nsensordata()) {
+            return Err(PyFailure::Shape(format!(
+                "contact sensor columns {bad}..{} out of range for {} sensor readings",
+                bad + 4,
+                sim.nsensordata()
+            ))
+            .into_pyerr(py, context));
+        }
         if let Some(&bad) = self.fall_sensors.iter().find(|&&c| c >= sim.nsensordata()) {
             return Err(PyFailure::Shape(format!(
                 "fall sensor column {bad} out of range for {} sensor readings",
@@ -744,6 +771,7 @@ impl PyBatchController {
             _ => (vec![0.0; n], 1),
         };
         let accel_sensor = self.accel_sensor.unwrap_or(0);
+        let contact_sensors = self.contact_sensors;
         let contiguous =
             |name: &str| fail(PyFailure::Shape(format!("{name} must be C-contiguous")));
         let commands = to_vec(&commands);
@@ -804,13 +832,16 @@ impl PyBatchController {
                                             qvel: qd_now,
                                             accel_body: accel,
                                         };
-                                        match m.read(
-                                            &truth,
-                                            row,
-                                            controller.last_output().contact,
-                                            controller.terrain(),
-                                            dt,
-                                        ) {
+                                        let planned = controller.last_output().contact;
+                                        let contact = match contact_sensors {
+                                            Some(cols) => sensed_contact(
+                                                planned,
+                                                cols.map(|c| [r[c + 1], r[c + 2], r[c + 3]]),
+                                            ),
+                                            None => planned,
+                                        };
+                                        match m.read(&truth, row, contact, controller.terrain(), dt)
+                                        {
                                             Ok((a, b)) => Some((*a, *b)),
                                             Err(err) => {
                                                 *health = Health::Failed(format!(
