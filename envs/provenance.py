@@ -33,16 +33,20 @@ OUTPUTS = (":(exclude)reports", ":(exclude)runs", ":(exclude,glob)policies/*/**"
 """Tracked folders that hold results, not code (the reports, the committed training runs, the
 shipped policy): a change there does not make the code dirty (``make scoreboard`` regenerates
 them one after another at one commit)."""
+PROSE = (":(exclude)docs", ":(exclude,glob)**/*.md")
+"""The documentation: it changes no result either (README.md's tables are copied from the
+reports, ``quadgait report readme``, and are committed with them)."""
+NOT_CODE = (*OUTPUTS, *PROSE)
 
 
 def git_commit(root: Path = ROOT) -> str:
     """The commit of the checkout's code (``unknown`` outside git): the last commit that changed
-    a file other than the results (:data:`OUTPUTS`), with ``+dirty`` for local changes to such
-    files. A commit that only adds results leaves it where it was, so a long ``make scoreboard``
-    can be split over sessions, its first results committed between them, and every row still
-    names one commit."""
+    a file other than the results and the documentation (:data:`NOT_CODE`), with ``+dirty`` for
+    local changes to such files. A commit that only adds results (and the README's tables
+    copied from them) leaves it where it was, so a long ``make scoreboard`` can be split over
+    sessions, its first results committed between them, and every row still names one commit."""
     try:
-        head = _git("log", "-1", "--format=%H", "--", ".", *OUTPUTS, cwd=root) or _git(
+        head = _git("log", "-1", "--format=%H", "--", ".", *NOT_CODE, cwd=root) or _git(
             "rev-parse", "HEAD", cwd=root
         )
         dirty = code_changed(root)
@@ -52,9 +56,10 @@ def git_commit(root: Path = ROOT) -> str:
 
 
 def code_changed(root: Path = ROOT) -> bool:
-    """Whether a tracked file of the checkout at ``root`` other than a result has changed."""
+    """Whether a tracked file of the checkout at ``root`` other than a result or the
+    documentation (:data:`NOT_CODE`) has changed."""
     return bool(
-        _git("status", "--porcelain", "--untracked-files=no", "--", ".", *OUTPUTS, cwd=root)
+        _git("status", "--porcelain", "--untracked-files=no", "--", ".", *NOT_CODE, cwd=root)
     )
 
 

@@ -139,6 +139,11 @@ def test_a_commit_of_results_alone_leaves_the_stamped_commit_where_it_was(
     (tmp_path / "reports/README.md").write_text("0\n")
     assert commit("results") != code
     assert git_commit(tmp_path) == code
+    (tmp_path / "README.md").write_text("the tables copied from reports/\n")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs/a.txt").write_text("0\n")
+    commit("the README's tables and the docs")
+    assert git_commit(tmp_path) == code
     (tmp_path / "envs/a.py").write_text("1\n")
     assert git_commit(tmp_path) == code + "+dirty"
     assert git_commit(tmp_path / "nowhere") == "unknown"
