@@ -32,8 +32,12 @@ fn bench(c: &mut Criterion) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../policies/mixed-ppo/mixed-ppo.safetensors");
     let policy = MlpPolicy::load(&path).unwrap_or_else(|e| panic!("{e}"));
-    let layout = ObservationLayout::new(vec![Gait::Trot, Gait::Bound], default_strip_m())
-        .unwrap_or_else(|e| panic!("{e}"));
+    let layout = ObservationLayout::for_version(
+        policy.metadata().layout_version,
+        vec![Gait::Trot, Gait::Bound],
+        default_strip_m(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
     policy
         .check_layout(&layout)
         .unwrap_or_else(|e| panic!("{e}"));

@@ -205,8 +205,12 @@ fn the_shipped_policy_gives_torchs_logits_on_recorded_observations() {
         read_matrix(&folder.join("mixed-ppo.sample_logits.npy")).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!((obs.rows, obs.cols), (want.rows, policy.obs_len()));
     assert!(obs.rows >= 100);
-    let layout = ObservationLayout::new(vec![Gait::Trot, Gait::Bound], default_strip_m())
-        .unwrap_or_else(|e| panic!("{e}"));
+    let layout = ObservationLayout::for_version(
+        policy.metadata().layout_version,
+        vec![Gait::Trot, Gait::Bound],
+        default_strip_m(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
     policy
         .check_layout(&layout)
         .unwrap_or_else(|e| panic!("{e}"));
