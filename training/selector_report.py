@@ -84,7 +84,7 @@ def _win_rows(
             met = ok_return and ok_delta and mine["success_rate"] >= bar and ok_closed and ok_switch
             rows.append(
                 f"| {name} | {f} | {mine['return_mean']:.2f} ({best} {b['return_mean']:.2f}) | "
-                + ("–" if delta is None else f"{delta[0]:+.2f} {delta[1]}")
+                + ("–" if delta is None else _delta_text(delta))
                 + f" | {100 * mine['success_rate']:.0f} % ({100 * bar:.0f} %) | "
                 + ("–" if closed is None else f"{100 * closed:.0f} %")
                 + f" ({100 * bar_closed:.0f} %) | {mine['switches_mean']:.2f} "
@@ -467,6 +467,12 @@ def plot_learning_curves(training: Path, out: Path) -> Path | None:
     return save_figure(fig, out / "learning_curves.png")
 
 
+def _delta_text(delta: tuple[float, list[float] | None]) -> str:
+    """A paired difference with its interval, ``+0.12 [-0.03, +0.27]``."""
+    lo, hi = delta[1] or (delta[0], delta[0])
+    return f"{delta[0]:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+
+
 def paired_delta(
     results: Path, name: str, reference: str, fam: str
 ) -> tuple[float, list[float] | None] | None:
@@ -742,8 +748,7 @@ def write_report(out: Path) -> Path:
             for name in summaries:
                 delta = paired_delta(results, name, best_name, f)
                 if delta is not None and name != best_name:
-                    lo, hi = delta[1] or (delta[0], delta[0])
-                    lines.append(f"- {name}: {delta[0]:+.2f} [{lo:+.2f}, {hi:+.2f}]")
+                    lines.append(f"- {name}: {_delta_text(delta)}")
             beats = [
                 r
                 for r in ("stall_timer", "slope_rule")
